@@ -1,0 +1,35 @@
+# fjgen: every target sets up its own virtual environment on a fresh machine.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.fjgen-installed
+EXAMPLES := paper_sim testbed arm7
+
+.PHONY: all run test generate lint clean
+
+all: test
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[test,dev]'
+	touch $(STAMP)
+
+## run: generate the example controllers into generated/ and show what each costs
+run: generate
+	@for n in $(EXAMPLES); do sed -n '1,12p' generated/$$n/report.md | grep -E '^(#|Generated|\| (constant|workspace))'; echo; done
+
+## generate: refresh the committed output in generated/ (a test compares it byte for byte)
+generate: $(STAMP)
+	@for n in $(EXAMPLES); do $(VENV)/bin/fjgen --config examples/$$n.yaml -o generated/$$n --force || exit 1; done
+
+## test: all tests
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check codegen tests
+	$(VENV)/bin/mypy
+
+clean:
+	rm -rf $(VENV) build *.egg-info codegen/*.egg-info .pytest_cache

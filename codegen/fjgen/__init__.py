@@ -1,0 +1,52 @@
+"""fjgen: MPC joint-torque controllers for elastic joints, generated as dependency-free C.
+
+The pipeline (one module per stage)::
+
+    load_config -> design -> generate -> build
+    config.py     model.py, qp.py,       emit.py    build.py (cffi)
+                  solver_design.py
+"""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+import os
+from pathlib import Path
+from typing import Any, Mapping
+
+from .config import Config, ConfigError, load_config
+from .design import Design, JointDesign, design
+
+
+def generate(
+    config: Config | str | os.PathLike[str] | Mapping[str, Any],
+    outdir: str | os.PathLike[str],
+    force: bool = False,
+) -> list[Path]:
+    """Generate the C sources and reports of ``config`` into ``outdir``; return the paths written."""
+    from .emit import generate_design
+
+    cfg = config if isinstance(config, Config) else load_config(config)  # type: ignore[arg-type]
+    return generate_design(design(cfg), outdir, force=force)
+
+
+def build(config: Config | str | os.PathLike[str] | Mapping[str, Any], workdir: str | os.PathLike[str]) -> Any:
+    """Generate and compile ``config`` with cffi in ``workdir``; return a :class:`~fjgen.build.Controller`."""
+    from .build import build_controller
+
+    cfg = config if isinstance(config, Config) else load_config(config)  # type: ignore[arg-type]
+    return build_controller(cfg, Path(workdir))
+
+
+__all__ = [
+    "Config",
+    "ConfigError",
+    "Design",
+    "JointDesign",
+    "build",
+    "design",
+    "generate",
+    "load_config",
+    "__version__",
+]

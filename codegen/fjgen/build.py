@@ -1,0 +1,162 @@
+"""Stage 6: compile the generated C with cffi and wrap it for Python (tests, simulation, HIL).
+
+The cffi declarations are the block of the generated header between the ``fjgen:cdef`` markers,
+so Python and C cannot drift apart. Inputs and outputs are numpy views onto the C structs, in
+the controller's own precision.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import re
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .config import Config
+from .design import Design, design
+from .emit import RUNTIME_SOURCE, render, write_files
+
+#: Flags for the host build: ISO C (no FMA contraction, so the numpy twin matches bit for bit).
+HOST_CFLAGS = ("-std=c99", "-O2", "-ffp-contract=off")
+
+_CDEF = re.compile(r"/\* fjgen:cdef-begin \*/\n(.*)/\* fjgen:cdef-end \*/", re.S)
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """Outputs of one control tick, one entry per joint."""
+
+    tau_m: np.ndarray
+    u: np.ndarray
+    iterations: np.ndarray
+    status: np.ndarray
+
+
+class Controller:
+    """A generated controller compiled into this process.
+
+    ``step`` and ``solve_qp`` call the C entry points; every array is in the controller's
+    precision (``dtype``).
+    """
+
+    def __init__(self, module: Any, des: Design):
+        self.design = des
+        self.ffi = module.ffi
+        self.lib = module.lib
+        self.dtype = des.dtype
+        prefix = des.config.name
+        self.num_joints = len(des.joints)
+        self._step = getattr(self.lib, f"{prefix}_step")
+        self._init = getattr(self.lib, f"{prefix}_init")
+        self._solve = getattr(self.lib, f"{prefix}_solve_qp")
+        self._ws = self.ffi.new(f"{prefix}_workspace *")
+        self._in = self.ffi.new(f"{prefix}_input *")
+        self._out = self.ffi.new(f"{prefix}_output *")
+        n = self.num_joints
+        self._inputs = np.frombuffer(self.ffi.buffer(self._in), dtype=self.dtype).reshape(5, n)
+        self._tau_m = np.frombuffer(self.ffi.buffer(self._out.tau_m), dtype=self.dtype)
+        self._u = np.frombuffer(self.ffi.buffer(self._out.u), dtype=self.dtype)
+        self._iters = np.frombuffer(self.ffi.buffer(self._out.iterations), dtype=np.intc)
+        self._status = np.frombuffer(self.ffi.buffer(self._out.status), dtype=np.intc)
+        self._x = self.ffi.new(f"{prefix}_real[2]")
+        self._xd = self.ffi.new(f"{prefix}_real[2]")
+        self._u_out = self.ffi.new(f"{prefix}_real[{des.max_moves}]")
+        self._u_view = np.frombuffer(self.ffi.buffer(self._u_out), dtype=self.dtype)
+        self._n_iter = self.ffi.new("int *")
+        self.reset()
+
+    @property
+    def workspace_bytes(self) -> int:
+        return int(self.ffi.sizeof(self._ws[0]))
+
+    def reset(self) -> None:
+        """Clear the warm start of every joint (``<name>_init``)."""
+        self._init(self._ws)
+
+    def step(
+        self,
+        tau: Any,
+        tau_dot: Any,
+        tau_d: Any,
+        tau_d_dot: Any = 0.0,
+        a_q_hat: Any = 0.0,
+    ) -> StepResult:
+        """One control tick of all joints; each argument is a scalar or one value per joint."""
+        inputs = self._inputs
+        inputs[0] = tau
+        inputs[1] = tau_dot
+        inputs[2] = tau_d
+        inputs[3] = tau_d_dot
+        inputs[4] = a_q_hat
+        self._step(self._ws, self._in, self._out)
+        return StepResult(self._tau_m.copy(), self._u.copy(), self._iters.copy(), self._status.copy())
+
+    def solve_qp_full(
+        self, x: Any, x_d: Any, u_min: float, u_max: float, joint: int = 0
+    ) -> tuple[np.ndarray, int, int]:
+        """Cold-started raw QP of one joint: (move vector, iterations used, status)."""
+        if not 0 <= joint < self.num_joints:
+            raise IndexError(f"joint must be in [0, {self.num_joints - 1}], got {joint}")
+        xs = np.asarray(x, dtype=self.dtype).reshape(2)
+        xds = np.asarray(x_d, dtype=self.dtype).reshape(2)
+        self._x[0], self._x[1] = xs[0], xs[1]
+        self._xd[0], self._xd[1] = xds[0], xds[1]
+        status = int(self._solve(self._ws, joint, self._x, self._xd, u_min, u_max, self._u_out, self._n_iter))
+        moves = self.design.joints[joint].moves
+        return self._u_view[:moves].copy(), int(self._n_iter[0]), status
+
+    def solve_qp(self, x: Any, x_d: Any, u_min: float, u_max: float, joint: int = 0) -> np.ndarray:
+        """Whole move vector of the cold-started QP of one joint (``<name>_solve_qp``)."""
+        u, _, status = self.solve_qp_full(x, x_d, u_min, u_max, joint)
+        if status == 4:
+            raise ValueError(f"solve_qp: bounds must be finite with u_min <= u_max, got [{u_min}, {u_max}]")
+        return u
+
+
+def cdef_of(header_text: str) -> str:
+    """The cffi declarations: the marked block of the generated header."""
+    match = _CDEF.search(header_text)
+    if match is None:
+        raise ValueError("generated header has no fjgen:cdef block")
+    return match.group(1)
+
+
+def build_controller(config: Config, workdir: Path, compiler_args: tuple[str, ...] = ()) -> Controller:
+    """Generate ``config`` into ``workdir/src``, compile it with cffi and load it."""
+    import cffi
+
+    des = design(config)
+    files = render(des)
+    prefix = config.name
+    tag = hashlib.sha256(
+        "\0".join(f"{k}\0{v}" for k, v in sorted(files.items())).encode() + repr(compiler_args).encode()
+    ).hexdigest()[:12]
+    modname = f"_fjgen_{prefix}_{tag}"
+    workdir = Path(workdir).resolve()
+    srcdir = workdir / f"src_{prefix}_{tag}"
+    if modname in sys.modules:
+        return Controller(sys.modules[modname], des)
+    write_files(files, srcdir, force=True)
+
+    ffi = cffi.FFI()
+    ffi.cdef(cdef_of(files[f"{prefix}.h"]))
+    ffi.set_source(
+        modname,
+        f'#include "{prefix}.h"\n',
+        sources=[str(srcdir / f"{prefix}.c"), str(srcdir / RUNTIME_SOURCE[config.precision])],
+        include_dirs=[str(srcdir)],
+        extra_compile_args=list(HOST_CFLAGS) + list(compiler_args),
+    )
+    built = ffi.compile(tmpdir=str(workdir / f"build_{prefix}_{tag}"), verbose=False)
+    spec = importlib.util.spec_from_file_location(modname, built)
+    if spec is None or spec.loader is None:
+        raise ImportError(f"cannot load the compiled controller {built}")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    sys.modules[modname] = module
+    return Controller(module, des)

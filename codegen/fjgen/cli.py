@@ -1,0 +1,87 @@
+"""Stage 7: the ``fjgen`` command line.
+
+    fjgen --config joint.yaml [-o DIR] [--force] [--strict]
+
+Exit status 0 on success, 2 for a bad config or an output folder it will not touch (one line on
+stderr, never a traceback), 1 for an unexpected internal error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Sequence
+
+from . import __version__
+from .config import ConfigError, load_config
+from .design import Design, design
+from .emit import OutputError, generate_design
+
+#: First-move accuracy the fixed budget should reach (the solver issue's targets) [Nm].
+ACCURACY_TARGET = {"float": 1e-2, "double": 1e-4}
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="fjgen",
+        description="Generate a dependency-free C MPC joint-torque controller from a joint config.",
+    )
+    p.add_argument("--version", action="version", version=f"fjgen {__version__}")
+    p.add_argument("--config", required=True, metavar="FILE", help="joint configuration (YAML)")
+    p.add_argument(
+        "-o",
+        "--output",
+        metavar="DIR",
+        help="output folder (default: generated/<name>); replaced atomically",
+    )
+    p.add_argument("--force", action="store_true", help="replace an output folder that holds other files")
+    p.add_argument("--strict", action="store_true", help="treat design warnings as errors")
+    p.add_argument("-q", "--quiet", action="store_true", help="print only warnings and errors")
+    return p
+
+
+def design_warnings(des: Design) -> list[str]:
+    """Consequences of a numerically poor design, one line each."""
+    target = ACCURACY_TARGET[des.config.precision]
+    out = []
+    for i, jd in enumerate(des.joints):
+        err = jd.accuracy.worst_first_move_error
+        if err > target:
+            out.append(
+                f"joints[{i}] ({jd.config.name}): solver.iterations = {jd.tables.iterations} leaves a "
+                f"worst-case first-move error of {err:.3g} Nm when a bound is active (target {target:g} Nm "
+                f"in {des.config.precision}); the motor torque may then deviate from the MPC optimum"
+            )
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    if args_list[:1] == ["generate"]:
+        args_list = args_list[1:]
+    parser = _parser()
+    args = parser.parse_args(args_list)
+    try:
+        cfg = load_config(args.config)
+        des = design(cfg)
+        warnings = design_warnings(des)
+        for w in warnings:
+            print(f"fjgen: {'error' if args.strict else 'warning'}: {w}", file=sys.stderr)
+        if warnings and args.strict:
+            return 2
+        outdir = Path(args.output) if args.output else Path("generated") / cfg.name
+        paths = generate_design(des, outdir, force=args.force)
+    except ConfigError as exc:
+        print(f"fjgen: error: {exc}", file=sys.stderr)
+        return 2
+    except OutputError as exc:
+        print(f"fjgen: error: {exc}", file=sys.stderr)
+        return 2
+    if not args.quiet:
+        print(f"fjgen: wrote {len(paths)} files for '{cfg.name}' to {outdir}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,365 @@
+"""Stage 1: read and validate a joint configuration (YAML or mapping) into frozen dataclasses.
+
+Everything the later stages need is checked here, once, at the boundary; inner code trusts the
+dataclasses. Every error names the key (``joints[0].stiffness``), the value and what is allowed.
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import json
+import math
+import re
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+#: Largest prediction horizon N, number of moves M and iteration budget the generator accepts.
+MAX_HORIZON = 100
+MAX_MOVES = 50
+MAX_ITERATIONS = 20000
+MAX_JOINTS = 64
+MAX_NAME_LENGTH = 32
+#: Config files larger than this are refused before parsing.
+MAX_FILE_BYTES = 1 << 20
+
+C_KEYWORDS = frozenset(
+    """auto break case char const continue default do double else enum extern float for goto if
+    inline int long register restrict return short signed sizeof static struct switch typedef union
+    unsigned void volatile while bool true false asm class delete new this template typename
+    namespace operator private protected public virtual friend throw try catch explicit mutable
+    using and or not xor compl bitand bitor alignas alignof noexcept nullptr static_assert
+    thread_local decltype constexpr main""".split()
+)
+
+_IDENT = re.compile(r"[a-z][a-z0-9_]*\Z")
+
+
+class ConfigError(ValueError):
+    """A configuration value that fjgen cannot honour; ``str()`` is one line for the user."""
+
+    def __init__(self, key: str, message: str):
+        self.key = key
+        self.message = message
+        super().__init__(f"{key}: {message}" if key else message)
+
+
+@dataclass(frozen=True)
+class MpcSettings:
+    """MPC design of one joint (paper section 3)."""
+
+    reference: str  #: ``"mcr"`` (constant reference) or ``"mnr"`` (natural reference, eq. 20)
+    prediction_dt: float  #: prediction sample time T [s]
+    horizon: int  #: prediction horizon N
+    blocking: tuple[int, ...]  #: prediction steps each free move is held; sums to N (eq. 15)
+    q_tau: float  #: weight Q_tau [1/(Nm)^2]
+    q_tau_dot: float  #: weight Q_tau_dot [s^2/(Nm)^2]
+    r: float  #: input weight R [1/(Nm)^2]
+
+    @property
+    def moves(self) -> int:
+        """Number of free moves M."""
+        return len(self.blocking)
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """Fixed-budget solver settings (SPEC section 6)."""
+
+    iterations: int
+    warm_start: bool
+
+
+@dataclass(frozen=True)
+class JointConfig:
+    """One elastic joint: plant parameters, motor limits and its MPC design."""
+
+    name: str
+    motor_inertia: float  #: B [kg m^2]
+    stiffness: float  #: K [Nm/rad]
+    link_inertia: float  #: link inertia seen by the joint [kg m^2]
+    tau_m_min: float  #: lower motor torque limit [Nm]
+    tau_m_max: float  #: upper motor torque limit [Nm]
+    mpc: MpcSettings
+
+
+@dataclass(frozen=True)
+class Config:
+    """A validated fjgen configuration."""
+
+    name: str
+    precision: str  #: ``"float"`` or ``"double"``
+    control_rate_hz: float
+    solver: SolverSettings
+    joints: tuple[JointConfig, ...]
+
+    @property
+    def control_period(self) -> float:
+        return 1.0 / self.control_rate_hz
+
+    def normalized(self) -> dict[str, Any]:
+        """The config as plain data with every default filled in (what the hash covers)."""
+        return asdict(self)
+
+    def digest(self) -> str:
+        """First 16 hex digits of the SHA-256 of the normalized config (goes into headers)."""
+        text = json.dumps(self.normalized(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
+
+
+# --------------------------------------------------------------------------------------------
+# reading helpers
+
+
+def _describe(value: Any) -> str:
+    if isinstance(value, str):
+        shown = value if len(value) <= 40 else value[:37] + "..."
+        return repr(shown)
+    if isinstance(value, (bool, int, float)) or value is None:
+        return repr(value)
+    return f"a {type(value).__name__}"
+
+
+def _check_keys(mapping: Mapping[str, Any], allowed: tuple[str, ...], where: str) -> None:
+    for key in mapping:
+        if not isinstance(key, str):
+            raise ConfigError(where or "config", f"keys must be strings, got {_describe(key)}")
+        if key not in allowed:
+            close = difflib.get_close_matches(key, allowed, n=1, cutoff=0.5)
+            hint = f"did you mean '{close[0]}'?" if close else f"allowed: {', '.join(allowed)}"
+            raise ConfigError(_join(where, key), f"unknown key; {hint}")
+
+
+def _join(where: str, key: str) -> str:
+    return f"{where}.{key}" if where else key
+
+
+def _mapping(value: Any, where: str) -> Mapping[str, Any]:
+    if not isinstance(value, Mapping):
+        raise ConfigError(where or "config", f"must be a mapping, got {_describe(value)}")
+    return value
+
+
+def _number(
+    value: Any,
+    key: str,
+    *,
+    positive: bool = False,
+    nonnegative: bool = False,
+) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(key, f"must be a number, got {_describe(value)}")
+    x = float(value)
+    if not math.isfinite(x):
+        raise ConfigError(key, f"must be finite, got {value!r}")
+    if positive and not x > 0.0:
+        raise ConfigError(key, f"must be > 0, got {value!r}")
+    if nonnegative and x < 0.0:
+        raise ConfigError(key, f"must be >= 0, got {value!r}")
+    return x
+
+
+def _integer(value: Any, key: str, lo: int, hi: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        else:
+            raise ConfigError(key, f"must be an integer in [{lo}, {hi}], got {_describe(value)}")
+    if not lo <= value <= hi:
+        raise ConfigError(key, f"must be an integer in [{lo}, {hi}], got {value}")
+    return int(value)
+
+
+def _identifier(value: Any, key: str) -> str:
+    if not isinstance(value, str):
+        raise ConfigError(key, f"must be a string, got {_describe(value)}")
+    if not _IDENT.match(value) or len(value) > MAX_NAME_LENGTH:
+        raise ConfigError(
+            key,
+            f"must match [a-z][a-z0-9_]* with at most {MAX_NAME_LENGTH} characters, "
+            f"got {_describe(value)}",
+        )
+    if value in C_KEYWORDS:
+        raise ConfigError(key, f"must not be a C or C++ keyword, got {value!r}")
+    if value == "fj" or value.startswith("fj_"):
+        raise ConfigError(key, f"the prefix 'fj_' is reserved for the runtime, got {value!r}")
+    return value
+
+
+# --------------------------------------------------------------------------------------------
+# schema
+
+_TOP_KEYS = ("name", "precision", "control_rate_hz", "mpc", "solver", "joints")
+_MPC_KEYS = ("reference", "prediction_dt", "horizon", "moves", "blocking", "q_tau", "q_tau_dot", "r")
+_SOLVER_KEYS = ("iterations", "warm_start")
+_JOINT_KEYS = (
+    "name",
+    "motor_inertia",
+    "stiffness",
+    "link_inertia",
+    "tau_m_max",
+    "tau_m_min",
+    "mpc",
+)
+_MPC_DEFAULTS: dict[str, Any] = {
+    "reference": "mnr",
+    "q_tau_dot": 0.0,
+}
+_SOLVER_DEFAULTS: dict[str, Any] = {"iterations": 30, "warm_start": True}
+
+
+def _require(mapping: Mapping[str, Any], key: str, where: str) -> Any:
+    if key not in mapping:
+        raise ConfigError(_join(where, key), "required key is missing")
+    return mapping[key]
+
+
+def _mpc(merged: Mapping[str, Any], where: str, control_period: float) -> MpcSettings:
+    reference = merged.get("reference", _MPC_DEFAULTS["reference"])
+    if reference not in ("mcr", "mnr"):
+        raise ConfigError(_join(where, "reference"), f"must be 'mcr' or 'mnr', got {_describe(reference)}")
+    dt = _number(_require(merged, "prediction_dt", where), _join(where, "prediction_dt"), positive=True)
+    if dt < control_period * (1.0 - 1e-12):
+        raise ConfigError(
+            _join(where, "prediction_dt"),
+            f"must be >= the control period 1/control_rate_hz = {control_period:.6g} s, got {dt!r}",
+        )
+    horizon = _integer(_require(merged, "horizon", where), _join(where, "horizon"), 1, MAX_HORIZON)
+    if "blocking" in merged and "moves" in merged:
+        raise ConfigError(_join(where, "blocking"), "give either 'moves' or 'blocking', not both")
+    if "blocking" in merged:
+        raw = merged["blocking"]
+        key = _join(where, "blocking")
+        if not isinstance(raw, list) or not raw:
+            raise ConfigError(key, f"must be a non-empty list of positive integers, got {_describe(raw)}")
+        if len(raw) > MAX_MOVES:
+            raise ConfigError(key, f"must have at most {MAX_MOVES} entries, got {len(raw)}")
+        blocking = tuple(_integer(b, f"{key}[{i}]", 1, MAX_HORIZON) for i, b in enumerate(raw))
+        if sum(blocking) != horizon:
+            raise ConfigError(key, f"must sum to horizon = {horizon}, got sum {sum(blocking)}")
+    else:
+        key = _join(where, "moves")
+        moves = _integer(merged.get("moves", horizon), key, 1, min(MAX_MOVES, horizon))
+        if horizon % moves:
+            raise ConfigError(key, f"horizon = {horizon} must be a multiple of moves, got {moves}")
+        blocking = (horizon // moves,) * moves
+    q_tau = _number(_require(merged, "q_tau", where), _join(where, "q_tau"), nonnegative=True)
+    q_tau_dot = _number(
+        merged.get("q_tau_dot", _MPC_DEFAULTS["q_tau_dot"]), _join(where, "q_tau_dot"), nonnegative=True
+    )
+    if q_tau == 0.0 and q_tau_dot == 0.0:
+        raise ConfigError(_join(where, "q_tau"), "q_tau and q_tau_dot must not both be 0")
+    r = _number(_require(merged, "r", where), _join(where, "r"), positive=True)
+    return MpcSettings(str(reference), dt, horizon, blocking, q_tau, q_tau_dot, r)
+
+
+def config_from_mapping(data: Any) -> Config:
+    """Validate plain data (as parsed from YAML) into a :class:`Config`."""
+    top = _mapping(data, "")
+    _check_keys(top, _TOP_KEYS, "")
+    name = _identifier(_require(top, "name", ""), "name")
+    precision = top.get("precision", "float")
+    if precision not in ("float", "double"):
+        raise ConfigError("precision", f"must be 'float' or 'double', got {_describe(precision)}")
+    rate = _number(_require(top, "control_rate_hz", ""), "control_rate_hz", positive=True)
+
+    mpc_defaults = _mapping(top.get("mpc", {}), "mpc")
+    _check_keys(mpc_defaults, _MPC_KEYS, "mpc")
+
+    solver_raw = _mapping(top.get("solver", {}), "solver")
+    _check_keys(solver_raw, _SOLVER_KEYS, "solver")
+    iterations = _integer(
+        solver_raw.get("iterations", _SOLVER_DEFAULTS["iterations"]), "solver.iterations", 1, MAX_ITERATIONS
+    )
+    warm = solver_raw.get("warm_start", _SOLVER_DEFAULTS["warm_start"])
+    if not isinstance(warm, bool):
+        raise ConfigError("solver.warm_start", f"must be true or false, got {_describe(warm)}")
+
+    joints_raw = _require(top, "joints", "")
+    if not isinstance(joints_raw, list) or not joints_raw:
+        raise ConfigError("joints", f"must be a non-empty list of joints, got {_describe(joints_raw)}")
+    if len(joints_raw) > MAX_JOINTS:
+        raise ConfigError("joints", f"at most {MAX_JOINTS} joints are supported, got {len(joints_raw)}")
+
+    joints: list[JointConfig] = []
+    seen: set[str] = set()
+    for i, raw in enumerate(joints_raw):
+        where = f"joints[{i}]"
+        jm = _mapping(raw, where)
+        _check_keys(jm, _JOINT_KEYS, where)
+        jname = _identifier(_require(jm, "name", where), f"{where}.name")
+        if jname in seen:
+            raise ConfigError(f"{where}.name", f"duplicate joint name {jname!r}")
+        seen.add(jname)
+        b = _number(_require(jm, "motor_inertia", where), f"{where}.motor_inertia", positive=True)
+        k = _number(_require(jm, "stiffness", where), f"{where}.stiffness", positive=True)
+        m = _number(_require(jm, "link_inertia", where), f"{where}.link_inertia", positive=True)
+        hi = _number(_require(jm, "tau_m_max", where), f"{where}.tau_m_max")
+        lo = _number(jm.get("tau_m_min", -hi), f"{where}.tau_m_min")
+        if not lo < hi:
+            raise ConfigError(f"{where}.tau_m_min", f"must be < tau_m_max = {hi!r}, got {lo!r}")
+        override = _mapping(jm.get("mpc", {}), f"{where}.mpc")
+        _check_keys(override, _MPC_KEYS, f"{where}.mpc")
+        merged = dict(mpc_defaults)
+        if "moves" in override or "blocking" in override:
+            merged.pop("moves", None)
+            merged.pop("blocking", None)
+        merged.update(override)
+        origin = f"{where}.mpc" if override else "mpc"
+        mpc = _mpc(merged, origin, 1.0 / rate)
+        joints.append(JointConfig(jname, b, k, m, lo, hi, mpc))
+
+    return Config(name, str(precision), rate, SolverSettings(iterations, warm), tuple(joints))
+
+
+class _BoundedLoader(yaml.SafeLoader):
+    """A safe loader that refuses aliases, so anchor bombs cannot expand."""
+
+    def compose_node(self, parent: Any, index: Any) -> Any:  # type: ignore[override]
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise ConfigError("config", f"YAML aliases are not allowed (line {event.start_mark.line + 1})")
+        return super().compose_node(parent, index)
+
+
+def load_config(source: str | Path | Mapping[str, Any]) -> Config:
+    """Load and validate a configuration from a YAML file path or from a mapping.
+
+    Raises
+    ------
+    ConfigError
+        With a one-line message naming the key, the value and what is allowed.
+    """
+    if isinstance(source, Mapping):
+        return config_from_mapping(source)
+    path = Path(source)
+    try:
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise ConfigError("config", f"{path}: file is {size} bytes, at most {MAX_FILE_BYTES} allowed")
+        raw = path.read_bytes()
+    except ConfigError:
+        raise
+    except IsADirectoryError:
+        raise ConfigError("config", f"{path}: is a directory, expected a YAML file") from None
+    except FileNotFoundError:
+        raise ConfigError("config", f"{path}: no such file") from None
+    except OSError as exc:
+        raise ConfigError("config", f"{path}: cannot read ({exc.strerror})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError("config", f"{path}: not UTF-8 text (byte {exc.start})") from None
+    try:
+        data = yaml.load(text, Loader=_BoundedLoader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        problem = getattr(exc, "problem", None) or "invalid syntax"
+        raise ConfigError("config", f"{path}: not valid YAML{where}: {problem}") from None
+    if data is None:
+        raise ConfigError("config", f"{path}: file is empty, expected a mapping")
+    return config_from_mapping(data)

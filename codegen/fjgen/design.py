@@ -1,0 +1,126 @@
+"""The numerics of a whole config: model, condensed QP, gains and solver design per joint."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from . import model, qp, solver_design
+from .config import Config, JointConfig
+
+
+@dataclass(frozen=True)
+class JointDesign:
+    """Every number the generator computes for one joint (double precision unless noted)."""
+
+    config: JointConfig
+    A_c: np.ndarray
+    B_c: np.ndarray
+    A_d: np.ndarray  #: eq. (7)
+    B_d: np.ndarray  #: eq. (8)
+    F_x: np.ndarray  #: eq. (10)
+    F_u: np.ndarray  #: eq. (10)
+    P: np.ndarray  #: eq. (15)
+    Qbar: np.ndarray
+    H: np.ndarray  #: eq. (18)
+    G_x: np.ndarray  #: eq. (19): G = G_x x + G_r x_d
+    G_r: np.ndarray
+    U_x: np.ndarray  #: eq. (22): U* = U_x x + U_r x_d
+    U_r: np.ndarray
+    K_x: np.ndarray  #: eq. (23): u = -K_x x + K_c x_d
+    K_c: np.ndarray
+    gains: dict[str, float]
+    fgm: solver_design.FgmParameters
+    shift: np.ndarray
+    tables: solver_design.SolverTables  #: the C tables, in the target precision
+    accuracy: solver_design.AccuracyReport
+
+    @property
+    def moves(self) -> int:
+        return self.P.shape[1]
+
+    @property
+    def natural_frequency(self) -> float:
+        """Natural frequency sqrt(K/B) of the torque dynamics [rad/s]."""
+        return float(np.sqrt(self.config.stiffness / self.config.motor_inertia))
+
+    @property
+    def uses_tau_d_dot(self) -> bool:
+        """Whether the controller reads tau_d' (SPEC section 4: MCR with Q_tau_dot = 0 does not)."""
+        return bool(np.any(self.G_r[:, 1] != 0.0))
+
+    def solve_exact(self, x: Any, x_d: Any, u_min: float, u_max: float) -> np.ndarray:
+        """Exact move vector of the box-constrained QP for state ``x`` and reference ``x_d``."""
+        g = self.G_x @ np.asarray(x, float) + self.G_r @ np.asarray(x_d, float)
+        m = self.moves
+        return solver_design.solve_box_qp(self.H, g, np.full(m, u_min), np.full(m, u_max))
+
+
+@dataclass(frozen=True)
+class Design:
+    """The numerics of a config: one :class:`JointDesign` per joint."""
+
+    config: Config
+    joints: tuple[JointDesign, ...] = field(default_factory=tuple)
+
+    @property
+    def dtype(self) -> np.dtype:
+        return np.dtype(np.float32 if self.config.precision == "float" else np.float64)
+
+    @property
+    def max_moves(self) -> int:
+        return max(j.moves for j in self.joints)
+
+
+def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDesign:
+    """Run stages 2-4 for one joint."""
+    mpc = joint.mpc
+    a_c, b_c = model.torque_dynamics(joint.motor_inertia, joint.stiffness)
+    a_d, b_d = model.discretize_zoh(a_c, b_c, mpc.prediction_dt)
+    f_x, f_u = qp.prediction_matrices(a_d, b_d, mpc.horizon)
+    p = qp.blocking_matrix(mpc.blocking)
+    qbar = qp.state_weights(mpc.q_tau, mpc.q_tau_dot, mpc.horizon)
+    h = qp.hessian(f_u, qbar, p, mpc.r)
+    g_x, g_r = qp.gradient_maps(f_x, f_u, qbar, p, mpc.reference)
+    u_x, u_r = qp.unconstrained_maps(h, g_x, g_r)
+    k_x, k_c = qp.feedback_gains(u_x, u_r)
+    gains = qp.equivalent_fbl_gains(k_x, joint.motor_inertia, joint.stiffness)
+    fgm = solver_design.fgm_parameters(h)
+    shift = solver_design.shift_matrix(mpc.blocking, mpc.prediction_dt, config.control_period)
+    tables = solver_design.make_tables(
+        fgm, g_x, g_r, u_x, u_r, shift, mpc.reference == "mnr", config.solver.iterations, dtype.type
+    )
+    accuracy = solver_design.first_move_accuracy(
+        h, g_x, g_r, tables, joint.tau_m_min, joint.tau_m_max, joint.stiffness / joint.motor_inertia
+    )
+    return JointDesign(
+        config=joint,
+        A_c=a_c,
+        B_c=b_c,
+        A_d=a_d,
+        B_d=b_d,
+        F_x=f_x,
+        F_u=f_u,
+        P=p,
+        Qbar=qbar,
+        H=h,
+        G_x=g_x,
+        G_r=g_r,
+        U_x=u_x,
+        U_r=u_r,
+        K_x=k_x,
+        K_c=k_c,
+        gains=gains,
+        fgm=fgm,
+        shift=shift,
+        tables=tables,
+        accuracy=accuracy,
+    )
+
+
+def design(config: Config) -> Design:
+    """Compute the numerics of every joint of a validated config."""
+    dtype = np.dtype(np.float32 if config.precision == "float" else np.float64)
+    return Design(config, tuple(design_joint(j, config, dtype) for j in config.joints))

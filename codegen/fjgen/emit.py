@@ -1,0 +1,321 @@
+"""Stage 5: render the C sources, build files and reports of a design into an output folder.
+
+Templates only place values computed here; floats go through :func:`c_real`, which round-trips
+exactly. Output is deterministic (no timestamps) and written atomically: everything is rendered
+into a sibling temporary folder first, and only a complete result replaces the old folder.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import jinja2
+import numpy as np
+
+from . import __version__
+from .design import Design, JointDesign
+from .resources import resource_dir
+
+#: Runtime files copied next to the generated code, per precision.
+RUNTIME_COMMON = ("fj_mpc.h", "fj_mpc_decl.inc", "fj_mpc_impl.inc")
+RUNTIME_SOURCE = {"float": "fj_mpc_f32.c", "double": "fj_mpc_f64.c"}
+#: Lists what fjgen wrote, so a later run knows which files it may replace.
+MANIFEST = ".fjgen-manifest"
+
+#: Status codes of the runtime (runtime_c/fj_mpc.h), re-exported with the user's prefix.
+STATUS_CODES = (
+    ("UNCONSTRAINED", 0, "unconstrained optimum inside the bounds: exact solution"),
+    ("CONSTRAINED", 1, "a bound is active: the fixed-budget solver ran its full budget"),
+    ("BAD_INPUT", 2, "a used input was NaN or infinite: fallback torque, warm start cleared"),
+    ("NUMERIC", 3, "an intermediate result overflowed: fallback torque, warm start cleared"),
+    ("BAD_ARGUMENT", 4, "solve_qp only: bad joint index, non-finite bounds or u_min > u_max"),
+)
+
+
+class OutputError(RuntimeError):
+    """The output folder cannot be written as asked."""
+
+
+def c_real(value: Any, precision: str) -> str:
+    """A C literal that parses back to exactly ``value`` in the target precision.
+
+    Double: Python's shortest round-trip ``repr`` (at most 17 significant digits). Float:
+    ``%.9g`` of the float32 value plus an ``f`` suffix. A decimal point is added to integral
+    values so the literal is a floating constant.
+    """
+    if precision == "double":
+        x = float(value)
+        text = repr(x)
+        suffix = ""
+    else:
+        x32 = np.float32(value)
+        x = float(x32)
+        text = "%.9g" % x
+        suffix = "f"
+    if not np.isfinite(x):
+        raise ValueError(f"cannot emit non-finite constant {x!r}")
+    if not any(ch in text for ch in ".eE"):
+        text += ".0"
+    return text + suffix
+
+
+@dataclass(frozen=True)
+class _Table:
+    """One ``static const`` array of the generated source."""
+
+    name: str
+    rows: int
+    cols: int
+    values: tuple[float, ...]
+    comment: str
+
+    @property
+    def size(self) -> int:
+        return self.rows * self.cols
+
+
+def _tables(prefix: str, jd: JointDesign) -> dict[str, _Table]:
+    t = jd.tables
+    jn = jd.config.name
+    m = jd.moves
+
+    def table(key: str, arr: np.ndarray, comment: str) -> _Table:
+        flat = tuple(float(v) for v in np.asarray(arr).reshape(-1))
+        rows, cols = np.asarray(arr).shape
+        return _Table(f"{prefix}_{jn}_{key}", rows, cols, flat, comment)
+
+    out = {
+        "gx": table("gx", t.gx, f"G_x / L, {m} x 2 (eq. 19)"),
+        "ux": table("ux", t.ux, f"unconstrained moves U_x, {m} x 2 (eq. 22)"),
+        "hs": table("hs", t.hs, f"iteration matrix I - 2H/L, {m} x {m} (eq. 18)"),
+    }
+    if not t.natural:
+        out["gr"] = table("gr", t.gr, f"G_r / L, {m} x 2 (eq. 19, constant reference)")
+        out["ur"] = table("ur", t.ur, f"unconstrained moves U_r, {m} x 2 (eq. 22)")
+    out["shift"] = table("shift", t.shift, f"warm-start shift by one control period, {m} x {m}")
+    return out
+
+
+def _fmt_matrix(a: np.ndarray) -> str:
+    return "[" + "; ".join(", ".join(f"{v:.6g}" for v in row) for row in np.atleast_2d(a)) + "]"
+
+
+def _sizes(design: Design) -> dict[str, int]:
+    """Bytes of constant tables, of the descriptors (ILP32 target) and of the workspace."""
+    real = design.dtype.itemsize
+    tables = 0
+    for jd in design.joints:
+        tables += sum(t.size for t in _tables("x", jd).values()) * real
+    descriptor = 5 * 4 + 3 * real + 6 * 4  # ints, reals, pointers on a 32-bit target
+    if real == 8:
+        descriptor = (descriptor + 7) // 8 * 8
+    workspace = real * (len(design.joints) * design.max_moves + 4 * design.max_moves)
+    return {
+        "const_table_bytes": tables,
+        "const_descriptor_bytes_ilp32": descriptor * len(design.joints),
+        "workspace_bytes": workspace,
+    }
+
+
+def report_data(design: Design) -> dict[str, Any]:
+    """The content of ``report.json``."""
+    cfg = design.config
+    sizes = _sizes(design)
+    joints = []
+    for jd in design.joints:
+        jc = jd.config
+        acc = jd.accuracy
+        joints.append(
+            {
+                "name": jc.name,
+                "reference": jc.mpc.reference,
+                "prediction_dt": jc.mpc.prediction_dt,
+                "horizon": jc.mpc.horizon,
+                "blocking": list(jc.mpc.blocking),
+                "A_d": jd.A_d.tolist(),
+                "B_d": jd.B_d[:, 0].tolist(),
+                "H_eigenvalues": [float(jd.fgm.eigenvalues[0]), float(jd.fgm.eigenvalues[-1])],
+                "H_condition": jd.fgm.condition_number,
+                "K_x": jd.K_x.tolist(),
+                "K_c": jd.K_c.tolist(),
+                **jd.gains,
+                "step_size": jd.fgm.step_size,
+                "momentum": jd.fgm.momentum,
+                "iterations": jd.tables.iterations,
+                "uses_tau_d_dot": jd.uses_tau_d_dot,
+                "first_move_error": {
+                    "worst": float(f"{acc.worst_first_move_error:.4g}"),
+                    "p95_constrained": float(f"{acc.p95_first_move_error:.4g}"),
+                    "samples": acc.samples,
+                    "constrained_samples": acc.constrained_samples,
+                    "method": acc.method,
+                },
+                "const_bytes": sum(t.size for t in _tables("x", jd).values()) * design.dtype.itemsize,
+            }
+        )
+    return {
+        "generator": f"fjgen {__version__}",
+        "config_hash": cfg.digest(),
+        "name": cfg.name,
+        "precision": cfg.precision,
+        "control_rate_hz": cfg.control_rate_hz,
+        "solver": "projected fast gradient, constant momentum, fixed budget; exact fast path",
+        "warm_start": cfg.solver.warm_start,
+        **sizes,
+        "joints": joints,
+    }
+
+
+def _environment() -> jinja2.Environment:
+    env = jinja2.Environment(
+        loader=jinja2.FileSystemLoader(str(resource_dir("templates"))),
+        undefined=jinja2.StrictUndefined,
+        trim_blocks=True,
+        lstrip_blocks=True,
+        keep_trailing_newline=True,
+        autoescape=False,
+    )
+    env.filters["fmt_matrix"] = _fmt_matrix
+    env.filters["g6"] = lambda v: f"{float(v):.6g}"
+    env.filters["g3"] = lambda v: f"{float(v):.3g}"
+    return env
+
+
+def _template_context(design: Design) -> dict[str, Any]:
+    cfg = design.config
+    prefix = cfg.name
+    joints = []
+    for idx, jd in enumerate(design.joints):
+        tabs = _tables(prefix, jd)
+        joints.append(
+            {
+                "index": idx,
+                "design": jd,
+                "cfg": jd.config,
+                "tables": [
+                    {
+                        "name": t.name,
+                        "size": t.size,
+                        "cols": t.cols,
+                        "comment": t.comment,
+                        "rows": [
+                            [c_real(v, cfg.precision) for v in t.values[r * t.cols : (r + 1) * t.cols]]
+                            for r in range(t.rows)
+                        ],
+                    }
+                    for t in tabs.values()
+                ],
+                "ref": {k: t.name for k, t in tabs.items()},
+                "tau_m_min": c_real(jd.config.tau_m_min, cfg.precision),
+                "tau_m_max": c_real(jd.config.tau_m_max, cfg.precision),
+                "beta": c_real(jd.tables.beta, cfg.precision),
+            }
+        )
+    suffix = "f32" if cfg.precision == "float" else "f64"
+    runtime = list(RUNTIME_COMMON) + [RUNTIME_SOURCE[cfg.precision]]
+    return {
+        "cfg": cfg,
+        "prefix": prefix,
+        "PREFIX": prefix.upper(),
+        "version": __version__,
+        "hash": cfg.digest(),
+        "real": cfg.precision,
+        "suffix": suffix,
+        "joints": joints,
+        "max_moves": design.max_moves,
+        "status_codes": STATUS_CODES,
+        "sources": [f"{prefix}.c", RUNTIME_SOURCE[cfg.precision]],
+        "headers": [f"{prefix}.h"] + list(RUNTIME_COMMON),
+        "runtime": runtime,
+        "report": report_data(design),
+        "sizes": _sizes(design),
+    }
+
+
+#: template -> output file name (``{prefix}`` is replaced by the config name).
+TEMPLATES = (
+    ("header.h.j2", "{prefix}.h"),
+    ("source.c.j2", "{prefix}.c"),
+    ("CMakeLists.txt.j2", "CMakeLists.txt"),
+    ("sources.txt.j2", "sources.txt"),
+    ("report.md.j2", "report.md"),
+)
+
+
+def render(design: Design) -> dict[str, str]:
+    """Every output file name mapped to its exact text."""
+    env = _environment()
+    ctx = _template_context(design)
+    files: dict[str, str] = {}
+    for template, target in TEMPLATES:
+        files[target.format(prefix=ctx["prefix"])] = env.get_template(template).render(**ctx)
+    files["report.json"] = json.dumps(ctx["report"], indent=2, sort_keys=False) + "\n"
+    runtime_dir = resource_dir("runtime_c")
+    for name in ctx["runtime"]:
+        files[name] = (runtime_dir / name).read_text(encoding="utf-8")
+    return files
+
+
+def _owned_files(outdir: Path) -> set[str] | None:
+    manifest = outdir / MANIFEST
+    if not manifest.is_file():
+        return None
+    return {line.strip() for line in manifest.read_text(encoding="utf-8").splitlines() if line.strip()}
+
+
+def _check_replaceable(outdir: Path, force: bool) -> None:
+    if not outdir.exists():
+        return
+    if not outdir.is_dir():
+        raise OutputError(f"{outdir}: exists and is not a directory")
+    present = {p.name for p in outdir.iterdir()}
+    if not present or force:
+        return
+    owned = (_owned_files(outdir) or set()) | {MANIFEST}
+    foreign = sorted(present - owned)
+    if foreign:
+        shown = ", ".join(foreign[:3]) + (" ..." if len(foreign) > 3 else "")
+        raise OutputError(
+            f"{outdir}: holds files fjgen did not write ({shown}); choose an empty folder or pass --force"
+        )
+
+
+def write_files(files: dict[str, str], outdir: Path, force: bool = False) -> list[Path]:
+    """Write ``files`` into ``outdir`` atomically (all or nothing); return the written paths."""
+    outdir = Path(outdir)
+    _check_replaceable(outdir, force)
+    parent = outdir.parent
+    parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.", dir=parent))
+    try:
+        for name, text in files.items():
+            with open(tmp / name, "w", encoding="utf-8", newline="\n") as fh:
+                fh.write(text)
+        (tmp / MANIFEST).write_text("\n".join(sorted(files)) + "\n", encoding="utf-8")
+        if outdir.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.old.", dir=parent))
+            os.rmdir(old)
+            os.rename(outdir, old)
+            try:
+                os.rename(tmp, outdir)
+            except OSError:
+                os.rename(old, outdir)
+                raise
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.rename(tmp, outdir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return [outdir / name for name in files]
+
+
+def generate_design(design: Design, outdir: str | os.PathLike[str], force: bool = False) -> list[Path]:
+    """Render a design and write it into ``outdir``."""
+    return write_files(render(design), Path(outdir), force=force)

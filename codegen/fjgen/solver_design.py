@@ -1,0 +1,286 @@
+"""Stage 4: offline design of the fixed-budget box-QP solver, and its numpy twin.
+
+The generated C runs the accelerated projected gradient method (Nesterov's constant-momentum
+scheme for strongly convex problems) on ``min U' H U + G' U`` over a box, for a fixed number of
+iterations, after an exact fast path: when the unconstrained optimum lies inside the box it *is*
+the solution (SPEC section 5). This module computes the solver's constants (step size, momentum,
+iteration matrix, warm-start shift), mirrors the C algorithm operation for operation in numpy
+(:func:`fgm_twin`), solves the box QP exactly (:func:`solve_box_qp`) and measures what the
+iteration budget buys (:func:`first_move_accuracy`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+import scipy.optimize
+
+
+@dataclass(frozen=True)
+class FgmParameters:
+    """Constants of the projected fast gradient method on ``f(U) = U' H U + G' U``.
+
+    ``L = lambda_max(2H)``, ``mu = lambda_min(2H)`` (SPEC section 6); step ``1/L``; momentum
+    ``beta = (sqrt(L) - sqrt(mu)) / (sqrt(L) + sqrt(mu))``. The C update is
+    ``z+ = clip(H_s y - G/L)`` with ``H_s = I - 2H/L``.
+    """
+
+    eigenvalues: np.ndarray  #: eigenvalues of H, ascending
+    lipschitz: float  #: L
+    strong_convexity: float  #: mu
+    step_size: float  #: 1/L
+    momentum: float  #: beta
+    iteration_matrix: np.ndarray  #: H_s = I - 2H/L
+
+    @property
+    def condition_number(self) -> float:
+        return float(self.eigenvalues[-1] / self.eigenvalues[0])
+
+    @property
+    def contraction_bound(self) -> float:
+        """Per-iteration rate ``1 - sqrt(mu/L)`` of the accelerated method's function-value bound."""
+        return 1.0 - float(np.sqrt(self.strong_convexity / self.lipschitz))
+
+
+def fgm_parameters(h: np.ndarray) -> FgmParameters:
+    """Step size and momentum from the spectrum of H (SPEC section 6)."""
+    eig = np.linalg.eigvalsh(h)
+    big = 2.0 * float(eig[-1])
+    small = 2.0 * float(eig[0])
+    beta = (np.sqrt(big) - np.sqrt(small)) / (np.sqrt(big) + np.sqrt(small))
+    hs = np.eye(h.shape[0]) - (2.0 / big) * h
+    return FgmParameters(eig, big, small, 1.0 / big, float(beta), 0.5 * (hs + hs.T))
+
+
+def shift_matrix(blocking: tuple[int, ...], prediction_dt: float, control_period: float) -> np.ndarray:
+    """Warm start: the previous move vector advanced by one control period.
+
+    The previous solution is a piecewise-constant input over the horizon; shifted by the control
+    period ``t_s`` (and held at its last value past the end) each new move takes the average of
+    the shifted input over its own interval. With ``t_s = T`` and ``M = N`` this is the classic
+    shift by one move. Returns ``S`` (M x M) with ``U_warm = S U_prev``.
+    """
+    edges = np.concatenate(([0.0], np.cumsum(blocking))) * prediction_dt
+    m = len(blocking)
+    s = np.zeros((m, m))
+    for i in range(m):
+        a, b = edges[i] + control_period, edges[i + 1] + control_period
+        for j in range(m):
+            lo, hi = edges[j], edges[j + 1]
+            if j == m - 1:
+                hi = max(hi, b)
+            overlap = min(b, hi) - max(a, lo)
+            if overlap > 0.0:
+                s[i, j] = overlap / (b - a)
+    return s
+
+
+def clip(v: np.ndarray, lo: np.ndarray | float, hi: np.ndarray | float) -> np.ndarray:
+    """Projection onto the box exactly as the C code does it (NaN passes through)."""
+    return np.where(v < lo, lo, np.where(v > hi, hi, v))
+
+
+def matvec(a: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``a @ x`` summed left to right per row, as the C loops do (bit-for-bit twin).
+
+    ``x`` may carry a trailing batch axis: ``a`` (m, n), ``x`` (n,) or (n, k).
+    """
+    acc = a[:, 0, None] * x[0] if x.ndim == 2 else a[:, 0] * x[0]
+    for j in range(1, a.shape[1]):
+        acc = acc + (a[:, j, None] * x[j] if x.ndim == 2 else a[:, j] * x[j])
+    return acc
+
+
+def fgm_twin(
+    hs: np.ndarray,
+    c: np.ndarray,
+    lo: np.ndarray | float,
+    hi: np.ndarray | float,
+    beta: float,
+    iterations: int,
+    u0: np.ndarray,
+) -> np.ndarray:
+    """Numpy twin of ``fj_box_fgm`` in ``runtime_c/``: same operations, same order, same dtype.
+
+    Parameters
+    ----------
+    hs : (M, M) iteration matrix ``I - 2H/L`` in the target dtype.
+    c : (M,) or (M, k) scaled gradient offset ``G/L``.
+    lo, hi : box bounds (scalars or broadcastable to ``c``).
+    beta : momentum.
+    iterations : fixed budget.
+    u0 : start point (clipped before the first iteration).
+    """
+    dtype = hs.dtype
+    beta_t = dtype.type(beta)
+    z = clip(u0.astype(dtype), lo, hi)
+    zp = z.copy()
+    for _ in range(iterations):
+        y = z + beta_t * (z - zp)
+        zp = z
+        z = clip(matvec(hs, y) - c, lo, hi)
+    return z
+
+
+def solve_box_qp(h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Exact solution of ``min U' H U + G' U`` s.t. ``lo <= U <= hi`` (bounded least squares).
+
+    With ``H = L L'`` the cost is ``|L' U + L^-1 G / 2|^2`` up to a constant; scipy's BVLS
+    active-set method solves that to machine precision in finitely many steps.
+    """
+    chol = scipy.linalg.cholesky(h, lower=True)
+    b = -0.5 * scipy.linalg.solve_triangular(chol, g, lower=True)
+    res = scipy.optimize.lsq_linear(chol.T, b, bounds=(lo, hi), method="bvls", tol=1e-15, lsmr_tol=None)
+    return np.clip(res.x, lo, hi)
+
+
+@dataclass(frozen=True)
+class AccuracyReport:
+    """What the fixed budget buys: first-move error against the exact QP solution."""
+
+    samples: int
+    constrained_samples: int
+    worst_first_move_error: float
+    p95_first_move_error: float
+    method: str
+
+
+@dataclass(frozen=True)
+class SolverTables:
+    """Everything the C solver of one joint reads, already in the target precision.
+
+    ``gx``, ``gr`` are the gradient maps scaled by ``1/L`` (so the C code forms ``G/L``
+    directly); ``ux``, ``ur`` the unconstrained move maps of eq. (22); ``hs`` the iteration matrix;
+    ``shift`` the warm-start map. With ``natural`` (MNR) the C code forms ``e = x - x_d`` first
+    and uses only ``gx`` and ``ux`` (``G_r = -G_x``), which keeps the float data path exact at
+    ``x = x_d``.
+    """
+
+    gx: np.ndarray  #: (M, 2)
+    gr: np.ndarray  #: (M, 2)
+    ux: np.ndarray  #: (M, 2)
+    ur: np.ndarray  #: (M, 2)
+    hs: np.ndarray  #: (M, M)
+    shift: np.ndarray  #: (M, M)
+    beta: np.floating
+    natural: bool
+    iterations: int
+
+    @property
+    def dtype(self) -> np.dtype:
+        return self.hs.dtype
+
+
+def make_tables(
+    params: FgmParameters,
+    g_x: np.ndarray,
+    g_r: np.ndarray,
+    u_x: np.ndarray,
+    u_r: np.ndarray,
+    shift: np.ndarray,
+    natural: bool,
+    iterations: int,
+    dtype: type,
+) -> SolverTables:
+    """Cast the solver data to the target precision (the values the C tables hold)."""
+    dt = np.dtype(dtype)
+    return SolverTables(
+        gx=(g_x / params.lipschitz).astype(dt),
+        gr=(g_r / params.lipschitz).astype(dt),
+        ux=u_x.astype(dt),
+        ur=u_r.astype(dt),
+        hs=params.iteration_matrix.astype(dt),
+        shift=shift.astype(dt),
+        beta=dt.type(params.momentum),
+        natural=natural,
+        iterations=iterations,
+    )
+
+
+def _affine_twin(ax: np.ndarray, ar: np.ndarray, x: np.ndarray, xd: np.ndarray, natural: bool) -> np.ndarray:
+    """``ax x + ar x_d`` (or ``ax (x - x_d)`` for MNR) with the C code's operation order.
+
+    ``x`` and ``xd`` are (2,) or (2, k) in the target precision; returns (M,) or (M, k).
+    """
+    col = (lambda a: a[:, None]) if x.ndim == 2 else (lambda a: a)
+    if natural:
+        e0 = x[0] - xd[0]
+        e1 = x[1] - xd[1]
+        return col(ax[:, 0]) * e0 + col(ax[:, 1]) * e1
+    return col(ax[:, 0]) * x[0] + col(ax[:, 1]) * x[1] + col(ar[:, 0]) * xd[0] + col(ar[:, 1]) * xd[1]
+
+
+def solve_twin(
+    t: SolverTables,
+    x: np.ndarray,
+    xd: np.ndarray,
+    lo: np.ndarray | float,
+    hi: np.ndarray | float,
+    u0: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Numpy twin of ``fj_mpc_solve`` (fast path, then the fixed-budget FGM) for one or many QPs.
+
+    Returns the move vectors (M,) or (M, k) and the iterations used per QP (0 on the fast path).
+    """
+    dt = t.dtype
+    x = np.asarray(x, dt)
+    xd = np.asarray(xd, dt)
+    lo_t = np.asarray(lo, dt)
+    hi_t = np.asarray(hi, dt)
+    unc = _affine_twin(t.ux, t.ur, x, xd, t.natural)
+    inside = np.all((unc >= lo_t) & (unc <= hi_t), axis=0)
+    c = _affine_twin(t.gx, t.gr, x, xd, t.natural)
+    z = fgm_twin(t.hs, c, lo_t, hi_t, float(t.beta), t.iterations, np.asarray(u0, dt))
+    out = np.where(inside, unc, z)
+    used = np.where(inside, 0, t.iterations)
+    return out, used
+
+
+def first_move_accuracy(
+    h: np.ndarray,
+    g_x: np.ndarray,
+    g_r: np.ndarray,
+    tables: SolverTables,
+    tau_m_min: float,
+    tau_m_max: float,
+    natural_w2: float,
+    samples: int = 400,
+    seed: int = 1,
+) -> AccuracyReport:
+    """Worst first-move error of the cold-started fixed-budget solver over random QP instances.
+
+    Instances draw ``tau, tau_d`` uniformly in 1.5x the motor range, ``tau', tau_d'`` in the same
+    range times the natural frequency ``sqrt(K/B)``, and ``a_q_hat`` in 0.3x the range, so both
+    interior (fast path, exact) and saturated instances occur. The solver is the twin of the C
+    code in the target precision, data path included; the reference is :func:`solve_box_qp` on
+    the double-precision QP.
+    """
+    rng = np.random.default_rng(seed)
+    span = max(abs(tau_m_min), abs(tau_m_max))
+    scale = np.array([1.5 * span, 1.5 * span * np.sqrt(natural_w2)])
+    x = rng.uniform(-1.0, 1.0, (samples, 2)) * scale
+    xd = rng.uniform(-1.0, 1.0, (samples, 2)) * scale
+    a = rng.uniform(-0.3, 0.3, samples) * span
+    lo = tau_m_min + a
+    hi = tau_m_max + a
+    m = h.shape[0]
+    approx, used = solve_twin(tables, x.T, xd.T, lo, hi, np.zeros((m, samples)))
+    g = x @ g_x.T + xd @ g_r.T
+    errors = np.zeros(samples)
+    constrained = np.flatnonzero(used > 0)
+    for k in constrained:
+        exact = solve_box_qp(h, g[k], np.full(m, lo[k]), np.full(m, hi[k]))
+        errors[k] = abs(float(approx[0, k]) - exact[0])
+    return AccuracyReport(
+        samples=samples,
+        constrained_samples=int(constrained.size),
+        worst_first_move_error=float(errors.max()),
+        p95_first_move_error=float(np.percentile(errors[constrained], 95)) if constrained.size else 0.0,
+        method=(
+            f"{samples} random QPs (seed {seed}): tau, tau_d uniform in +-1.5 max|tau_m|, their "
+            f"derivatives scaled by sqrt(K/B), a_q_hat in +-0.3 max|tau_m|; cold start; "
+            f"{tables.dtype.name} twin of the C solver against an exact box-QP solution (BVLS)"
+        ),
+    )

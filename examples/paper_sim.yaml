@@ -1,0 +1,21 @@
+# The simulation study of the paper's section 4: one joint, |tau_m| <= 200 Nm, 1 kHz.
+name: paper_sim
+precision: double
+control_rate_hz: 1000
+mpc:
+  reference: mnr
+  prediction_dt: 0.005      # T
+  horizon: 10               # N
+  moves: 10                 # M = N, P = I
+  q_tau: 500.0
+  q_tau_dot: 0.0
+  r: 1.0e-3
+solver:
+  iterations: 30
+  warm_start: true
+joints:
+  - name: j1
+    motor_inertia: 1.6
+    stiffness: 600.0
+    link_inertia: 2.0
+    tau_m_max: 200.0
