@@ -3,7 +3,7 @@
 The pipeline (one module per stage)::
 
     load_config -> design -> generate -> build
-    config.py     model.py, qp.py,       emit.py    build.py (cffi)
+    config.py     model.py, qp.py,       emit.py    cffi_build.py
                   solver_design.py
 """
 
@@ -12,8 +12,9 @@ from __future__ import annotations
 __version__ = "0.1.0"
 
 import os
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from .config import Config, ConfigError, load_config
 from .design import Design, JointDesign, design
@@ -32,8 +33,8 @@ def generate(
 
 
 def build(config: Config | str | os.PathLike[str] | Mapping[str, Any], workdir: str | os.PathLike[str]) -> Any:
-    """Generate and compile ``config`` with cffi in ``workdir``; return a :class:`~fjgen.build.Controller`."""
-    from .build import build_controller
+    """Generate and compile ``config`` with cffi in ``workdir``; return a :class:`~fjgen.cffi_build.Controller`."""
+    from .cffi_build import build_controller
 
     cfg = config if isinstance(config, Config) else load_config(config)  # type: ignore[arg-type]
     return build_controller(cfg, Path(workdir))

@@ -4,9 +4,9 @@ The generated C runs the accelerated projected gradient method (Nesterov's const
 scheme for strongly convex problems) on ``min U' H U + G' U`` over a box, for a fixed number of
 iterations, after an exact fast path: when the unconstrained optimum lies inside the box it *is*
 the solution (SPEC section 5). This module computes the solver's constants (step size, momentum,
-iteration matrix, warm-start shift), mirrors the C algorithm operation for operation in numpy
-(:func:`fgm_twin`), solves the box QP exactly (:func:`solve_box_qp`) and measures what the
-iteration budget buys (:func:`first_move_accuracy`).
+iteration matrix, warm-start shift), solves the box QP exactly (:func:`solve_box_qp`) and
+measures what the iteration budget buys (:func:`first_move_accuracy`) with the numpy twin of the
+C code (:mod:`fjgen.twin`).
 """
 
 from __future__ import annotations
@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 import scipy.optimize
+
+from . import twin
 
 
 @dataclass(frozen=True)
@@ -75,53 +77,6 @@ def shift_matrix(blocking: tuple[int, ...], prediction_dt: float, control_period
             if overlap > 0.0:
                 s[i, j] = overlap / (b - a)
     return s
-
-
-def clip(v: np.ndarray, lo: np.ndarray | float, hi: np.ndarray | float) -> np.ndarray:
-    """Projection onto the box exactly as the C code does it (NaN passes through)."""
-    return np.where(v < lo, lo, np.where(v > hi, hi, v))
-
-
-def matvec(a: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """``a @ x`` summed left to right per row, as the C loops do (bit-for-bit twin).
-
-    ``x`` may carry a trailing batch axis: ``a`` (m, n), ``x`` (n,) or (n, k).
-    """
-    acc = a[:, 0, None] * x[0] if x.ndim == 2 else a[:, 0] * x[0]
-    for j in range(1, a.shape[1]):
-        acc = acc + (a[:, j, None] * x[j] if x.ndim == 2 else a[:, j] * x[j])
-    return acc
-
-
-def fgm_twin(
-    hs: np.ndarray,
-    c: np.ndarray,
-    lo: np.ndarray | float,
-    hi: np.ndarray | float,
-    beta: float,
-    iterations: int,
-    u0: np.ndarray,
-) -> np.ndarray:
-    """Numpy twin of ``fj_box_fgm`` in ``runtime_c/``: same operations, same order, same dtype.
-
-    Parameters
-    ----------
-    hs : (M, M) iteration matrix ``I - 2H/L`` in the target dtype.
-    c : (M,) or (M, k) scaled gradient offset ``G/L``.
-    lo, hi : box bounds (scalars or broadcastable to ``c``).
-    beta : momentum.
-    iterations : fixed budget.
-    u0 : start point (clipped before the first iteration).
-    """
-    dtype = hs.dtype
-    beta_t = dtype.type(beta)
-    z = clip(u0.astype(dtype), lo, hi)
-    zp = z.copy()
-    for _ in range(iterations):
-        y = z + beta_t * (z - zp)
-        zp = z
-        z = clip(matvec(hs, y) - c, lo, hi)
-    return z
 
 
 def solve_box_qp(h: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -199,45 +154,6 @@ def make_tables(
     )
 
 
-def _affine_twin(ax: np.ndarray, ar: np.ndarray, x: np.ndarray, xd: np.ndarray, natural: bool) -> np.ndarray:
-    """``ax x + ar x_d`` (or ``ax (x - x_d)`` for MNR) with the C code's operation order.
-
-    ``x`` and ``xd`` are (2,) or (2, k) in the target precision; returns (M,) or (M, k).
-    """
-    col = (lambda a: a[:, None]) if x.ndim == 2 else (lambda a: a)
-    if natural:
-        e0 = x[0] - xd[0]
-        e1 = x[1] - xd[1]
-        return col(ax[:, 0]) * e0 + col(ax[:, 1]) * e1
-    return col(ax[:, 0]) * x[0] + col(ax[:, 1]) * x[1] + col(ar[:, 0]) * xd[0] + col(ar[:, 1]) * xd[1]
-
-
-def solve_twin(
-    t: SolverTables,
-    x: np.ndarray,
-    xd: np.ndarray,
-    lo: np.ndarray | float,
-    hi: np.ndarray | float,
-    u0: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Numpy twin of ``fj_mpc_solve`` (fast path, then the fixed-budget FGM) for one or many QPs.
-
-    Returns the move vectors (M,) or (M, k) and the iterations used per QP (0 on the fast path).
-    """
-    dt = t.dtype
-    x = np.asarray(x, dt)
-    xd = np.asarray(xd, dt)
-    lo_t = np.asarray(lo, dt)
-    hi_t = np.asarray(hi, dt)
-    unc = _affine_twin(t.ux, t.ur, x, xd, t.natural)
-    inside = np.all((unc >= lo_t) & (unc <= hi_t), axis=0)
-    c = _affine_twin(t.gx, t.gr, x, xd, t.natural)
-    z = fgm_twin(t.hs, c, lo_t, hi_t, float(t.beta), t.iterations, np.asarray(u0, dt))
-    out = np.where(inside, unc, z)
-    used = np.where(inside, 0, t.iterations)
-    return out, used
-
-
 def first_move_accuracy(
     h: np.ndarray,
     g_x: np.ndarray,
@@ -266,7 +182,7 @@ def first_move_accuracy(
     lo = tau_m_min + a
     hi = tau_m_max + a
     m = h.shape[0]
-    approx, used = solve_twin(tables, x.T, xd.T, lo, hi, np.zeros((m, samples)))
+    approx, used = twin.solve(tables, x.T, xd.T, lo, hi, np.zeros((m, samples)))
     g = x @ g_x.T + xd @ g_r.T
     errors = np.zeros(samples)
     constrained = np.flatnonzero(used > 0)

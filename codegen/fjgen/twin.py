@@ -1,0 +1,147 @@
+"""Numpy twin of the C runtime in ``runtime_c/``: the same operations in the same order and
+precision, so tests can compare the generated C with it at a tight tolerance and the generator
+can measure offline what a fixed budget buys.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from .solver_design import SolverTables
+
+
+def clip(v: np.ndarray, lo: np.ndarray | float, hi: np.ndarray | float) -> np.ndarray:
+    """Projection onto the box exactly as the C code does it (NaN passes through)."""
+    return np.where(v < lo, lo, np.where(v > hi, hi, v))
+
+
+def matvec(a: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``a @ x`` summed left to right per row, as the C loops do (bit-for-bit twin).
+
+    ``x`` may carry a trailing batch axis: ``a`` (m, n), ``x`` (n,) or (n, k).
+    """
+    acc = a[:, 0, None] * x[0] if x.ndim == 2 else a[:, 0] * x[0]
+    for j in range(1, a.shape[1]):
+        acc = acc + (a[:, j, None] * x[j] if x.ndim == 2 else a[:, j] * x[j])
+    return acc
+
+
+def fgm(
+    hs: np.ndarray,
+    c: np.ndarray,
+    lo: np.ndarray | float,
+    hi: np.ndarray | float,
+    beta: float,
+    iterations: int,
+    u0: np.ndarray,
+) -> np.ndarray:
+    """Numpy twin of ``fj_box_fgm`` in ``runtime_c/``: same operations, same order, same dtype.
+
+    Parameters
+    ----------
+    hs : (M, M) iteration matrix ``I - 2H/L`` in the target dtype.
+    c : (M,) or (M, k) scaled gradient offset ``G/L``.
+    lo, hi : box bounds (scalars or broadcastable to ``c``).
+    beta : momentum.
+    iterations : fixed budget.
+    u0 : start point (clipped before the first iteration).
+    """
+    dtype = hs.dtype
+    beta_t = dtype.type(beta)
+    z = clip(u0.astype(dtype), lo, hi)
+    zp = z.copy()
+    for _ in range(iterations):
+        y = z + beta_t * (z - zp)
+        zp = z
+        z = clip(matvec(hs, y) - c, lo, hi)
+    return z
+
+
+def affine(ax: np.ndarray, ar: np.ndarray, x: np.ndarray, xd: np.ndarray, natural: bool) -> np.ndarray:
+    """``ax x + ar x_d`` (or ``ax (x - x_d)`` for MNR) with the C code's operation order.
+
+    ``x`` and ``xd`` are (2,) or (2, k) in the target precision; returns (M,) or (M, k).
+    """
+    col = (lambda a: a[:, None]) if x.ndim == 2 else (lambda a: a)
+    if natural:
+        e0 = x[0] - xd[0]
+        e1 = x[1] - xd[1]
+        return col(ax[:, 0]) * e0 + col(ax[:, 1]) * e1
+    return col(ax[:, 0]) * x[0] + col(ax[:, 1]) * x[1] + col(ar[:, 0]) * xd[0] + col(ar[:, 1]) * xd[1]
+
+
+def solve(
+    t: SolverTables,
+    x: np.ndarray,
+    xd: np.ndarray,
+    lo: np.ndarray | float,
+    hi: np.ndarray | float,
+    u0: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Numpy twin of ``fj_mpc_solve`` (fast path, then the fixed-budget FGM) for one or many QPs.
+
+    Returns the move vectors (M,) or (M, k) and the iterations used per QP (0 on the fast path).
+    """
+    dt = t.dtype
+    x = np.asarray(x, dt)
+    xd = np.asarray(xd, dt)
+    lo_t = np.asarray(lo, dt)
+    hi_t = np.asarray(hi, dt)
+    unc = affine(t.ux, t.ur, x, xd, t.natural)
+    inside = np.all((unc >= lo_t) & (unc <= hi_t), axis=0)
+    c = affine(t.gx, t.gr, x, xd, t.natural)
+    z = fgm(t.hs, c, lo_t, hi_t, float(t.beta), t.iterations, np.asarray(u0, dt))
+    out = np.where(inside, unc, z)
+    used = np.where(inside, 0, t.iterations)
+    return out, used
+
+
+STATUS_UNCONSTRAINED = 0
+STATUS_CONSTRAINED = 1
+STATUS_BAD_INPUT = 2
+STATUS_NUMERIC = 3
+
+
+class StepTwin:
+    """Twin of ``fj_mpc_step`` for one joint, warm-start state included."""
+
+    def __init__(self, t: SolverTables, tau_m_min: float, tau_m_max: float, uses_tau_d_dot: bool,
+                 warm_start: bool):
+        self.t = t
+        dt = t.dtype
+        self.lo_m = dt.type(tau_m_min)
+        self.hi_m = dt.type(tau_m_max)
+        self.uses_tau_d_dot = uses_tau_d_dot
+        self.warm_start = warm_start
+        self.u_warm = np.zeros(t.hs.shape[0], dt)
+
+    def reset(self) -> None:
+        self.u_warm[:] = 0
+
+    def step(self, tau: float, tau_dot: float, tau_d: float, tau_d_dot: float,
+             a_q_hat: float) -> tuple[np.floating, np.floating, int, int]:
+        """Return ``(tau_m, u, iterations, status)`` exactly as the C code would."""
+        dt = self.t.dtype
+        zero = dt.type(0)
+        fallback = clip(np.array(zero), self.lo_m, self.hi_m)[()]
+        x = np.array([tau, tau_dot], dt)
+        xd = np.array([tau_d, tau_d_dot if self.uses_tau_d_dot else 0.0], dt)
+        a = dt.type(a_q_hat)
+        with np.errstate(all="ignore"):
+            if not (np.all(np.isfinite(x)) and np.all(np.isfinite(xd)) and np.isfinite(a)):
+                self.reset()
+                return fallback, zero, 0, STATUS_BAD_INPUT
+            lo = self.lo_m + a
+            hi = self.hi_m + a
+            u0 = matvec(self.t.shift, self.u_warm) if self.warm_start else np.zeros_like(self.u_warm)
+            u, used = solve(self.t, x, xd, lo, hi, u0)
+            tau_m = u[0] - a
+            if not (np.all(np.isfinite(u)) and np.isfinite(tau_m)):
+                self.reset()
+                return fallback, zero, int(used), STATUS_NUMERIC
+        self.u_warm[:] = u
+        status = STATUS_UNCONSTRAINED if used == 0 else STATUS_CONSTRAINED
+        return clip(np.array(tau_m), self.lo_m, self.hi_m)[()], u[0], int(used), status

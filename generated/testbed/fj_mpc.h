@@ -1,0 +1,56 @@
+/**
+ * @file fj_mpc.h
+ * @brief fjgen runtime: box-constrained MPC step for one elastic joint.
+ *
+ * Hand-written, generic over the problem size: the generated code supplies the constant tables
+ * of each joint in an fj_joint_f32 / fj_joint_f64 descriptor and the caller-owned buffers.
+ * The runtime never allocates, keeps no state of its own and uses no libm.
+ *
+ * Numbers computed offline by fjgen (see report.md next to the generated code):
+ *   gx, gr  gradient maps scaled by 1/L:   G/L = gx x + gr x_d   (MNR: gx (x - x_d))
+ *   ux, ur  unconstrained move maps:       U*  = ux x + ur x_d   (MNR: ux (x - x_d))
+ *   hs      iteration matrix I - 2H/L, beta the momentum, shift the warm-start map.
+ *
+ * Compile with an ISO C mode (-std=c99 or later) and without -ffast-math: the finiteness checks
+ * rely on IEEE arithmetic, and contracting a*b+c into fma would break bit-equality with the host.
+ */
+#ifndef FJ_MPC_H
+#define FJ_MPC_H
+
+/** Largest number of free moves the runtime handles (matches fjgen's MAX_MOVES). */
+#define FJ_MAX_MOVES 50
+/** Scratch buffer length (in reals) that fj_mpc_step / fj_mpc_solve need for m moves. */
+#define FJ_SCRATCH_LEN(m) (4 * (m))
+
+/** Unconstrained optimum inside the box: the returned moves are the exact QP solution. */
+#define FJ_STATUS_UNCONSTRAINED 0
+/** A bound is active: the fixed-budget fast gradient solver ran its full budget. */
+#define FJ_STATUS_CONSTRAINED 1
+/** A used input was NaN or infinite: fallback torque, warm start cleared. */
+#define FJ_STATUS_BAD_INPUT 2
+/** An intermediate result overflowed: fallback torque, warm start cleared. */
+#define FJ_STATUS_NUMERIC 3
+/** fj_mpc_solve_cold only: bounds not finite or u_min > u_max; nothing solved. */
+#define FJ_STATUS_BAD_ARGUMENT 4
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define FJ_REAL float
+#define FJ_NAME(name) name##_f32
+#include "fj_mpc_decl.inc"
+#undef FJ_REAL
+#undef FJ_NAME
+
+#define FJ_REAL double
+#define FJ_NAME(name) name##_f64
+#include "fj_mpc_decl.inc"
+#undef FJ_REAL
+#undef FJ_NAME
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* FJ_MPC_H */

@@ -1,0 +1,59 @@
+"""Shared fixtures: example configs, compiled controllers (cached per session), compilers."""
+
+from __future__ import annotations
+
+import copy
+import shutil
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+import fjgen
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLES = ROOT / "examples"
+EXAMPLE_NAMES = ("paper_sim", "testbed", "arm7")
+
+
+def example_dict(name: str) -> dict[str, Any]:
+    """An example config as plain data, to modify in a test."""
+    return copy.deepcopy(yaml.safe_load((EXAMPLES / f"{name}.yaml").read_text()))
+
+
+def with_precision(data: dict[str, Any], precision: str, **solver: Any) -> dict[str, Any]:
+    out = copy.deepcopy(data)
+    out["precision"] = precision
+    out["name"] = f"{out['name']}_{precision}"
+    out.setdefault("solver", {}).update(solver)
+    return out
+
+
+@pytest.fixture(scope="session")
+def build_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp("cffi")
+
+
+@pytest.fixture(scope="session")
+def build(build_dir: Path):
+    """``build(config_mapping)``: compile a controller once per distinct config."""
+    cache: dict[str, Any] = {}
+
+    def _build(data: dict[str, Any]):
+        cfg = fjgen.load_config(data)
+        key = cfg.digest()
+        if key not in cache:
+            cache[key] = fjgen.build(cfg, build_dir)
+        ctl = cache[key]
+        ctl.reset()
+        return ctl
+
+    return _build
+
+
+def require_tool(name: str) -> str:
+    path = shutil.which(name)
+    if path is None:
+        pytest.skip(f"{name} is not installed (.ci/run installs it with apt-get)")
+    return path

@@ -1,0 +1,119 @@
+"""The fjgen command: exit codes, one-line errors naming key, value and what is allowed."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+from conftest import EXAMPLES, example_dict
+
+
+def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "fjgen.cli", *args], capture_output=True, text=True, cwd=cwd)
+
+
+def write(tmp_path: Path, data) -> Path:
+    p = tmp_path / "cfg.yaml"
+    p.write_text(yaml.safe_dump(data) if not isinstance(data, str) else data)
+    return p
+
+
+def test_generates_example(tmp_path):
+    proc = run("--config", str(EXAMPLES / "testbed.yaml"), "-o", str(tmp_path / "out"))
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    j = report["joints"][0]
+    for key in ("A_d", "B_d", "H_condition", "K_x", "K_c", "k_tau", "k_tau_dot", "K_tau_table2", "D_tau_table2",
+                "K_tau_equivalent", "D_tau_equivalent", "step_size", "momentum", "iterations", "const_bytes"):
+        assert key in j, key
+    assert report["workspace_bytes"] > 0 and report["const_table_bytes"] > 0
+    assert "## Joint 0: `j1`" in (tmp_path / "out" / "report.md").read_text()
+
+
+def _error(tmp_path, data, *extra):
+    proc = run("--config", str(write(tmp_path, data)), "-o", str(tmp_path / "out"), *extra)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("fjgen: error: "), proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "out").exists()
+    return lines[0]
+
+
+def test_negative_stiffness(tmp_path):
+    data = example_dict("testbed")
+    data["joints"][0]["stiffness"] = -3.0
+    assert _error(tmp_path, data) == "fjgen: error: joints[0].stiffness: must be > 0, got -3.0"
+
+
+def test_unknown_key_suggests(tmp_path):
+    data = example_dict("testbed")
+    data["joints"][0]["stifness"] = 374.0
+    msg = _error(tmp_path, data)
+    assert "joints[0].stifness" in msg and "did you mean 'stiffness'" in msg
+    data = example_dict("testbed")
+    data["mpc"]["horizn"] = 10
+    assert "did you mean 'horizon'" in _error(tmp_path, data)
+
+
+@pytest.mark.parametrize(
+    "mutate,key,expect",
+    [
+        (lambda d: d.update(name="int"), "name", "keyword"),
+        (lambda d: d.update(name="x; system(\"rm\")"), "name", "[a-z][a-z0-9_]*"),
+        (lambda d: d.update(precision="half"), "precision", "'float' or 'double'"),
+        (lambda d: d["mpc"].update(moves=3), "mpc.moves", "multiple"),
+        (lambda d: d["mpc"].update(horizon="10"), "mpc.horizon", "integer"),
+        (lambda d: d["mpc"].update(r=0), "mpc.r", "> 0"),
+        (lambda d: d["mpc"].update(q_tau=float("nan")), "mpc.q_tau", "finite"),
+        (lambda d: d["joints"][0].update(motor_inertia=True), "joints[0].motor_inertia", "number"),
+        (lambda d: d["joints"][0].update(tau_m_min=200.0), "joints[0].tau_m_min", "< tau_m_max"),
+        (lambda d: d["joints"].append(dict(d["joints"][0])), "joints[1].name", "duplicate"),
+        (lambda d: d["mpc"].update(prediction_dt=1e-4), "mpc.prediction_dt", "control period"),
+        (lambda d: d["mpc"].update(blocking=[1, 2], moves=None) or d["mpc"].pop("moves"), "mpc.blocking", "sum to"),
+        (lambda d: d["solver"].update(iterations=0), "solver.iterations", "integer in"),
+        (lambda d: d.pop("joints"), "joints", "required"),
+    ],
+)
+def test_bad_values(tmp_path, mutate, key, expect):
+    data = example_dict("testbed")
+    mutate(data)
+    msg = _error(tmp_path, data)
+    assert msg.startswith(f"fjgen: error: {key}: ") and expect in msg, msg
+
+
+@pytest.mark.parametrize("text,expect", [("", "empty"), ("- a\n- b\n", "mapping"), ("a: [1,\n", "not valid YAML")])
+def test_bad_files(tmp_path, text, expect):
+    assert expect in _error(tmp_path, text)
+
+
+def test_missing_file(tmp_path):
+    proc = run("--config", str(tmp_path / "nope.yaml"))
+    assert proc.returncode == 2 and "no such file" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_refuses_foreign_output_folder(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    cfg = str(EXAMPLES / "testbed.yaml")
+    proc = run("--config", cfg, "-o", str(out))
+    assert proc.returncode == 2 and "--force" in proc.stderr
+    assert (out / "notes.txt").read_text() == "mine" and len(list(out.iterdir())) == 1
+    # its own output it replaces without --force
+    out2 = tmp_path / "out2"
+    assert run("--config", cfg, "-o", str(out2)).returncode == 0
+    assert run("--config", cfg, "-o", str(out2)).returncode == 0
+
+
+def test_strict_turns_accuracy_warning_into_error(tmp_path):
+    data = example_dict("testbed")
+    data["solver"] = {"iterations": 5}
+    proc = run("--config", str(write(tmp_path, data)), "-o", str(tmp_path / "w"))
+    assert proc.returncode == 0 and "warning" in proc.stderr and "first-move error" in proc.stderr
+    proc = run("--config", str(write(tmp_path, data)), "-o", str(tmp_path / "s"), "--strict")
+    assert proc.returncode == 2 and not (tmp_path / "s").exists()

@@ -1,0 +1,106 @@
+"""The generated C builds cleanly with gcc and clang, as C99 and as C++, in both precisions,
+and a standalone program linked through the generated CMakeLists gives the cffi results."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import example_dict, require_tool, with_precision
+
+import fjgen
+
+WARNINGS = ["-Wall", "-Wextra", "-Wpedantic", "-Wconversion", "-Wshadow", "-Werror"]
+LANGS = {
+    "c": ["-x", "c", "-std=c99"],
+    "c++": ["-x", "c++", "-std=c++20"],
+}
+COMPILERS = {("gcc", "c"): "gcc", ("gcc", "c++"): "g++", ("clang", "c"): "clang", ("clang", "c++"): "clang++"}
+
+
+def _compile_all(outdir: Path, compiler: str, lang: str) -> None:
+    exe = require_tool(compiler)
+    for src in sorted(outdir.glob("*.c")):
+        cmd = [exe, *LANGS[lang], *WARNINGS, "-O2", "-I", str(outdir), "-c", str(src), "-o", str(src.with_suffix(".o"))]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        assert proc.returncode == 0, f"{' '.join(cmd)}\n{proc.stderr}"
+        assert proc.stderr == "", proc.stderr
+
+
+@pytest.mark.parametrize("family", ["gcc", "clang"])
+@pytest.mark.parametrize("lang", ["c", "c++"])
+@pytest.mark.parametrize("precision", ["float", "double"])
+@pytest.mark.parametrize("name", ["paper_sim", "testbed", "arm7"])
+def test_strict_compile(tmp_path, family, lang, precision, name):
+    out = tmp_path / "gen"
+    fjgen.generate(with_precision(example_dict(name), precision), out)
+    _compile_all(out, COMPILERS[(family, lang)], lang)
+
+
+def test_no_dependency_beyond_libc(tmp_path):
+    """The generated sources include nothing but their own headers (not even libm); the objects
+    need only each other and what a compiler may emit for plain loops (memset, memcpy)."""
+    out = tmp_path / "gen"
+    paths = fjgen.generate(example_dict("arm7"), out)
+    for p in paths:
+        if p.suffix in (".c", ".h", ".inc"):
+            for line in p.read_text().splitlines():
+                if line.startswith("#include"):
+                    assert '"' in line, f"{p.name}: {line}"
+    nm = require_tool("nm")
+    _compile_all(out, "gcc", "c")
+    for obj in out.glob("*.o"):
+        undefined = subprocess.run([nm, "-u", str(obj)], capture_output=True, text=True, check=True).stdout
+        names = {line.split()[-1] for line in undefined.splitlines() if line.strip()}
+        assert names <= {"fj_mpc_step_f32", "fj_mpc_solve_cold_f32", "memset", "memcpy"}, names
+
+
+HARNESS = r"""
+#include <stdio.h>
+#include "testbed.h"
+int main(void)
+{
+    static testbed_workspace ws;
+    testbed_input in;
+    testbed_output out;
+    int k;
+    testbed_init(&ws);
+    for (k = 0; k < 200; ++k) {
+        in.tau[0] = (testbed_real)(0.5 * k);
+        in.tau_dot[0] = (testbed_real)(100 - k);
+        in.tau_d[0] = (testbed_real)(k < 100 ? 90 : -20);
+        in.tau_d_dot[0] = (testbed_real)0;
+        in.a_q_hat[0] = (testbed_real)(k % 7);
+        testbed_step(&ws, &in, &out);
+        printf("%.9g %d\n", (double)out.tau_m[0], out.status[0]);
+    }
+    return 0;
+}
+"""
+
+
+def test_cmake_firmware_style_build_matches_cffi(tmp_path, build):
+    """Link the generated library through its CMakeLists into a program, as a firmware would."""
+    cmake = require_tool("cmake")
+    data = example_dict("testbed")
+    gen = tmp_path / "testbed"
+    fjgen.generate(data, gen)
+    app = tmp_path / "app"
+    app.mkdir()
+    (app / "main.c").write_text(HARNESS)
+    (app / "CMakeLists.txt").write_text(
+        "cmake_minimum_required(VERSION 3.13)\nproject(app C)\n"
+        f"add_subdirectory({gen} testbed)\nadd_executable(app main.c)\ntarget_link_libraries(app testbed)\n"
+    )
+    bdir = tmp_path / "b"
+    subprocess.run([cmake, "-S", str(app), "-B", str(bdir), "-DCMAKE_BUILD_TYPE=Release"], check=True,
+                   capture_output=True)
+    subprocess.run([cmake, "--build", str(bdir)], check=True, capture_output=True)
+    lines = subprocess.run([str(bdir / "app")], check=True, capture_output=True, text=True).stdout.split("\n")
+    ctl = build(data)
+    for k in range(200):
+        res = ctl.step(0.5 * k, 100 - k, 90 if k < 100 else -20, 0.0, k % 7)
+        tau_m, status = lines[k].split()
+        assert np.float32(tau_m) == res.tau_m[0] and int(status) == res.status[0], k

@@ -1,0 +1,189 @@
+"""The generated C, through cffi, against the numpy twin of the same algorithm and against the
+exact QP solution; and the guarantees of the step (limits, fast path, MNR at x = x_d)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import example_dict, with_precision
+
+import fjgen
+from fjgen import twin
+
+PRECISIONS = ("float", "double")
+#: Twin against C: both evaluate the same operations in the same order; they agree to the last
+#: bit in practice, and this tolerance only allows for a libm-free compiler reordering nothing.
+TWIN_RTOL = {"float": 1e-6, "double": 1e-13}
+
+
+def _random_inputs(rng, jd, n):
+    lim = max(abs(jd.config.tau_m_min), abs(jd.config.tau_m_max))
+    w = jd.natural_frequency
+    out = np.column_stack([
+        rng.uniform(-1.5, 1.5, n) * lim,
+        rng.uniform(-1.5, 1.5, n) * lim * w,
+        rng.uniform(-1.5, 1.5, n) * lim,
+        rng.uniform(-1.5, 1.5, n) * lim * w,
+        rng.uniform(-0.3, 0.3, n) * lim,
+    ])
+    # every third instance close to its reference, where the bounds are inactive
+    near = slice(0, n, 3)
+    out[near, 2:4] = out[near, 0:2] + rng.normal(size=(len(out[near]), 2)) * [1e-3 * lim, 1e-3 * lim * w]
+    out[near, 0] *= 0.5
+    out[near, 2] = out[near, 0] + rng.normal(size=len(out[near])) * 1e-3 * lim
+    return out
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+@pytest.mark.parametrize("name", ["paper_sim", "testbed", "arm7"])
+def test_step_matches_twin(build, name, precision):
+    """A sequence of ticks (warm start carried over) agrees with the numpy twin, every joint."""
+    ctl = build(with_precision(example_dict(name), precision))
+    des = ctl.design
+    twins = [twin.StepTwin(jd.tables, jd.config.tau_m_min, jd.config.tau_m_max, jd.uses_tau_d_dot,
+                           des.config.solver.warm_start) for jd in des.joints]
+    rng = np.random.default_rng(11)
+    inputs = np.stack([_random_inputs(rng, jd, 60) for jd in des.joints], axis=1)  # (60, J, 5)
+    # slow drift between ticks as well as jumps, so the warm start matters
+    inputs[20:40] = inputs[20] + np.cumsum(rng.normal(scale=0.01, size=inputs[20:40].shape), axis=0)
+    statuses = set()
+    for row in inputs:
+        res = ctl.step(*row.T)
+        for j, tw in enumerate(twins):
+            tau_m, u, iters, status = tw.step(*row[j])
+            assert res.status[j] == status and res.iterations[j] == iters
+            np.testing.assert_allclose(res.tau_m[j], tau_m, rtol=TWIN_RTOL[precision], atol=1e-30)
+            np.testing.assert_allclose(res.u[j], u, rtol=TWIN_RTOL[precision], atol=1e-30)
+            statuses.add(status)
+    assert statuses >= {twin.STATUS_UNCONSTRAINED, twin.STATUS_CONSTRAINED}
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_solve_qp_matches_exact_with_enough_budget(build, precision):
+    """With a budget large enough, the C solver reaches the exact QP solution (BVLS reference).
+
+    Testbed weights (condition number 415): 1500 iterations. Tolerance: 1e-3 Nm in float (what
+    float32 data allows on moves of up to 100 Nm), 1e-7 Nm in double.
+    """
+    data = with_precision(example_dict("testbed"), precision, iterations=1500)
+    ctl = build(data)
+    jd = ctl.design.joints[0]
+    rng = np.random.default_rng(5)
+    tol = 1e-3 if precision == "float" else 1e-7
+    constrained = 0
+    for row in _random_inputs(rng, jd, 40):
+        x, xd, a = row[:2], row[2:4], row[4]
+        lo, hi = -100.0 + a, 100.0 + a
+        u, iters, status = ctl.solve_qp_full(x, xd, lo, hi)
+        exact = jd.solve_exact(x.astype(ctl.dtype), xd.astype(ctl.dtype), float(np.float32(lo)) if precision == "float" else lo,
+                               float(np.float32(hi)) if precision == "float" else hi)
+        np.testing.assert_allclose(u, exact, atol=tol)
+        constrained += status == twin.STATUS_CONSTRAINED
+    assert constrained > 20
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+@pytest.mark.parametrize("reference", ["mcr", "mnr"])
+def test_fast_path_is_eq23(build, precision, reference):
+    """Inside the bounds the first move is exactly u = -K_x x + K_c x_d (eq. 23)."""
+    data = with_precision(example_dict("testbed"), precision)
+    data["mpc"]["reference"] = reference
+    data["name"] += f"_{reference}"
+    ctl = build(data)
+    jd = ctl.design.joints[0]
+    rng = np.random.default_rng(2)
+    rtol = 1e-5 if precision == "float" else 1e-12
+    for _ in range(50):
+        x = rng.uniform(-5, 5, 2) * [1, 20]
+        xd = rng.uniform(-5, 5, 2) * [1, 20]
+        res = ctl.step(x[0], x[1], xd[0], xd[1], 0.0)
+        assert res.status[0] == twin.STATUS_UNCONSTRAINED and res.iterations[0] == 0
+        expect = -jd.K_x @ x.astype(ctl.dtype) + jd.K_c @ xd.astype(ctl.dtype)
+        np.testing.assert_allclose(res.u[0], expect, rtol=rtol, atol=rtol * 10)
+        np.testing.assert_allclose(res.tau_m[0], expect, rtol=rtol, atol=rtol * 10)
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_mnr_at_reference_gives_zero(build, precision):
+    """MNR with x = x_d: the unconstrained move is exactly 0, so tau_m = -a_q_hat (clamped)."""
+    ctl = build(with_precision(example_dict("testbed"), precision))
+    for tau, tau_dot, a in ((30.0, -400.0, 0.0), (-99.0, 2000.0, 12.5), (0.0, 0.0, -60.0)):
+        res = ctl.step(tau, tau_dot, tau, tau_dot, a)
+        assert res.u[0] == 0.0
+        assert res.tau_m[0] == np.clip(-a, -100.0, 100.0)
+        assert res.status[0] == twin.STATUS_UNCONSTRAINED
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_tau_m_within_limits_for_any_input(build, precision):
+    """Random, huge, non-finite and denormal inputs: tau_m finite and within the motor limits."""
+    ctl = build(with_precision(example_dict("arm7"), precision))
+    des = ctl.design
+    lo = np.array([j.config.tau_m_min for j in des.joints], ctl.dtype)
+    hi = np.array([j.config.tau_m_max for j in des.joints], ctl.dtype)
+    big = float(np.finfo(ctl.dtype).max)
+    specials = [0.0, 1e-42, -1e-310, 1.0, -1e30, 1e30, big, -big, np.inf, -np.inf, np.nan]
+    rng = np.random.default_rng(9)
+    n = len(des.joints)
+    for k in range(400):
+        if k % 2:
+            args = [rng.choice(specials, n) for _ in range(5)]
+        else:
+            args = [rng.normal(scale=10 ** rng.uniform(0, 6), size=n) for _ in range(5)]
+        with np.errstate(all="ignore"):
+            res = ctl.step(*args)
+        assert np.all(np.isfinite(res.tau_m)), args
+        assert np.all(res.tau_m >= lo) and np.all(res.tau_m <= hi), args
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_bad_input_recovers(build, precision):
+    """A NaN tick gives the fallback and status BAD_INPUT; the next valid tick equals a fresh start."""
+    ctl = build(with_precision(example_dict("testbed"), precision))
+    good = (10.0, 50.0, 90.0, 0.0, 5.0)
+    ctl.step(*good)
+    res = ctl.step(np.nan, 0.0, 1.0, 0.0, 0.0)
+    assert res.status[0] == twin.STATUS_BAD_INPUT and res.tau_m[0] == 0.0 and res.u[0] == 0.0
+    after = ctl.step(*good)
+    ctl.reset()
+    fresh = ctl.step(*good)
+    assert after.tau_m[0] == fresh.tau_m[0] and after.status[0] == fresh.status[0]
+
+
+def test_solve_qp_rejects_bad_bounds(build):
+    ctl = build(example_dict("testbed"))
+    with pytest.raises(ValueError, match="u_min <= u_max"):
+        ctl.solve_qp([0, 0], [1, 0], 10.0, -10.0)
+    with pytest.raises(IndexError):
+        ctl.solve_qp([0, 0], [1, 0], -10.0, 10.0, joint=3)
+
+
+def test_workspace_size_matches_report(build):
+    """report.json's workspace bytes equal sizeof(<name>_workspace) as the compiler lays it out."""
+    ctl = build(example_dict("arm7"))
+    from fjgen.emit import report_data
+
+    assert ctl.workspace_bytes == report_data(ctl.design)["workspace_bytes"]
+
+
+def test_multi_joint_step_is_per_joint(build):
+    """One call steps all joints; each joint's result equals that joint alone."""
+    data = example_dict("arm7")
+    ctl = build(data)
+    rng = np.random.default_rng(4)
+    n = ctl.num_joints
+    args = [rng.normal(scale=50, size=n) for _ in range(5)]
+    together = ctl.step(*args)
+    for j, jc in enumerate(data["joints"]):
+        single = example_dict("arm7")
+        single["name"] = f"arm7_only_{j}"
+        single["joints"] = [jc]
+        one = build(single)
+        res = one.step(*[a[j] for a in args])
+        assert res.tau_m[0] == together.tau_m[j]
+
+
+def test_controller_dtype(build):
+    assert build(example_dict("testbed")).step(1, 0, 2).tau_m.dtype == np.float32
+    assert build(example_dict("paper_sim")).step(1, 0, 2).tau_m.dtype == np.float64
+    assert fjgen.load_config(example_dict("paper_sim")).precision == "double"
