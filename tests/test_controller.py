@@ -60,7 +60,7 @@ def test_step_matches_twin(build, name, precision):
 
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_solve_qp_matches_exact_with_enough_budget(build, precision):
-    """With a budget large enough, the C solver reaches the exact QP solution (BVLS reference).
+    """With a budget large enough, the C solver reaches the exact QP solution (dual active-set reference).
 
     Testbed weights (condition number 415): 1500 iterations. Tolerance: 1e-3 Nm in float (what
     float32 data allows on moves of up to 100 Nm), 1e-7 Nm in double.

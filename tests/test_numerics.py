@@ -125,7 +125,11 @@ def test_condensed_qp_against_casadi(name, reference):
 
 @pytest.mark.parametrize("name", ["paper_sim", "testbed"])
 def test_exact_box_qp_against_qpoases(name):
-    """solve_box_qp (the reference the tests and the report use) against casadi's qpOASES."""
+    """solve_box_qp (the reference of the tests and the report) against casadi's qpOASES.
+
+    300 instances of the report's distribution, a quarter near the reference; tolerance 1e-6 of
+    the motor range on every move. (On paper_sim scipy's BVLS fails this test.)
+    """
     ca = pytest.importorskip("casadi")
     jd = _joint(name)
     m = jd.moves
@@ -134,15 +138,19 @@ def test_exact_box_qp_against_qpoases(name):
                       {"printLevel": "none", "terminationTolerance": 1e-14})
     rng = np.random.default_rng(7)
     lim = jd.config.tau_m_max
+    scale = np.array([lim, lim * jd.natural_frequency])
     active = 0
-    for _ in range(40):
-        g = jd.G_x @ (rng.uniform(-1.5, 1.5, 2) * [lim, lim * jd.natural_frequency])
-        lo, hi = -lim, lim
+    for k in range(300):
+        x = rng.uniform(-1.5, 1.5, 2) * scale
+        xd = rng.uniform(-1.5, 1.5, 2) * scale if k % 4 else x + rng.normal(size=2) * 0.2 * scale
+        a = rng.uniform(-0.3, 0.3) * lim
+        g = jd.G_x @ x + jd.G_r @ xd
+        lo, hi = -lim + a, lim + a
         ours = solver_design.solve_box_qp(jd.H, g, np.full(m, lo), np.full(m, hi))
         ref = np.array(solver(h=hsym, g=g, lbx=lo, ubx=hi)["x"]).ravel()
         np.testing.assert_allclose(ours, ref, atol=1e-6 * lim)
-        active += np.any(np.isclose(np.abs(ours), lim))
-    assert active > 10  # the instances do exercise the bounds
+        active += np.any(np.isclose(ours, lo) | np.isclose(ours, hi))
+    assert active > 100  # the instances do exercise the bounds
 
 
 def test_unconstrained_law_is_eq23():
