@@ -5,7 +5,8 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.fjgen-installed
 EXAMPLES := paper_sim testbed arm7
 
-.PHONY: all run test generate lint clean
+.PHONY: all run test generate fuzz lint clean
+FUZZ_SECONDS ?= 60
 
 all: test
 
@@ -26,6 +27,11 @@ generate: $(STAMP)
 ## test: all tests
 test: $(STAMP)
 	$(PY) -m pytest -q
+
+## fuzz: libFuzzer + ASan + UBSan on the generated step of each example, FUZZ_SECONDS each;
+## results into BENCHMARKS.md
+fuzz: $(STAMP)
+	$(PY) tests/fuzz/run_fuzz.py --seconds $(FUZZ_SECONDS) --benchmarks BENCHMARKS.md
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check codegen tests

@@ -117,3 +117,118 @@ def test_strict_turns_accuracy_warning_into_error(tmp_path):
     assert proc.returncode == 0 and "warning" in proc.stderr and "first-move error" in proc.stderr
     proc = run("--config", str(write(tmp_path, data)), "-o", str(tmp_path / "s"), "--strict")
     assert proc.returncode == 2 and not (tmp_path / "s").exists()
+
+
+# ---- the rest of the config cases of the input-validation issue -----------------------------
+
+
+def test_not_utf8(tmp_path):
+    p = tmp_path / "cfg.yaml"
+    p.write_bytes(b"name: \xff\xfe\n")
+    proc = run("--config", str(p), "-o", str(tmp_path / "out"))
+    assert proc.returncode == 2 and "not UTF-8" in proc.stderr and len(proc.stderr.splitlines()) == 1
+
+
+@pytest.mark.parametrize("make", ["dir", "notdir"])
+def test_unreadable(tmp_path, make):
+    if make == "dir":
+        target = tmp_path / "adir.yaml"
+        target.mkdir()
+        expect = "is a directory"
+    else:
+        (tmp_path / "file").write_text("x")
+        target = tmp_path / "file" / "cfg.yaml"  # a path through a regular file cannot be opened
+        expect = "cannot read"
+    proc = run("--config", str(target), "-o", str(tmp_path / "out"))
+    assert proc.returncode == 2 and expect in proc.stderr and "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize(
+    "text,key,expect",
+    [
+        ("control_rate_hz: '600'", "control_rate_hz", "must be a number, got '600'"),
+        ("control_rate_hz: [600]", "control_rate_hz", "must be a number, got a list"),
+        ("control_rate_hz: .inf", "control_rate_hz", "finite"),
+        ("control_rate_hz: 0", "control_rate_hz", "> 0"),
+        ("mpc: {prediction_dt: .nan}", "mpc.prediction_dt", "finite"),
+        ("mpc: {prediction_dt: -0.01}", "mpc.prediction_dt", "> 0"),
+        ("mpc: {q_tau: -1.0}", "mpc.q_tau", ">= 0"),
+        ("mpc: {q_tau: 0.0, q_tau_dot: 0.0}", "mpc.q_tau", "not both be 0"),
+        ("mpc: {horizon: 500}", "mpc.horizon", "tables would need"),
+        ("mpc: {moves: 4}", "mpc.moves", "multiple"),
+        ("solver: {iterations: 100000}", "solver.iterations", "multiply-adds"),
+        ("solver: {warm_start: 1}", "solver.warm_start", "true or false"),
+        ("name: strx", "name", "reserved"),
+        ("name: 'a\\nb'", "name", "[a-z][a-z0-9_]*"),
+        ("name: 'x */ int y; /*'", "name", "[a-z][a-z0-9_]*"),
+        ("name: _x", "name", "[a-z][a-z0-9_]*"),
+        ("name: fj_mpc", "name", "reserved for the runtime"),
+        ("name: class", "name", "keyword"),
+    ],
+)
+def test_bad_top_level_values(tmp_path, text, key, expect):
+    """Each case patches the testbed config with one YAML line (merged over the defaults)."""
+    base = example_dict("testbed")
+    patch = yaml.safe_load(text)
+    for k, v in patch.items():
+        if isinstance(v, dict):
+            base[k].update(v)
+        else:
+            base[k] = v
+    msg = _error(tmp_path, base)
+    assert msg.startswith(f"fjgen: error: {key}: ") and expect in msg, msg
+
+
+@pytest.mark.parametrize(
+    "field,value,expect",
+    [
+        ("motor_inertia", 0.0, "> 0"),
+        ("link_inertia", -1.0, "> 0"),
+        ("stiffness", ".inf", "finite"),
+        ("name", "max", "collide"),
+        ("name", "J1", "[a-z][a-z0-9_]*"),
+        ("tau_m_min", 100.0, "< tau_m_max"),
+        ("mpc", {"horizn": 3}, "did you mean 'horizon'"),
+    ],
+)
+def test_bad_joint_values(tmp_path, field, value, expect):
+    base = example_dict("testbed")
+    base["joints"][0][field] = float("inf") if value == ".inf" else value
+    msg = _error(tmp_path, base)
+    assert "joints[0]" in msg and expect in msg, msg
+
+
+def test_alias_bomb_refused_quickly(tmp_path):
+    lines = ["a0: &a0 [x, x, x, x, x, x, x, x, x]"]
+    lines += [f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 9) + "]" for i in range(1, 12)]
+    msg = _error(tmp_path, "\n".join(lines) + "\n")
+    assert "aliases are not allowed" in msg
+
+
+def test_huge_and_deep_documents_refused(tmp_path):
+    assert "at most" in _error(tmp_path, "name: x\n" + "# padding\n" * 200_000)
+    assert "nested too deeply" in _error(tmp_path, "[" * 5000 + "]" * 5000)
+
+
+def test_failed_generation_leaves_previous_output(tmp_path):
+    """Atomic output: a failure while writing leaves the old folder as it was, and no debris."""
+    from fjgen.emit import write_files
+
+    out = tmp_path / "out"
+    assert run("--config", str(EXAMPLES / "testbed.yaml"), "-o", str(out)).returncode == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    with pytest.raises(OSError):
+        write_files({"testbed.h": "new", "no/such/dir.c": "x"}, out)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_condition_warning():
+    from fjgen import design, load_config
+    from fjgen.cli import design_warnings
+
+    data = example_dict("paper_sim")
+    data["mpc"]["r"] = 1e-9
+    data["precision"] = "float"
+    msgs = design_warnings(design(load_config(data)))
+    assert any("condition number" in m and "raise r" in m for m in msgs)

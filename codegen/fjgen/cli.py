@@ -20,6 +20,8 @@ from .emit import OutputError, generate_design
 
 #: First-move accuracy the fixed budget should reach (the solver issue's targets) [Nm].
 ACCURACY_TARGET = {"float": 1e-2, "double": 1e-4}
+#: Condition number of H above which rounding the tables alone costs digits that matter.
+CONDITION_LIMIT = {"float": 1e6, "double": 1e12}
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -45,7 +47,15 @@ def design_warnings(des: Design) -> list[str]:
     """Consequences of a numerically poor design, one line each."""
     target = ACCURACY_TARGET[des.config.precision]
     out = []
+    limit = CONDITION_LIMIT[des.config.precision]
     for i, jd in enumerate(des.joints):
+        cond = jd.fgm.condition_number
+        if cond > limit:
+            out.append(
+                f"joints[{i}] ({jd.config.name}): H has condition number {cond:.3g} (limit {limit:g} in "
+                f"{des.config.precision}); rounding the tables alone may change the solution noticeably: "
+                f"raise r or lower the horizon"
+            )
         err = jd.accuracy.worst_first_move_error
         if err > target:
             out.append(

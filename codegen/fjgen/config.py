@@ -37,6 +37,10 @@ C_KEYWORDS = frozenset(
 )
 
 _IDENT = re.compile(r"[a-z][a-z0-9_]*\Z")
+#: Identifiers C99 (7.26, future library directions) and POSIX reserve for the implementation.
+_RESERVED = re.compile(r"(?:(?:str|mem|wcs|is|to)[a-z].*|.*_t)\Z")
+#: Joint names whose macros would collide with the module's own (PREFIX_MAX_MOVES).
+_RESERVED_JOINT_NAMES = frozenset({"max"})
 
 
 class ConfigError(ValueError):
@@ -163,18 +167,30 @@ def _number(
     return x
 
 
-def _integer(value: Any, key: str, lo: int, hi: int) -> int:
+def _integer(value: Any, key: str, lo: int, hi: int, cost: Any = None) -> int:
+    """An integer in [lo, hi]; ``cost(n)`` describes what a too large n would need."""
     if isinstance(value, bool) or not isinstance(value, int):
         if isinstance(value, float) and value.is_integer():
             value = int(value)
         else:
             raise ConfigError(key, f"must be an integer in [{lo}, {hi}], got {_describe(value)}")
     if not lo <= value <= hi:
-        raise ConfigError(key, f"must be an integer in [{lo}, {hi}], got {value}")
+        extra = f" ({cost(value)})" if cost is not None and value > hi else ""
+        raise ConfigError(key, f"must be an integer in [{lo}, {hi}], got {value}{extra}")
     return int(value)
 
 
-def _identifier(value: Any, key: str) -> str:
+def table_bytes(moves: int, real_bytes: int = 8) -> int:
+    """Bytes of constant tables one joint with ``moves`` free moves needs (worst case, MCR)."""
+    return real_bytes * (4 * 2 * moves + 2 * moves * moves)
+
+
+def _memory_cost(n: int) -> str:
+    return f"its tables would need {table_bytes(n, 4)} bytes per joint in float, {table_bytes(n)} in double"
+
+
+def _identifier(value: Any, key: str, prefix: bool = True) -> str:
+    """A lowercase C identifier; ``prefix`` names start symbols, so reserved patterns matter."""
     if not isinstance(value, str):
         raise ConfigError(key, f"must be a string, got {_describe(value)}")
     if not _IDENT.match(value) or len(value) > MAX_NAME_LENGTH:
@@ -187,6 +203,12 @@ def _identifier(value: Any, key: str) -> str:
         raise ConfigError(key, f"must not be a C or C++ keyword, got {value!r}")
     if value == "fj" or value.startswith("fj_"):
         raise ConfigError(key, f"the prefix 'fj_' is reserved for the runtime, got {value!r}")
+    if prefix and _RESERVED.match(value):
+        raise ConfigError(
+            key,
+            "must not be an identifier reserved by C or POSIX (str*, mem*, wcs*, is*, to* followed "
+            f"by a letter, or *_t), got {value!r}",
+        )
     return value
 
 
@@ -228,7 +250,9 @@ def _mpc(merged: Mapping[str, Any], where: str, control_period: float) -> MpcSet
             _join(where, "prediction_dt"),
             f"must be >= the control period 1/control_rate_hz = {control_period:.6g} s, got {dt!r}",
         )
-    horizon = _integer(_require(merged, "horizon", where), _join(where, "horizon"), 1, MAX_HORIZON)
+    horizon = _integer(
+        _require(merged, "horizon", where), _join(where, "horizon"), 1, MAX_HORIZON, _memory_cost
+    )
     if "blocking" in merged and "moves" in merged:
         raise ConfigError(_join(where, "blocking"), "give either 'moves' or 'blocking', not both")
     if "blocking" in merged:
@@ -237,13 +261,15 @@ def _mpc(merged: Mapping[str, Any], where: str, control_period: float) -> MpcSet
         if not isinstance(raw, list) or not raw:
             raise ConfigError(key, f"must be a non-empty list of positive integers, got {_describe(raw)}")
         if len(raw) > MAX_MOVES:
-            raise ConfigError(key, f"must have at most {MAX_MOVES} entries, got {len(raw)}")
+            raise ConfigError(
+                key, f"must have at most {MAX_MOVES} entries, got {len(raw)} ({_memory_cost(len(raw))})"
+            )
         blocking = tuple(_integer(b, f"{key}[{i}]", 1, MAX_HORIZON) for i, b in enumerate(raw))
         if sum(blocking) != horizon:
             raise ConfigError(key, f"must sum to horizon = {horizon}, got sum {sum(blocking)}")
     else:
         key = _join(where, "moves")
-        moves = _integer(merged.get("moves", horizon), key, 1, min(MAX_MOVES, horizon))
+        moves = _integer(merged.get("moves", horizon), key, 1, min(MAX_MOVES, horizon), _memory_cost)
         if horizon % moves:
             raise ConfigError(key, f"horizon = {horizon} must be a multiple of moves, got {moves}")
         blocking = (horizon // moves,) * moves
@@ -273,7 +299,11 @@ def config_from_mapping(data: Any) -> Config:
     solver_raw = _mapping(top.get("solver", {}), "solver")
     _check_keys(solver_raw, _SOLVER_KEYS, "solver")
     iterations = _integer(
-        solver_raw.get("iterations", _SOLVER_DEFAULTS["iterations"]), "solver.iterations", 1, MAX_ITERATIONS
+        solver_raw.get("iterations", _SOLVER_DEFAULTS["iterations"]),
+        "solver.iterations",
+        1,
+        MAX_ITERATIONS,
+        lambda n: f"about {n * 130} multiply-adds per joint and tick at M = 10",
     )
     warm = solver_raw.get("warm_start", _SOLVER_DEFAULTS["warm_start"])
     if not isinstance(warm, bool):
@@ -291,7 +321,9 @@ def config_from_mapping(data: Any) -> Config:
         where = f"joints[{i}]"
         jm = _mapping(raw, where)
         _check_keys(jm, _JOINT_KEYS, where)
-        jname = _identifier(_require(jm, "name", where), f"{where}.name")
+        jname = _identifier(_require(jm, "name", where), f"{where}.name", prefix=False)
+        if jname in _RESERVED_JOINT_NAMES:
+            raise ConfigError(f"{where}.name", f"{jname!r} would collide with the module's own macros")
         if jname in seen:
             raise ConfigError(f"{where}.name", f"duplicate joint name {jname!r}")
         seen.add(jname)
@@ -356,6 +388,8 @@ def load_config(source: str | Path | Mapping[str, Any]) -> Config:
         raise ConfigError("config", f"{path}: not UTF-8 text (byte {exc.start})") from None
     try:
         data = yaml.load(text, Loader=_BoundedLoader)  # noqa: S506 - a SafeLoader subclass
+    except RecursionError:
+        raise ConfigError("config", f"{path}: YAML nested too deeply") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""

@@ -19,9 +19,12 @@
  *    where ARM7_<JOINT>_USES_TAU_D_DOT is 1) gives status ARM7_STATUS_BAD_INPUT,
  *    tau_m = 0 clamped into the limits, u = 0, and clears that joint's warm start, so the next
  *    valid tick solves normally;
- *  - huge finite inputs that overflow inside the solver give ARM7_STATUS_NUMERIC with the
- *    same fallback; an a_q_hat so large that tau_m_min + a_q_hat and tau_m_max + a_q_hat round to
- *    the same value pins u there, and tau_m is clamped into the limits;
+ *  - huge finite inputs (say 1e30) that overflow inside the solver give ARM7_STATUS_NUMERIC
+ *    with the same fallback; otherwise they saturate like any large error;
+ *  - the bounds of u, [tau_m_min + a_q_hat, tau_m_max + a_q_hat], never cross (rounding is
+ *    monotonic); when |a_q_hat| is so large that both round to the same value, u is pinned to it
+ *    and tau_m = u - a_q_hat, clamped into the limits;
+ *  - denormal inputs are ordinary numbers (no flush-to-zero is assumed or needed);
  *  - the run time is fixed: at most ARM7_ITERATIONS solver iterations per joint.
  * Compile in an ISO C mode (-std=c99) without -ffast-math.
  */
@@ -106,6 +109,10 @@ int arm7_solve_qp(arm7_workspace *ws, int joint, const arm7_real x[2],
     const arm7_real x_d[2], arm7_real u_min, arm7_real u_max,
     arm7_real u_out[ARM7_MAX_MOVES], int *iterations);
 /* fjgen:cdef-end */
+
+/* Motor torque limits of the joints [Nm], as initialisers for arrays of arm7_real. */
+#define ARM7_TAU_M_MIN_LIST { -200.0f, -180.0f, -120.0f, -120.0f, -60.0f, -40.0f, -40.0f }
+#define ARM7_TAU_M_MAX_LIST { 200.0f, 200.0f, 120.0f, 120.0f, 60.0f, 40.0f, 40.0f }
 
 #ifdef __cplusplus
 }
