@@ -51,10 +51,13 @@ def test_no_dependency_beyond_libc(tmp_path):
                     assert '"' in line, f"{p.name}: {line}"
     nm = require_tool("nm")
     _compile_all(out, "gcc", "c")
+    defined: set[str] = set()
+    undefined: set[str] = set()
     for obj in out.glob("*.o"):
-        undefined = subprocess.run([nm, "-u", str(obj)], capture_output=True, text=True, check=True).stdout
-        names = {line.split()[-1] for line in undefined.splitlines() if line.strip()}
-        assert names <= {"fj_mpc_step_f32", "fj_mpc_solve_cold_f32", "memset", "memcpy"}, names
+        for flag, into in (("--defined-only", defined), ("-u", undefined)):
+            text = subprocess.run([nm, flag, str(obj)], capture_output=True, text=True, check=True).stdout
+            into.update(line.split()[-1] for line in text.splitlines() if line.strip())
+    assert undefined - defined <= {"memset", "memcpy"}, undefined - defined
 
 
 HARNESS = r"""

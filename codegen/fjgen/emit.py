@@ -21,6 +21,7 @@ import numpy as np
 from . import __version__
 from .design import Design, JointDesign
 from .resources import resource_dir
+from .vectors import c_hex, make_vectors
 
 #: Runtime files copied next to the generated code, per precision.
 RUNTIME_COMMON = ("fj_mpc.h", "fj_mpc_decl.inc", "fj_mpc_impl.inc")
@@ -219,6 +220,12 @@ def _template_context(design: Design) -> dict[str, Any]:
         )
     suffix = "f32" if cfg.precision == "float" else "f64"
     runtime = list(RUNTIME_COMMON) + [RUNTIME_SOURCE[cfg.precision]]
+    vec = make_vectors(design)
+
+    def hexes(a: np.ndarray) -> Any:
+        if a.ndim == 1:
+            return [c_hex(v, cfg.precision) for v in a]
+        return [hexes(sub) for sub in a]
     return {
         "cfg": cfg,
         "prefix": prefix,
@@ -230,8 +237,13 @@ def _template_context(design: Design) -> dict[str, Any]:
         "joints": joints,
         "max_moves": design.max_moves,
         "status_codes": STATUS_CODES,
-        "sources": [f"{prefix}.c", RUNTIME_SOURCE[cfg.precision]],
-        "headers": [f"{prefix}.h"] + list(RUNTIME_COMMON),
+        "sources": [f"{prefix}.c", RUNTIME_SOURCE[cfg.precision], f"{prefix}_selftest.c"],
+        "headers": [f"{prefix}.h", f"{prefix}_vectors.h"] + list(RUNTIME_COMMON),
+        "vectors": vec,
+        "vec_in": hexes(vec.inputs),
+        "vec_tau_m": hexes(vec.tau_m),
+        "vec_status": vec.status.tolist(),
+        "vec_tol": hexes(vec.tolerance.astype(design.dtype)),
         "runtime": runtime,
         "report": report_data(design),
         "sizes": _sizes(design),
@@ -242,6 +254,8 @@ def _template_context(design: Design) -> dict[str, Any]:
 TEMPLATES = (
     ("header.h.j2", "{prefix}.h"),
     ("source.c.j2", "{prefix}.c"),
+    ("vectors.h.j2", "{prefix}_vectors.h"),
+    ("selftest.c.j2", "{prefix}_selftest.c"),
     ("CMakeLists.txt.j2", "CMakeLists.txt"),
     ("sources.txt.j2", "sources.txt"),
     ("report.md.j2", "report.md"),

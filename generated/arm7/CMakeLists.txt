@@ -6,6 +6,7 @@ project(arm7 C)
 add_library(arm7 STATIC
     arm7.c
     fj_mpc_f32.c
+    arm7_selftest.c
 )
 target_include_directories(arm7 PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 set_target_properties(arm7 PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF)

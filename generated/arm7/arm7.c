@@ -514,7 +514,7 @@ void arm7_init(arm7_workspace *ws)
             ws->u_warm[i][k] = (arm7_real)0;
         }
     }
-    for (k = 0; k < 4 * ARM7_MAX_MOVES; ++k) {
+    for (k = 0; k < (4 * ARM7_MAX_MOVES); ++k) {
         ws->scratch[k] = (arm7_real)0;
     }
 }
@@ -539,12 +539,13 @@ int arm7_solve_qp(arm7_workspace *ws, int joint, const arm7_real x[2],
     arm7_real u_out[ARM7_MAX_MOVES], int *iterations)
 {
     int k;
+    int status = ARM7_STATUS_BAD_ARGUMENT;
     for (k = 0; k < ARM7_MAX_MOVES; ++k) {
         u_out[k] = (arm7_real)0;
     }
     *iterations = 0;
-    if (joint < 0 || joint >= ARM7_NUM_JOINTS) {
-        return ARM7_STATUS_BAD_ARGUMENT;
+    if ((joint >= 0) && (joint < ARM7_NUM_JOINTS)) {
+        status = fj_mpc_solve_cold_f32(&arm7_joints[joint], x, x_d, u_min, u_max, u_out, ws->scratch, iterations);
     }
-    return fj_mpc_solve_cold_f32(&arm7_joints[joint], x, x_d, u_min, u_max, u_out, ws->scratch, iterations);
+    return status;
 }

@@ -108,6 +108,13 @@ void arm7_step(arm7_workspace *ws, const arm7_input *in, arm7_output *out);
 int arm7_solve_qp(arm7_workspace *ws, int joint, const arm7_real x[2],
     const arm7_real x_d[2], arm7_real u_min, arm7_real u_max,
     arm7_real u_out[ARM7_MAX_MOVES], int *iterations);
+
+/**
+ * Start-up self-test (in arm7_selftest.c, optional): replays the vectors of
+ * arm7_vectors.h from a fresh workspace and returns the number of mismatching outputs
+ * (0: the controller computes on this target what fjgen computed). Leaves *ws initialised.
+ */
+int arm7_selftest(arm7_workspace *ws);
 /* fjgen:cdef-end */
 
 /* Motor torque limits of the joints [Nm], as initialisers for arrays of arm7_real. */

@@ -6,6 +6,7 @@ project(paper_sim C)
 add_library(paper_sim STATIC
     paper_sim.c
     fj_mpc_f64.c
+    paper_sim_selftest.c
 )
 target_include_directories(paper_sim PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 set_target_properties(paper_sim PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF)

@@ -94,7 +94,7 @@ void paper_sim_init(paper_sim_workspace *ws)
             ws->u_warm[i][k] = (paper_sim_real)0;
         }
     }
-    for (k = 0; k < 4 * PAPER_SIM_MAX_MOVES; ++k) {
+    for (k = 0; k < (4 * PAPER_SIM_MAX_MOVES); ++k) {
         ws->scratch[k] = (paper_sim_real)0;
     }
 }
@@ -119,12 +119,13 @@ int paper_sim_solve_qp(paper_sim_workspace *ws, int joint, const paper_sim_real 
     paper_sim_real u_out[PAPER_SIM_MAX_MOVES], int *iterations)
 {
     int k;
+    int status = PAPER_SIM_STATUS_BAD_ARGUMENT;
     for (k = 0; k < PAPER_SIM_MAX_MOVES; ++k) {
         u_out[k] = (paper_sim_real)0;
     }
     *iterations = 0;
-    if (joint < 0 || joint >= PAPER_SIM_NUM_JOINTS) {
-        return PAPER_SIM_STATUS_BAD_ARGUMENT;
+    if ((joint >= 0) && (joint < PAPER_SIM_NUM_JOINTS)) {
+        status = fj_mpc_solve_cold_f64(&paper_sim_joints[joint], x, x_d, u_min, u_max, u_out, ws->scratch, iterations);
     }
-    return fj_mpc_solve_cold_f64(&paper_sim_joints[joint], x, x_d, u_min, u_max, u_out, ws->scratch, iterations);
+    return status;
 }

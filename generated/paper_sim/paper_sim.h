@@ -90,6 +90,13 @@ void paper_sim_step(paper_sim_workspace *ws, const paper_sim_input *in, paper_si
 int paper_sim_solve_qp(paper_sim_workspace *ws, int joint, const paper_sim_real x[2],
     const paper_sim_real x_d[2], paper_sim_real u_min, paper_sim_real u_max,
     paper_sim_real u_out[PAPER_SIM_MAX_MOVES], int *iterations);
+
+/**
+ * Start-up self-test (in paper_sim_selftest.c, optional): replays the vectors of
+ * paper_sim_vectors.h from a fresh workspace and returns the number of mismatching outputs
+ * (0: the controller computes on this target what fjgen computed). Leaves *ws initialised.
+ */
+int paper_sim_selftest(paper_sim_workspace *ws);
 /* fjgen:cdef-end */
 
 /* Motor torque limits of the joints [Nm], as initialisers for arrays of paper_sim_real. */

@@ -6,6 +6,7 @@ project(testbed C)
 add_library(testbed STATIC
     testbed.c
     fj_mpc_f32.c
+    testbed_selftest.c
 )
 target_include_directories(testbed PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 set_target_properties(testbed PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF)

@@ -5,13 +5,13 @@
 /* 1 when v is neither NaN nor infinite (v - v is NaN exactly for those). */
 static int FJ_NAME(fj_finite)(FJ_REAL v)
 {
-    FJ_REAL d = v - v;
-    return d == d;
+    const FJ_REAL d = v - v;
+    return (d == d) ? 1 : 0;
 }
 
 static FJ_REAL FJ_NAME(fj_clip)(FJ_REAL v, FJ_REAL lo, FJ_REAL hi)
 {
-    return v < lo ? lo : (v > hi ? hi : v);
+    return (v < lo) ? lo : ((v > hi) ? hi : v);
 }
 
 /* out = a x + r x_d, or a (x - x_d) for the natural reference; a, r are m x 2. */
@@ -20,15 +20,16 @@ static void FJ_NAME(fj_affine)(const FJ_NAME(fj_joint) *jt, const FJ_REAL *a, co
 {
     int i;
     const int m = jt->n_moves;
-    if (jt->natural_reference) {
+    if (jt->natural_reference != 0) {
         const FJ_REAL e0 = x[0] - x_d[0];
         const FJ_REAL e1 = x[1] - x_d[1];
         for (i = 0; i < m; ++i) {
-            out[i] = a[2 * i] * e0 + a[2 * i + 1] * e1;
+            out[i] = (a[2 * i] * e0) + (a[(2 * i) + 1] * e1);
         }
     } else {
         for (i = 0; i < m; ++i) {
-            out[i] = a[2 * i] * x[0] + a[2 * i + 1] * x[1] + r[2 * i] * x_d[0] + r[2 * i + 1] * x_d[1];
+            out[i] = (((a[2 * i] * x[0]) + (a[(2 * i) + 1] * x[1])) + (r[2 * i] * x_d[0])) +
+                     (r[(2 * i) + 1] * x_d[1]);
         }
     }
 }
@@ -38,52 +39,54 @@ int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const
 {
     const int m = jt->n_moves;
     const FJ_REAL beta = jt->beta;
-    FJ_REAL *c = scratch;
-    FJ_REAL *y = scratch + m;
-    FJ_REAL *zp = scratch + 2 * m;
+    FJ_REAL *c = &scratch[0];
+    FJ_REAL *y = &scratch[m];
+    FJ_REAL *zp = &scratch[2 * m];
     int i;
-    int j;
-    int k;
     int inside = 1;
+    int status;
 
     /* Fast path (SPEC section 5): the unconstrained optimum, exact when it lies in the box. */
     FJ_NAME(fj_affine)(jt, jt->ux, jt->ur, x, x_d, y);
     for (i = 0; i < m; ++i) {
-        if (!(y[i] >= lo && y[i] <= hi)) {
+        if (!((y[i] >= lo) && (y[i] <= hi))) {
             inside = 0;
         }
     }
-    if (inside) {
+    if (inside != 0) {
         for (i = 0; i < m; ++i) {
             u[i] = y[i];
         }
         *iterations = 0;
-        return FJ_STATUS_UNCONSTRAINED;
-    }
-
-    /* Projected fast gradient, constant momentum, fixed budget:
-     * y = z + beta (z - z_prev);  z = clip((I - 2H/L) y - G/L). */
-    FJ_NAME(fj_affine)(jt, jt->gx, jt->gr, x, x_d, c);
-    for (i = 0; i < m; ++i) {
-        u[i] = FJ_NAME(fj_clip)(u[i], lo, hi);
-        zp[i] = u[i];
-    }
-    for (k = 0; k < jt->iterations; ++k) {
+        status = FJ_STATUS_UNCONSTRAINED;
+    } else {
+        /* Projected fast gradient, constant momentum, fixed budget:
+         * y = z + beta (z - z_prev);  z = clip((I - 2H/L) y - G/L). */
+        int j;
+        int k;
+        FJ_NAME(fj_affine)(jt, jt->gx, jt->gr, x, x_d, c);
         for (i = 0; i < m; ++i) {
-            y[i] = u[i] + beta * (u[i] - zp[i]);
+            u[i] = FJ_NAME(fj_clip)(u[i], lo, hi);
             zp[i] = u[i];
         }
-        for (i = 0; i < m; ++i) {
-            const FJ_REAL *row = jt->hs + i * m;
-            FJ_REAL acc = row[0] * y[0];
-            for (j = 1; j < m; ++j) {
-                acc += row[j] * y[j];
+        for (k = 0; k < jt->iterations; ++k) {
+            for (i = 0; i < m; ++i) {
+                y[i] = u[i] + (beta * (u[i] - zp[i]));
+                zp[i] = u[i];
             }
-            u[i] = FJ_NAME(fj_clip)(acc - c[i], lo, hi);
+            for (i = 0; i < m; ++i) {
+                const FJ_REAL *row = &jt->hs[i * m];
+                FJ_REAL acc = row[0] * y[0];
+                for (j = 1; j < m; ++j) {
+                    acc += row[j] * y[j];
+                }
+                u[i] = FJ_NAME(fj_clip)(acc - c[i], lo, hi);
+            }
         }
+        *iterations = jt->iterations;
+        status = FJ_STATUS_CONSTRAINED;
     }
-    *iterations = jt->iterations;
-    return FJ_STATUS_CONSTRAINED;
+    return status;
 }
 
 int FJ_NAME(fj_mpc_solve_cold)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2],
@@ -91,14 +94,15 @@ int FJ_NAME(fj_mpc_solve_cold)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2],
                                FJ_REAL *scratch, int *iterations)
 {
     int i;
+    int status = FJ_STATUS_BAD_ARGUMENT;
     for (i = 0; i < jt->n_moves; ++i) {
         u[i] = (FJ_REAL)0;
     }
     *iterations = 0;
-    if (!FJ_NAME(fj_finite)(lo) || !FJ_NAME(fj_finite)(hi) || lo > hi) {
-        return FJ_STATUS_BAD_ARGUMENT;
+    if ((FJ_NAME(fj_finite)(lo) != 0) && (FJ_NAME(fj_finite)(hi) != 0) && (lo <= hi)) {
+        status = FJ_NAME(fj_mpc_solve)(jt, x, x_d, lo, hi, u, scratch, iterations);
     }
-    return FJ_NAME(fj_mpc_solve)(jt, x, x_d, lo, hi, u, scratch, iterations);
+    return status;
 }
 
 void FJ_NAME(fj_mpc_reset)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm)
@@ -109,46 +113,29 @@ void FJ_NAME(fj_mpc_reset)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm)
     }
 }
 
-void FJ_NAME(fj_mpc_step)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL *scratch,
-                          const FJ_REAL x[2], const FJ_REAL x_d[2], FJ_REAL a_q_hat,
-                          FJ_NAME(fj_result) *res)
+/* The step after the input check: bounds, warm start, solve, output guard. */
+static void FJ_NAME(fj_mpc_step_valid)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL *scratch,
+                                       const FJ_REAL x[2], const FJ_REAL x_d[2], FJ_REAL a_q_hat,
+                                       FJ_NAME(fj_result) *res)
 {
     const int m = jt->n_moves;
     const FJ_REAL zero = (FJ_REAL)0;
-    const FJ_REAL fallback = FJ_NAME(fj_clip)(zero, jt->tau_m_min, jt->tau_m_max);
-    FJ_REAL *u = scratch + 3 * m;
-    FJ_REAL xd[2];
-    FJ_REAL lo;
-    FJ_REAL hi;
+    FJ_REAL *u = &scratch[3 * m];
+    /* Input bounds from the motor limits and the pre-compensation (5): tau_m = u - a_q_hat. */
+    const FJ_REAL lo = jt->tau_m_min + a_q_hat;
+    const FJ_REAL hi = jt->tau_m_max + a_q_hat;
     FJ_REAL tau_m;
-    int finite;
+    int finite = 1;
     int i;
     int j;
     int iterations = 0;
     int status;
 
-    xd[0] = x_d[0];
-    xd[1] = jt->uses_tau_d_dot ? x_d[1] : zero;
-    finite = FJ_NAME(fj_finite)(x[0]) && FJ_NAME(fj_finite)(x[1]) && FJ_NAME(fj_finite)(xd[0]) &&
-             FJ_NAME(fj_finite)(xd[1]) && FJ_NAME(fj_finite)(a_q_hat);
-    if (!finite) {
-        FJ_NAME(fj_mpc_reset)(jt, u_warm);
-        res->tau_m = fallback;
-        res->u = zero;
-        res->iterations = 0;
-        res->status = FJ_STATUS_BAD_INPUT;
-        return;
-    }
-
-    /* Input bounds from the motor limits and the pre-compensation (5): tau_m = u - a_q_hat. */
-    lo = jt->tau_m_min + a_q_hat;
-    hi = jt->tau_m_max + a_q_hat;
-
     /* Start point: the previous solution advanced by one control period, or zero. */
     for (i = 0; i < m; ++i) {
         FJ_REAL acc = zero;
-        if (jt->warm_start) {
-            const FJ_REAL *row = jt->shift + i * m;
+        if (jt->warm_start != 0) {
+            const FJ_REAL *row = &jt->shift[i * m];
             acc = row[0] * u_warm[0];
             for (j = 1; j < m; ++j) {
                 acc += row[j] * u_warm[j];
@@ -157,26 +144,48 @@ void FJ_NAME(fj_mpc_step)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL 
         u[i] = acc;
     }
 
-    status = FJ_NAME(fj_mpc_solve)(jt, x, xd, lo, hi, u, scratch, &iterations);
+    status = FJ_NAME(fj_mpc_solve)(jt, x, x_d, lo, hi, u, scratch, &iterations);
 
-    finite = 1;
     for (i = 0; i < m; ++i) {
-        finite = finite && FJ_NAME(fj_finite)(u[i]);
+        finite &= FJ_NAME(fj_finite)(u[i]);
     }
     tau_m = u[0] - a_q_hat;
-    if (!finite || !FJ_NAME(fj_finite)(tau_m)) {
+    finite &= FJ_NAME(fj_finite)(tau_m);
+    if (finite == 0) {
         FJ_NAME(fj_mpc_reset)(jt, u_warm);
-        res->tau_m = fallback;
+        res->tau_m = FJ_NAME(fj_clip)(zero, jt->tau_m_min, jt->tau_m_max);
         res->u = zero;
         res->iterations = iterations;
         res->status = FJ_STATUS_NUMERIC;
-        return;
+    } else {
+        for (i = 0; i < m; ++i) {
+            u_warm[i] = u[i];
+        }
+        res->tau_m = FJ_NAME(fj_clip)(tau_m, jt->tau_m_min, jt->tau_m_max);
+        res->u = u[0];
+        res->iterations = iterations;
+        res->status = status;
     }
-    for (i = 0; i < m; ++i) {
-        u_warm[i] = u[i];
+}
+
+void FJ_NAME(fj_mpc_step)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL *scratch,
+                          const FJ_REAL x[2], const FJ_REAL x_d[2], FJ_REAL a_q_hat,
+                          FJ_NAME(fj_result) *res)
+{
+    FJ_REAL xd[2];
+    int finite;
+
+    xd[0] = x_d[0];
+    xd[1] = (jt->uses_tau_d_dot != 0) ? x_d[1] : (FJ_REAL)0;
+    finite = FJ_NAME(fj_finite)(x[0]) & FJ_NAME(fj_finite)(x[1]) & FJ_NAME(fj_finite)(xd[0]) &
+             FJ_NAME(fj_finite)(xd[1]) & FJ_NAME(fj_finite)(a_q_hat);
+    if (finite == 0) {
+        FJ_NAME(fj_mpc_reset)(jt, u_warm);
+        res->tau_m = FJ_NAME(fj_clip)((FJ_REAL)0, jt->tau_m_min, jt->tau_m_max);
+        res->u = (FJ_REAL)0;
+        res->iterations = 0;
+        res->status = FJ_STATUS_BAD_INPUT;
+    } else {
+        FJ_NAME(fj_mpc_step_valid)(jt, u_warm, scratch, x, xd, a_q_hat, res);
     }
-    res->tau_m = FJ_NAME(fj_clip)(tau_m, jt->tau_m_min, jt->tau_m_max);
-    res->u = u[0];
-    res->iterations = iterations;
-    res->status = status;
 }

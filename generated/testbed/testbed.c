@@ -94,7 +94,7 @@ void testbed_init(testbed_workspace *ws)
             ws->u_warm[i][k] = (testbed_real)0;
         }
     }
-    for (k = 0; k < 4 * TESTBED_MAX_MOVES; ++k) {
+    for (k = 0; k < (4 * TESTBED_MAX_MOVES); ++k) {
         ws->scratch[k] = (testbed_real)0;
     }
 }
@@ -119,12 +119,13 @@ int testbed_solve_qp(testbed_workspace *ws, int joint, const testbed_real x[2],
     testbed_real u_out[TESTBED_MAX_MOVES], int *iterations)
 {
     int k;
+    int status = TESTBED_STATUS_BAD_ARGUMENT;
     for (k = 0; k < TESTBED_MAX_MOVES; ++k) {
         u_out[k] = (testbed_real)0;
     }
     *iterations = 0;
-    if (joint < 0 || joint >= TESTBED_NUM_JOINTS) {
-        return TESTBED_STATUS_BAD_ARGUMENT;
+    if ((joint >= 0) && (joint < TESTBED_NUM_JOINTS)) {
+        status = fj_mpc_solve_cold_f32(&testbed_joints[joint], x, x_d, u_min, u_max, u_out, ws->scratch, iterations);
     }
-    return fj_mpc_solve_cold_f32(&testbed_joints[joint], x, x_d, u_min, u_max, u_out, ws->scratch, iterations);
+    return status;
 }

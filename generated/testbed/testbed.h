@@ -90,6 +90,13 @@ void testbed_step(testbed_workspace *ws, const testbed_input *in, testbed_output
 int testbed_solve_qp(testbed_workspace *ws, int joint, const testbed_real x[2],
     const testbed_real x_d[2], testbed_real u_min, testbed_real u_max,
     testbed_real u_out[TESTBED_MAX_MOVES], int *iterations);
+
+/**
+ * Start-up self-test (in testbed_selftest.c, optional): replays the vectors of
+ * testbed_vectors.h from a fresh workspace and returns the number of mismatching outputs
+ * (0: the controller computes on this target what fjgen computed). Leaves *ws initialised.
+ */
+int testbed_selftest(testbed_workspace *ws);
 /* fjgen:cdef-end */
 
 /* Motor torque limits of the joints [Nm], as initialisers for arrays of testbed_real. */

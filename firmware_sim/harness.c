@@ -1,0 +1,117 @@
+/*
+ * Replays a generated controller's test vectors (<name>_vectors.h) the way a firmware runs it:
+ * one <name>_step per tick from a static workspace. Prints, per vector set, the largest |tau_m|
+ * deviation from the host result and, on the target, the executed instructions per step (min,
+ * median, max) measured with QEMU -icount; then runs <name>_selftest(). Exit status 0 when every
+ * deviation is within the tolerance the generator states and the self-test passes.
+ *
+ * Build with -DFW_HEADER='"x.h"' -DFW_VECTORS='"x_vectors.h"' -DFW_PREFIX=x -DFW_UPPER=X, and on
+ * the target -DFW_TARGET -DFW_ICOUNT_SHIFT=10.
+ */
+#include <stdio.h>
+#include <stdlib.h>
+#include FW_HEADER
+#include FW_VECTORS
+
+#define FW_CAT_(a, b) a##b
+#define FW_CAT(a, b) FW_CAT_(a, b)
+#define FW_P(x) FW_CAT(FW_PREFIX, x)
+#define FW_U(x) FW_CAT(FW_UPPER, x)
+#define FW_NJ FW_U(_NUM_JOINTS)
+#define FW_SETS FW_U(_VECTOR_SETS)
+#define FW_TICKS FW_U(_VECTOR_TICKS)
+
+#ifdef FW_TARGET
+extern void initialise_monitor_handles(void);
+/* MPS2 FPGA IO: free-running 25 MHz counter; with -icount shift=S one instruction is 2^S ns. */
+#define FW_COUNTER (*(volatile unsigned int *)0x40028018u)
+static unsigned int fw_now(void) { return FW_COUNTER; }
+static unsigned long fw_instructions(unsigned int ticks)
+{
+    return ((unsigned long)ticks * 40ul + (1ul << (FW_ICOUNT_SHIFT - 1))) >> FW_ICOUNT_SHIFT;
+}
+#else
+static unsigned int fw_now(void) { return 0u; }
+static unsigned long fw_instructions(unsigned int ticks) { return (unsigned long)ticks; }
+#endif
+
+static FW_P(_workspace) ws;
+static const char *const set_names[] = {"track", "step", "random"};
+
+static void sort(unsigned long *a, int n)
+{
+    int i;
+    int j;
+    for (i = 1; i < n; ++i) {
+        unsigned long v = a[i];
+        for (j = i - 1; j >= 0 && a[j] > v; --j) {
+            a[j + 1] = a[j];
+        }
+        a[j + 1] = v;
+    }
+}
+
+int main(void)
+{
+    FW_P(_input) in;
+    FW_P(_output) out;
+    unsigned long instr[FW_TICKS];
+    unsigned int t0;
+    unsigned int t1;
+    unsigned int overhead;
+    int set;
+    int k;
+    int i;
+    int failures = 0;
+    int self;
+
+#ifdef FW_TARGET
+    initialise_monitor_handles();
+#endif
+    t0 = fw_now();
+    t1 = fw_now();
+    overhead = t1 - t0;
+    for (set = 0; set < FW_SETS; ++set) {
+        double worst = 0.0;
+        int status_mismatch = 0;
+        int over = 0;
+        FW_P(_init)(&ws);
+        for (k = 0; k < FW_TICKS; ++k) {
+            for (i = 0; i < FW_NJ; ++i) {
+                in.tau[i] = FW_P(_vector_in)[set][k][0][i];
+                in.tau_dot[i] = FW_P(_vector_in)[set][k][1][i];
+                in.tau_d[i] = FW_P(_vector_in)[set][k][2][i];
+                in.tau_d_dot[i] = FW_P(_vector_in)[set][k][3][i];
+                in.a_q_hat[i] = FW_P(_vector_in)[set][k][4][i];
+            }
+            t0 = fw_now();
+            FW_P(_step)(&ws, &in, &out);
+            t1 = fw_now();
+            instr[k] = fw_instructions(t1 - t0 - overhead);
+            for (i = 0; i < FW_NJ; ++i) {
+                double d = (double)out.tau_m[i] - (double)FW_P(_vector_tau_m)[set][k][i];
+                if (d < 0.0) {
+                    d = -d;
+                }
+                if (d > worst) {
+                    worst = d;
+                }
+                if (d > (double)FW_P(_vector_tolerance)[i]) {
+                    ++over;
+                }
+                if (out.status[i] != FW_P(_vector_status)[set][k][i]) {
+                    ++status_mismatch;
+                }
+            }
+        }
+        sort(instr, FW_TICKS);
+        printf("set %s: max_dev %.3e tol %.3e over %d status_mismatch %d instr_min %lu instr_median %lu instr_max %lu\n",
+               set_names[set], worst, (double)FW_P(_vector_tolerance)[0], over, status_mismatch, instr[0],
+               instr[FW_TICKS / 2], instr[FW_TICKS - 1]);
+        failures += over + status_mismatch;
+    }
+    self = FW_P(_selftest)(&ws);
+    printf("selftest: %d mismatches\n", self);
+    printf("result: %s\n", (failures == 0 && self == 0) ? "PASS" : "FAIL");
+    return (failures == 0 && self == 0) ? 0 : 1;
+}
