@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.fjgen-installed
 EXAMPLES := paper_sim testbed arm7
 
-.PHONY: all run test generate fuzz lint clean
+.PHONY: all run test generate fuzz firmware lint clean
 FUZZ_SECONDS ?= 60
 
 all: test
@@ -32,6 +32,11 @@ test: $(STAMP)
 ## results into BENCHMARKS.md
 fuzz: $(STAMP)
 	$(PY) tests/fuzz/run_fuzz.py --seconds $(FUZZ_SECONDS) --benchmarks BENCHMARKS.md
+
+## firmware: build every example for a Cortex-M4F, run it on QEMU (instruction counts, sizes,
+## stack), the same harness on the host under ASan+UBSan, and the N/M/budget sweep; into BENCHMARKS.md
+firmware: $(STAMP)
+	@$(PY) firmware_sim/run.py --sweep --benchmarks BENCHMARKS.md
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check codegen tests

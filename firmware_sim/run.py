@@ -50,6 +50,7 @@ def missing_tools() -> list[str]:
 @dataclass
 class TargetResult:
     name: str
+    precision: str
     sets: list[dict[str, float]]
     selftest: int
     passed: bool
@@ -119,9 +120,11 @@ def stack_of(objdir: Path, root: str) -> int:
     return depth(root, frozenset())
 
 
-def build_and_run_target(cfg: fjgen.Config, workdir: Path) -> TargetResult:
+def build_and_run_target(cfg: fjgen.Config, workdir: Path, regenerate: bool = True) -> TargetResult:
+    """Generate ``cfg`` into ``workdir/src`` (unless ``regenerate`` is false), build, run on QEMU."""
     gen = workdir / "src"
-    fjgen.generate(cfg, gen, force=True)
+    if regenerate:
+        fjgen.generate(cfg, gen, force=True)
     objdir = workdir / "obj"
     objdir.mkdir(parents=True, exist_ok=True)
     prefix = cfg.name
@@ -157,7 +160,7 @@ def build_and_run_target(cfg: fjgen.Config, workdir: Path) -> TargetResult:
     from fjgen.emit import report_data
 
     return TargetResult(
-        name=cfg.name, sets=sets, selftest=selftest,
+        name=cfg.name, precision=cfg.precision, sets=sets, selftest=selftest,
         passed=proc.returncode == 0 and "result: PASS" in proc.stdout and len(sets) == 3,
         flash=text + data, ram=data + bss, stack=stack_of(objdir, f"{prefix}_step"),
         workspace=report_data(des)["workspace_bytes"], output=proc.stdout + proc.stderr,
@@ -194,7 +197,7 @@ def _table(results: list[TargetResult], period_us: float) -> list[str]:
     for r in results:
         dev = max(s["max_dev"] for s in r.sets)
         us = r.micros(r.instr_max)
-        rows.append(f"| {r.name} | {r.prec} | {r.flash} | {r.ram} | {r.workspace} | {r.stack} | "
+        rows.append(f"| {r.name} | {r.precision} | {r.flash} | {r.ram} | {r.workspace} | {r.stack} | "
                     f"{r.instr_min} / {r.instr_median} / {r.instr_max} | {us:.1f} | {100 * us / period_us:.1f} % | "
                     f"{dev:.2g} Nm |")
     return rows
@@ -216,7 +219,6 @@ def main() -> int:
     for name in args.configs:
         cfg = fjgen.load_config(ROOT / "examples" / f"{name}.yaml")
         r = build_and_run_target(cfg, args.workdir / name)
-        r.prec = cfg.precision  # type: ignore[attr-defined]
         results.append(r)
         print(f"firmware {name}: {'PASS' if r.passed else 'FAIL'}; instructions per step "
               f"{r.instr_min}/{r.instr_median}/{r.instr_max}; flash {r.flash} B; stack {r.stack} B")
@@ -240,7 +242,6 @@ def main() -> int:
         for n, m, it in grid:
             cfg = variant(base, n, m, it)
             r = build_and_run_target(cfg, args.workdir / "sweep" / cfg.name)
-            r.prec = cfg.precision  # type: ignore[attr-defined]
             ok &= r.passed
             sweep.append((n, m, it, r))
             print(f"sweep N={n} M={m} iterations={it}: {r.instr_max} instructions max, flash {r.flash} B")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -12,6 +13,7 @@ from conftest import ROOT, require_tool
 
 spec = importlib.util.spec_from_file_location("run_fuzz", ROOT / "tests" / "fuzz" / "run_fuzz.py")
 run_fuzz = importlib.util.module_from_spec(spec)
+sys.modules["run_fuzz"] = run_fuzz
 spec.loader.exec_module(run_fuzz)
 
 

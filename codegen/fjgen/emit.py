@@ -21,6 +21,7 @@ import numpy as np
 from . import __version__
 from .design import Design, JointDesign
 from .resources import resource_dir
+from .solver_design import multiply_adds
 from .vectors import c_hex, make_vectors
 
 #: Runtime files copied next to the generated code, per precision.
@@ -124,6 +125,10 @@ def _sizes(design: Design) -> dict[str, int]:
     }
 
 
+def _macs(design: Design, jd: JointDesign) -> dict[str, int]:
+    return multiply_adds(jd.moves, jd.tables.iterations, jd.tables.natural, design.config.solver.warm_start)
+
+
 def report_data(design: Design) -> dict[str, Any]:
     """The content of ``report.json``."""
     cfg = design.config
@@ -158,6 +163,7 @@ def report_data(design: Design) -> dict[str, Any]:
                     "method": acc.method,
                 },
                 "const_bytes": sum(t.size for t in _tables("x", jd).values()) * design.dtype.itemsize,
+                "multiply_adds": _macs(design, jd),
             }
         )
     return {
@@ -169,6 +175,10 @@ def report_data(design: Design) -> dict[str, Any]:
         "solver": "projected fast gradient, constant momentum, fixed budget; exact fast path",
         "warm_start": cfg.solver.warm_start,
         **sizes,
+        "multiply_adds_per_tick": {
+            "fast": sum(j["multiply_adds"]["fast"] for j in joints),
+            "worst": sum(j["multiply_adds"]["worst"] for j in joints),
+        },
         "joints": joints,
     }
 

@@ -258,3 +258,16 @@ def first_move_accuracy(
             f"{tables.dtype.name} twin of the C solver against the exact box-QP solution (dual active set, KKT-checked)"
         ),
     )
+
+
+def multiply_adds(moves: int, iterations: int, natural: bool, warm_start: bool) -> dict[str, int]:
+    """Multiply-adds of one joint's tick in the C runtime, by path (exact counts of the loops).
+
+    ``fast``: the tick when the unconstrained optimum is inside the bounds; ``worst``: a tick with
+    an active bound, which runs the whole budget.
+    """
+    affine = (2 if natural else 4) * moves
+    shift = moves * moves if warm_start else 0
+    per_iteration = moves * moves + moves
+    fast = shift + affine
+    return {"fast": fast, "per_iteration": per_iteration, "worst": fast + affine + iterations * per_iteration}

@@ -26,6 +26,21 @@ import fjgen  # noqa: E402
 BEGIN, END = "<!-- fuzz:begin -->", "<!-- fuzz:end -->"
 
 
+def machine() -> str:
+    """CPU model and core count of this machine, for the report."""
+    model = platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import os
+
+    return f"{model}, {os.cpu_count()} cores"
+
+
 def build_target(name: str, workdir: Path, tamper: bool = False) -> Path:
     """Generate ``examples/<name>.yaml`` and link it into the fuzz target.
 
@@ -87,8 +102,8 @@ def main() -> int:
             BEGIN,
             "## Fuzzing the generated step (`make fuzz`)",
             "",
-            f"libFuzzer with AddressSanitizer and UndefinedBehaviorSanitizer (clang), on {platform.machine()} "
-            f"{platform.processor() or ''}, {shutil.which('clang')}. The input bytes are raw reals fed to "
+            f"libFuzzer with AddressSanitizer and UndefinedBehaviorSanitizer (clang), on {machine()}. "
+            "The input bytes are raw reals fed to "
             "`<name>_step` tick after tick; a tau_m that is not finite or leaves its limits aborts.",
             "",
             "| config | seconds | executions | result |",

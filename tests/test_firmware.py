@@ -1,0 +1,102 @@
+"""The generated controller on an emulated Cortex-M4F (QEMU mps2-an386) and on the host under
+sanitizers, replaying the vectors recorded from the host build; and MISRA C:2012 via cppcheck.
+
+Without the ARM toolchain and QEMU these tests are skipped with the install command
+(.ci/run installs them)."""
+
+from __future__ import annotations
+
+import importlib.util
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+import fjgen
+from fjgen.emit import render
+
+from conftest import EXAMPLES, ROOT, example_dict, require_tool
+
+spec = importlib.util.spec_from_file_location("fw_run", ROOT / "firmware_sim" / "run.py")
+fw = importlib.util.module_from_spec(spec)
+sys.modules["fw_run"] = fw
+spec.loader.exec_module(fw)
+
+
+@pytest.fixture
+def arm_tools():
+    missing = fw.missing_tools()
+    if missing:
+        pytest.skip(f"not run: {', '.join(missing)} missing; install with: {fw.INSTALL_HINT}")
+
+
+@pytest.mark.parametrize("name", ["testbed", "arm7", "paper_sim"])
+def test_qemu_replay_matches_host(tmp_path, arm_tools, name):
+    cfg = fjgen.load_config(EXAMPLES / f"{name}.yaml")
+    r = fw.build_and_run_target(cfg, tmp_path / name)
+    assert r.passed, r.output
+    assert r.selftest == 0
+    assert [s["set"] for s in r.sets] == ["track", "step", "random"]
+    for s in r.sets:
+        assert s["max_dev"] <= s["tol"] and s["over"] == 0 and s["status_mismatch"] == 0
+        assert 0 < s["instr_min"] <= s["instr_median"] <= s["instr_max"]
+    # the fast path (track set) is far cheaper than a constrained tick with the full budget
+    track, step = r.sets[0], r.sets[1]
+    assert track["instr_max"] * 5 < step["instr_max"]
+    assert 0 < r.stack < 1024 and r.flash > 0
+
+
+def test_qemu_counts_are_reproducible(tmp_path, arm_tools):
+    cfg = fjgen.load_config(EXAMPLES / "testbed.yaml")
+    a = fw.build_and_run_target(cfg, tmp_path / "a")
+    b = fw.build_and_run_target(cfg, tmp_path / "b")
+    assert a.sets == b.sets
+
+
+def test_qemu_detects_a_wrong_controller(tmp_path, arm_tools):
+    """The harness can fail: vectors of one config replayed against another config's tables."""
+    good = example_dict("testbed")
+    bad = example_dict("testbed")
+    bad["mpc"]["q_tau"] = 50.0
+    bad["joints"][0]["stiffness"] = 200.0
+    gen = tmp_path / "bad" / "src"
+    fjgen.generate(bad, gen)
+    vec = render(fjgen.design(fjgen.load_config(good)))["testbed_vectors.h"]
+    (gen / "testbed_vectors.h").write_text(vec)
+    r = fw.build_and_run_target(fjgen.load_config(bad), tmp_path / "bad", regenerate=False)
+    assert not r.passed and r.selftest > 0
+
+
+@pytest.mark.parametrize("compiler", ["gcc", "clang"])
+def test_host_harness_under_sanitizers(tmp_path, compiler):
+    require_tool(compiler)
+    probe = tmp_path / "p.c"
+    probe.write_text("int main(void) { return 0; }\n")
+    if subprocess.run([compiler, "-fsanitize=address,undefined", str(probe), "-o", str(tmp_path / "p")],
+                      capture_output=True).returncode != 0:
+        pytest.skip(f"{compiler} has no sanitizer runtime here (apt-get install libclang-rt-dev)")
+    for name in ("testbed", "paper_sim"):
+        ok, out = fw.build_and_run_host(fjgen.load_config(EXAMPLES / f"{name}.yaml"), tmp_path / name, compiler)
+        assert ok, out
+
+
+#: MISRA C:2012 rules cppcheck still reports, each kept on purpose (see firmware_sim/MISRA.md).
+MISRA_KEPT = ("2.5", "8.9", "20.5", "20.10")
+
+
+@pytest.mark.parametrize("name", ["testbed", "paper_sim", "arm7"])
+def test_cppcheck_misra_clean(tmp_path, name):
+    cppcheck = shutil.which("cppcheck")
+    if cppcheck is None:
+        pytest.skip("not run: cppcheck missing; install with: apt-get install -y cppcheck")
+    gen = tmp_path / name
+    fjgen.generate(EXAMPLES / f"{name}.yaml", gen)
+    cmd = [cppcheck, "--addon=misra", "--std=c99", "--enable=warning,style,portability", "--error-exitcode=1",
+           "-q", "-I", str(gen), *[f"--suppress=misra-c2012-{r}" for r in MISRA_KEPT],
+           *sorted(str(p) for p in gen.glob("*.c"))]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    text = (ROOT / "firmware_sim" / "MISRA.md").read_text()
+    for rule in MISRA_KEPT:
+        assert f"Rule {rule}" in text
