@@ -24,8 +24,8 @@ run: generate
 generate: $(STAMP)
 	@for n in $(EXAMPLES); do $(VENV)/bin/fjgen --config examples/$$n.yaml -o generated/$$n --force || exit 1; done
 
-## test: all tests
-test: $(STAMP)
+## test: lint (ruff, mypy), then all tests
+test: lint
 	$(PY) -m pytest -q
 
 ## fuzz: libFuzzer + ASan + UBSan on the generated step of each example, FUZZ_SECONDS each;

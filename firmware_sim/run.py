@@ -38,8 +38,9 @@ CFLAGS = ["-std=c99", "-O2", "-ffunction-sections", "-fdata-sections", "-Wall", 
 #: Assumptions for the time estimate (QEMU counts instructions, not cycles).
 CLOCK_MHZ = 168.0
 CYCLES_PER_INSTRUCTION = 1.25
-INSTALL_HINT = ("apt-get install -y --no-install-recommends gcc-arm-none-eabi libnewlib-arm-none-eabi "
-                "qemu-system-arm")
+INSTALL_HINT = (
+    "apt-get install -y --no-install-recommends gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm"
+)
 BEGIN, END = "<!-- firmware:begin -->", "<!-- firmware:end -->"
 
 
@@ -84,17 +85,33 @@ def _run(cmd: list[str], **kw) -> subprocess.CompletedProcess[str]:
 
 
 def _defines(prefix: str) -> list[str]:
-    return [f'-DFW_HEADER="{prefix}.h"', f'-DFW_VECTORS="{prefix}_vectors.h"', f"-DFW_PREFIX={prefix}",
-            f"-DFW_UPPER={prefix.upper()}"]
+    return [
+        f'-DFW_HEADER="{prefix}.h"',
+        f'-DFW_VECTORS="{prefix}_vectors.h"',
+        f"-DFW_PREFIX={prefix}",
+        f"-DFW_UPPER={prefix.upper()}",
+    ]
 
 
 def parse_output(text: str) -> list[dict[str, float]]:
     sets = []
-    for m in re.finditer(r"set (\w+): max_dev (\S+) tol (\S+) over (\d+) status_mismatch (\d+) "
-                         r"instr_min (\d+) instr_median (\d+) instr_max (\d+)", text):
-        sets.append({"set": m.group(1), "max_dev": float(m.group(2)), "tol": float(m.group(3)),
-                     "over": int(m.group(4)), "status_mismatch": int(m.group(5)),
-                     "instr_min": int(m.group(6)), "instr_median": int(m.group(7)), "instr_max": int(m.group(8))})
+    for m in re.finditer(
+        r"set (\w+): max_dev (\S+) tol (\S+) over (\d+) status_mismatch (\d+) "
+        r"instr_min (\d+) instr_median (\d+) instr_max (\d+)",
+        text,
+    ):
+        sets.append(
+            {
+                "set": m.group(1),
+                "max_dev": float(m.group(2)),
+                "tol": float(m.group(3)),
+                "over": int(m.group(4)),
+                "status_mismatch": int(m.group(5)),
+                "instr_min": int(m.group(6)),
+                "instr_median": int(m.group(7)),
+                "instr_max": int(m.group(8)),
+            }
+        )
     return sets
 
 
@@ -132,27 +149,87 @@ def build_and_run_target(cfg: fjgen.Config, workdir: Path, regenerate: bool = Tr
     objs = []
     for src in controller + [gen / f"{prefix}_selftest.c"]:
         obj = objdir / (src.stem + ".o")
-        _run([ARM_CC, *CPU_FLAGS, *CFLAGS, "-fstack-usage", "-fcallgraph-info=su", "-I", str(gen), "-c", str(src),
-              "-o", str(obj)], cwd=objdir)
+        _run(
+            [
+                ARM_CC,
+                *CPU_FLAGS,
+                *CFLAGS,
+                "-fstack-usage",
+                "-fcallgraph-info=su",
+                "-I",
+                str(gen),
+                "-c",
+                str(src),
+                "-o",
+                str(obj),
+            ],
+            cwd=objdir,
+        )
         objs.append(obj)
-    for src, extra in ((HERE / "harness.c", [*_defines(prefix), "-DFW_TARGET", f"-DFW_ICOUNT_SHIFT={ICOUNT_SHIFT}"]),
-                       (HERE / "startup.c", [])):
+    for src, extra in (
+        (HERE / "harness.c", [*_defines(prefix), "-DFW_TARGET", f"-DFW_ICOUNT_SHIFT={ICOUNT_SHIFT}"]),
+        (HERE / "startup.c", []),
+    ):
         obj = objdir / (src.stem + ".o")
-        _run([ARM_CC, *CPU_FLAGS, "-std=c99", "-O2", "-ffunction-sections", "-fdata-sections", *extra, "-I", str(gen),
-              "-c", str(src), "-o", str(obj)])
+        _run(
+            [
+                ARM_CC,
+                *CPU_FLAGS,
+                "-std=c99",
+                "-O2",
+                "-ffunction-sections",
+                "-fdata-sections",
+                *extra,
+                "-I",
+                str(gen),
+                "-c",
+                str(src),
+                "-o",
+                str(obj),
+            ]
+        )
         objs.append(obj)
     elf = workdir / "app.elf"
-    _run([ARM_CC, *CPU_FLAGS, "--specs=rdimon.specs", "-nostartfiles", "-T", str(HERE / "mps2_an386.ld"),
-          "-Wl,--gc-sections", *map(str, objs), "-o", str(elf)])
+    _run(
+        [
+            ARM_CC,
+            *CPU_FLAGS,
+            "--specs=rdimon.specs",
+            "-nostartfiles",
+            "-T",
+            str(HERE / "mps2_an386.ld"),
+            "-Wl,--gc-sections",
+            *map(str, objs),
+            "-o",
+            str(elf),
+        ]
+    )
     size_out = _run([ARM_SIZE, *[str(objdir / (s.stem + ".o")) for s in controller]]).stdout
     text = data = bss = 0
     for line in size_out.splitlines()[1:]:
         t, d, b = (int(v) for v in line.split()[:3])
         text, data, bss = text + t, data + d, bss + b
-    proc = subprocess.run([QEMU, "-M", "mps2-an386", "-cpu", "cortex-m4", "-nographic", "-monitor", "none",
-                           "-semihosting-config", "enable=on,target=native",
-                           "-icount", f"shift={ICOUNT_SHIFT},align=off,sleep=off", "-kernel", str(elf)],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [
+            QEMU,
+            "-M",
+            "mps2-an386",
+            "-cpu",
+            "cortex-m4",
+            "-nographic",
+            "-monitor",
+            "none",
+            "-semihosting-config",
+            "enable=on,target=native",
+            "-icount",
+            f"shift={ICOUNT_SHIFT},align=off,sleep=off",
+            "-kernel",
+            str(elf),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     sets = parse_output(proc.stdout)
     m = re.search(r"selftest: (\d+) mismatches", proc.stdout)
     selftest = int(m.group(1)) if m else -1
@@ -160,10 +237,16 @@ def build_and_run_target(cfg: fjgen.Config, workdir: Path, regenerate: bool = Tr
     from fjgen.emit import report_data
 
     return TargetResult(
-        name=cfg.name, precision=cfg.precision, sets=sets, selftest=selftest,
+        name=cfg.name,
+        precision=cfg.precision,
+        sets=sets,
+        selftest=selftest,
         passed=proc.returncode == 0 and "result: PASS" in proc.stdout and len(sets) == 3,
-        flash=text + data, ram=data + bss, stack=stack_of(objdir, f"{prefix}_step"),
-        workspace=report_data(des)["workspace_bytes"], output=proc.stdout + proc.stderr,
+        flash=text + data,
+        ram=data + bss,
+        stack=stack_of(objdir, f"{prefix}_step"),
+        workspace=report_data(des)["workspace_bytes"],
+        output=proc.stdout + proc.stderr,
     )
 
 
@@ -173,11 +256,31 @@ def build_and_run_host(cfg: fjgen.Config, workdir: Path, compiler: str) -> tuple
     fjgen.generate(cfg, gen, force=True)
     exe = workdir / f"host_{compiler}"
     prefix = cfg.name
-    sources = [gen / f"{prefix}.c", gen / ("fj_mpc_f32.c" if cfg.precision == "float" else "fj_mpc_f64.c"),
-               gen / f"{prefix}_selftest.c", HERE / "harness.c"]
-    _run([compiler, "-std=c99", "-O1", "-g", "-fsanitize=address,undefined", "-fno-sanitize-recover=all",
-          "-fno-omit-frame-pointer", "-Wall", "-Wextra", *_defines(prefix), "-I", str(gen), *map(str, sources),
-          "-o", str(exe)])
+    sources = [
+        gen / f"{prefix}.c",
+        gen / ("fj_mpc_f32.c" if cfg.precision == "float" else "fj_mpc_f64.c"),
+        gen / f"{prefix}_selftest.c",
+        HERE / "harness.c",
+    ]
+    _run(
+        [
+            compiler,
+            "-std=c99",
+            "-O1",
+            "-g",
+            "-fsanitize=address,undefined",
+            "-fno-sanitize-recover=all",
+            "-fno-omit-frame-pointer",
+            "-Wall",
+            "-Wextra",
+            *_defines(prefix),
+            "-I",
+            str(gen),
+            *map(str, sources),
+            "-o",
+            str(exe),
+        ]
+    )
     proc = subprocess.run([str(exe)], capture_output=True, text=True, timeout=120)
     return proc.returncode == 0 and "result: PASS" in proc.stdout, proc.stdout + proc.stderr
 
@@ -191,15 +294,19 @@ def variant(base: dict, horizon: int, moves: int, iterations: int) -> fjgen.Conf
 
 
 def _table(results: list[TargetResult], period_us: float) -> list[str]:
-    rows = ["| config | precision | flash B | RAM B (static) | workspace B | stack of step B | "
-            "instructions per step min / median / max | est. us (max) | share of period | max tau_m deviation |",
-            "|---|---|---|---|---|---|---|---|---|---|"]
+    rows = [
+        "| config | precision | flash B | RAM B (static) | workspace B | stack of step B | "
+        "instructions per step min / median / max | est. us (max) | share of period | max tau_m deviation |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in results:
         dev = max(s["max_dev"] for s in r.sets)
         us = r.micros(r.instr_max)
-        rows.append(f"| {r.name} | {r.precision} | {r.flash} | {r.ram} | {r.workspace} | {r.stack} | "
-                    f"{r.instr_min} / {r.instr_median} / {r.instr_max} | {us:.1f} | {100 * us / period_us:.1f} % | "
-                    f"{dev:.2g} Nm |")
+        rows.append(
+            f"| {r.name} | {r.precision} | {r.flash} | {r.ram} | {r.workspace} | {r.stack} | "
+            f"{r.instr_min} / {r.instr_median} / {r.instr_max} | {us:.1f} | {100 * us / period_us:.1f} % | "
+            f"{dev:.2g} Nm |"
+        )
     return rows
 
 
@@ -220,8 +327,10 @@ def main() -> int:
         cfg = fjgen.load_config(ROOT / "examples" / f"{name}.yaml")
         r = build_and_run_target(cfg, args.workdir / name)
         results.append(r)
-        print(f"firmware {name}: {'PASS' if r.passed else 'FAIL'}; instructions per step "
-              f"{r.instr_min}/{r.instr_median}/{r.instr_max}; flash {r.flash} B; stack {r.stack} B")
+        print(
+            f"firmware {name}: {'PASS' if r.passed else 'FAIL'}; instructions per step "
+            f"{r.instr_min}/{r.instr_median}/{r.instr_max}; flash {r.flash} B; stack {r.stack} B"
+        )
         if not r.passed:
             print(r.output, file=sys.stderr)
         ok &= r.passed
@@ -237,8 +346,17 @@ def main() -> int:
     sweep = []
     if args.sweep:
         base = yaml.safe_load((ROOT / "examples" / "testbed.yaml").read_text())
-        grid = [(5, 5, 30), (10, 5, 30), (10, 10, 30), (20, 5, 30), (20, 10, 30), (20, 20, 30),
-                (10, 10, 10), (10, 10, 100), (10, 10, 300)]
+        grid = [
+            (5, 5, 30),
+            (10, 5, 30),
+            (10, 10, 30),
+            (20, 5, 30),
+            (20, 10, 30),
+            (20, 20, 30),
+            (10, 10, 10),
+            (10, 10, 100),
+            (10, 10, 300),
+        ]
         for n, m, it in grid:
             cfg = variant(base, n, m, it)
             r = build_and_run_target(cfg, args.workdir / "sweep" / cfg.name)
@@ -247,24 +365,36 @@ def main() -> int:
             print(f"sweep N={n} M={m} iterations={it}: {r.instr_max} instructions max, flash {r.flash} B")
     if args.benchmarks:
         period = 1e6 / 3000.0
-        lines = [BEGIN, "## Generated controller on an emulated Cortex-M4F (`make firmware`)", "",
-                 f"arm-none-eabi-gcc `{' '.join(CPU_FLAGS + CFLAGS)}`; QEMU `-M mps2-an386 -icount "
-                 f"shift={ICOUNT_SHIFT}` counts executed instructions exactly (the same on every run). Flash and "
-                 "RAM are `arm-none-eabi-size` of the controller's own objects (tables, entry points, runtime; "
-                 "the self-test and vectors excluded); the workspace is caller-owned and listed apart. Stack: "
-                 "`-fstack-usage` frames summed along the deepest `-fcallgraph-info` path from `<name>_step`. "
-                 f"Time estimate: {CYCLES_PER_INSTRUCTION} cycles per instruction at {CLOCK_MHZ:g} MHz "
-                 "(QEMU models no pipeline; an assumption, not a measurement), as a share of the 333 us period "
-                 "at 3 kHz. Max deviation: |tau_m| target vs host build over all vector sets.", "",
-                 *_table(results, period)]
+        lines = [
+            BEGIN,
+            "## Generated controller on an emulated Cortex-M4F (`make firmware`)",
+            "",
+            f"arm-none-eabi-gcc `{' '.join(CPU_FLAGS + CFLAGS)}`; QEMU `-M mps2-an386 -icount "
+            f"shift={ICOUNT_SHIFT}` counts executed instructions exactly (the same on every run). Flash and "
+            "RAM are `arm-none-eabi-size` of the controller's own objects (tables, entry points, runtime; "
+            "the self-test and vectors excluded); the workspace is caller-owned and listed apart. Stack: "
+            "`-fstack-usage` frames summed along the deepest `-fcallgraph-info` path from `<name>_step`. "
+            f"Time estimate: {CYCLES_PER_INSTRUCTION} cycles per instruction at {CLOCK_MHZ:g} MHz "
+            "(QEMU models no pipeline; an assumption, not a measurement), as a share of the 333 us period "
+            "at 3 kHz. Max deviation: |tau_m| target vs host build over all vector sets.",
+            "",
+            *_table(results, period),
+        ]
         if sweep:
-            lines += ["", "Growth with the horizon N, the moves M and the iteration budget (testbed weights, "
-                      "float, instructions per step over the vector sets):", "",
-                      "| N | M | iterations | flash B | stack B | instructions min / median / max | est. us (max) |",
-                      "|---|---|---|---|---|---|---|"]
+            lines += [
+                "",
+                "Growth with the horizon N, the moves M and the iteration budget (testbed weights, "
+                "float, instructions per step over the vector sets):",
+                "",
+                "| N | M | iterations | flash B | stack B | instructions min / median / max "
+                "| est. us (max) |",
+                "|---|---|---|---|---|---|---|",
+            ]
             for n, m, it, r in sweep:
-                lines.append(f"| {n} | {m} | {it} | {r.flash} | {r.stack} | {r.instr_min} / {r.instr_median} / "
-                             f"{r.instr_max} | {r.micros(r.instr_max):.1f} |")
+                lines.append(
+                    f"| {n} | {m} | {it} | {r.flash} | {r.stack} | {r.instr_min} / {r.instr_median} / "
+                    f"{r.instr_max} | {r.micros(r.instr_max):.1f} |"
+                )
         lines.append(END)
         section = "\n".join(lines)
         text = args.benchmarks.read_text() if args.benchmarks.exists() else "# Benchmarks\n"

@@ -27,8 +27,23 @@ def test_generates_example(tmp_path):
     assert proc.returncode == 0, proc.stderr
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     j = report["joints"][0]
-    for key in ("A_d", "B_d", "H_condition", "K_x", "K_c", "k_tau", "k_tau_dot", "K_tau_table2", "D_tau_table2",
-                "K_tau_equivalent", "D_tau_equivalent", "step_size", "momentum", "iterations", "const_bytes"):
+    for key in (
+        "A_d",
+        "B_d",
+        "H_condition",
+        "K_x",
+        "K_c",
+        "k_tau",
+        "k_tau_dot",
+        "K_tau_table2",
+        "D_tau_table2",
+        "K_tau_equivalent",
+        "D_tau_equivalent",
+        "step_size",
+        "momentum",
+        "iterations",
+        "const_bytes",
+    ):
         assert key in j, key
     assert report["workspace_bytes"] > 0 and report["const_table_bytes"] > 0
     assert "## Joint 0: `j1`" in (tmp_path / "out" / "report.md").read_text()
@@ -64,7 +79,7 @@ def test_unknown_key_suggests(tmp_path):
     "mutate,key,expect",
     [
         (lambda d: d.update(name="int"), "name", "keyword"),
-        (lambda d: d.update(name="x; system(\"rm\")"), "name", "[a-z][a-z0-9_]*"),
+        (lambda d: d.update(name='x; system("rm")'), "name", "[a-z][a-z0-9_]*"),
         (lambda d: d.update(precision="half"), "precision", "'float' or 'double'"),
         (lambda d: d["mpc"].update(moves=3), "mpc.moves", "multiple"),
         (lambda d: d["mpc"].update(horizon="10"), "mpc.horizon", "integer"),
@@ -74,7 +89,11 @@ def test_unknown_key_suggests(tmp_path):
         (lambda d: d["joints"][0].update(tau_m_min=200.0), "joints[0].tau_m_min", "< tau_m_max"),
         (lambda d: d["joints"].append(dict(d["joints"][0])), "joints[1].name", "duplicate"),
         (lambda d: d["mpc"].update(prediction_dt=1e-4), "mpc.prediction_dt", "control period"),
-        (lambda d: d["mpc"].update(blocking=[1, 2], moves=None) or d["mpc"].pop("moves"), "mpc.blocking", "sum to"),
+        (
+            lambda d: d["mpc"].update(blocking=[1, 2], moves=None) or d["mpc"].pop("moves"),
+            "mpc.blocking",
+            "sum to",
+        ),
         (lambda d: d["solver"].update(iterations=0), "solver.iterations", "integer in"),
         (lambda d: d.pop("joints"), "joints", "required"),
     ],
@@ -86,7 +105,9 @@ def test_bad_values(tmp_path, mutate, key, expect):
     assert msg.startswith(f"fjgen: error: {key}: ") and expect in msg, msg
 
 
-@pytest.mark.parametrize("text,expect", [("", "empty"), ("- a\n- b\n", "mapping"), ("a: [1,\n", "not valid YAML")])
+@pytest.mark.parametrize(
+    "text,expect", [("", "empty"), ("- a\n- b\n", "mapping"), ("a: [1,\n", "not valid YAML")]
+)
 def test_bad_files(tmp_path, text, expect):
     assert expect in _error(tmp_path, text)
 

@@ -23,7 +23,18 @@ COMPILERS = {("gcc", "c"): "gcc", ("gcc", "c++"): "g++", ("clang", "c"): "clang"
 def _compile_all(outdir: Path, compiler: str, lang: str) -> None:
     exe = require_tool(compiler)
     for src in sorted(outdir.glob("*.c")):
-        cmd = [exe, *LANGS[lang], *WARNINGS, "-O2", "-I", str(outdir), "-c", str(src), "-o", str(src.with_suffix(".o"))]
+        cmd = [
+            exe,
+            *LANGS[lang],
+            *WARNINGS,
+            "-O2",
+            "-I",
+            str(outdir),
+            "-c",
+            str(src),
+            "-o",
+            str(src.with_suffix(".o")),
+        ]
         proc = subprocess.run(cmd, capture_output=True, text=True)
         assert proc.returncode == 0, f"{' '.join(cmd)}\n{proc.stderr}"
         assert proc.stderr == "", proc.stderr
@@ -98,8 +109,11 @@ def test_cmake_firmware_style_build_matches_cffi(tmp_path, build):
         f"add_subdirectory({gen} testbed)\nadd_executable(app main.c)\ntarget_link_libraries(app testbed)\n"
     )
     bdir = tmp_path / "b"
-    subprocess.run([cmake, "-S", str(app), "-B", str(bdir), "-DCMAKE_BUILD_TYPE=Release"], check=True,
-                   capture_output=True)
+    subprocess.run(
+        [cmake, "-S", str(app), "-B", str(bdir), "-DCMAKE_BUILD_TYPE=Release"],
+        check=True,
+        capture_output=True,
+    )
     subprocess.run([cmake, "--build", str(bdir)], check=True, capture_output=True)
     lines = subprocess.run([str(bdir / "app")], check=True, capture_output=True, text=True).stdout.split("\n")
     ctl = build(data)

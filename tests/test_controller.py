@@ -19,13 +19,15 @@ TWIN_RTOL = {"float": 1e-6, "double": 1e-13}
 def _random_inputs(rng, jd, n):
     lim = max(abs(jd.config.tau_m_min), abs(jd.config.tau_m_max))
     w = jd.natural_frequency
-    out = np.column_stack([
-        rng.uniform(-1.5, 1.5, n) * lim,
-        rng.uniform(-1.5, 1.5, n) * lim * w,
-        rng.uniform(-1.5, 1.5, n) * lim,
-        rng.uniform(-1.5, 1.5, n) * lim * w,
-        rng.uniform(-0.3, 0.3, n) * lim,
-    ])
+    out = np.column_stack(
+        [
+            rng.uniform(-1.5, 1.5, n) * lim,
+            rng.uniform(-1.5, 1.5, n) * lim * w,
+            rng.uniform(-1.5, 1.5, n) * lim,
+            rng.uniform(-1.5, 1.5, n) * lim * w,
+            rng.uniform(-0.3, 0.3, n) * lim,
+        ]
+    )
     # every third instance close to its reference, where the bounds are inactive
     near = slice(0, n, 3)
     out[near, 2:4] = out[near, 0:2] + rng.normal(size=(len(out[near]), 2)) * [1e-3 * lim, 1e-3 * lim * w]
@@ -40,8 +42,16 @@ def test_step_matches_twin(build, name, precision):
     """A sequence of ticks (warm start carried over) agrees with the numpy twin, every joint."""
     ctl = build(with_precision(example_dict(name), precision))
     des = ctl.design
-    twins = [twin.StepTwin(jd.tables, jd.config.tau_m_min, jd.config.tau_m_max, jd.uses_tau_d_dot,
-                           des.config.solver.warm_start) for jd in des.joints]
+    twins = [
+        twin.StepTwin(
+            jd.tables,
+            jd.config.tau_m_min,
+            jd.config.tau_m_max,
+            jd.uses_tau_d_dot,
+            des.config.solver.warm_start,
+        )
+        for jd in des.joints
+    ]
     rng = np.random.default_rng(11)
     inputs = np.stack([_random_inputs(rng, jd, 60) for jd in des.joints], axis=1)  # (60, J, 5)
     # slow drift between ticks as well as jumps, so the warm start matters
@@ -75,8 +85,12 @@ def test_solve_qp_matches_exact_with_enough_budget(build, precision):
         x, xd, a = row[:2], row[2:4], row[4]
         lo, hi = -100.0 + a, 100.0 + a
         u, iters, status = ctl.solve_qp_full(x, xd, lo, hi)
-        exact = jd.solve_exact(x.astype(ctl.dtype), xd.astype(ctl.dtype), float(np.float32(lo)) if precision == "float" else lo,
-                               float(np.float32(hi)) if precision == "float" else hi)
+        exact = jd.solve_exact(
+            x.astype(ctl.dtype),
+            xd.astype(ctl.dtype),
+            float(np.float32(lo)) if precision == "float" else lo,
+            float(np.float32(hi)) if precision == "float" else hi,
+        )
         np.testing.assert_allclose(u, exact, atol=tol)
         constrained += status == twin.STATUS_CONSTRAINED
     assert constrained > 20

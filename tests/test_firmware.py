@@ -12,11 +12,10 @@ import subprocess
 import sys
 
 import pytest
+from conftest import EXAMPLES, ROOT, example_dict, require_tool
 
 import fjgen
 from fjgen.emit import render
-
-from conftest import EXAMPLES, ROOT, example_dict, require_tool
 
 spec = importlib.util.spec_from_file_location("fw_run", ROOT / "firmware_sim" / "run.py")
 fw = importlib.util.module_from_spec(spec)
@@ -73,11 +72,18 @@ def test_host_harness_under_sanitizers(tmp_path, compiler):
     require_tool(compiler)
     probe = tmp_path / "p.c"
     probe.write_text("int main(void) { return 0; }\n")
-    if subprocess.run([compiler, "-fsanitize=address,undefined", str(probe), "-o", str(tmp_path / "p")],
-                      capture_output=True).returncode != 0:
+    if (
+        subprocess.run(
+            [compiler, "-fsanitize=address,undefined", str(probe), "-o", str(tmp_path / "p")],
+            capture_output=True,
+        ).returncode
+        != 0
+    ):
         pytest.skip(f"{compiler} has no sanitizer runtime here (apt-get install libclang-rt-dev)")
     for name in ("testbed", "paper_sim"):
-        ok, out = fw.build_and_run_host(fjgen.load_config(EXAMPLES / f"{name}.yaml"), tmp_path / name, compiler)
+        ok, out = fw.build_and_run_host(
+            fjgen.load_config(EXAMPLES / f"{name}.yaml"), tmp_path / name, compiler
+        )
         assert ok, out
 
 
@@ -92,9 +98,18 @@ def test_cppcheck_misra_clean(tmp_path, name):
         pytest.skip("not run: cppcheck missing; install with: apt-get install -y cppcheck")
     gen = tmp_path / name
     fjgen.generate(EXAMPLES / f"{name}.yaml", gen)
-    cmd = [cppcheck, "--addon=misra", "--std=c99", "--enable=warning,style,portability", "--error-exitcode=1",
-           "-q", "-I", str(gen), *[f"--suppress=misra-c2012-{r}" for r in MISRA_KEPT],
-           *sorted(str(p) for p in gen.glob("*.c"))]
+    cmd = [
+        cppcheck,
+        "--addon=misra",
+        "--std=c99",
+        "--enable=warning,style,portability",
+        "--error-exitcode=1",
+        "-q",
+        "-I",
+        str(gen),
+        *[f"--suppress=misra-c2012-{r}" for r in MISRA_KEPT],
+        *sorted(str(p) for p in gen.glob("*.c")),
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     text = (ROOT / "firmware_sim" / "MISRA.md").read_text()

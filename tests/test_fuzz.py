@@ -8,7 +8,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from conftest import ROOT, require_tool
 
 spec = importlib.util.spec_from_file_location("run_fuzz", ROOT / "tests" / "fuzz" / "run_fuzz.py")
@@ -20,10 +19,14 @@ spec.loader.exec_module(run_fuzz)
 def _libfuzzer_available(tmp_path: Path) -> bool:
     clang = require_tool("clang")
     src = tmp_path / "probe.c"
-    src.write_text("#include <stdint.h>\n#include <stddef.h>\n"
-                   "int LLVMFuzzerTestOneInput(const uint8_t *d, size_t n) { (void)d; (void)n; return 0; }\n")
-    proc = subprocess.run([clang, "-fsanitize=fuzzer,address,undefined", str(src), "-o", str(tmp_path / "p")],
-                          capture_output=True)
+    src.write_text(
+        "#include <stdint.h>\n#include <stddef.h>\n"
+        "int LLVMFuzzerTestOneInput(const uint8_t *d, size_t n) { (void)d; (void)n; return 0; }\n"
+    )
+    proc = subprocess.run(
+        [clang, "-fsanitize=fuzzer,address,undefined", str(src), "-o", str(tmp_path / "p")],
+        capture_output=True,
+    )
     return proc.returncode == 0
 
 

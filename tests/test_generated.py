@@ -67,7 +67,9 @@ def test_constants_round_trip_bit_exact(precision):
     assert checked >= 4 * len(des.joints)
 
 
-@pytest.mark.parametrize("value", [0.0, -0.0, 1.0, 1e-25, -3.4e38, 1e-45, 2.0**-1074, 0.1, 1 / 3, 123456789.0])
+@pytest.mark.parametrize(
+    "value", [0.0, -0.0, 1.0, 1e-25, -3.4e38, 1e-45, 2.0**-1074, 0.1, 1 / 3, 123456789.0]
+)
 def test_c_real_round_trips(value):
     d = c_real(value, "double")
     assert float(d) == value and ("." in d or "e" in d)
@@ -79,5 +81,7 @@ def test_manifest_lists_every_file(tmp_path):
     paths = fjgen.generate(example_dict("testbed"), tmp_path / "o")
     listed = (tmp_path / "o" / MANIFEST).read_text().split()
     assert sorted(listed) == sorted(p.name for p in paths)
-    assert {"testbed.h", "testbed.c", "CMakeLists.txt", "sources.txt", "report.json", "report.md"} <= set(listed)
+    assert {"testbed.h", "testbed.c", "CMakeLists.txt", "sources.txt", "report.json", "report.md"} <= set(
+        listed
+    )
     assert isinstance(Path(paths[0]), Path)

@@ -6,13 +6,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import example_dict, with_precision
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import fjgen
 from fjgen import twin
-
-from conftest import example_dict, with_precision
 
 PRECISIONS = ("float", "double")
 FIELDS = ("tau", "tau_dot", "tau_d", "tau_d_dot", "a_q_hat")
@@ -21,7 +20,10 @@ GOOD = dict(tau=10.0, tau_dot=50.0, tau_d=90.0, tau_d_dot=-30.0, a_q_hat=5.0)
 
 def _limits(ctl):
     j = ctl.design.joints
-    return (np.array([x.config.tau_m_min for x in j], ctl.dtype), np.array([x.config.tau_m_max for x in j], ctl.dtype))
+    return (
+        np.array([x.config.tau_m_min for x in j], ctl.dtype),
+        np.array([x.config.tau_m_max for x in j], ctl.dtype),
+    )
 
 
 def _check(ctl, res):
@@ -117,17 +119,29 @@ def configs(draw):
     for i in range(n_joints):
         hi = draw(st.floats(1.0, 500.0))
         lo = draw(st.one_of(st.just(-hi), st.floats(-500.0, hi * 0.9)))
-        joints.append(dict(name=f"j{i}", motor_inertia=draw(st.floats(0.01, 5.0)),
-                           stiffness=draw(st.floats(10.0, 50000.0)), link_inertia=1.0,
-                           tau_m_max=hi, tau_m_min=lo))
+        joints.append(
+            dict(
+                name=f"j{i}",
+                motor_inertia=draw(st.floats(0.01, 5.0)),
+                stiffness=draw(st.floats(10.0, 50000.0)),
+                link_inertia=1.0,
+                tau_m_max=hi,
+                tau_m_min=lo,
+            )
+        )
     return dict(
         name="prop",
         precision=draw(st.sampled_from(["float", "double"])),
         control_rate_hz=rate,
-        mpc=dict(reference=draw(st.sampled_from(["mcr", "mnr"])),
-                 prediction_dt=draw(st.floats(1.0 / rate, 0.02)), horizon=horizon, moves=moves,
-                 q_tau=draw(st.floats(0.1, 1000.0)), q_tau_dot=draw(st.sampled_from([0.0, 0.01, 0.1])),
-                 r=draw(st.floats(1e-4, 1e-1))),
+        mpc=dict(
+            reference=draw(st.sampled_from(["mcr", "mnr"])),
+            prediction_dt=draw(st.floats(1.0 / rate, 0.02)),
+            horizon=horizon,
+            moves=moves,
+            q_tau=draw(st.floats(0.1, 1000.0)),
+            q_tau_dot=draw(st.sampled_from([0.0, 0.01, 0.1])),
+            r=draw(st.floats(1e-4, 1e-1)),
+        ),
         solver=dict(iterations=draw(st.integers(1, 60)), warm_start=draw(st.booleans())),
         joints=joints,
     )

@@ -26,7 +26,7 @@ def test_zoh_matches_ode_integration(name):
     def rhs(_t, s, u):
         return [s[1], (k / b) * (u - s[0])]
 
-    for x0, u, col in (([1.0, 0.0], 0.0, None), ([0.0, 1.0], 0.0, None), ([0.0, 0.0], 1.0, 0)):
+    for x0, u in (([1.0, 0.0], 0.0), ([0.0, 1.0], 0.0), ([0.0, 0.0], 1.0)):
         sol = scipy.integrate.solve_ivp(rhs, (0, t), x0, args=(u,), rtol=1e-12, atol=1e-14, method="DOP853")
         xt = sol.y[:, -1]
         expect = jd.A_d @ np.array(x0) + jd.B_d[:, 0] * u
@@ -89,8 +89,14 @@ def _casadi_qp(jd, reference: str):
     x = ca.SX.sym("x", 2)
     u = ca.SX.sym("u")
     ode = ca.vertcat(x[1], (k / b) * (u - x[0]))
-    step = ca.integrator("F", "cvodes", {"x": x, "p": u, "ode": ode}, 0.0, mpc.prediction_dt,
-                         {"abstol": 1e-13, "reltol": 1e-13})
+    step = ca.integrator(
+        "F",
+        "cvodes",
+        {"x": x, "p": u, "ode": ode},
+        0.0,
+        mpc.prediction_dt,
+        {"abstol": 1e-13, "reltol": 1e-13},
+    )
     ubar = ca.MX.sym("U", len(mpc.blocking))
     x0 = ca.MX.sym("x0", 2)
     xd = ca.MX.sym("xd", 2)
@@ -134,8 +140,12 @@ def test_exact_box_qp_against_qpoases(name):
     jd = _joint(name)
     m = jd.moves
     hsym = ca.DM(2 * jd.H)
-    solver = ca.conic("S", "qpoases", {"h": hsym.sparsity(), "a": ca.Sparsity(0, m)},
-                      {"printLevel": "none", "terminationTolerance": 1e-14})
+    solver = ca.conic(
+        "S",
+        "qpoases",
+        {"h": hsym.sparsity(), "a": ca.Sparsity(0, m)},
+        {"printLevel": "none", "terminationTolerance": 1e-14},
+    )
     rng = np.random.default_rng(7)
     lim = jd.config.tau_m_max
     scale = np.array([lim, lim * jd.natural_frequency])
@@ -160,7 +170,9 @@ def test_unconstrained_law_is_eq23():
     e1[0] = 1
     w = np.linalg.solve(jd.H, jd.P.T @ jd.F_u.T @ jd.Qbar)
     np.testing.assert_allclose(jd.K_x, e1 @ w @ jd.F_x, rtol=1e-10)
-    np.testing.assert_allclose(jd.K_c, e1 @ w @ np.kron(np.ones((jd.config.mpc.horizon, 1)), np.eye(2)), rtol=1e-10)
+    np.testing.assert_allclose(
+        jd.K_c, e1 @ w @ np.kron(np.ones((jd.config.mpc.horizon, 1)), np.eye(2)), rtol=1e-10
+    )
 
 
 def test_shift_matrix():
@@ -180,7 +192,6 @@ def test_fgm_converges_to_exact():
     for _ in range(10):
         g = jd.G_x @ (rng.uniform(-1.5, 1.5, 2) * [100, 2500])
         lo, hi = -100.0, 100.0
-        z = twin.fgm(p.iteration_matrix, g / p.lipschitz, lo, hi, p.momentum, 3000,
-                                   np.zeros(jd.moves))
+        z = twin.fgm(p.iteration_matrix, g / p.lipschitz, lo, hi, p.momentum, 3000, np.zeros(jd.moves))
         exact = solver_design.solve_box_qp(jd.H, g, np.full(jd.moves, lo), np.full(jd.moves, hi))
         np.testing.assert_allclose(z, exact, atol=1e-6)

@@ -12,23 +12,48 @@ from conftest import EXAMPLES, ROOT
 
 def test_wheel_in_clean_venv(tmp_path):
     wheels = tmp_path / "wheels"
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w",
-                    str(wheels), str(ROOT)], check=True, capture_output=True, cwd=tmp_path)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "-w",
+            str(wheels),
+            str(ROOT),
+        ],
+        check=True,
+        capture_output=True,
+        cwd=tmp_path,
+    )
     (wheel,) = wheels.glob("fjgen-*.whl")
     env_dir = tmp_path / "venv"
     venv.EnvBuilder(with_pip=True).create(env_dir)
     py = env_dir / "bin" / "python"
-    subprocess.run([str(py), "-m", "pip", "install", "-q", str(wheel)], check=True, capture_output=True,
-                   cwd=tmp_path)
+    subprocess.run(
+        [str(py), "-m", "pip", "install", "-q", str(wheel)], check=True, capture_output=True, cwd=tmp_path
+    )
     work = tmp_path / "elsewhere"
     work.mkdir()
     cfg = work / "testbed.yaml"
     cfg.write_text((EXAMPLES / "testbed.yaml").read_text())
-    proc = subprocess.run([str(env_dir / "bin" / "fjgen"), "--config", str(cfg), "-o", "out"], cwd=work,
-                          capture_output=True, text=True)
+    proc = subprocess.run(
+        [str(env_dir / "bin" / "fjgen"), "--config", str(cfg), "-o", "out"],
+        cwd=work,
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 0, proc.stderr
-    where = subprocess.run([str(py), "-c", "import fjgen; print(fjgen.__file__)"], cwd=work,
-                           capture_output=True, text=True, check=True).stdout
+    where = subprocess.run(
+        [str(py), "-c", "import fjgen; print(fjgen.__file__)"],
+        cwd=work,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     assert str(ROOT) not in where and "site-packages" in where
     committed = ROOT / "generated" / "testbed"
     for f in committed.iterdir():

@@ -32,8 +32,13 @@ def generate(
     return generate_design(design(cfg), outdir, force=force)
 
 
-def build(config: Config | str | os.PathLike[str] | Mapping[str, Any], workdir: str | os.PathLike[str]) -> Any:
-    """Generate and compile ``config`` with cffi in ``workdir``; return a :class:`~fjgen.cffi_build.Controller`."""
+def build(
+    config: Config | str | os.PathLike[str] | Mapping[str, Any], workdir: str | os.PathLike[str]
+) -> Any:
+    """Generate and compile ``config`` with cffi in ``workdir``.
+
+    Returns a :class:`~fjgen.cffi_build.Controller`.
+    """
     from .cffi_build import build_controller
 
     cfg = config if isinstance(config, Config) else load_config(config)  # type: ignore[arg-type]

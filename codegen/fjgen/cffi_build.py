@@ -148,8 +148,11 @@ def build_controller(config: Config, workdir: Path, compiler_args: tuple[str, ..
     ffi.set_source(
         modname,
         f'#include "{prefix}.h"\n',
-        sources=[str(srcdir / f"{prefix}.c"), str(srcdir / RUNTIME_SOURCE[config.precision]),
-                 str(srcdir / f"{prefix}_selftest.c")],
+        sources=[
+            str(srcdir / f"{prefix}.c"),
+            str(srcdir / RUNTIME_SOURCE[config.precision]),
+            str(srcdir / f"{prefix}_selftest.c"),
+        ],
         include_dirs=[str(srcdir)],
         extra_compile_args=list(HOST_CFLAGS) + list(compiler_args),
     )

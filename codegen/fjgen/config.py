@@ -196,8 +196,7 @@ def _identifier(value: Any, key: str, prefix: bool = True) -> str:
     if not _IDENT.match(value) or len(value) > MAX_NAME_LENGTH:
         raise ConfigError(
             key,
-            f"must match [a-z][a-z0-9_]* with at most {MAX_NAME_LENGTH} characters, "
-            f"got {_describe(value)}",
+            f"must match [a-z][a-z0-9_]* with at most {MAX_NAME_LENGTH} characters, got {_describe(value)}",
         )
     if value in C_KEYWORDS:
         raise ConfigError(key, f"must not be a C or C++ keyword, got {value!r}")

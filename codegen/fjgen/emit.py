@@ -58,7 +58,7 @@ def c_real(value: Any, precision: str) -> str:
     else:
         x32 = np.float32(value)
         x = float(x32)
-        text = "%.9g" % x
+        text = format(x, ".9g")
         suffix = "f"
     if not np.isfinite(x):
         raise ValueError(f"cannot emit non-finite constant {x!r}")
@@ -236,6 +236,7 @@ def _template_context(design: Design) -> dict[str, Any]:
         if a.ndim == 1:
             return [c_hex(v, cfg.precision) for v in a]
         return [hexes(sub) for sub in a]
+
     return {
         "cfg": cfg,
         "prefix": prefix,

@@ -255,7 +255,8 @@ def first_move_accuracy(
         method=(
             f"{samples} random QPs (seed {seed}): tau, tau_d uniform in +-1.5 max|tau_m|, their "
             f"derivatives scaled by sqrt(K/B), a_q_hat in +-0.3 max|tau_m|; cold start; "
-            f"{tables.dtype.name} twin of the C solver against the exact box-QP solution (dual active set, KKT-checked)"
+            f"{tables.dtype.name} twin of the C solver against the exact box-QP solution "
+            "(dual active set, KKT-checked)"
         ),
     )
 

@@ -5,7 +5,7 @@ can measure offline what a fixed budget buys.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -108,8 +108,9 @@ STATUS_NUMERIC = 3
 class StepTwin:
     """Twin of ``fj_mpc_step`` for one joint, warm-start state included."""
 
-    def __init__(self, t: SolverTables, tau_m_min: float, tau_m_max: float, uses_tau_d_dot: bool,
-                 warm_start: bool):
+    def __init__(
+        self, t: SolverTables, tau_m_min: float, tau_m_max: float, uses_tau_d_dot: bool, warm_start: bool
+    ):
         self.t = t
         dt = t.dtype
         self.lo_m = dt.type(tau_m_min)
@@ -121,8 +122,9 @@ class StepTwin:
     def reset(self) -> None:
         self.u_warm[:] = 0
 
-    def step(self, tau: float, tau_dot: float, tau_d: float, tau_d_dot: float,
-             a_q_hat: float) -> tuple[np.floating, np.floating, int, int]:
+    def step(
+        self, tau: float, tau_dot: float, tau_d: float, tau_d_dot: float, a_q_hat: float
+    ) -> tuple[Any, Any, int, int]:
         """Return ``(tau_m, u, iterations, status)`` exactly as the C code would."""
         dt = self.t.dtype
         zero = dt.type(0)

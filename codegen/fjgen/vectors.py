@@ -68,8 +68,13 @@ def make_vectors(design: Design, seed: int = 2024) -> Vectors:
     tau_m = np.zeros((sets, ticks, n), design.dtype)
     status = np.zeros((sets, ticks, n), np.int32)
     for j, jd in enumerate(design.joints):
-        tw = StepTwin(jd.tables, jd.config.tau_m_min, jd.config.tau_m_max, jd.uses_tau_d_dot,
-                      design.config.solver.warm_start)
+        tw = StepTwin(
+            jd.tables,
+            jd.config.tau_m_min,
+            jd.config.tau_m_max,
+            jd.uses_tau_d_dot,
+            design.config.solver.warm_start,
+        )
         for s in range(sets):
             tw.reset()
             for k in range(ticks):

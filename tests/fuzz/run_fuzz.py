@@ -52,28 +52,56 @@ def build_target(name: str, workdir: Path, tamper: bool = False) -> Path:
     fjgen.generate(cfg, gen, force=True)
     if tamper:
         header = gen / f"{cfg.name}.h"
-        text = re.sub(r"(_TAU_M_M(IN|AX)_LIST) \{.*\}",
-                      lambda m: m.group(1) + (" { -1e-3 }" if m.group(2) == "IN" else " { 1e-3 }"),
-                      header.read_text())
+        text = re.sub(
+            r"(_TAU_M_M(IN|AX)_LIST) \{.*\}",
+            lambda m: m.group(1) + (" { -1e-3 }" if m.group(2) == "IN" else " { 1e-3 }"),
+            header.read_text(),
+        )
         header.write_text(text)
     exe = workdir / name / "fuzz_step"
     clang = shutil.which("clang")
     if clang is None:
         raise SystemExit("run_fuzz: clang is not installed (apt-get install clang libclang-rt-dev)")
-    cmd = [clang, "-std=c99", "-g", "-O1", "-fsanitize=fuzzer,address,undefined", "-fno-sanitize-recover=all",
-           f'-DFZ_HEADER="{cfg.name}.h"', f"-DFZ_PREFIX={cfg.name}", f"-DFZ_UPPER={cfg.name.upper()}",
-           "-I", str(gen), str(HERE / "fuzz_step.c"), *[str(p) for p in sorted(gen.glob("*.c"))], "-o", str(exe)]
+    cmd = [
+        clang,
+        "-std=c99",
+        "-g",
+        "-O1",
+        "-fsanitize=fuzzer,address,undefined",
+        "-fno-sanitize-recover=all",
+        f'-DFZ_HEADER="{cfg.name}.h"',
+        f"-DFZ_PREFIX={cfg.name}",
+        f"-DFZ_UPPER={cfg.name.upper()}",
+        "-I",
+        str(gen),
+        str(HERE / "fuzz_step.c"),
+        *[str(p) for p in sorted(gen.glob("*.c"))],
+        "-o",
+        str(exe),
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
-        raise SystemExit(f"run_fuzz: building the fuzz target failed (is libclang-rt-dev installed?)\n{proc.stderr}")
+        raise SystemExit(
+            f"run_fuzz: building the fuzz target failed (is libclang-rt-dev installed?)\n{proc.stderr}"
+        )
     return exe
 
 
 def run_target(exe: Path, seconds: int) -> tuple[int, int, str]:
     corpus = exe.parent / "corpus"
     corpus.mkdir(exist_ok=True)
-    proc = subprocess.run([str(exe), f"-max_total_time={seconds}", "-print_final_stats=1", "-max_len=4096",
-                           f"-artifact_prefix={exe.parent}/", str(corpus)], capture_output=True, text=True)
+    proc = subprocess.run(
+        [
+            str(exe),
+            f"-max_total_time={seconds}",
+            "-print_final_stats=1",
+            "-max_len=4096",
+            f"-artifact_prefix={exe.parent}/",
+            str(corpus),
+        ],
+        capture_output=True,
+        text=True,
+    )
     log = proc.stderr
     m = re.search(r"stat::number_of_executed_units:\s*(\d+)", log)
     execs = int(m.group(1)) if m else 0
@@ -98,19 +126,21 @@ def main() -> int:
             print(log[-3000:], file=sys.stderr)
         rows.append(f"| {name} | {args.seconds} | {execs} | {result} |")
     if args.benchmarks:
-        section = "\n".join([
-            BEGIN,
-            "## Fuzzing the generated step (`make fuzz`)",
-            "",
-            f"libFuzzer with AddressSanitizer and UndefinedBehaviorSanitizer (clang), on {machine()}. "
-            "The input bytes are raw reals fed to "
-            "`<name>_step` tick after tick; a tau_m that is not finite or leaves its limits aborts.",
-            "",
-            "| config | seconds | executions | result |",
-            "|---|---|---|---|",
-            *rows,
-            END,
-        ])
+        section = "\n".join(
+            [
+                BEGIN,
+                "## Fuzzing the generated step (`make fuzz`)",
+                "",
+                f"libFuzzer with AddressSanitizer and UndefinedBehaviorSanitizer (clang), on {machine()}. "
+                "The input bytes are raw reals fed to "
+                "`<name>_step` tick after tick; a tau_m that is not finite or leaves its limits aborts.",
+                "",
+                "| config | seconds | executions | result |",
+                "|---|---|---|---|",
+                *rows,
+                END,
+            ]
+        )
         text = args.benchmarks.read_text() if args.benchmarks.exists() else "# Benchmarks\n"
         if BEGIN in text:
             text = re.sub(re.escape(BEGIN) + ".*?" + re.escape(END), lambda _: section, text, flags=re.S)
