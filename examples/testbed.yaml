@@ -19,3 +19,23 @@ joints:
     stiffness: 374.0        # K [Nm/rad]
     link_inertia: 1.0       # M [kg m^2]
     tau_m_max: 100.0        # [Nm]
+simulation:                 # the paper's section 5 testbed
+  duration: 1.0
+  derivatives: numeric      # tau_d', tau_d'' and q'' by filtered differences, as on the testbed
+  delay_ticks: 1            # one tick of computation delay
+  q_d: 0.25                 # step of 0.25 rad (section 5.2)
+  k_d: 100.0
+  d_d: 20.0
+  fbl: {k_tau: 3429.8, d_tau: 118.2}  # Table 2
+  sensors:
+    link_encoder_bits: 23   # Heidenhain ECN1023
+    motor_encoder_bits: 20  # motor-side encoder of the LWR III joint unit (assumed)
+    tau_dot_cutoff_hz: 300.0
+  contact:                  # section 5.3: link against a stiff end stop
+    stop_angle: 0.0
+    stiffness: 2.0e4
+    damping: 50.0
+    base_torque: 40.0
+    peak_torque: 130.0
+    rise_time: 1.5
+    release_time: 2.0

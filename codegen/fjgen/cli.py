@@ -66,8 +66,55 @@ def design_warnings(des: Design) -> list[str]:
     return out
 
 
+def _simulate_parser() -> argparse.ArgumentParser:
+    from .sim import CONTROLLERS, SCENARIOS
+
+    p = argparse.ArgumentParser(prog="fjgen simulate", description="Run the generated controller in closed loop.")
+    p.add_argument("--config", required=True, metavar="FILE")
+    p.add_argument("--scenario", choices=SCENARIOS, default="step")
+    p.add_argument("--controller", choices=CONTROLLERS, default="mnr")
+    p.add_argument("--duration", type=float, metavar="S", help="seconds (default: simulation.duration)")
+    p.add_argument("--csv", metavar="FILE", help="write one row per control tick")
+    p.add_argument("--plot", metavar="PNG", help="write a figure of q, tau, tau_m and e")
+    p.add_argument("--workdir", metavar="DIR", help="where the controller is compiled (default: a temp folder)")
+    return p
+
+
+def simulate_main(argv: list[str]) -> int:
+    args = _simulate_parser().parse_args(argv)
+    try:
+        cfg = load_config(args.config)
+        if args.duration is not None and not args.duration > 0:
+            raise ConfigError("--duration", f"must be > 0, got {args.duration}")
+    except ConfigError as exc:
+        print(f"fjgen: error: {exc}", file=sys.stderr)
+        return 2
+    from .sim import simulate
+    from .sim.closed_loop import print_progress
+    from .sim.metrics import metrics
+
+    long_run = (args.duration or (cfg.simulation.duration if cfg.simulation else 1.0)) >= 1.0
+    tr = simulate(cfg, args.scenario, args.controller, args.duration, args.workdir,
+                  progress=print_progress if long_run and sys.stderr.isatty() else None)
+    if args.csv:
+        tr.to_csv(args.csv)
+    if args.plot:
+        from .sim.plots import overview
+
+        try:
+            overview(tr, args.plot)
+        except RuntimeError as exc:
+            print(f"fjgen: error: {exc}", file=sys.stderr)
+            return 2
+    for key, value in metrics(tr).items():
+        print(f"{key}: {value:.6g}" if isinstance(value, float) else f"{key}: {value}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args_list = list(sys.argv[1:] if argv is None else argv)
+    if args_list[:1] == ["simulate"]:
+        return simulate_main(args_list[1:])
     if args_list[:1] == ["generate"]:
         args_list = args_list[1:]
     parser = _parser()

@@ -79,6 +79,18 @@ class SolverSettings:
 
 
 @dataclass(frozen=True)
+class PlantSettings:
+    """The simulated plant of one joint (``joints[i].plant``); defaults are the nominal model."""
+
+    motor_inertia: float  #: true B [kg m^2]
+    stiffness: float  #: true K [Nm/rad]
+    link_inertia: float  #: true link inertia [kg m^2]
+    gravity_torque: float  #: m g l of a pendulum link, g(q) = m g l sin q [Nm]
+    viscous_friction: float  #: motor viscous friction [Nm s/rad]
+    coulomb_friction: float  #: motor Coulomb friction [Nm]
+
+
+@dataclass(frozen=True)
 class JointConfig:
     """One elastic joint: plant parameters, motor limits and its MPC design."""
 
@@ -89,6 +101,51 @@ class JointConfig:
     tau_m_min: float  #: lower motor torque limit [Nm]
     tau_m_max: float  #: upper motor torque limit [Nm]
     mpc: MpcSettings
+    plant: PlantSettings | None = None  #: simulation only; None: the nominal model
+
+
+@dataclass(frozen=True)
+class SensorSettings:
+    """Sensors of the simulated drive (``simulation.sensors``)."""
+
+    link_encoder_bits: int  #: 0: ideal
+    motor_encoder_bits: int  #: 0: ideal
+    torque_noise: float  #: white noise on the measured torque [Nm rms]
+    tau_dot_cutoff_hz: float  #: tau' by a filtered difference with this cutoff; 0: exact
+    seed: int
+
+
+@dataclass(frozen=True)
+class ContactSettings:
+    """The contact scenario (``simulation.contact``): link pressed against a stiff end stop."""
+
+    stop_angle: float  #: [rad]
+    stiffness: float  #: [Nm/rad]
+    damping: float  #: [Nm s/rad]
+    base_torque: float  #: feasible torque level [Nm]
+    peak_torque: float  #: peak of the smooth bump, beyond the saturation level [Nm]
+    rise_time: float  #: length of the smooth bump [s]
+    release_time: float  #: step of the reference to zero [s]
+
+
+@dataclass(frozen=True)
+class SimulationSettings:
+    """Closed-loop simulation settings (``simulation:``); they do not change the generated C."""
+
+    duration: float  #: [s]
+    substeps: int  #: RK4 substeps per control tick for nonlinear plants
+    delay_ticks: int  #: computation delay, 0 or 1 tick
+    derivatives: str  #: "model" (analytic from the model) or "numeric" (filtered differences)
+    link_model: str  #: "independent" or "two_link" (planar arm with Coriolis)
+    link_lengths: tuple[float, ...]
+    link_masses: tuple[float, ...]
+    q_d: float  #: link position step of the step scenario [rad]
+    k_d: float  #: compliance stiffness K_d [Nm/rad], eq. (21)
+    d_d: float | None  #: compliance damping; None: 2 sqrt(K_d m)
+    fbl_k_tau: float | None  #: FBL K_tau [1/s^2]; None: the MPC's equivalent gain
+    fbl_d_tau: float | None  #: FBL D_tau [1/s]
+    sensors: SensorSettings
+    contact: ContactSettings
 
 
 @dataclass(frozen=True)
@@ -100,14 +157,20 @@ class Config:
     control_rate_hz: float
     solver: SolverSettings
     joints: tuple[JointConfig, ...]
+    simulation: SimulationSettings | None = None
 
     @property
     def control_period(self) -> float:
         return 1.0 / self.control_rate_hz
 
     def normalized(self) -> dict[str, Any]:
-        """The config as plain data with every default filled in (what the hash covers)."""
-        return asdict(self)
+        """The controller part of the config as plain data, defaults filled in (what the hash
+        covers; simulation and plant settings do not change the generated code)."""
+        data = asdict(self)
+        data.pop("simulation")
+        for joint in data["joints"]:
+            joint.pop("plant")
+        return data
 
     def digest(self) -> str:
         """First 16 hex digits of the SHA-256 of the normalized config (goes into headers)."""
@@ -214,7 +277,13 @@ def _identifier(value: Any, key: str, prefix: bool = True) -> str:
 # --------------------------------------------------------------------------------------------
 # schema
 
-_TOP_KEYS = ("name", "precision", "control_rate_hz", "mpc", "solver", "joints")
+_TOP_KEYS = ("name", "precision", "control_rate_hz", "mpc", "solver", "joints", "simulation")
+_PLANT_KEYS = ("motor_inertia", "stiffness", "link_inertia", "gravity_torque", "viscous_friction",
+               "coulomb_friction")
+_SIM_KEYS = ("duration", "substeps", "delay_ticks", "derivatives", "link_model", "link_lengths", "link_masses",
+             "q_d", "k_d", "d_d", "fbl", "sensors", "contact")
+_SENSOR_KEYS = ("link_encoder_bits", "motor_encoder_bits", "torque_noise", "tau_dot_cutoff_hz", "seed")
+_CONTACT_KEYS = ("stop_angle", "stiffness", "damping", "base_torque", "peak_torque", "rise_time", "release_time")
 _MPC_KEYS = ("reference", "prediction_dt", "horizon", "moves", "blocking", "q_tau", "q_tau_dot", "r")
 _SOLVER_KEYS = ("iterations", "warm_start")
 _JOINT_KEYS = (
@@ -225,6 +294,7 @@ _JOINT_KEYS = (
     "tau_m_max",
     "tau_m_min",
     "mpc",
+    "plant",
 )
 _MPC_DEFAULTS: dict[str, Any] = {
     "reference": "mnr",
@@ -342,19 +412,119 @@ def config_from_mapping(data: Any) -> Config:
         merged.update(override)
         origin = f"{where}.mpc" if override else "mpc"
         mpc = _mpc(merged, origin, 1.0 / rate)
-        joints.append(JointConfig(jname, b, k, m, lo, hi, mpc))
+        plant = _plant(jm.get("plant"), f"{where}.plant", b, k, m)
+        joints.append(JointConfig(jname, b, k, m, lo, hi, mpc, plant))
 
-    return Config(name, str(precision), rate, SolverSettings(iterations, warm), tuple(joints))
+    simulation = _simulation(top.get("simulation", {}), rate, len(joints))
+    return Config(name, str(precision), rate, SolverSettings(iterations, warm), tuple(joints), simulation)
+
+
+def _plant(raw: Any, where: str, b: float, k: float, m: float) -> PlantSettings:
+    pm = _mapping(raw if raw is not None else {}, where)
+    _check_keys(pm, _PLANT_KEYS, where)
+
+    def num(key: str, default: float, positive: bool = False) -> float:
+        return _number(pm.get(key, default), f"{where}.{key}", positive=positive, nonnegative=not positive)
+
+    gravity = _number(pm.get("gravity_torque", 0.0), f"{where}.gravity_torque")
+    return PlantSettings(num("motor_inertia", b, True), num("stiffness", k, True), num("link_inertia", m, True),
+                         gravity, num("viscous_friction", 0.0), num("coulomb_friction", 0.0))
+
+
+def _simulation(raw: Any, rate: float, n_joints: int) -> SimulationSettings:
+    where = "simulation"
+    sm = _mapping(raw, where)
+    _check_keys(sm, _SIM_KEYS, where)
+
+    def num(m: Mapping[str, Any], w: str, key: str, default: float, *, positive: bool = False,
+            nonnegative: bool = False) -> float:
+        return _number(m.get(key, default), f"{w}.{key}", positive=positive, nonnegative=nonnegative)
+
+    def choice(key: str, default: str, allowed: tuple[str, ...]) -> str:
+        value = sm.get(key, default)
+        if value not in allowed:
+            raise ConfigError(f"{where}.{key}", f"must be one of {', '.join(allowed)}, got {_describe(value)}")
+        return str(value)
+
+    link_model = choice("link_model", "independent", ("independent", "two_link"))
+    lengths: tuple[float, ...] = ()
+    masses: tuple[float, ...] = ()
+    if link_model == "two_link":
+        if n_joints != 2:
+            raise ConfigError(f"{where}.link_model", f"two_link needs exactly 2 joints, got {n_joints}")
+        for key in ("link_lengths", "link_masses"):
+            value = sm.get(key)
+            if not isinstance(value, list) or len(value) != 2:
+                raise ConfigError(f"{where}.{key}", f"must be a list of 2 positive numbers, got {_describe(value)}")
+            vals = tuple(_number(v, f"{where}.{key}[{i}]", positive=True) for i, v in enumerate(value))
+            if key == "link_lengths":
+                lengths = vals
+            else:
+                masses = vals
+    fbl = _mapping(sm.get("fbl", {}), f"{where}.fbl")
+    _check_keys(fbl, ("k_tau", "d_tau"), f"{where}.fbl")
+    fk = None if fbl.get("k_tau") is None else _number(fbl["k_tau"], f"{where}.fbl.k_tau", positive=True)
+    fd = None if fbl.get("d_tau") is None else _number(fbl["d_tau"], f"{where}.fbl.d_tau", positive=True)
+    sen = _mapping(sm.get("sensors", {}), f"{where}.sensors")
+    _check_keys(sen, _SENSOR_KEYS, f"{where}.sensors")
+    ws = f"{where}.sensors"
+    sensors = SensorSettings(
+        _integer(sen.get("link_encoder_bits", 0), f"{ws}.link_encoder_bits", 0, 40),
+        _integer(sen.get("motor_encoder_bits", 0), f"{ws}.motor_encoder_bits", 0, 40),
+        num(sen, ws, "torque_noise", 0.0, nonnegative=True),
+        num(sen, ws, "tau_dot_cutoff_hz", 0.0, nonnegative=True),
+        _integer(sen.get("seed", 1), f"{ws}.seed", 0, 2**31 - 1),
+    )
+    if sensors.tau_dot_cutoff_hz >= rate / 2:
+        raise ConfigError(f"{ws}.tau_dot_cutoff_hz",
+                          f"must be below half the control rate ({rate / 2:g} Hz), got {sensors.tau_dot_cutoff_hz!r}")
+    con = _mapping(sm.get("contact", {}), f"{where}.contact")
+    _check_keys(con, _CONTACT_KEYS, f"{where}.contact")
+    wc = f"{where}.contact"
+    contact = ContactSettings(
+        num(con, wc, "stop_angle", 0.0),
+        num(con, wc, "stiffness", 2.0e4, positive=True),
+        num(con, wc, "damping", 50.0, nonnegative=True),
+        num(con, wc, "base_torque", 40.0),
+        num(con, wc, "peak_torque", 130.0),
+        num(con, wc, "rise_time", 1.5, positive=True),
+        num(con, wc, "release_time", 2.0, positive=True),
+    )
+    d_d = sm.get("d_d")
+    return SimulationSettings(
+        duration=num(sm, where, "duration", 1.0, positive=True),
+        substeps=_integer(sm.get("substeps", 4), f"{where}.substeps", 1, 100),
+        delay_ticks=_integer(sm.get("delay_ticks", 0), f"{where}.delay_ticks", 0, 1),
+        derivatives=choice("derivatives", "model", ("model", "numeric")),
+        link_model=link_model,
+        link_lengths=lengths,
+        link_masses=masses,
+        q_d=num(sm, where, "q_d", 0.25),
+        k_d=num(sm, where, "k_d", 100.0, positive=True),
+        d_d=None if d_d is None else _number(d_d, f"{where}.d_d", nonnegative=True),
+        fbl_k_tau=fk,
+        fbl_d_tau=fd,
+        sensors=sensors,
+        contact=contact,
+    )
 
 
 class _BoundedLoader(yaml.SafeLoader):
-    """A safe loader that refuses aliases, so anchor bombs cannot expand."""
+    """A safe loader that refuses aliases, so anchor bombs cannot expand, and reads floats the
+    YAML 1.2 way (``2.0e4`` and ``1e3`` are numbers, not strings as in YAML 1.1)."""
 
     def compose_node(self, parent: Any, index: Any) -> Any:  # type: ignore[override]
         if self.check_event(yaml.AliasEvent):
             event = self.peek_event()
             raise ConfigError("config", f"YAML aliases are not allowed (line {event.start_mark.line + 1})")
         return super().compose_node(parent, index)
+
+
+_BoundedLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."),
+)
 
 
 def load_config(source: str | Path | Mapping[str, Any]) -> Config:

@@ -1,0 +1,195 @@
+"""Scenarios of the paper run in closed loop: the outer compliance loop (21) or a torque
+profile, the torque controller, the sensors and the plant, one control tick at a time."""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ..config import Config
+from ..design import design
+from .controllers import FblController, MpcController
+from .plant import Plant
+from .sensors import FilteredDifference, Sensors
+
+CONTROLLERS = ("mcr", "mnr", "fbl", "fbl-sat")
+SCENARIOS = ("step", "contact")
+#: Cutoff of the filtered differences used for numerically differentiated signals [Hz].
+NUMERIC_CUTOFF_HZ = 200.0
+
+
+@dataclass
+class Trajectory:
+    """One row per control tick; arrays (ticks, joints) except ``t``."""
+
+    t: np.ndarray
+    q: np.ndarray
+    q_dot: np.ndarray
+    theta: np.ndarray
+    tau: np.ndarray
+    tau_d: np.ndarray
+    tau_m: np.ndarray
+    u: np.ndarray
+    status: np.ndarray
+    iterations: np.ndarray
+    q_d: np.ndarray
+    joint_names: tuple[str, ...]
+    controller: str
+    scenario: str
+    tau_m_min: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    tau_m_max: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    loop_seconds: float = 0.0  #: wall time of the tick loop alone (set-up and build excluded)
+
+    @property
+    def e(self) -> np.ndarray:
+        """Torque error e = tau - tau_d (SPEC section 9), from the true joint torque."""
+        return self.tau - self.tau_d
+
+    def columns(self) -> dict[str, np.ndarray]:
+        cols: dict[str, np.ndarray] = {"t": self.t}
+        for key in ("q", "q_dot", "theta", "tau", "tau_d", "tau_m", "e", "u", "status", "iterations"):
+            arr = getattr(self, key)
+            for j, name in enumerate(self.joint_names):
+                cols[key if len(self.joint_names) == 1 else f"{key}_{name}"] = arr[:, j]
+        return cols
+
+    def to_csv(self, path: str | Path) -> None:
+        cols = self.columns()
+        data = np.column_stack(list(cols.values()))
+        np.savetxt(path, data, delimiter=",", header=",".join(cols), comments="", fmt="%.10g")
+
+
+def contact_profile(t: float, c) -> tuple[float, float, float]:
+    """Smooth torque reference of the contact scenario and its first two derivatives.
+
+    A smooth rise to ``base_torque`` over the first quarter of ``rise_time`` plus a sin^2 bump to
+    ``peak_torque`` (beyond what the motor can hold) over ``rise_time``; a step to zero at
+    ``release_time``.
+    """
+    if t >= c.release_time:
+        return 0.0, 0.0, 0.0
+    t_on = 0.25 * c.rise_time
+    s = min(t / t_on, 1.0)
+    base = c.base_torque * s * s * (3 - 2 * s)
+    base_d = c.base_torque * 6 * s * (1 - s) / t_on if s < 1.0 else 0.0
+    base_dd = c.base_torque * (6 - 12 * s) / t_on**2 if s < 1.0 else 0.0
+    if t < c.rise_time:
+        w = np.pi / c.rise_time
+        amp = c.peak_torque - c.base_torque
+        bump, bump_d, bump_dd = amp * np.sin(w * t) ** 2, amp * w * np.sin(2 * w * t), 2 * amp * w**2 * np.cos(2 * w * t)
+    else:
+        bump = bump_d = bump_dd = 0.0
+    return base + bump, base_d + bump_d, base_dd + bump_dd
+
+
+def simulate(
+    config: Config,
+    scenario: str = "step",
+    controller: str = "mnr",
+    duration: float | None = None,
+    workdir: str | Path | None = None,
+    backend: str = "c",
+    progress: Callable[[float], None] | None = None,
+) -> Trajectory:
+    """Run one scenario in closed loop and return the trajectory.
+
+    ``controller``: mcr or mnr (the generated MPC with that reference model), fbl (nominal,
+    unsaturated) or fbl-sat. ``backend`` applies to the MPC: "c", "twin" or "exact".
+    """
+    sim = config.simulation
+    assert sim is not None
+    if scenario not in SCENARIOS:
+        raise ValueError(f"scenario must be one of {', '.join(SCENARIOS)}, got {scenario!r}")
+    if controller not in CONTROLLERS:
+        raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)}, got {controller!r}")
+    n = len(config.joints)
+    dt = config.control_period
+    duration = sim.duration if duration is None else duration
+    ticks = int(round(duration / dt))
+    plant = Plant(config, sim.contact if scenario == "contact" else None)
+    sensors = Sensors(config)
+    B = np.array([j.motor_inertia for j in config.joints])
+    m = np.array([j.link_inertia for j in config.joints])
+    lo = np.array([j.tau_m_min for j in config.joints])
+    hi = np.array([j.tau_m_max for j in config.joints])
+    k_d = sim.k_d
+    d_d = np.full(n, sim.d_d) if sim.d_d is not None else 2.0 * np.sqrt(k_d * m)
+
+    if controller in ("mcr", "mnr"):
+        wd = Path(workdir) if workdir is not None else Path(tempfile.mkdtemp(prefix="fjgen-sim-"))
+        ctl: MpcController | FblController = MpcController(config, controller, wd, backend)
+    else:
+        des = design(config)
+        k_tau = np.array([sim.fbl_k_tau or jd.gains["K_tau_equivalent"] for jd in des.joints])
+        d_tau = np.array([sim.fbl_d_tau or jd.gains["D_tau_equivalent"] for jd in des.joints])
+        ctl = FblController(config, controller == "fbl-sat", k_tau, d_tau)
+
+    x = np.zeros(4 * n)
+    if scenario == "contact":
+        x[:n] = sim.contact.stop_angle
+        x[2 * n : 3 * n] = sim.contact.stop_angle
+    q_d = np.full(n, sim.q_d if scenario == "step" else 0.0)
+    numeric = sim.derivatives == "numeric"
+    if numeric:
+        d1 = FilteredDifference(dt, NUMERIC_CUTOFF_HZ, n)
+        d2 = FilteredDifference(dt, NUMERIC_CUTOFF_HZ, n)
+        dq = FilteredDifference(dt, NUMERIC_CUTOFF_HZ, n)
+
+    rows = {k: np.zeros((ticks, n)) for k in ("q", "q_dot", "theta", "tau", "tau_d", "tau_m", "u", "status",
+                                              "iterations")}
+    pending = np.zeros(n)
+    report_every = max(1, ticks // 10)
+    started = time.perf_counter()
+    for k in range(ticks):
+        t = k * dt
+        meas = sensors.measure(x, n)
+        # desired torque and its derivatives
+        if scenario == "step":
+            tau_d = -k_d * (meas.q - q_d) - d_d * meas.q_dot
+        else:
+            prof = contact_profile(t, sim.contact)
+            tau_d = np.full(n, prof[0])
+        if numeric:
+            tau_d_dot = d1(tau_d).copy()
+            tau_d_ddot = d2(tau_d_dot).copy()
+            q_ddot = dq(meas.q_dot).copy()
+        else:
+            q_ddot = plant.link_acceleration(x)
+            if scenario == "step":
+                q_dddot = meas.tau_dot / m
+                tau_d_dot = -k_d * meas.q_dot - d_d * q_ddot
+                tau_d_ddot = -k_d * q_ddot - d_d * q_dddot
+            else:
+                tau_d_dot, tau_d_ddot = np.full(n, prof[1]), np.full(n, prof[2])
+        a_q_hat = -B * q_ddot  # pre-compensation (5); no friction estimate here
+        if isinstance(ctl, FblController):
+            tau_m = ctl(meas.tau, meas.tau_dot, tau_d, tau_d_dot, tau_d_ddot, a_q_hat)
+            u, status, iters = ctl.u, np.zeros(n), np.zeros(n)
+        else:
+            tau_m = ctl(meas.tau, meas.tau_dot, tau_d, tau_d_dot, a_q_hat)
+            u, status, iters = ctl.u, ctl.status, ctl.iterations
+        applied = pending if sim.delay_ticks else tau_m
+        pending = tau_m
+        rows["q"][k], rows["q_dot"][k] = x[:n], x[n : 2 * n]
+        rows["theta"][k], rows["tau"][k] = x[2 * n : 3 * n], plant.joint_torque(x)
+        rows["tau_d"][k], rows["tau_m"][k], rows["u"][k] = tau_d, applied, u
+        rows["status"][k], rows["iterations"][k] = status, iters
+        x = plant.step(x, applied)
+        if progress is not None and (k + 1) % report_every == 0:
+            progress((k + 1) / ticks)
+    loop_seconds = time.perf_counter() - started
+    return Trajectory(
+        loop_seconds=loop_seconds,
+        t=np.arange(ticks) * dt, q_d=q_d, joint_names=tuple(j.name for j in config.joints),
+        controller=controller, scenario=scenario, tau_m_min=lo, tau_m_max=hi, **rows,
+    )
+
+
+def print_progress(fraction: float) -> None:
+    print(f"\rsimulating: {100 * fraction:3.0f} %", end="" if fraction < 1 else "\n", file=sys.stderr, flush=True)
