@@ -24,4 +24,4 @@ simulation:                 # the paper's section 4: ideal sensors, model-based 
   derivatives: model
   q_d: 1.0                  # step of 1 rad at t = 0
   k_d: 200.0                # D_d = 2 sqrt(K_d m) = 40 by default
-  fbl: {k_tau: 2.5e5, d_tau: 1.0e3}   # B K^-1 K_tau = 666.7, B K^-1 D_tau = 2.7 (SPEC section 7)
+  fbl: {k_tau: 2.5e+5, d_tau: 1.0e+3}   # B K^-1 K_tau = 666.7, B K^-1 D_tau = 2.7 (SPEC section 7)

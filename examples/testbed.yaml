@@ -33,7 +33,7 @@ simulation:                 # the paper's section 5 testbed
     tau_dot_cutoff_hz: 300.0
   contact:                  # section 5.3: link against a stiff end stop
     stop_angle: 0.0
-    stiffness: 2.0e4
+    stiffness: 20000.0
     damping: 50.0
     base_torque: 40.0
     peak_torque: 130.0

@@ -69,14 +69,18 @@ def design_warnings(des: Design) -> list[str]:
 def _simulate_parser() -> argparse.ArgumentParser:
     from .sim import CONTROLLERS, SCENARIOS
 
-    p = argparse.ArgumentParser(prog="fjgen simulate", description="Run the generated controller in closed loop.")
+    p = argparse.ArgumentParser(
+        prog="fjgen simulate", description="Run the generated controller in closed loop."
+    )
     p.add_argument("--config", required=True, metavar="FILE")
     p.add_argument("--scenario", choices=SCENARIOS, default="step")
     p.add_argument("--controller", choices=CONTROLLERS, default="mnr")
     p.add_argument("--duration", type=float, metavar="S", help="seconds (default: simulation.duration)")
     p.add_argument("--csv", metavar="FILE", help="write one row per control tick")
     p.add_argument("--plot", metavar="PNG", help="write a figure of q, tau, tau_m and e")
-    p.add_argument("--workdir", metavar="DIR", help="where the controller is compiled (default: a temp folder)")
+    p.add_argument(
+        "--workdir", metavar="DIR", help="where the controller is compiled (default: a temp folder)"
+    )
     return p
 
 
@@ -94,8 +98,14 @@ def simulate_main(argv: list[str]) -> int:
     from .sim.metrics import metrics
 
     long_run = (args.duration or (cfg.simulation.duration if cfg.simulation else 1.0)) >= 1.0
-    tr = simulate(cfg, args.scenario, args.controller, args.duration, args.workdir,
-                  progress=print_progress if long_run and sys.stderr.isatty() else None)
+    tr = simulate(
+        cfg,
+        args.scenario,
+        args.controller,
+        args.duration,
+        args.workdir,
+        progress=print_progress if long_run and sys.stderr.isatty() else None,
+    )
     if args.csv:
         tr.to_csv(args.csv)
     if args.plot:

@@ -278,12 +278,39 @@ def _identifier(value: Any, key: str, prefix: bool = True) -> str:
 # schema
 
 _TOP_KEYS = ("name", "precision", "control_rate_hz", "mpc", "solver", "joints", "simulation")
-_PLANT_KEYS = ("motor_inertia", "stiffness", "link_inertia", "gravity_torque", "viscous_friction",
-               "coulomb_friction")
-_SIM_KEYS = ("duration", "substeps", "delay_ticks", "derivatives", "link_model", "link_lengths", "link_masses",
-             "q_d", "k_d", "d_d", "fbl", "sensors", "contact")
+_PLANT_KEYS = (
+    "motor_inertia",
+    "stiffness",
+    "link_inertia",
+    "gravity_torque",
+    "viscous_friction",
+    "coulomb_friction",
+)
+_SIM_KEYS = (
+    "duration",
+    "substeps",
+    "delay_ticks",
+    "derivatives",
+    "link_model",
+    "link_lengths",
+    "link_masses",
+    "q_d",
+    "k_d",
+    "d_d",
+    "fbl",
+    "sensors",
+    "contact",
+)
 _SENSOR_KEYS = ("link_encoder_bits", "motor_encoder_bits", "torque_noise", "tau_dot_cutoff_hz", "seed")
-_CONTACT_KEYS = ("stop_angle", "stiffness", "damping", "base_torque", "peak_torque", "rise_time", "release_time")
+_CONTACT_KEYS = (
+    "stop_angle",
+    "stiffness",
+    "damping",
+    "base_torque",
+    "peak_torque",
+    "rise_time",
+    "release_time",
+)
 _MPC_KEYS = ("reference", "prediction_dt", "horizon", "moves", "blocking", "q_tau", "q_tau_dot", "r")
 _SOLVER_KEYS = ("iterations", "warm_start")
 _JOINT_KEYS = (
@@ -427,8 +454,14 @@ def _plant(raw: Any, where: str, b: float, k: float, m: float) -> PlantSettings:
         return _number(pm.get(key, default), f"{where}.{key}", positive=positive, nonnegative=not positive)
 
     gravity = _number(pm.get("gravity_torque", 0.0), f"{where}.gravity_torque")
-    return PlantSettings(num("motor_inertia", b, True), num("stiffness", k, True), num("link_inertia", m, True),
-                         gravity, num("viscous_friction", 0.0), num("coulomb_friction", 0.0))
+    return PlantSettings(
+        num("motor_inertia", b, True),
+        num("stiffness", k, True),
+        num("link_inertia", m, True),
+        gravity,
+        num("viscous_friction", 0.0),
+        num("coulomb_friction", 0.0),
+    )
 
 
 def _simulation(raw: Any, rate: float, n_joints: int) -> SimulationSettings:
@@ -436,14 +469,23 @@ def _simulation(raw: Any, rate: float, n_joints: int) -> SimulationSettings:
     sm = _mapping(raw, where)
     _check_keys(sm, _SIM_KEYS, where)
 
-    def num(m: Mapping[str, Any], w: str, key: str, default: float, *, positive: bool = False,
-            nonnegative: bool = False) -> float:
+    def num(
+        m: Mapping[str, Any],
+        w: str,
+        key: str,
+        default: float,
+        *,
+        positive: bool = False,
+        nonnegative: bool = False,
+    ) -> float:
         return _number(m.get(key, default), f"{w}.{key}", positive=positive, nonnegative=nonnegative)
 
     def choice(key: str, default: str, allowed: tuple[str, ...]) -> str:
         value = sm.get(key, default)
         if value not in allowed:
-            raise ConfigError(f"{where}.{key}", f"must be one of {', '.join(allowed)}, got {_describe(value)}")
+            raise ConfigError(
+                f"{where}.{key}", f"must be one of {', '.join(allowed)}, got {_describe(value)}"
+            )
         return str(value)
 
     link_model = choice("link_model", "independent", ("independent", "two_link"))
@@ -455,7 +497,9 @@ def _simulation(raw: Any, rate: float, n_joints: int) -> SimulationSettings:
         for key in ("link_lengths", "link_masses"):
             value = sm.get(key)
             if not isinstance(value, list) or len(value) != 2:
-                raise ConfigError(f"{where}.{key}", f"must be a list of 2 positive numbers, got {_describe(value)}")
+                raise ConfigError(
+                    f"{where}.{key}", f"must be a list of 2 positive numbers, got {_describe(value)}"
+                )
             vals = tuple(_number(v, f"{where}.{key}[{i}]", positive=True) for i, v in enumerate(value))
             if key == "link_lengths":
                 lengths = vals
@@ -476,8 +520,10 @@ def _simulation(raw: Any, rate: float, n_joints: int) -> SimulationSettings:
         _integer(sen.get("seed", 1), f"{ws}.seed", 0, 2**31 - 1),
     )
     if sensors.tau_dot_cutoff_hz >= rate / 2:
-        raise ConfigError(f"{ws}.tau_dot_cutoff_hz",
-                          f"must be below half the control rate ({rate / 2:g} Hz), got {sensors.tau_dot_cutoff_hz!r}")
+        raise ConfigError(
+            f"{ws}.tau_dot_cutoff_hz",
+            f"must be below half the control rate ({rate / 2:g} Hz), got {sensors.tau_dot_cutoff_hz!r}",
+        )
     con = _mapping(sm.get("contact", {}), f"{where}.contact")
     _check_keys(con, _CONTACT_KEYS, f"{where}.contact")
     wc = f"{where}.contact"

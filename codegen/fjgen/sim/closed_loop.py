@@ -6,9 +6,9 @@ from __future__ import annotations
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -82,7 +82,11 @@ def contact_profile(t: float, c) -> tuple[float, float, float]:
     if t < c.rise_time:
         w = np.pi / c.rise_time
         amp = c.peak_torque - c.base_torque
-        bump, bump_d, bump_dd = amp * np.sin(w * t) ** 2, amp * w * np.sin(2 * w * t), 2 * amp * w**2 * np.cos(2 * w * t)
+        bump, bump_d, bump_dd = (
+            amp * np.sin(w * t) ** 2,
+            amp * w * np.sin(2 * w * t),
+            2 * amp * w**2 * np.cos(2 * w * t),
+        )
     else:
         bump = bump_d = bump_dd = 0.0
     return base + bump, base_d + bump_d, base_dd + bump_dd
@@ -141,8 +145,10 @@ def simulate(
         d2 = FilteredDifference(dt, NUMERIC_CUTOFF_HZ, n)
         dq = FilteredDifference(dt, NUMERIC_CUTOFF_HZ, n)
 
-    rows = {k: np.zeros((ticks, n)) for k in ("q", "q_dot", "theta", "tau", "tau_d", "tau_m", "u", "status",
-                                              "iterations")}
+    rows = {
+        k: np.zeros((ticks, n))
+        for k in ("q", "q_dot", "theta", "tau", "tau_d", "tau_m", "u", "status", "iterations")
+    }
     pending = np.zeros(n)
     report_every = max(1, ticks // 10)
     started = time.perf_counter()
@@ -186,10 +192,21 @@ def simulate(
     loop_seconds = time.perf_counter() - started
     return Trajectory(
         loop_seconds=loop_seconds,
-        t=np.arange(ticks) * dt, q_d=q_d, joint_names=tuple(j.name for j in config.joints),
-        controller=controller, scenario=scenario, tau_m_min=lo, tau_m_max=hi, **rows,
+        t=np.arange(ticks) * dt,
+        q_d=q_d,
+        joint_names=tuple(j.name for j in config.joints),
+        controller=controller,
+        scenario=scenario,
+        tau_m_min=lo,
+        tau_m_max=hi,
+        **rows,
     )
 
 
 def print_progress(fraction: float) -> None:
-    print(f"\rsimulating: {100 * fraction:3.0f} %", end="" if fraction < 1 else "\n", file=sys.stderr, flush=True)
+    print(
+        f"\rsimulating: {100 * fraction:3.0f} %",
+        end="" if fraction < 1 else "\n",
+        file=sys.stderr,
+        flush=True,
+    )

@@ -30,8 +30,12 @@ class MpcController:
 
             self.ctl: Any = build_controller(cfg, workdir)
         elif backend == "twin":
-            self.twins = [StepTwin(j.tables, j.config.tau_m_min, j.config.tau_m_max, j.uses_tau_d_dot,
-                                   cfg.solver.warm_start) for j in self.design.joints]
+            self.twins = [
+                StepTwin(
+                    j.tables, j.config.tau_m_min, j.config.tau_m_max, j.uses_tau_d_dot, cfg.solver.warm_start
+                )
+                for j in self.design.joints
+            ]
         self.lo = np.array([j.config.tau_m_min for j in self.design.joints])
         self.hi = np.array([j.config.tau_m_max for j in self.design.joints])
         self.u = np.zeros(len(joints))
@@ -56,7 +60,9 @@ class MpcController:
                 tau_m, u, it, st = self.twins[j].step(tau[j], tau_dot[j], tau_d[j], tau_d_dot[j], a_q_hat[j])
             else:
                 xd = [tau_d[j], tau_d_dot[j] if jd.uses_tau_d_dot else 0.0]
-                moves = jd.solve_exact([tau[j], tau_dot[j]], xd, self.lo[j] + a_q_hat[j], self.hi[j] + a_q_hat[j])
+                moves = jd.solve_exact(
+                    [tau[j], tau_dot[j]], xd, self.lo[j] + a_q_hat[j], self.hi[j] + a_q_hat[j]
+                )
                 u, it, st = moves[0], 0, 0
                 tau_m = np.clip(u - a_q_hat[j], self.lo[j], self.hi[j])
             out[j], self.u[j], self.iterations[j], self.status[j] = tau_m, u, it, st

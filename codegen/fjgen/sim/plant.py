@@ -41,8 +41,9 @@ class Plant:
         self.contact = contact
         self.substeps = sim.substeps
         self.dt = config.control_period
-        self.linear = not (self.two_link or contact is not None or np.any(self.mgl) or np.any(self.dv)
-                           or np.any(self.dc))
+        self.linear = not (
+            self.two_link or contact is not None or np.any(self.mgl) or np.any(self.dv) or np.any(self.dc)
+        )
         if self.linear:
             self._phi, self._gamma = self._exact_maps()
 

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 from .closed_loop import Trajectory
 
@@ -27,8 +27,14 @@ def _pyplot():
     return plt
 
 
-def overlay(runs: Sequence[Trajectory], signal: str, path: str | Path, title: str,
-            ylim: tuple[float, float] | None = None, reference: bool = False) -> None:
+def overlay(
+    runs: Sequence[Trajectory],
+    signal: str,
+    path: str | Path,
+    title: str,
+    ylim: tuple[float, float] | None = None,
+    reference: bool = False,
+) -> None:
     """One signal of several controllers over time, as the paper's figures overlay them."""
     plt = _pyplot()
     label, get = SIGNALS[signal]
