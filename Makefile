@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.fjgen-installed
 EXAMPLES := paper_sim testbed arm7
 
-.PHONY: all run test generate fuzz firmware lint clean
+.PHONY: all run test generate fuzz firmware paper bench lint clean
 FUZZ_SECONDS ?= 60
 
 all: test
@@ -37,6 +37,10 @@ fuzz: $(STAMP)
 ## stack), the same harness on the host under ASan+UBSan, and the N/M/budget sweep; into BENCHMARKS.md
 firmware: $(STAMP)
 	@$(PY) firmware_sim/run.py --sweep --benchmarks BENCHMARKS.md
+
+## paper: rerun the paper's studies; writes docs/paper-reproduction.md and docs/figures/
+paper: $(STAMP)
+	$(PY) -m fjgen.sim.paper --out docs
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check codegen tests

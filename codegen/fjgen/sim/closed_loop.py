@@ -105,6 +105,8 @@ def simulate(
 
     ``controller``: mcr or mnr (the generated MPC with that reference model), fbl (nominal,
     unsaturated) or fbl-sat. ``backend`` applies to the MPC: "c", "twin" or "exact".
+    ``duration`` defaults to ``simulation.duration`` (step) or one second past the release
+    (contact).
     """
     sim = config.simulation
     assert sim is not None
@@ -114,7 +116,9 @@ def simulate(
         raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)}, got {controller!r}")
     n = len(config.joints)
     dt = config.control_period
-    duration = sim.duration if duration is None else duration
+    if duration is None:
+        # the contact scenario needs its release and a second of the aftermath
+        duration = sim.duration if scenario == "step" else max(sim.duration, sim.contact.release_time + 1.0)
     ticks = int(round(duration / dt))
     plant = Plant(config, sim.contact if scenario == "contact" else None)
     sensors = Sensors(config)
