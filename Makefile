@@ -38,6 +38,10 @@ fuzz: $(STAMP)
 firmware: $(STAMP)
 	@$(PY) firmware_sim/run.py --sweep --benchmarks BENCHMARKS.md
 
+## bench: closed-loop speed (x real time) and controller call times, into BENCHMARKS.md
+bench: $(STAMP)
+	$(PY) tests/bench/run_bench.py --benchmarks BENCHMARKS.md
+
 ## paper: rerun the paper's studies; writes docs/paper-reproduction.md and docs/figures/
 paper: $(STAMP)
 	$(PY) -m fjgen.sim.paper --out docs

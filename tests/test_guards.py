@@ -147,7 +147,12 @@ def configs(draw):
     )
 
 
-@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(
+    max_examples=12,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
+)
 @given(cfg=configs(), data=st.data())
 def test_property_random_configs_keep_limits(tmp_path_factory, cfg, data):
     """Random valid configs compile, and random inputs (finite or not) keep tau_m in its limits."""

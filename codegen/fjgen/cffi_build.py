@@ -96,6 +96,20 @@ class Controller:
         self._step(self._ws, self._in, self._out)
         return StepResult(self._tau_m.copy(), self._u.copy(), self._iters.copy(), self._status.copy())
 
+    def step_views(
+        self, tau: Any, tau_dot: Any, tau_d: Any, tau_d_dot: Any = 0.0, a_q_hat: Any = 0.0
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Like :meth:`step`, but returns views of the output struct (tau_m, u, iterations,
+        status) that the next call overwrites: for tight loops that copy what they keep."""
+        inputs = self._inputs
+        inputs[0] = tau
+        inputs[1] = tau_dot
+        inputs[2] = tau_d
+        inputs[3] = tau_d_dot
+        inputs[4] = a_q_hat
+        self._step(self._ws, self._in, self._out)
+        return self._tau_m, self._u, self._iters, self._status
+
     def solve_qp_full(
         self, x: Any, x_d: Any, u_min: float, u_max: float, joint: int = 0
     ) -> tuple[np.ndarray, int, int]:

@@ -145,9 +145,8 @@ def simulate(
     q_d = np.full(n, sim.q_d if scenario == "step" else 0.0)
     numeric = sim.derivatives == "numeric"
     if numeric:
-        d1 = FilteredDifference(dt, NUMERIC_CUTOFF_HZ, n)
-        d2 = FilteredDifference(dt, NUMERIC_CUTOFF_HZ, n)
-        dq = FilteredDifference(dt, NUMERIC_CUTOFF_HZ, n)
+        d1 = FilteredDifference(dt, NUMERIC_CUTOFF_HZ, 2 * n)  # [tau_d, q'] -> [tau_d', q'']
+        d2 = FilteredDifference(dt, NUMERIC_CUTOFF_HZ, n)  # tau_d' -> tau_d''
 
     rows = {
         k: np.zeros((ticks, n))
@@ -166,9 +165,9 @@ def simulate(
             prof = contact_profile(t, sim.contact)
             tau_d = np.full(n, prof[0])
         if numeric:
-            tau_d_dot = d1(tau_d).copy()
-            tau_d_ddot = d2(tau_d_dot).copy()
-            q_ddot = dq(meas.q_dot).copy()
+            rates = d1(np.concatenate((tau_d, meas.q_dot)))
+            tau_d_dot, q_ddot = rates[:n], rates[n:]
+            tau_d_ddot = d2(tau_d_dot)
         else:
             q_ddot = plant.link_acceleration(x)
             if scenario == "step":

@@ -51,9 +51,10 @@ class MpcController:
 
     def __call__(self, tau, tau_dot, tau_d, tau_d_dot, a_q_hat) -> np.ndarray:
         if self.backend == "c":
-            r = self.ctl.step(tau, tau_dot, tau_d, tau_d_dot, a_q_hat)
-            self.u, self.status, self.iterations = r.u, r.status, r.iterations
-            return r.tau_m.astype(float)
+            tau_m, self.u, self.iterations, self.status = self.ctl.step_views(
+                tau, tau_dot, tau_d, tau_d_dot, a_q_hat
+            )
+            return tau_m.astype(float)
         out = np.zeros(len(self.lo))
         for j, jd in enumerate(self.design.joints):
             if self.backend == "twin":

@@ -28,10 +28,10 @@ class FilteredDifference:
         self.y = np.zeros(n)
 
     def __call__(self, v: np.ndarray) -> np.ndarray:
+        """Feed one sample; returns a new array (safe to keep)."""
         if self.prev is not None:
-            raw = (v - self.prev) / self.dt
-            self.y = self.y + self.alpha * (raw - self.y)
-        self.prev = v.copy()
+            self.y = self.y + self.alpha * ((v - self.prev) / self.dt - self.y)
+        self.prev = v
         return self.y
 
 
@@ -54,12 +54,12 @@ class Sensors:
         self.s = s
         self.K = np.array([j.stiffness for j in config.joints])  # the controller's nominal K
         n = len(config.joints)
+        self.n = n
         self.rng = np.random.default_rng(s.seed)
         self.ideal_rates = s.tau_dot_cutoff_hz == 0.0
-        cutoff = s.tau_dot_cutoff_hz
         if not self.ideal_rates:
-            self.d_tau = FilteredDifference(config.control_period, cutoff, n)
-            self.d_q = FilteredDifference(config.control_period, cutoff, n)
+            # q' and tau' from one filter over the stacked vector [q, tau]
+            self.diff = FilteredDifference(config.control_period, s.tau_dot_cutoff_hz, 2 * n)
 
     def measure(self, x: np.ndarray, n: int) -> Measurement:
         q, qd, th, thd = x[:n], x[n : 2 * n], x[2 * n : 3 * n], x[3 * n :]
@@ -70,4 +70,5 @@ class Sensors:
             tau = tau + self.rng.normal(scale=self.s.torque_noise, size=n)
         if self.ideal_rates:
             return Measurement(qm, qd.copy(), thm, tau, self.K * (thd - qd))
-        return Measurement(qm, self.d_q(qm).copy(), thm, tau, self.d_tau(tau).copy())
+        rates = self.diff(np.concatenate((qm, tau)))
+        return Measurement(qm, rates[:n], thm, tau, rates[n:])

@@ -1,0 +1,121 @@
+"""Speed of the closed loop and of the controller calls, side by side in one run.
+
+    python tests/bench/run_bench.py [--benchmarks BENCHMARKS.md] [--repeats 5]
+
+Medians over repeats, with ratios, on this machine (stated in the output): the machine is shared
+and noisy, so nothing here is asserted by a test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parents[1]
+sys.path.insert(0, str(HERE.parent / "fuzz"))
+
+from run_fuzz import machine  # noqa: E402
+
+import fjgen  # noqa: E402
+from fjgen.sim import simulate  # noqa: E402
+from fjgen.twin import StepTwin  # noqa: E402
+
+BEGIN, END = "<!-- bench:begin -->", "<!-- bench:end -->"
+
+
+def closed_loop(cfg, scenario, controller, repeats, workdir, backend="c"):
+    runs = [simulate(cfg, scenario, controller, workdir=workdir, backend=backend) for _ in range(repeats)]
+    loop = statistics.median(r.loop_seconds for r in runs)
+    return runs[0].t[-1] + cfg.control_period, loop
+
+
+def call_times(cfg, workdir, n=20000):
+    ctl = fjgen.build(cfg, workdir)
+    jd = ctl.design.joints[0]
+    tw = StepTwin(jd.tables, jd.config.tau_m_min, jd.config.tau_m_max, jd.uses_tau_d_dot, True)
+    rng = np.random.default_rng(0)
+    inputs = rng.uniform(-1, 1, (n, 5)) * [150, 3000, 150, 3000, 30]
+    out = {}
+    for label, fn in (("cffi step", ctl.step), ("numpy twin step", tw.step)):
+        samples = []
+        for _ in range(5):
+            m = n if label == "cffi step" else n // 20
+            t0 = time.perf_counter()
+            for row in inputs[:m]:
+                fn(*row)
+            samples.append((time.perf_counter() - t0) / m)
+        out[label] = statistics.median(samples)
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--benchmarks", type=Path)
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args()
+    bed = fjgen.load_config(ROOT / "examples" / "testbed.yaml")
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        wd = Path(tmp)
+        for scenario, controller, backend in (
+            ("step", "mnr", "c"),
+            ("step", "mcr", "c"),
+            ("step", "fbl-sat", "c"),
+            ("step", "mnr", "twin"),
+            ("contact", "mnr", "c"),
+        ):
+            sim_s, loop_s = closed_loop(bed, scenario, controller, args.repeats, wd, backend)
+            rows.append((scenario, controller, backend, sim_s, loop_s, sim_s / loop_s))
+            print(
+                f"{scenario} {controller} ({backend}): {sim_s:.2f} s simulated in {loop_s:.3f} s "
+                f"= {sim_s / loop_s:.1f}x real time"
+            )
+        calls = call_times(bed, wd)
+    for k, v in calls.items():
+        print(f"{k}: {v * 1e6:.2f} us per call")
+    if args.benchmarks:
+        lines = [
+            BEGIN,
+            "## Closed loop and controller calls (`make bench`)",
+            "",
+            f"On {machine()}; medians of {args.repeats} runs; the testbed config (one joint, 3 kHz, "
+            "float, 30 iterations), the tick loop alone (the build excluded). Real-time factor = simulated "
+            "time / wall time; the target is at least 10x for a one-joint loop through cffi.",
+            "",
+            "| scenario | controller | backend | simulated s | wall s | x real time |",
+            "|---|---|---|---|---|---|",
+        ]
+        for sc, c, b, sim_s, loop_s, f in rows:
+            lines.append(f"| {sc} | {c} | {b} | {sim_s:.2f} | {loop_s:.3f} | {f:.1f} |")
+        ratio = calls["numpy twin step"] / calls["cffi step"]
+        lines += [
+            "",
+            "| call | us per call |",
+            "|---|---|",
+            *[f"| {k} | {v * 1e6:.2f} |" for k, v in calls.items()],
+            "",
+            f"The cffi step is {ratio:.0f}x faster than the numpy twin of the same C code. The contact "
+            "scenario integrates the nonlinear plant (end stop) with RK4 substeps in numpy, which dominates "
+            "its wall time.",
+            END,
+        ]
+        section = "\n".join(lines)
+        text = args.benchmarks.read_text() if args.benchmarks.exists() else "# Benchmarks\n"
+        if BEGIN in text:
+            text = re.sub(re.escape(BEGIN) + ".*?" + re.escape(END), lambda _: section, text, flags=re.S)
+        else:
+            text = text.rstrip() + "\n\n" + section + "\n"
+        args.benchmarks.write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
