@@ -15,6 +15,8 @@ mpc:
 solver:
   iterations: 40
   warm_start: true
+observer:                 # motor-side disturbance observer (gear friction): the step adds tau_f_hat
+  bandwidth_hz: 40.0
 joints:
   - {name: shoulder_pan,  motor_inertia: 1.30, stiffness: 15000.0, link_inertia: 3.5, tau_m_max: 200.0}
   - {name: shoulder_lift, motor_inertia: 1.30, stiffness: 15000.0, link_inertia: 3.0, tau_m_max: 200.0, tau_m_min: -180.0}

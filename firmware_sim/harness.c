@@ -83,6 +83,9 @@ int main(void)
                 in.tau_d[i] = FW_P(_vector_in)[set][k][2][i];
                 in.tau_d_dot[i] = FW_P(_vector_in)[set][k][3][i];
                 in.a_q_hat[i] = FW_P(_vector_in)[set][k][4][i];
+#if FW_U(_HAS_OBSERVER)
+                in.theta_dot[i] = FW_P(_vector_in)[set][k][5][i];
+#endif
             }
             t0 = fw_now();
             FW_P(_step)(&ws, &in, &out);

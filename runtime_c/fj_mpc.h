@@ -17,10 +17,14 @@
 #ifndef FJ_MPC_H
 #define FJ_MPC_H
 
+#include <stddef.h>
+
 /** Largest number of free moves the runtime handles (matches fjgen's MAX_MOVES). */
 #define FJ_MAX_MOVES 50
 /** Scratch buffer length (in reals) that fj_mpc_step / fj_mpc_solve need for m moves. */
 #define FJ_SCRATCH_LEN(m) (4 * (m))
+/** Observer state length (in reals): primed, momentum0, integral, tau_f_hat, tau_m_prev, tau_prev. */
+#define FJ_DOB_STATE_LEN 6
 
 /** Unconstrained optimum inside the box: the returned moves are the exact QP solution. */
 #define FJ_STATUS_UNCONSTRAINED 0

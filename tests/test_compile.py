@@ -59,7 +59,8 @@ def test_no_dependency_beyond_libc(tmp_path):
         if p.suffix in (".c", ".h", ".inc"):
             for line in p.read_text().splitlines():
                 if line.startswith("#include"):
-                    assert '"' in line, f"{p.name}: {line}"
+                    # own headers, or freestanding C standard headers (no libm, no stdio)
+                    assert '"' in line or line.split()[1] in ("<stddef.h>", "<stdint.h>"), f"{p.name}: {line}"
     nm = require_tool("nm")
     _compile_all(out, "gcc", "c")
     defined: set[str] = set()

@@ -42,16 +42,7 @@ def test_step_matches_twin(build, name, precision):
     """A sequence of ticks (warm start carried over) agrees with the numpy twin, every joint."""
     ctl = build(with_precision(example_dict(name), precision))
     des = ctl.design
-    twins = [
-        twin.StepTwin(
-            jd.tables,
-            jd.config.tau_m_min,
-            jd.config.tau_m_max,
-            jd.uses_tau_d_dot,
-            des.config.solver.warm_start,
-        )
-        for jd in des.joints
-    ]
+    twins = [des.step_twin(j) for j in range(len(des.joints))]
     rng = np.random.default_rng(11)
     inputs = np.stack([_random_inputs(rng, jd, 60) for jd in des.joints], axis=1)  # (60, J, 5)
     # slow drift between ticks as well as jumps, so the warm start matters

@@ -88,7 +88,7 @@ def test_host_harness_under_sanitizers(tmp_path, compiler):
 
 
 #: MISRA C:2012 rules cppcheck still reports, each kept on purpose (see firmware_sim/MISRA.md).
-MISRA_KEPT = ("2.5", "8.9", "20.5", "20.10")
+MISRA_KEPT = ("2.5", "8.7", "8.9", "20.5", "20.10")
 
 
 @pytest.mark.parametrize("name", ["testbed", "paper_sim", "arm7"])

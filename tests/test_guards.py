@@ -165,3 +165,24 @@ def test_property_random_configs_keep_limits(tmp_path_factory, cfg, data):
             res = ctl.step(*args)
         assert np.all(np.isfinite(res.tau_m)) and np.all(res.tau_m >= lo) and np.all(res.tau_m <= hi)
         assert np.all(np.isin(res.status, [0, 1, 2, 3]))
+
+
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_observer_input_guard(build, precision):
+    """With an observer, a NaN motor velocity is a bad input and the observer restarts cleanly;
+    without one, theta_dot is not read at all."""
+    ctl = build(with_precision(example_dict("arm7"), precision))
+    assert ctl.design.has_observer
+    good = dict(tau=5.0, tau_dot=0.0, tau_d=6.0, tau_d_dot=0.0, a_q_hat=0.0, theta_dot=0.1)
+    for _ in range(3):
+        ctl.step(**good)
+    res = ctl.step(**{**good, "theta_dot": np.nan})
+    assert np.all(res.status == twin.STATUS_BAD_INPUT) and np.all(res.tau_f_hat == 0.0)
+    after = [ctl.step(**good) for _ in range(3)]
+    ctl.reset()
+    fresh = [ctl.step(**good) for _ in range(3)]
+    for a, f in zip(after, fresh, strict=True):
+        np.testing.assert_array_equal(a.tau_m, f.tau_m)
+        np.testing.assert_array_equal(a.tau_f_hat, f.tau_f_hat)
+    plain = build(with_precision(example_dict("testbed"), precision))
+    assert plain.step(1.0, 0.0, 2.0, 0.0, 0.0, theta_dot=np.nan).status[0] == twin.STATUS_UNCONSTRAINED

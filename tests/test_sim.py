@@ -176,3 +176,32 @@ def test_cli_simulate_writes_csv(tmp_path):
     assert data.shape == (150, len(header))
     np.testing.assert_allclose(data[:, 7], data[:, 4] - data[:, 5], atol=1e-6)
     assert "rise_time" in proc.stdout
+
+
+def _friction_config(observer: bool):
+    data = example_dict("testbed")
+    data["joints"][0]["plant"] = {"viscous_friction": 3.0, "coulomb_friction": 8.0}
+    data["simulation"]["delay_ticks"] = 0
+    if observer:
+        data["observer"] = {"bandwidth_hz": 30.0}
+    return fjgen.load_config(data)
+
+
+@pytest.mark.parametrize("controller", ["mnr", "fbl-sat"])
+def test_observer_compensates_motor_friction(tmp_path, controller):
+    """With viscous and Coulomb motor friction in the plant, the disturbance observer (in the
+    generated C for MNR, its twin for FBL) cuts the late torque error and the position error."""
+    runs = {
+        obs: simulate(_friction_config(obs), "step", controller, workdir=tmp_path) for obs in (False, True)
+    }
+    late = runs[False].t > 0.3
+    rms = {obs: float(np.sqrt(np.mean(tr.e[late, 0] ** 2))) for obs, tr in runs.items()}
+    assert rms[True] < rms[False] / 5
+    assert abs(runs[True].q[-1, 0] - 0.25) < abs(runs[False].q[-1, 0] - 0.25) / 10
+
+
+def test_observer_c_equals_twin_in_closed_loop(tmp_path):
+    cfg = _friction_config(True)
+    c = simulate(cfg, "step", "mnr", duration=0.3, workdir=tmp_path)
+    t = simulate(cfg, "step", "mnr", duration=0.3, backend="twin")
+    np.testing.assert_array_equal(c.tau_m, t.tau_m)

@@ -35,6 +35,7 @@ class StepResult:
     u: np.ndarray
     iterations: np.ndarray
     status: np.ndarray
+    tau_f_hat: np.ndarray  #: the observer's estimate (zeros without an observer)
 
 
 class Controller:
@@ -58,7 +59,15 @@ class Controller:
         self._in = self.ffi.new(f"{prefix}_input *")
         self._out = self.ffi.new(f"{prefix}_output *")
         n = self.num_joints
-        self._inputs = np.frombuffer(self.ffi.buffer(self._in), dtype=self.dtype).reshape(5, n)
+        self.input_fields = des.input_fields
+        self._inputs = np.frombuffer(self.ffi.buffer(self._in), dtype=self.dtype).reshape(
+            len(self.input_fields), n
+        )
+        self._tau_f_hat = (
+            np.frombuffer(self.ffi.buffer(self._out.tau_f_hat), dtype=self.dtype)
+            if des.has_observer
+            else np.zeros(n, self.dtype)
+        )
         self._tau_m = np.frombuffer(self.ffi.buffer(self._out.tau_m), dtype=self.dtype)
         self._u = np.frombuffer(self.ffi.buffer(self._out.u), dtype=self.dtype)
         self._iters = np.frombuffer(self.ffi.buffer(self._out.iterations), dtype=np.intc)
@@ -85,19 +94,29 @@ class Controller:
         tau_d: Any,
         tau_d_dot: Any = 0.0,
         a_q_hat: Any = 0.0,
+        theta_dot: Any = 0.0,
     ) -> StepResult:
-        """One control tick of all joints; each argument is a scalar or one value per joint."""
-        inputs = self._inputs
-        inputs[0] = tau
-        inputs[1] = tau_dot
-        inputs[2] = tau_d
-        inputs[3] = tau_d_dot
-        inputs[4] = a_q_hat
-        self._step(self._ws, self._in, self._out)
-        return StepResult(self._tau_m.copy(), self._u.copy(), self._iters.copy(), self._status.copy())
+        """One control tick of all joints; each argument is a scalar or one value per joint.
+
+        ``theta_dot`` (motor velocity) is read only by a controller with an observer.
+        """
+        self.step_views(tau, tau_dot, tau_d, tau_d_dot, a_q_hat, theta_dot)
+        return StepResult(
+            self._tau_m.copy(),
+            self._u.copy(),
+            self._iters.copy(),
+            self._status.copy(),
+            self._tau_f_hat.copy(),
+        )
 
     def step_views(
-        self, tau: Any, tau_dot: Any, tau_d: Any, tau_d_dot: Any = 0.0, a_q_hat: Any = 0.0
+        self,
+        tau: Any,
+        tau_dot: Any,
+        tau_d: Any,
+        tau_d_dot: Any = 0.0,
+        a_q_hat: Any = 0.0,
+        theta_dot: Any = 0.0,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Like :meth:`step`, but returns views of the output struct (tau_m, u, iterations,
         status) that the next call overwrites: for tight loops that copy what they keep."""
@@ -107,6 +126,8 @@ class Controller:
         inputs[2] = tau_d
         inputs[3] = tau_d_dot
         inputs[4] = a_q_hat
+        if self.design.has_observer:
+            inputs[5] = theta_dot
         self._step(self._ws, self._in, self._out)
         return self._tau_m, self._u, self._iters, self._status
 

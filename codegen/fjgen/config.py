@@ -158,6 +158,8 @@ class Config:
     solver: SolverSettings
     joints: tuple[JointConfig, ...]
     simulation: SimulationSettings | None = None
+    #: bandwidth of the motor-side disturbance observer [Hz] (``observer.bandwidth_hz``); None: off
+    observer_bandwidth_hz: float | None = None
 
     @property
     def control_period(self) -> float:
@@ -168,6 +170,8 @@ class Config:
         covers; simulation and plant settings do not change the generated code)."""
         data = asdict(self)
         data.pop("simulation")
+        if data["observer_bandwidth_hz"] is None:  # configs without an observer hash as before it existed
+            data.pop("observer_bandwidth_hz")
         for joint in data["joints"]:
             joint.pop("plant")
         return data
@@ -277,7 +281,7 @@ def _identifier(value: Any, key: str, prefix: bool = True) -> str:
 # --------------------------------------------------------------------------------------------
 # schema
 
-_TOP_KEYS = ("name", "precision", "control_rate_hz", "mpc", "solver", "joints", "simulation")
+_TOP_KEYS = ("name", "precision", "control_rate_hz", "mpc", "solver", "observer", "joints", "simulation")
 _PLANT_KEYS = (
     "motor_inertia",
     "stiffness",
@@ -443,7 +447,20 @@ def config_from_mapping(data: Any) -> Config:
         joints.append(JointConfig(jname, b, k, m, lo, hi, mpc, plant))
 
     simulation = _simulation(top.get("simulation", {}), rate, len(joints))
-    return Config(name, str(precision), rate, SolverSettings(iterations, warm), tuple(joints), simulation)
+    observer = None
+    if "observer" in top:
+        om = _mapping(top["observer"], "observer")
+        _check_keys(om, ("bandwidth_hz",), "observer")
+        observer = _number(_require(om, "bandwidth_hz", "observer"), "observer.bandwidth_hz", positive=True)
+        if observer * 2.0 * math.pi / rate >= 0.5:
+            raise ConfigError(
+                "observer.bandwidth_hz",
+                f"must be below control_rate_hz / (4 pi) = {rate / (4 * math.pi):.4g} Hz for a stable "
+                f"discrete observer, got {observer!r}",
+            )
+    return Config(
+        name, str(precision), rate, SolverSettings(iterations, warm), tuple(joints), simulation, observer
+    )
 
 
 def _plant(raw: Any, where: str, b: float, k: float, m: float) -> PlantSettings:

@@ -9,6 +9,7 @@ import numpy as np
 
 from . import model, qp, solver_design
 from .config import Config, JointConfig
+from .twin import DobTwin, StepTwin
 
 
 @dataclass(frozen=True)
@@ -36,6 +37,7 @@ class JointDesign:
     shift: np.ndarray
     tables: solver_design.SolverTables  #: the C tables, in the target precision
     accuracy: solver_design.AccuracyReport
+    observer_gain: float = 0.0  #: disturbance observer gain 2 pi bandwidth [1/s]; 0: none
 
     @property
     def moves(self) -> int:
@@ -72,6 +74,33 @@ class Design:
     @property
     def max_moves(self) -> int:
         return max(j.moves for j in self.joints)
+
+    def step_twin(self, joint: int) -> StepTwin:
+        """A numpy twin of the C step of one joint (observer included), freshly reset."""
+        jd = self.joints[joint]
+        observer = None
+        if self.has_observer:
+            observer = DobTwin(
+                jd.observer_gain, self.config.control_period, jd.config.motor_inertia, self.dtype
+            )
+        return StepTwin(
+            jd.tables,
+            jd.config.tau_m_min,
+            jd.config.tau_m_max,
+            jd.uses_tau_d_dot,
+            self.config.solver.warm_start,
+            observer,
+        )
+
+    @property
+    def has_observer(self) -> bool:
+        return self.config.observer_bandwidth_hz is not None
+
+    @property
+    def input_fields(self) -> tuple[str, ...]:
+        """Fields of ``<name>_input``, in order (each one value per joint)."""
+        base = ("tau", "tau_dot", "tau_d", "tau_d_dot", "a_q_hat")
+        return base + (("theta_dot",) if self.has_observer else ())
 
 
 def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDesign:
@@ -117,6 +146,7 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
         shift=shift,
         tables=tables,
         accuracy=accuracy,
+        observer_gain=2.0 * np.pi * config.observer_bandwidth_hz if config.observer_bandwidth_hz else 0.0,
     )
 
 

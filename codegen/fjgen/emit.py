@@ -114,10 +114,12 @@ def _sizes(design: Design) -> dict[str, int]:
     tables = 0
     for jd in design.joints:
         tables += sum(t.size for t in _tables("x", jd).values()) * real
-    descriptor = 5 * 4 + 3 * real + 6 * 4  # ints, reals, pointers on a 32-bit target
+    descriptor = 5 * 4 + 6 * real + 6 * 4  # ints, reals, pointers on a 32-bit target
     if real == 8:
         descriptor = (descriptor + 7) // 8 * 8
     workspace = real * (len(design.joints) * design.max_moves + 4 * design.max_moves)
+    if design.has_observer:
+        workspace += real * 6 * len(design.joints)
     return {
         "const_table_bytes": tables,
         "const_descriptor_bytes_ilp32": descriptor * len(design.joints),
@@ -226,6 +228,8 @@ def _template_context(design: Design) -> dict[str, Any]:
                 "tau_m_min": c_real(jd.config.tau_m_min, cfg.precision),
                 "tau_m_max": c_real(jd.config.tau_m_max, cfg.precision),
                 "beta": c_real(jd.tables.beta, cfg.precision),
+                "dob_gain": c_real(jd.observer_gain, cfg.precision),
+                "motor_inertia": c_real(jd.config.motor_inertia, cfg.precision),
             }
         )
     suffix = "f32" if cfg.precision == "float" else "f64"
@@ -247,6 +251,9 @@ def _template_context(design: Design) -> dict[str, Any]:
         "suffix": suffix,
         "joints": joints,
         "max_moves": design.max_moves,
+        "has_observer": design.has_observer,
+        "input_fields": design.input_fields,
+        "dt": c_real(cfg.control_period, cfg.precision),
         "status_codes": STATUS_CODES,
         "sources": [f"{prefix}.c", RUNTIME_SOURCE[cfg.precision], f"{prefix}_selftest.c"],
         "headers": [f"{prefix}.h", f"{prefix}_vectors.h"] + list(RUNTIME_COMMON),

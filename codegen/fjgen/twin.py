@@ -105,11 +105,46 @@ STATUS_BAD_INPUT = 2
 STATUS_NUMERIC = 3
 
 
+class DobTwin:
+    """Twin of the runtime's momentum observer (``fj_dob_update``): tau_f_hat follows
+    tau_f = B theta'' + tau - tau_m through a first-order low-pass of bandwidth ``gain``."""
+
+    def __init__(self, gain: float, dt: float, motor_inertia: float, dtype: np.dtype):
+        self.dt_ = dtype
+        self.gain = dtype.type(gain)
+        self.dt = dtype.type(dt)
+        self.b = dtype.type(motor_inertia)
+        self.state = np.zeros(6, dtype)
+
+    def reset(self) -> None:
+        self.state[:] = 0
+
+    def update(self, theta_dot: float) -> Any:
+        s = self.state
+        momentum = self.b * self.dt_.type(theta_dot)
+        if s[0] == 0:
+            s[0], s[1], s[2], s[3] = 1, momentum, 0, 0
+        else:
+            s[2] = s[2] + self.dt * ((s[4] - s[5]) + s[3])
+            s[3] = self.gain * ((momentum - s[1]) - s[2])
+        return s[3]
+
+    def commit(self, tau_m: Any, tau: Any) -> None:
+        self.state[4] = tau_m
+        self.state[5] = tau
+
+
 class StepTwin:
-    """Twin of ``fj_mpc_step`` for one joint, warm-start state included."""
+    """Twin of ``fj_mpc_step`` for one joint, warm-start (and observer) state included."""
 
     def __init__(
-        self, t: SolverTables, tau_m_min: float, tau_m_max: float, uses_tau_d_dot: bool, warm_start: bool
+        self,
+        t: SolverTables,
+        tau_m_min: float,
+        tau_m_max: float,
+        uses_tau_d_dot: bool,
+        warm_start: bool,
+        observer: DobTwin | None = None,
     ):
         self.t = t
         dt = t.dtype
@@ -118,32 +153,63 @@ class StepTwin:
         self.uses_tau_d_dot = uses_tau_d_dot
         self.warm_start = warm_start
         self.u_warm = np.zeros(t.hs.shape[0], dt)
+        self.observer = observer
+        self.tau_f_hat: Any = dt.type(0)
 
     def reset(self) -> None:
         self.u_warm[:] = 0
+        if self.observer is not None:
+            self.observer.reset()
 
     def step(
-        self, tau: float, tau_dot: float, tau_d: float, tau_d_dot: float, a_q_hat: float
+        self,
+        tau: float,
+        tau_dot: float,
+        tau_d: float,
+        tau_d_dot: float,
+        a_q_hat: float,
+        theta_dot: float = 0.0,
     ) -> tuple[Any, Any, int, int]:
         """Return ``(tau_m, u, iterations, status)`` exactly as the C code would."""
         dt = self.t.dtype
         zero = dt.type(0)
-        fallback = clip(np.array(zero), self.lo_m, self.hi_m)[()]
         x = np.array([tau, tau_dot], dt)
         xd = np.array([tau_d, tau_d_dot if self.uses_tau_d_dot else 0.0], dt)
         a = dt.type(a_q_hat)
+        tau_f_hat = zero
         with np.errstate(all="ignore"):
-            if not (np.all(np.isfinite(x)) and np.all(np.isfinite(xd)) and np.isfinite(a)):
-                self.reset()
-                return fallback, zero, 0, STATUS_BAD_INPUT
-            lo = self.lo_m + a
-            hi = self.hi_m + a
-            u0 = matvec(self.t.shift, self.u_warm) if self.warm_start else np.zeros_like(self.u_warm)
-            u, used = solve(self.t, x, xd, lo, hi, u0)
-            tau_m = u[0] - a
-            if not (np.all(np.isfinite(u)) and np.isfinite(tau_m)):
-                self.reset()
-                return fallback, zero, int(used), STATUS_NUMERIC
+            finite = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(xd)) and np.isfinite(a))
+            if self.observer is not None:
+                finite = finite and bool(np.isfinite(dt.type(theta_dot)))
+            if not finite:
+                self.u_warm[:] = 0
+                result: tuple[Any, Any, int, int] = (self._fallback(), zero, 0, STATUS_BAD_INPUT)
+            else:
+                if self.observer is not None:
+                    tau_f_hat = self.observer.update(theta_dot)
+                result = self._valid(x, xd, a + tau_f_hat)
+            if self.observer is not None:
+                if result[3] >= STATUS_BAD_INPUT or not np.isfinite(tau_f_hat):
+                    self.observer.reset()
+                    tau_f_hat = zero
+                else:
+                    self.observer.commit(result[0], x[0])
+        self.tau_f_hat = tau_f_hat
+        return result
+
+    def _fallback(self) -> Any:
+        return clip(np.array(self.t.dtype.type(0)), self.lo_m, self.hi_m)[()]
+
+    def _valid(self, x: np.ndarray, xd: np.ndarray, a: Any) -> tuple[Any, Any, int, int]:
+        """``fj_mpc_step_valid``: bounds, warm start, solve, output guard."""
+        lo = self.lo_m + a
+        hi = self.hi_m + a
+        u0 = matvec(self.t.shift, self.u_warm) if self.warm_start else np.zeros_like(self.u_warm)
+        u, used = solve(self.t, x, xd, lo, hi, u0)
+        tau_m = u[0] - a
+        if not (np.all(np.isfinite(u)) and np.isfinite(tau_m)):
+            self.u_warm[:] = 0
+            return self._fallback(), self.t.dtype.type(0), int(used), STATUS_NUMERIC
         self.u_warm[:] = u
         status = STATUS_UNCONSTRAINED if used == 0 else STATUS_CONSTRAINED
         return clip(np.array(tau_m), self.lo_m, self.hi_m)[()], u[0], int(used), status

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from .design import Design
-from .twin import StepTwin
 
 #: Ticks per vector set; sets are replayed from a fresh workspace each.
 TICKS = 24
@@ -25,7 +24,7 @@ TOLERANCE = {"float": 1e-4, "double": 1e-9}
 @dataclass(frozen=True)
 class Vectors:
     names: tuple[str, ...]
-    inputs: np.ndarray  #: (sets, ticks, 5, joints): tau, tau_dot, tau_d, tau_d_dot, a_q_hat
+    inputs: np.ndarray  #: (sets, ticks, fields, joints): Design.input_fields
     tau_m: np.ndarray  #: (sets, ticks, joints)
     status: np.ndarray  #: (sets, ticks, joints)
     tolerance: np.ndarray  #: (joints,) absolute tau_m tolerance [Nm]
@@ -37,7 +36,7 @@ def _inputs(design: Design, rng: np.random.Generator) -> np.ndarray:
     span = np.array([max(abs(j.config.tau_m_min), abs(j.config.tau_m_max)) for j in joints])
     w = np.array([j.natural_frequency for j in joints])
     t = np.arange(TICKS) * design.config.control_period
-    out = np.zeros((len(SET_NAMES), TICKS, 5, n))
+    out = np.zeros((len(SET_NAMES), TICKS, len(design.input_fields), n))
     # track: measured torque close to a slowly moving reference (fast path, exact)
     ref = 0.3 * span * np.sin(2 * np.pi * 5.0 * t)[:, None]
     ref_dot = 0.3 * span * 2 * np.pi * 5.0 * np.cos(2 * np.pi * 5.0 * t)[:, None]
@@ -57,6 +56,8 @@ def _inputs(design: Design, rng: np.random.Generator) -> np.ndarray:
     out[2, :, 2] = rng.uniform(-1.5, 1.5, (TICKS, n)) * span
     out[2, :, 3] = rng.uniform(-1.5, 1.5, (TICKS, n)) * span * w
     out[2, :, 4] = rng.uniform(-0.3, 0.3, (TICKS, n)) * span
+    if design.has_observer:  # motor velocity: a slow drift plus noise, in every set
+        out[:, :, 5] = np.cumsum(rng.normal(scale=0.05, size=(len(SET_NAMES), TICKS, n)), axis=1)
     return out.astype(design.dtype)
 
 
@@ -67,14 +68,8 @@ def make_vectors(design: Design, seed: int = 2024) -> Vectors:
     sets, ticks, _, n = inputs.shape
     tau_m = np.zeros((sets, ticks, n), design.dtype)
     status = np.zeros((sets, ticks, n), np.int32)
-    for j, jd in enumerate(design.joints):
-        tw = StepTwin(
-            jd.tables,
-            jd.config.tau_m_min,
-            jd.config.tau_m_max,
-            jd.uses_tau_d_dot,
-            design.config.solver.warm_start,
-        )
+    for j in range(n):
+        tw = design.step_twin(j)
         for s in range(sets):
             tw.reset()
             for k in range(ticks):

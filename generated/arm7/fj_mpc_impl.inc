@@ -168,17 +168,50 @@ static void FJ_NAME(fj_mpc_step_valid)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_w
     }
 }
 
-void FJ_NAME(fj_mpc_step)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL *scratch,
-                          const FJ_REAL x[2], const FJ_REAL x_d[2], FJ_REAL a_q_hat,
-                          FJ_NAME(fj_result) *res)
+void FJ_NAME(fj_dob_reset)(FJ_REAL *dob)
 {
+    int i;
+    for (i = 0; i < FJ_DOB_STATE_LEN; ++i) {
+        dob[i] = (FJ_REAL)0;
+    }
+}
+
+/* Momentum observer, explicit Euler: r_k = L (B theta'_k - p_0 - I_k),
+ * I_k = I_{k-1} + dt (tau_m,k-1 - tau_k-1 + r_k-1). State: see FJ_DOB_STATE_LEN. */
+static FJ_REAL FJ_NAME(fj_dob_update)(const FJ_NAME(fj_joint) *jt, FJ_REAL *dob, FJ_REAL theta_dot)
+{
+    const FJ_REAL momentum = jt->motor_inertia * theta_dot;
+    if (dob[0] == (FJ_REAL)0) {
+        dob[0] = (FJ_REAL)1;
+        dob[1] = momentum;
+        dob[2] = (FJ_REAL)0;
+        dob[3] = (FJ_REAL)0;
+    } else {
+        dob[2] += jt->dt * ((dob[4] - dob[5]) + dob[3]);
+        dob[3] = jt->dob_gain * ((momentum - dob[1]) - dob[2]);
+    }
+    return dob[3];
+}
+
+void FJ_NAME(fj_mpc_step)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL *dob, FJ_REAL *scratch,
+                          const FJ_REAL x[2], const FJ_REAL x_d[2], FJ_REAL a_q_hat,
+                          FJ_REAL theta_dot, FJ_NAME(fj_result) *res)
+{
+    int observer = 0;
     FJ_REAL xd[2];
+    FJ_REAL tau_f_hat = (FJ_REAL)0;
     int finite;
 
+    if ((dob != NULL) && (jt->dob_gain > (FJ_REAL)0)) {
+        observer = 1;
+    }
     xd[0] = x_d[0];
     xd[1] = (jt->uses_tau_d_dot != 0) ? x_d[1] : (FJ_REAL)0;
     finite = FJ_NAME(fj_finite)(x[0]) & FJ_NAME(fj_finite)(x[1]) & FJ_NAME(fj_finite)(xd[0]) &
              FJ_NAME(fj_finite)(xd[1]) & FJ_NAME(fj_finite)(a_q_hat);
+    if (observer != 0) {
+        finite &= FJ_NAME(fj_finite)(theta_dot);
+    }
     if (finite == 0) {
         FJ_NAME(fj_mpc_reset)(jt, u_warm);
         res->tau_m = FJ_NAME(fj_clip)((FJ_REAL)0, jt->tau_m_min, jt->tau_m_max);
@@ -186,6 +219,19 @@ void FJ_NAME(fj_mpc_step)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL 
         res->iterations = 0;
         res->status = FJ_STATUS_BAD_INPUT;
     } else {
-        FJ_NAME(fj_mpc_step_valid)(jt, u_warm, scratch, x, xd, a_q_hat, res);
+        if (observer != 0) {
+            tau_f_hat = FJ_NAME(fj_dob_update)(jt, dob, theta_dot);
+        }
+        FJ_NAME(fj_mpc_step_valid)(jt, u_warm, scratch, x, xd, a_q_hat + tau_f_hat, res);
     }
+    if (observer != 0) {
+        if ((res->status >= FJ_STATUS_BAD_INPUT) || (FJ_NAME(fj_finite)(tau_f_hat) == 0)) {
+            FJ_NAME(fj_dob_reset)(dob);
+            tau_f_hat = (FJ_REAL)0;
+        } else {
+            dob[4] = res->tau_m;  /* what the motor gets this tick */
+            dob[5] = x[0];
+        }
+    }
+    res->tau_f_hat = tau_f_hat;
 }

@@ -17,12 +17,16 @@ typedef struct {
     const FJ_REAL *ur;      /**< M x 2 (unused for MNR) */
     const FJ_REAL *hs;      /**< M x M */
     const FJ_REAL *shift;   /**< M x M */
+    FJ_REAL dob_gain;       /**< disturbance observer gain L = 2 pi bandwidth [1/s]; 0: no observer */
+    FJ_REAL dt;             /**< control period [s] */
+    FJ_REAL motor_inertia;  /**< B [kg m^2], for the observer's momentum */
 } FJ_NAME(fj_joint);
 
 /** Result of one control tick of one joint. */
 typedef struct {
     FJ_REAL tau_m;          /**< motor torque, always finite and within [tau_m_min, tau_m_max] */
     FJ_REAL u;              /**< virtual input u = tau_m + a_q_hat before the final clamp (0 on fallback) */
+    FJ_REAL tau_f_hat;      /**< motor-side disturbance estimate of the observer (0 without one) */
     int iterations;         /**< solver iterations used (0 on the exact fast path) */
     int status;             /**< FJ_STATUS_* */
 } FJ_NAME(fj_result);
@@ -51,25 +55,35 @@ int FJ_NAME(fj_mpc_solve_cold)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2],
                                FJ_REAL *scratch, int *iterations);
 
 /**
- * @brief One control tick of one joint: bounds from the motor limits, warm start, solve, clamp.
+ * @brief One control tick of one joint: observer, bounds from the motor limits, warm start,
+ *        solve, clamp.
  *
- * u is bounded by [tau_m_min + a_q_hat, tau_m_max + a_q_hat] (SPEC section 2) and
- * tau_m = u - a_q_hat is clamped to the motor limits once more, so rounding cannot leave them.
- * Any NaN or infinite input that the controller uses gives status FJ_STATUS_BAD_INPUT, and an
- * overflow inside gives FJ_STATUS_NUMERIC: in both cases tau_m is 0 clamped into the limits,
- * u is 0 and the warm start is cleared, so the next valid tick solves normally.
+ * With an observer (dob_gain > 0) the motor-side disturbance estimate tau_f_hat (a momentum
+ * observer: tau_f_hat follows tau_f = B theta'' + tau - tau_m through a first-order low-pass of
+ * bandwidth dob_gain) is added to a_q_hat, so the caller supplies only the coupling -B q''_hat.
+ * u is bounded by [tau_m_min + a, tau_m_max + a] with a the total disturbance estimate (SPEC
+ * section 2) and tau_m = u - a is clamped to the motor limits once more, so rounding cannot
+ * leave them. Any NaN or infinite input that the controller uses gives FJ_STATUS_BAD_INPUT, and
+ * an overflow inside gives FJ_STATUS_NUMERIC: in both cases tau_m is 0 clamped into the limits,
+ * u is 0 and the warm start (and observer) state is cleared, so the next valid tick solves
+ * normally.
  *
- * @param[in]     jt       joint descriptor
- * @param[in,out] u_warm   n_moves reals of warm-start state (zero after fj_mpc_reset)
- * @param[out]    scratch  FJ_SCRATCH_LEN(n_moves) reals
- * @param[in]     x        measured (tau, tau')
- * @param[in]     x_d      desired (tau_d, tau_d'); tau_d' ignored when !uses_tau_d_dot
- * @param[in]     a_q_hat  disturbance estimate of the pre-compensation, tau_m = u - a_q_hat
- * @param[out]    res      result
+ * @param[in]     jt        joint descriptor
+ * @param[in,out] u_warm    n_moves reals of warm-start state (zero after fj_mpc_reset)
+ * @param[in,out] dob       FJ_DOB_STATE_LEN reals of observer state; NULL (or dob_gain 0): no observer
+ * @param[out]    scratch   FJ_SCRATCH_LEN(n_moves) reals
+ * @param[in]     x         measured (tau, tau')
+ * @param[in]     x_d       desired (tau_d, tau_d'); tau_d' ignored when !uses_tau_d_dot
+ * @param[in]     a_q_hat   disturbance estimate of the pre-compensation, tau_m = u - a
+ * @param[in]     theta_dot motor velocity [rad/s] (read only with an observer)
+ * @param[out]    res       result
  */
-void FJ_NAME(fj_mpc_step)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL *scratch,
+void FJ_NAME(fj_mpc_step)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL *dob, FJ_REAL *scratch,
                           const FJ_REAL x[2], const FJ_REAL x_d[2], FJ_REAL a_q_hat,
-                          FJ_NAME(fj_result) *res);
+                          FJ_REAL theta_dot, FJ_NAME(fj_result) *res);
 
 /** @brief Clear the warm-start state of one joint. @param[out] u_warm n_moves reals */
 void FJ_NAME(fj_mpc_reset)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm);
+
+/** @brief Clear an observer state. @param[out] dob FJ_DOB_STATE_LEN reals */
+void FJ_NAME(fj_dob_reset)(FJ_REAL *dob);

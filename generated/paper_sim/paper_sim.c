@@ -5,6 +5,7 @@
  * Every number below was computed offline by fjgen (see report.md); the algorithm is the
  * fjgen runtime in fj_mpc_f64.c.
  */
+#include <stddef.h>
 #include "paper_sim.h"
 #include "fj_mpc.h"
 
@@ -82,6 +83,9 @@ static const fj_joint_f64 paper_sim_joints[PAPER_SIM_NUM_JOINTS] = {
         .ur = paper_sim_j1_ux,
         .hs = paper_sim_j1_hs,
         .shift = paper_sim_j1_shift,
+        .dob_gain = 0.0,
+        .dt = 0.001,
+        .motor_inertia = 1.6,
     },
 };
 
@@ -106,7 +110,8 @@ void paper_sim_step(paper_sim_workspace *ws, const paper_sim_input *in, paper_si
         const paper_sim_real x[2] = {in->tau[i], in->tau_dot[i]};
         const paper_sim_real x_d[2] = {in->tau_d[i], in->tau_d_dot[i]};
         fj_result_f64 res;
-        fj_mpc_step_f64(&paper_sim_joints[i], ws->u_warm[i], ws->scratch, x, x_d, in->a_q_hat[i], &res);
+        fj_mpc_step_f64(&paper_sim_joints[i], ws->u_warm[i], NULL, ws->scratch, x,
+                             x_d, in->a_q_hat[i], (paper_sim_real)0, &res);
         out->tau_m[i] = res.tau_m;
         out->u[i] = res.u;
         out->iterations[i] = res.iterations;

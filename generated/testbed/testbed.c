@@ -5,6 +5,7 @@
  * Every number below was computed offline by fjgen (see report.md); the algorithm is the
  * fjgen runtime in fj_mpc_f32.c.
  */
+#include <stddef.h>
 #include "testbed.h"
 #include "fj_mpc.h"
 
@@ -82,6 +83,9 @@ static const fj_joint_f32 testbed_joints[TESTBED_NUM_JOINTS] = {
         .ur = testbed_j1_ux,
         .hs = testbed_j1_hs,
         .shift = testbed_j1_shift,
+        .dob_gain = 0.0f,
+        .dt = 0.00033333333f,
+        .motor_inertia = 0.600000024f,
     },
 };
 
@@ -106,7 +110,8 @@ void testbed_step(testbed_workspace *ws, const testbed_input *in, testbed_output
         const testbed_real x[2] = {in->tau[i], in->tau_dot[i]};
         const testbed_real x_d[2] = {in->tau_d[i], in->tau_d_dot[i]};
         fj_result_f32 res;
-        fj_mpc_step_f32(&testbed_joints[i], ws->u_warm[i], ws->scratch, x, x_d, in->a_q_hat[i], &res);
+        fj_mpc_step_f32(&testbed_joints[i], ws->u_warm[i], NULL, ws->scratch, x,
+                             x_d, in->a_q_hat[i], (testbed_real)0, &res);
         out->tau_m[i] = res.tau_m;
         out->u[i] = res.u;
         out->iterations[i] = res.iterations;

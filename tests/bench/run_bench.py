@@ -26,7 +26,6 @@ from run_fuzz import machine  # noqa: E402
 
 import fjgen  # noqa: E402
 from fjgen.sim import simulate  # noqa: E402
-from fjgen.twin import StepTwin  # noqa: E402
 
 BEGIN, END = "<!-- bench:begin -->", "<!-- bench:end -->"
 
@@ -40,7 +39,8 @@ def closed_loop(cfg, scenario, controller, repeats, workdir, backend="c"):
 def call_times(cfg, workdir, n=20000):
     ctl = fjgen.build(cfg, workdir)
     jd = ctl.design.joints[0]
-    tw = StepTwin(jd.tables, jd.config.tau_m_min, jd.config.tau_m_max, jd.uses_tau_d_dot, True)
+    tw = ctl.design.step_twin(0)
+    _ = jd
     rng = np.random.default_rng(0)
     inputs = rng.uniform(-1, 1, (n, 5)) * [150, 3000, 150, 3000, 30]
     out = {}

@@ -176,12 +176,13 @@ def simulate(
                 tau_d_ddot = -k_d * q_ddot - d_d * q_dddot
             else:
                 tau_d_dot, tau_d_ddot = np.full(n, prof[1]), np.full(n, prof[2])
-        a_q_hat = -B * q_ddot  # pre-compensation (5); no friction estimate here
+        # pre-compensation (5): the coupling here; a configured observer adds tau_f_hat
+        a_q_hat = -B * q_ddot
         if isinstance(ctl, FblController):
-            tau_m = ctl(meas.tau, meas.tau_dot, tau_d, tau_d_dot, tau_d_ddot, a_q_hat)
+            tau_m = ctl(meas.tau, meas.tau_dot, tau_d, tau_d_dot, tau_d_ddot, a_q_hat, meas.theta_dot)
             u, status, iters = ctl.u, np.zeros(n), np.zeros(n)
         else:
-            tau_m = ctl(meas.tau, meas.tau_dot, tau_d, tau_d_dot, a_q_hat)
+            tau_m = ctl(meas.tau, meas.tau_dot, tau_d, tau_d_dot, a_q_hat, meas.theta_dot)
             u, status, iters = ctl.u, ctl.status, ctl.iterations
         applied = pending if sim.delay_ticks else tau_m
         pending = tau_m

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..config import Config
 from ..design import Design, design
-from ..twin import StepTwin
+from ..twin import DobTwin
 
 
 class MpcController:
@@ -30,12 +30,7 @@ class MpcController:
 
             self.ctl: Any = build_controller(cfg, workdir)
         elif backend == "twin":
-            self.twins = [
-                StepTwin(
-                    j.tables, j.config.tau_m_min, j.config.tau_m_max, j.uses_tau_d_dot, cfg.solver.warm_start
-                )
-                for j in self.design.joints
-            ]
+            self.twins = [self.design.step_twin(j) for j in range(len(self.design.joints))]
         self.lo = np.array([j.config.tau_m_min for j in self.design.joints])
         self.hi = np.array([j.config.tau_m_max for j in self.design.joints])
         self.u = np.zeros(len(joints))
@@ -49,16 +44,19 @@ class MpcController:
             for t in self.twins:
                 t.reset()
 
-    def __call__(self, tau, tau_dot, tau_d, tau_d_dot, a_q_hat) -> np.ndarray:
+    def __call__(self, tau, tau_dot, tau_d, tau_d_dot, a_q_hat, theta_dot) -> np.ndarray:
+        """``a_q_hat`` is the coupling -B q''_hat; a configured observer adds tau_f_hat itself."""
         if self.backend == "c":
             tau_m, self.u, self.iterations, self.status = self.ctl.step_views(
-                tau, tau_dot, tau_d, tau_d_dot, a_q_hat
+                tau, tau_dot, tau_d, tau_d_dot, a_q_hat, theta_dot
             )
             return tau_m.astype(float)
         out = np.zeros(len(self.lo))
         for j, jd in enumerate(self.design.joints):
             if self.backend == "twin":
-                tau_m, u, it, st = self.twins[j].step(tau[j], tau_dot[j], tau_d[j], tau_d_dot[j], a_q_hat[j])
+                tau_m, u, it, st = self.twins[j].step(
+                    tau[j], tau_dot[j], tau_d[j], tau_d_dot[j], a_q_hat[j], theta_dot[j]
+                )
             else:
                 xd = [tau_d[j], tau_d_dot[j] if jd.uses_tau_d_dot else 0.0]
                 moves = jd.solve_exact(
@@ -77,6 +75,13 @@ class FblController:
     """
 
     def __init__(self, config: Config, saturated: bool, k_tau: np.ndarray, d_tau: np.ndarray):
+        self.observers = None
+        if config.observer_bandwidth_hz is not None:  # the same observer as the generated C, in double
+            gain = 2.0 * np.pi * config.observer_bandwidth_hz
+            f64 = np.dtype(np.float64)
+            self.observers = [
+                DobTwin(gain, config.control_period, j.motor_inertia, f64) for j in config.joints
+            ]
         self.B = np.array([j.motor_inertia for j in config.joints])
         self.K = np.array([j.stiffness for j in config.joints])
         self.lo = np.array([j.tau_m_min for j in config.joints])
@@ -87,11 +92,20 @@ class FblController:
         self.u = np.zeros(len(config.joints))
 
     def reset(self) -> None:
-        pass
+        for ob in self.observers or ():
+            ob.reset()
 
-    def __call__(self, tau, tau_dot, tau_d, tau_d_dot, tau_d_ddot, a_q_hat) -> np.ndarray:
+    def __call__(self, tau, tau_dot, tau_d, tau_d_dot, tau_d_ddot, a_q_hat, theta_dot) -> np.ndarray:
+        if self.observers is not None:
+            a_q_hat = a_q_hat + np.array(
+                [ob.update(v) for ob, v in zip(self.observers, theta_dot, strict=True)]
+            )
         e = tau - tau_d
         e_dot = tau_dot - tau_d_dot
         self.u = tau + (self.B / self.K) * (tau_d_ddot - self.k_tau * e - self.d_tau * e_dot)
         tau_m = self.u - a_q_hat
-        return np.clip(tau_m, self.lo, self.hi) if self.saturated else tau_m
+        if self.saturated:
+            tau_m = np.clip(tau_m, self.lo, self.hi)
+        for ob, tm, t in zip(self.observers or (), tau_m, tau, strict=False):
+            ob.commit(tm, t)
+        return tau_m

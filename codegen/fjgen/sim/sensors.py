@@ -42,6 +42,7 @@ class Measurement:
     theta: np.ndarray
     tau: np.ndarray
     tau_dot: np.ndarray
+    theta_dot: np.ndarray
 
 
 class Sensors:
@@ -58,8 +59,8 @@ class Sensors:
         self.rng = np.random.default_rng(s.seed)
         self.ideal_rates = s.tau_dot_cutoff_hz == 0.0
         if not self.ideal_rates:
-            # q' and tau' from one filter over the stacked vector [q, tau]
-            self.diff = FilteredDifference(config.control_period, s.tau_dot_cutoff_hz, 2 * n)
+            # q', tau' and theta' from one filter over the stacked vector [q, tau, theta]
+            self.diff = FilteredDifference(config.control_period, s.tau_dot_cutoff_hz, 3 * n)
 
     def measure(self, x: np.ndarray, n: int) -> Measurement:
         q, qd, th, thd = x[:n], x[n : 2 * n], x[2 * n : 3 * n], x[3 * n :]
@@ -69,6 +70,6 @@ class Sensors:
         if self.s.torque_noise > 0.0:
             tau = tau + self.rng.normal(scale=self.s.torque_noise, size=n)
         if self.ideal_rates:
-            return Measurement(qm, qd.copy(), thm, tau, self.K * (thd - qd))
-        rates = self.diff(np.concatenate((qm, tau)))
-        return Measurement(qm, rates[:n], thm, tau, rates[n:])
+            return Measurement(qm, qd.copy(), thm, tau, self.K * (thd - qd), thd.copy())
+        rates = self.diff(np.concatenate((qm, tau, thm)))
+        return Measurement(qm, rates[:n], thm, tau, rates[n : 2 * n], rates[2 * n :])
