@@ -28,6 +28,7 @@ ROOT = HERE.parent
 sys.path.insert(0, str(ROOT / "codegen"))
 
 import fjgen  # noqa: E402
+from fjgen.benchmarks import update_section  # noqa: E402
 
 ARM_CC = "arm-none-eabi-gcc"
 ARM_SIZE = "arm-none-eabi-size"
@@ -41,7 +42,6 @@ CYCLES_PER_INSTRUCTION = 1.25
 INSTALL_HINT = (
     "apt-get install -y --no-install-recommends gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm"
 )
-BEGIN, END = "<!-- firmware:begin -->", "<!-- firmware:end -->"
 
 
 def missing_tools() -> list[str]:
@@ -366,7 +366,6 @@ def main() -> int:
     if args.benchmarks:
         period = 1e6 / 3000.0
         lines = [
-            BEGIN,
             "## Generated controller on an emulated Cortex-M4F (`make firmware`)",
             "",
             f"arm-none-eabi-gcc `{' '.join(CPU_FLAGS + CFLAGS)}`; QEMU `-M mps2-an386 -icount "
@@ -395,14 +394,7 @@ def main() -> int:
                     f"| {n} | {m} | {it} | {r.flash} | {r.stack} | {r.instr_min} / {r.instr_median} / "
                     f"{r.instr_max} | {r.micros(r.instr_max):.1f} |"
                 )
-        lines.append(END)
-        section = "\n".join(lines)
-        text = args.benchmarks.read_text() if args.benchmarks.exists() else "# Benchmarks\n"
-        if BEGIN in text:
-            text = re.sub(re.escape(BEGIN) + ".*?" + re.escape(END), lambda _: section, text, flags=re.S)
-        else:
-            text = text.rstrip() + "\n\n" + section + "\n"
-        args.benchmarks.write_text(text)
+        update_section(args.benchmarks, "firmware", lines)
     return 0 if ok else 1
 
 

@@ -9,7 +9,6 @@ and noisy, so nothing here is asserted by a test.
 from __future__ import annotations
 
 import argparse
-import re
 import statistics
 import sys
 import tempfile
@@ -20,14 +19,11 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
-sys.path.insert(0, str(HERE.parent / "fuzz"))
 
-from run_fuzz import machine  # noqa: E402
 
 import fjgen  # noqa: E402
+from fjgen.benchmarks import machine, update_section  # noqa: E402
 from fjgen.sim import simulate  # noqa: E402
-
-BEGIN, END = "<!-- bench:begin -->", "<!-- bench:end -->"
 
 
 def closed_loop(cfg, scenario, controller, repeats, workdir, backend="c"):
@@ -83,7 +79,6 @@ def main() -> int:
         print(f"{k}: {v * 1e6:.2f} us per call")
     if args.benchmarks:
         lines = [
-            BEGIN,
             "## Closed loop and controller calls (`make bench`)",
             "",
             f"On {machine()}; medians of {args.repeats} runs; the testbed config (one joint, 3 kHz, "
@@ -105,15 +100,8 @@ def main() -> int:
             f"The cffi step is {ratio:.0f}x faster than the numpy twin of the same C code. The contact "
             "scenario integrates the nonlinear plant (end stop) with RK4 substeps in numpy, which dominates "
             "its wall time.",
-            END,
         ]
-        section = "\n".join(lines)
-        text = args.benchmarks.read_text() if args.benchmarks.exists() else "# Benchmarks\n"
-        if BEGIN in text:
-            text = re.sub(re.escape(BEGIN) + ".*?" + re.escape(END), lambda _: section, text, flags=re.S)
-        else:
-            text = text.rstrip() + "\n\n" + section + "\n"
-        args.benchmarks.write_text(text)
+        update_section(args.benchmarks, "bench", lines)
     return 0
 
 

@@ -10,7 +10,6 @@ Exit status 1 when a target crashes or a tau_m leaves its limits.
 from __future__ import annotations
 
 import argparse
-import platform
 import re
 import shutil
 import subprocess
@@ -22,23 +21,7 @@ ROOT = HERE.parents[1]
 sys.path.insert(0, str(ROOT / "codegen"))
 
 import fjgen  # noqa: E402
-
-BEGIN, END = "<!-- fuzz:begin -->", "<!-- fuzz:end -->"
-
-
-def machine() -> str:
-    """CPU model and core count of this machine, for the report."""
-    model = platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    import os
-
-    return f"{model}, {os.cpu_count()} cores"
+from fjgen.benchmarks import machine, update_section  # noqa: E402
 
 
 def build_target(name: str, workdir: Path, tamper: bool = False) -> Path:
@@ -126,9 +109,10 @@ def main() -> int:
             print(log[-3000:], file=sys.stderr)
         rows.append(f"| {name} | {args.seconds} | {execs} | {result} |")
     if args.benchmarks:
-        section = "\n".join(
+        update_section(
+            args.benchmarks,
+            "fuzz",
             [
-                BEGIN,
                 "## Fuzzing the generated step (`make fuzz`)",
                 "",
                 f"libFuzzer with AddressSanitizer and UndefinedBehaviorSanitizer (clang), on {machine()}. "
@@ -138,15 +122,8 @@ def main() -> int:
                 "| config | seconds | executions | result |",
                 "|---|---|---|---|",
                 *rows,
-                END,
-            ]
+            ],
         )
-        text = args.benchmarks.read_text() if args.benchmarks.exists() else "# Benchmarks\n"
-        if BEGIN in text:
-            text = re.sub(re.escape(BEGIN) + ".*?" + re.escape(END), lambda _: section, text, flags=re.S)
-        else:
-            text = text.rstrip() + "\n\n" + section + "\n"
-        args.benchmarks.write_text(text)
     return 1 if failed else 0
 
 
