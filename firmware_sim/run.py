@@ -312,7 +312,12 @@ def _table(results: list[TargetResult], period_us: float) -> list[str]:
 
 def main() -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--configs", nargs="+", default=["testbed", "arm7", "paper_sim"])
+    ap.add_argument(
+        "--configs",
+        nargs="+",
+        default=["testbed", "arm7", "paper_sim", "testbed:active_set", "arm7:active_set"],
+        help="example names; NAME:active_set runs it with the dual active-set solver (40 changes)",
+    )
     ap.add_argument("--workdir", type=Path, default=ROOT / "build" / "firmware")
     ap.add_argument("--benchmarks", type=Path)
     ap.add_argument("--sweep", action="store_true")
@@ -324,8 +329,13 @@ def main() -> int:
     ok = True
     results = []
     for name in args.configs:
-        cfg = fjgen.load_config(ROOT / "examples" / f"{name}.yaml")
-        r = build_and_run_target(cfg, args.workdir / name)
+        base, _, method = name.partition(":")
+        data = yaml.safe_load((ROOT / "examples" / f"{base}.yaml").read_text())
+        if method:
+            data["name"] = f"{base}_{method}"
+            data["solver"] = {"method": method, "iterations": 40}
+        cfg = fjgen.load_config(data)
+        r = build_and_run_target(cfg, args.workdir / name.replace(":", "_"))
         results.append(r)
         print(
             f"firmware {name}: {'PASS' if r.passed else 'FAIL'}; instructions per step "
@@ -338,7 +348,7 @@ def main() -> int:
             if shutil.which(cc) is None:
                 print(f"firmware {name}: host {cc} not installed, not run", file=sys.stderr)
                 continue
-            passed, out = build_and_run_host(cfg, args.workdir / name, cc)
+            passed, out = build_and_run_host(cfg, args.workdir / name.replace(":", "_"), cc)
             print(f"host {cc} ASan+UBSan {name}: {'PASS' if passed else 'FAIL'}")
             if not passed:
                 print(out, file=sys.stderr)

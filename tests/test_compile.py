@@ -43,10 +43,14 @@ def _compile_all(outdir: Path, compiler: str, lang: str) -> None:
 @pytest.mark.parametrize("family", ["gcc", "clang"])
 @pytest.mark.parametrize("lang", ["c", "c++"])
 @pytest.mark.parametrize("precision", ["float", "double"])
-@pytest.mark.parametrize("name", ["paper_sim", "testbed", "arm7"])
+@pytest.mark.parametrize("name", ["paper_sim", "testbed", "arm7", "arm7_active_set"])
 def test_strict_compile(tmp_path, family, lang, precision, name):
     out = tmp_path / "gen"
-    fjgen.generate(with_precision(example_dict(name), precision), out)
+    if name == "arm7_active_set":
+        data = with_precision(example_dict("arm7"), precision, method="active_set")
+    else:
+        data = with_precision(example_dict(name), precision)
+    fjgen.generate(data, out)
     _compile_all(out, COMPILERS[(family, lang)], lang)
 
 

@@ -36,11 +36,12 @@ def _random_inputs(rng, jd, n):
     return out
 
 
+@pytest.mark.parametrize("method", ["fast_gradient", "active_set"])
 @pytest.mark.parametrize("precision", PRECISIONS)
 @pytest.mark.parametrize("name", ["paper_sim", "testbed", "arm7"])
-def test_step_matches_twin(build, name, precision):
+def test_step_matches_twin(build, name, precision, method):
     """A sequence of ticks (warm start carried over) agrees with the numpy twin, every joint."""
-    ctl = build(with_precision(example_dict(name), precision))
+    ctl = build(with_precision(example_dict(name), precision, method=method, iterations=40))
     des = ctl.design
     twins = [des.step_twin(j) for j in range(len(des.joints))]
     rng = np.random.default_rng(11)
@@ -192,3 +193,38 @@ def test_controller_dtype(build):
     assert build(example_dict("testbed")).step(1, 0, 2).tau_m.dtype == np.float32
     assert build(example_dict("paper_sim")).step(1, 0, 2).tau_m.dtype == np.float64
     assert fjgen.load_config(example_dict("paper_sim")).precision == "double"
+
+
+@pytest.mark.parametrize(
+    "name,precision,tol",
+    [("testbed", "float", 2e-3), ("testbed", "double", 1e-9), ("paper_sim", "double", 1e-7)],
+)
+def test_active_set_solves_exactly(build, name, precision, tol):
+    """The dual active-set kind reaches the exact QP solution (KKT-checked reference) from a cold
+    start within its change budget; tolerance: float data and arithmetic, or double rounding."""
+    ctl = build(with_precision(example_dict(name), precision, method="active_set", iterations=60))
+    jd = ctl.design.joints[0]
+    rng = np.random.default_rng(8)
+    lim = jd.config.tau_m_max
+    constrained = 0
+    for row in _random_inputs(rng, jd, 60):
+        x, xd = row[:2].astype(ctl.dtype), row[2:4].astype(ctl.dtype)
+        lo, hi = float(ctl.dtype.type(-lim + row[4])), float(ctl.dtype.type(lim + row[4]))
+        u, changes, status = ctl.solve_qp_full(x, xd, lo, hi)
+        exact = jd.solve_exact(x, xd, lo, hi)
+        assert abs(float(u[0]) - exact[0]) <= tol * lim, (u[0], exact[0])
+        assert changes < 60
+        constrained += status == twin.STATUS_CONSTRAINED
+    assert constrained > 20
+
+
+@pytest.mark.parametrize(
+    "name,precision,target",
+    [("testbed", "float", 1e-2), ("testbed", "double", 1e-4), ("paper_sim", "double", 1e-4)],
+)
+def test_active_set_meets_first_move_targets(name, precision, target):
+    """The solver issue's first-move targets, over the generator's own random instance set."""
+    data = with_precision(example_dict(name), precision, method="active_set", iterations=40)
+    acc = fjgen.design(fjgen.load_config(data)).joints[0].accuracy
+    assert acc.constrained_samples > 100
+    assert acc.worst_first_move_error <= target

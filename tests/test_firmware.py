@@ -30,9 +30,14 @@ def arm_tools():
         pytest.skip(f"not run: {', '.join(missing)} missing; install with: {fw.INSTALL_HINT}")
 
 
-@pytest.mark.parametrize("name", ["testbed", "arm7", "paper_sim"])
+@pytest.mark.parametrize("name", ["testbed", "arm7", "paper_sim", "testbed_active_set"])
 def test_qemu_replay_matches_host(tmp_path, arm_tools, name):
-    cfg = fjgen.load_config(EXAMPLES / f"{name}.yaml")
+    if name.endswith("_active_set"):
+        data = example_dict(name.removesuffix("_active_set"))
+        data["solver"] = {"method": "active_set", "iterations": 40}
+        cfg = fjgen.load_config(data)
+    else:
+        cfg = fjgen.load_config(EXAMPLES / f"{name}.yaml")
     r = fw.build_and_run_target(cfg, tmp_path / name)
     assert r.passed, r.output
     assert r.selftest == 0
@@ -91,13 +96,16 @@ def test_host_harness_under_sanitizers(tmp_path, compiler):
 MISRA_KEPT = ("2.5", "8.7", "8.9", "20.5", "20.10")
 
 
-@pytest.mark.parametrize("name", ["testbed", "paper_sim", "arm7"])
+@pytest.mark.parametrize("name", ["testbed", "paper_sim", "arm7", "arm7_active_set"])
 def test_cppcheck_misra_clean(tmp_path, name):
     cppcheck = shutil.which("cppcheck")
     if cppcheck is None:
         pytest.skip("not run: cppcheck missing; install with: apt-get install -y cppcheck")
     gen = tmp_path / name
-    fjgen.generate(EXAMPLES / f"{name}.yaml", gen)
+    data = example_dict(name.removesuffix("_active_set"))
+    if name.endswith("_active_set"):
+        data["solver"] = {"method": "active_set", "iterations": 40}
+    fjgen.generate(data, gen)
     cmd = [
         cppcheck,
         "--addon=misra",

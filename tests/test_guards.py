@@ -142,7 +142,11 @@ def configs(draw):
             q_tau_dot=draw(st.sampled_from([0.0, 0.01, 0.1])),
             r=draw(st.floats(1e-4, 1e-1)),
         ),
-        solver=dict(iterations=draw(st.integers(1, 60)), warm_start=draw(st.booleans())),
+        solver=dict(
+            iterations=draw(st.integers(1, 60)),
+            warm_start=draw(st.booleans()),
+            method=draw(st.sampled_from(["fast_gradient", "active_set"])),
+        ),
         joints=joints,
     )
 

@@ -62,6 +62,11 @@ def design_warnings(des: Design) -> list[str]:
                 f"joints[{i}] ({jd.config.name}): solver.iterations = {jd.tables.iterations} leaves a "
                 f"worst-case first-move error of {err:.3g} Nm when a bound is active (target {target:g} Nm "
                 f"in {des.config.precision}); the motor torque may then deviate from the MPC optimum"
+                + (
+                    "; raise solver.iterations or try solver.method: active_set"
+                    if des.config.solver.method == "fast_gradient"
+                    else "; raise solver.iterations"
+                )
             )
     return out
 

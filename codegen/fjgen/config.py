@@ -74,8 +74,9 @@ class MpcSettings:
 class SolverSettings:
     """Fixed-budget solver settings (SPEC section 6)."""
 
-    iterations: int
+    iterations: int  #: fast_gradient: iterations; active_set: most active-set changes
     warm_start: bool
+    method: str = "fast_gradient"  #: "fast_gradient" or "active_set"
 
 
 @dataclass(frozen=True)
@@ -172,6 +173,8 @@ class Config:
         data.pop("simulation")
         if data["observer_bandwidth_hz"] is None:  # configs without an observer hash as before it existed
             data.pop("observer_bandwidth_hz")
+        if data["solver"]["method"] == "fast_gradient":  # likewise the default solver
+            data["solver"].pop("method")
         for joint in data["joints"]:
             joint.pop("plant")
         return data
@@ -316,7 +319,7 @@ _CONTACT_KEYS = (
     "release_time",
 )
 _MPC_KEYS = ("reference", "prediction_dt", "horizon", "moves", "blocking", "q_tau", "q_tau_dot", "r")
-_SOLVER_KEYS = ("iterations", "warm_start")
+_SOLVER_KEYS = ("iterations", "warm_start", "method")
 _JOINT_KEYS = (
     "name",
     "motor_inertia",
@@ -408,6 +411,11 @@ def config_from_mapping(data: Any) -> Config:
     warm = solver_raw.get("warm_start", _SOLVER_DEFAULTS["warm_start"])
     if not isinstance(warm, bool):
         raise ConfigError("solver.warm_start", f"must be true or false, got {_describe(warm)}")
+    method = solver_raw.get("method", "fast_gradient")
+    if method not in ("fast_gradient", "active_set"):
+        raise ConfigError(
+            "solver.method", f"must be 'fast_gradient' or 'active_set', got {_describe(method)}"
+        )
 
     joints_raw = _require(top, "joints", "")
     if not isinstance(joints_raw, list) or not joints_raw:
@@ -459,7 +467,13 @@ def config_from_mapping(data: Any) -> Config:
                 f"discrete observer, got {observer!r}",
             )
     return Config(
-        name, str(precision), rate, SolverSettings(iterations, warm), tuple(joints), simulation, observer
+        name,
+        str(precision),
+        rate,
+        SolverSettings(iterations, warm, str(method)),
+        tuple(joints),
+        simulation,
+        observer,
     )
 
 

@@ -119,7 +119,18 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
     fgm = solver_design.fgm_parameters(h)
     shift = solver_design.shift_matrix(mpc.blocking, mpc.prediction_dt, config.control_period)
     tables = solver_design.make_tables(
-        fgm, g_x, g_r, u_x, u_r, shift, mpc.reference == "mnr", config.solver.iterations, dtype.type
+        fgm,
+        g_x,
+        g_r,
+        u_x,
+        u_r,
+        shift,
+        mpc.reference == "mnr",
+        config.solver.iterations,
+        dtype.type,
+        config.solver.method,
+        h,
+        max(abs(joint.tau_m_min), abs(joint.tau_m_max)),
     )
     accuracy = solver_design.first_move_accuracy(
         h, g_x, g_r, tables, joint.tau_m_min, joint.tau_m_max, joint.stiffness / joint.motor_inertia

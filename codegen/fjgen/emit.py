@@ -92,14 +92,17 @@ def _tables(prefix: str, jd: JointDesign) -> dict[str, _Table]:
         rows, cols = np.asarray(arr).shape
         return _Table(f"{prefix}_{jn}_{key}", rows, cols, flat, comment)
 
-    out = {
-        "gx": table("gx", t.gx, f"G_x / L, {m} x 2 (eq. 19)"),
-        "ux": table("ux", t.ux, f"unconstrained moves U_x, {m} x 2 (eq. 22)"),
-        "hs": table("hs", t.hs, f"iteration matrix I - 2H/L, {m} x {m} (eq. 18)"),
-    }
+    out = {"ux": table("ux", t.ux, f"unconstrained moves U_x, {m} x 2 (eq. 22)")}
+    if not t.natural:
+        out["ur"] = table("ur", t.ur, f"unconstrained moves U_r, {m} x 2 (eq. 22)")
+    if t.method == "active_set":
+        assert t.hinv is not None
+        out["hinv"] = table("hinv", t.hinv, f"(2H)^-1 for the dual active-set method, {m} x {m} (eq. 18)")
+        return out
+    out["gx"] = table("gx", t.gx, f"G_x / L, {m} x 2 (eq. 19)")
     if not t.natural:
         out["gr"] = table("gr", t.gr, f"G_r / L, {m} x 2 (eq. 19, constant reference)")
-        out["ur"] = table("ur", t.ur, f"unconstrained moves U_r, {m} x 2 (eq. 22)")
+    out["hs"] = table("hs", t.hs, f"iteration matrix I - 2H/L, {m} x {m} (eq. 18)")
     out["shift"] = table("shift", t.shift, f"warm-start shift by one control period, {m} x {m}")
     return out
 
@@ -108,16 +111,20 @@ def _fmt_matrix(a: np.ndarray) -> str:
     return "[" + "; ".join(", ".join(f"{v:.6g}" for v in row) for row in np.atleast_2d(a)) + "]"
 
 
+def _scratch_len(design: Design) -> int:
+    return max(jd.tables.scratch_len for jd in design.joints)
+
+
 def _sizes(design: Design) -> dict[str, int]:
     """Bytes of constant tables, of the descriptors (ILP32 target) and of the workspace."""
     real = design.dtype.itemsize
     tables = 0
     for jd in design.joints:
         tables += sum(t.size for t in _tables("x", jd).values()) * real
-    descriptor = 5 * 4 + 6 * real + 6 * 4  # ints, reals, pointers on a 32-bit target
+    descriptor = 6 * 4 + 7 * real + 7 * 4  # ints, reals, pointers on a 32-bit target
     if real == 8:
         descriptor = (descriptor + 7) // 8 * 8
-    workspace = real * (len(design.joints) * design.max_moves + 4 * design.max_moves)
+    workspace = real * (len(design.joints) * design.max_moves + _scratch_len(design))
     if design.has_observer:
         workspace += real * 6 * len(design.joints)
     return {
@@ -128,7 +135,9 @@ def _sizes(design: Design) -> dict[str, int]:
 
 
 def _macs(design: Design, jd: JointDesign) -> dict[str, int]:
-    return multiply_adds(jd.moves, jd.tables.iterations, jd.tables.natural, design.config.solver.warm_start)
+    return multiply_adds(
+        jd.moves, jd.tables.iterations, jd.tables.natural, design.config.solver.warm_start, jd.tables.method
+    )
 
 
 def report_data(design: Design) -> dict[str, Any]:
@@ -174,7 +183,11 @@ def report_data(design: Design) -> dict[str, Any]:
         "name": cfg.name,
         "precision": cfg.precision,
         "control_rate_hz": cfg.control_rate_hz,
-        "solver": "projected fast gradient, constant momentum, fixed budget; exact fast path",
+        "solver": (
+            "dual active set (Goldfarb-Idnani), at most `iterations` changes; exact fast path"
+            if cfg.solver.method == "active_set"
+            else "projected fast gradient, constant momentum, fixed budget; exact fast path"
+        ),
         "warm_start": cfg.solver.warm_start,
         **sizes,
         "multiply_adds_per_tick": {
@@ -229,6 +242,8 @@ def _template_context(design: Design) -> dict[str, Any]:
                 "tau_m_max": c_real(jd.config.tau_m_max, cfg.precision),
                 "beta": c_real(jd.tables.beta, cfg.precision),
                 "dob_gain": c_real(jd.observer_gain, cfg.precision),
+                "tol": c_real(jd.tables.tol if jd.tables.tol is not None else 0.0, cfg.precision),
+                "active_set": jd.tables.method == "active_set",
                 "motor_inertia": c_real(jd.config.motor_inertia, cfg.precision),
             }
         )
@@ -252,6 +267,7 @@ def _template_context(design: Design) -> dict[str, Any]:
         "joints": joints,
         "max_moves": design.max_moves,
         "has_observer": design.has_observer,
+        "scratch_len": _scratch_len(design),
         "input_fields": design.input_fields,
         "dt": c_real(cfg.control_period, cfg.precision),
         "status_codes": STATUS_CODES,

@@ -179,6 +179,15 @@ class SolverTables:
     beta: np.floating
     natural: bool
     iterations: int
+    method: str = "fast_gradient"  #: or "active_set"
+    hinv: np.ndarray | None = None  #: (M, M) (2H)^-1, active set only
+    tol: np.floating | None = None  #: active set: bound violation treated as zero [Nm]
+
+    @property
+    def scratch_len(self) -> int:
+        """Reals of scratch the C solve needs (FJ_SCRATCH_LEN / FJ_SCRATCH_LEN_AS)."""
+        m = self.hs.shape[0]
+        return 4 * m if self.method == "fast_gradient" else 9 * m + m * m
 
     @property
     def dtype(self) -> np.dtype:
@@ -195,9 +204,22 @@ def make_tables(
     natural: bool,
     iterations: int,
     dtype: type,
+    method: str = "fast_gradient",
+    h: np.ndarray | None = None,
+    torque_span: float = 1.0,
 ) -> SolverTables:
-    """Cast the solver data to the target precision (the values the C tables hold)."""
+    """Cast the solver data to the target precision (the values the C tables hold).
+
+    For the active set, ``h`` gives ``(2H)^-1`` and ``torque_span`` (the largest motor torque)
+    scales the violation tolerance: 64 units in the last place of the torque range.
+    """
     dt = np.dtype(dtype)
+    hinv = tol = None
+    if method == "active_set":
+        assert h is not None
+        hinv = np.linalg.inv(2.0 * h)
+        hinv = (0.5 * (hinv + hinv.T)).astype(dt)
+        tol = dt.type(64 * np.finfo(dt).eps * torque_span)
     return SolverTables(
         gx=(g_x / params.lipschitz).astype(dt),
         gr=(g_r / params.lipschitz).astype(dt),
@@ -208,6 +230,9 @@ def make_tables(
         beta=dt.type(params.momentum),
         natural=natural,
         iterations=iterations,
+        method=method,
+        hinv=hinv,
+        tol=tol,
     )
 
 
@@ -261,13 +286,20 @@ def first_move_accuracy(
     )
 
 
-def multiply_adds(moves: int, iterations: int, natural: bool, warm_start: bool) -> dict[str, int]:
-    """Multiply-adds of one joint's tick in the C runtime, by path (exact counts of the loops).
+def multiply_adds(
+    moves: int, iterations: int, natural: bool, warm_start: bool, method: str = "fast_gradient"
+) -> dict[str, int]:
+    """Multiply-adds of one joint's tick in the C runtime, by path (counts of the loops; for the
+    active set an upper bound per change, with every move active).
 
     ``fast``: the tick when the unconstrained optimum is inside the bounds; ``worst``: a tick with
-    an active bound, which runs the whole budget.
+    an active bound that uses the whole budget.
     """
     affine = (2 if natural else 4) * moves
+    if method == "active_set":
+        per_iteration = 3 * moves * moves + 3 * moves  # w, z, the S^-1 update; multipliers, u
+        fast = affine
+        return {"fast": fast, "per_iteration": per_iteration, "worst": fast + iterations * per_iteration}
     shift = moves * moves if warm_start else 0
     per_iteration = moves * moves + moves
     fast = shift + affine

@@ -92,11 +92,127 @@ def solve(
     hi_t = np.asarray(hi, dt)
     unc = affine(t.ux, t.ur, x, xd, t.natural)
     inside = np.all((unc >= lo_t) & (unc <= hi_t), axis=0)
+    if t.method == "active_set":
+        out = np.array(unc, copy=True)
+        if out.ndim == 1:
+            changes = 0
+            if not inside:
+                out, changes = box_das(t, lo_t, hi_t, out)
+            return out, np.asarray(changes)
+        used = np.zeros(out.shape[1:], dtype=int)
+        lo_b = np.broadcast_to(lo_t, out.shape[1:])
+        hi_b = np.broadcast_to(hi_t, out.shape[1:])
+        for k in np.flatnonzero(~inside):
+            out[:, k], used[k] = box_das(t, lo_b[k], hi_b[k], out[:, k])
+        return out, used
     c = affine(t.gx, t.gr, x, xd, t.natural)
     z = fgm(t.hs, c, lo_t, hi_t, float(t.beta), t.iterations, np.asarray(u0, dt))
     out = np.where(inside, unc, z)
     used = np.where(inside, 0, t.iterations)
     return out, used
+
+
+def box_das(t: SolverTables, lo: Any, hi: Any, u_star: np.ndarray) -> tuple[np.ndarray, int]:
+    """Twin of ``fj_box_das``: the dual active-set method from the unconstrained optimum, with
+    the C code's operations in its order and precision. Returns (moves, changes)."""
+    assert t.hinv is not None and t.tol is not None
+    dt = t.dtype
+    f = dt.type
+    m = t.hinv.shape[0]
+    hinv = t.hinv
+    zero = f(0)
+    lo = f(lo)
+    hi = f(hi)
+    u = np.array(u_star, dtype=dt)
+    sinv = np.zeros((m, m), dt)
+    w = np.zeros(m, dt)
+    z = np.zeros(m, dt)
+    lam = np.zeros(m, dt)
+    act = np.zeros(m, dt)
+    order = [0] * m
+    changes = 0
+    n_act = 0
+    searching = True
+    while searching and changes < t.iterations:
+        best = t.tol
+        s = zero
+        lam_p = zero
+        p = -1
+        adding = True
+        for i in range(m):
+            if act[i] == zero:
+                over = u[i] - hi
+                under = lo - u[i]
+                if over > best:
+                    best, p, s = over, i, f(1)
+                if under > best:
+                    best, p, s = under, i, f(-1)
+        if p < 0:
+            searching = False
+        while searching and adding and changes < t.iterations:
+            bound = hi if s > zero else lo
+            delta = hinv[p, p]
+            t1 = zero
+            blocking = -1
+            for a in range(n_act):
+                acc = zero
+                for b in range(n_act):
+                    acc = acc + sinv[a, b] * hinv[order[b], p]
+                w[a] = acc
+            for a in range(n_act):
+                delta = delta - hinv[order[a], p] * w[a]
+            if not delta > zero:
+                searching = False
+                break
+            for i in range(m):
+                acc = hinv[i, p]
+                for a in range(n_act):
+                    acc = acc - hinv[i, order[a]] * w[a]
+                z[i] = acc
+            for a in range(n_act):
+                r = (s * act[order[a]]) * w[a]
+                if r > zero:
+                    q = lam[order[a]] / r
+                    if blocking < 0 or q < t1:
+                        t1, blocking = q, a
+            t2 = (s * (u[p] - bound)) / delta
+            step = t2 if (blocking < 0 or t2 <= t1) else t1
+            for i in range(m):
+                if act[i] == zero:
+                    u[i] = u[i] - (step * s) * z[i]
+            for a in range(n_act):
+                lam[order[a]] = lam[order[a]] - step * ((s * act[order[a]]) * w[a])
+            lam_p = lam_p + step
+            changes += 1
+            if blocking < 0 or t2 <= t1:
+                for a in range(n_act):
+                    for b in range(n_act):
+                        sinv[a, b] = sinv[a, b] + (w[a] * w[b]) / delta
+                    sinv[a, n_act] = -w[a] / delta
+                    sinv[n_act, a] = -w[a] / delta
+                sinv[n_act, n_act] = f(1) / delta
+                order[n_act] = p
+                act[p] = s
+                lam[p] = lam_p
+                u[p] = bound
+                n_act += 1
+                adding = False
+            else:
+                q_idx = order[blocking]
+                piv = sinv[blocking, blocking]
+                for a in range(n_act):
+                    for b in range(n_act):
+                        if a != blocking and b != blocking:
+                            sinv[a, b] = sinv[a, b] - (sinv[a, blocking] * sinv[blocking, b]) / piv
+                for a in range(blocking, n_act - 1):
+                    order[a] = order[a + 1]
+                    sinv[a, :n_act] = sinv[a + 1, :n_act]
+                for b in range(blocking, n_act - 1):
+                    sinv[: n_act - 1, b] = sinv[: n_act - 1, b + 1]
+                n_act -= 1
+                act[q_idx] = zero
+                lam[q_idx] = zero
+    return clip(u, lo, hi), changes
 
 
 STATUS_UNCONSTRAINED = 0

@@ -11,20 +11,6 @@
 
 /* ---- joint 0: shoulder_pan (MNR, T = 0.004 s, N = 10, M = 10) ---- */
 
-/* G_x / L, 10 x 2 (eq. 19) */
-static const arm7_real arm7_shoulder_pan_gx[20] = {
-    -0.231864035f, 0.0071960208f,
-    -0.468310714f, 0.00529765384f,
-    -0.56784761f, 0.00279846322f,
-    -0.533295274f, 0.00032063984f,
-    -0.397460639f, -0.00161387946f,
-    -0.212350622f, -0.00269129151f,
-    -0.0347525701f, -0.00285608857f,
-    0.0882953405f, -0.00229563238f,
-    0.130737081f, -0.00136658712f,
-    0.0929057896f, -0.000483762589f,
-};
-
 /* unconstrained moves U_x, 10 x 2 (eq. 22) */
 static const arm7_real arm7_shoulder_pan_ux[20] = {
     -0.371875495f, -0.0231032148f,
@@ -37,6 +23,20 @@ static const arm7_real arm7_shoulder_pan_ux[20] = {
     0.226548791f, 0.00046020883f,
     0.189558685f, 0.000385067542f,
     0.168540448f, 0.000342371291f,
+};
+
+/* G_x / L, 10 x 2 (eq. 19) */
+static const arm7_real arm7_shoulder_pan_gx[20] = {
+    -0.231864035f, 0.0071960208f,
+    -0.468310714f, 0.00529765384f,
+    -0.56784761f, 0.00279846322f,
+    -0.533295274f, 0.00032063984f,
+    -0.397460639f, -0.00161387946f,
+    -0.212350622f, -0.00269129151f,
+    -0.0347525701f, -0.00285608857f,
+    0.0882953405f, -0.00229563238f,
+    0.130737081f, -0.00136658712f,
+    0.0929057896f, -0.000483762589f,
 };
 
 /* iteration matrix I - 2H/L, 10 x 10 (eq. 18) */
@@ -69,20 +69,6 @@ static const arm7_real arm7_shoulder_pan_shift[100] = {
 
 /* ---- joint 1: shoulder_lift (MNR, T = 0.004 s, N = 10, M = 10) ---- */
 
-/* G_x / L, 10 x 2 (eq. 19) */
-static const arm7_real arm7_shoulder_lift_gx[20] = {
-    -0.231864035f, 0.0071960208f,
-    -0.468310714f, 0.00529765384f,
-    -0.56784761f, 0.00279846322f,
-    -0.533295274f, 0.00032063984f,
-    -0.397460639f, -0.00161387946f,
-    -0.212350622f, -0.00269129151f,
-    -0.0347525701f, -0.00285608857f,
-    0.0882953405f, -0.00229563238f,
-    0.130737081f, -0.00136658712f,
-    0.0929057896f, -0.000483762589f,
-};
-
 /* unconstrained moves U_x, 10 x 2 (eq. 22) */
 static const arm7_real arm7_shoulder_lift_ux[20] = {
     -0.371875495f, -0.0231032148f,
@@ -95,6 +81,20 @@ static const arm7_real arm7_shoulder_lift_ux[20] = {
     0.226548791f, 0.00046020883f,
     0.189558685f, 0.000385067542f,
     0.168540448f, 0.000342371291f,
+};
+
+/* G_x / L, 10 x 2 (eq. 19) */
+static const arm7_real arm7_shoulder_lift_gx[20] = {
+    -0.231864035f, 0.0071960208f,
+    -0.468310714f, 0.00529765384f,
+    -0.56784761f, 0.00279846322f,
+    -0.533295274f, 0.00032063984f,
+    -0.397460639f, -0.00161387946f,
+    -0.212350622f, -0.00269129151f,
+    -0.0347525701f, -0.00285608857f,
+    0.0882953405f, -0.00229563238f,
+    0.130737081f, -0.00136658712f,
+    0.0929057896f, -0.000483762589f,
 };
 
 /* iteration matrix I - 2H/L, 10 x 10 (eq. 18) */
@@ -127,20 +127,6 @@ static const arm7_real arm7_shoulder_lift_shift[100] = {
 
 /* ---- joint 2: upper_arm (MNR, T = 0.004 s, N = 10, M = 10) ---- */
 
-/* G_x / L, 10 x 2 (eq. 19) */
-static const arm7_real arm7_upper_arm_gx[20] = {
-    -0.229221135f, 0.00741494587f,
-    -0.465718448f, 0.00548414513f,
-    -0.56749922f, 0.00294415373f,
-    -0.536998212f, 0.000415497139f,
-    -0.405718714f, -0.00157788605f,
-    -0.224019572f, -0.00271494593f,
-    -0.0473838896f, -0.00292870193f,
-    0.0775443316f, -0.0023942471f,
-    0.123948008f, -0.00145993184f,
-    0.0904193148f, -0.000540632871f,
-};
-
 /* unconstrained moves U_x, 10 x 2 (eq. 22) */
 static const arm7_real arm7_upper_arm_ux[20] = {
     -0.406002581f, -0.0237273835f,
@@ -153,6 +139,20 @@ static const arm7_real arm7_upper_arm_ux[20] = {
     0.228507534f, 0.00046400592f,
     0.191220924f, 0.000388291955f,
     0.170033216f, 0.000345268345f,
+};
+
+/* G_x / L, 10 x 2 (eq. 19) */
+static const arm7_real arm7_upper_arm_gx[20] = {
+    -0.229221135f, 0.00741494587f,
+    -0.465718448f, 0.00548414513f,
+    -0.56749922f, 0.00294415373f,
+    -0.536998212f, 0.000415497139f,
+    -0.405718714f, -0.00157788605f,
+    -0.224019572f, -0.00271494593f,
+    -0.0473838896f, -0.00292870193f,
+    0.0775443316f, -0.0023942471f,
+    0.123948008f, -0.00145993184f,
+    0.0904193148f, -0.000540632871f,
 };
 
 /* iteration matrix I - 2H/L, 10 x 10 (eq. 18) */
@@ -185,20 +185,6 @@ static const arm7_real arm7_upper_arm_shift[100] = {
 
 /* ---- joint 3: elbow (MNR, T = 0.004 s, N = 10, M = 10) ---- */
 
-/* G_x / L, 10 x 2 (eq. 19) */
-static const arm7_real arm7_elbow_gx[20] = {
-    -0.229221135f, 0.00741494587f,
-    -0.465718448f, 0.00548414513f,
-    -0.56749922f, 0.00294415373f,
-    -0.536998212f, 0.000415497139f,
-    -0.405718714f, -0.00157788605f,
-    -0.224019572f, -0.00271494593f,
-    -0.0473838896f, -0.00292870193f,
-    0.0775443316f, -0.0023942471f,
-    0.123948008f, -0.00145993184f,
-    0.0904193148f, -0.000540632871f,
-};
-
 /* unconstrained moves U_x, 10 x 2 (eq. 22) */
 static const arm7_real arm7_elbow_ux[20] = {
     -0.406002581f, -0.0237273835f,
@@ -211,6 +197,20 @@ static const arm7_real arm7_elbow_ux[20] = {
     0.228507534f, 0.00046400592f,
     0.191220924f, 0.000388291955f,
     0.170033216f, 0.000345268345f,
+};
+
+/* G_x / L, 10 x 2 (eq. 19) */
+static const arm7_real arm7_elbow_gx[20] = {
+    -0.229221135f, 0.00741494587f,
+    -0.465718448f, 0.00548414513f,
+    -0.56749922f, 0.00294415373f,
+    -0.536998212f, 0.000415497139f,
+    -0.405718714f, -0.00157788605f,
+    -0.224019572f, -0.00271494593f,
+    -0.0473838896f, -0.00292870193f,
+    0.0775443316f, -0.0023942471f,
+    0.123948008f, -0.00145993184f,
+    0.0904193148f, -0.000540632871f,
 };
 
 /* iteration matrix I - 2H/L, 10 x 10 (eq. 18) */
@@ -243,15 +243,6 @@ static const arm7_real arm7_elbow_shift[100] = {
 
 /* ---- joint 4: forearm (MNR, T = 0.004 s, N = 10, M = 5) ---- */
 
-/* G_x / L, 5 x 2 (eq. 19) */
-static const arm7_real arm7_forearm_gx[10] = {
-    -0.345391691f, 0.0076909503f,
-    -0.582223833f, 0.00234047067f,
-    -0.377489209f, -0.00215598638f,
-    -0.0452942066f, -0.00312640867f,
-    0.084519349f, -0.00138318574f,
-};
-
 /* unconstrained moves U_x, 5 x 2 (eq. 22) */
 static const arm7_real arm7_forearm_ux[10] = {
     0.143522516f, -0.0148930261f,
@@ -259,6 +250,15 @@ static const arm7_real arm7_forearm_ux[10] = {
     0.405682355f, 0.000551641686f,
     0.287062883f, 0.000931396382f,
     0.194181323f, 0.000525797368f,
+};
+
+/* G_x / L, 5 x 2 (eq. 19) */
+static const arm7_real arm7_forearm_gx[10] = {
+    -0.345391691f, 0.0076909503f,
+    -0.582223833f, 0.00234047067f,
+    -0.377489209f, -0.00215598638f,
+    -0.0452942066f, -0.00312640867f,
+    0.084519349f, -0.00138318574f,
 };
 
 /* iteration matrix I - 2H/L, 5 x 5 (eq. 18) */
@@ -281,15 +281,6 @@ static const arm7_real arm7_forearm_shift[25] = {
 
 /* ---- joint 5: wrist_1 (MCR, T = 0.004 s, N = 10, M = 5) ---- */
 
-/* G_x / L, 5 x 2 (eq. 19) */
-static const arm7_real arm7_wrist_1_gx[10] = {
-    -0.011362778f, 0.00343295047f,
-    -0.158743292f, 0.00266588945f,
-    -0.552857339f, 0.00227382919f,
-    -0.521176517f, -0.000896494952f,
-    -0.316713393f, -0.00205517956f,
-};
-
 /* unconstrained moves U_x, 5 x 2 (eq. 22) */
 static const arm7_real arm7_wrist_1_ux[10] = {
     -8.08029175f, -0.0420517288f,
@@ -299,13 +290,22 @@ static const arm7_real arm7_wrist_1_ux[10] = {
     -0.111706294f, -0.000226148419f,
 };
 
-/* iteration matrix I - 2H/L, 5 x 5 (eq. 18) */
-static const arm7_real arm7_wrist_1_hs[25] = {
-    0.865416884f, -0.116345666f, -0.132189095f, -0.00622999854f, 0.0550314225f,
-    -0.116345666f, 0.87695992f, -0.198603362f, -0.0875287279f, -0.00365891098f,
-    -0.132189095f, -0.198603362f, 0.533287466f, -0.353024632f, -0.171903461f,
-    -0.00622999854f, -0.0875287279f, -0.353024632f, 0.600630939f, -0.290905118f,
-    0.0550314225f, -0.00365891098f, -0.171903461f, -0.290905118f, 0.694539964f,
+/* unconstrained moves U_r, 5 x 2 (eq. 22) */
+static const arm7_real arm7_wrist_1_ur[10] = {
+    9.08023643f, -0.0f,
+    -10.2969561f, -0.0f,
+    2.70242476f, -0.0f,
+    0.458671629f, 0.0f,
+    1.11165917f, 0.0f,
+};
+
+/* G_x / L, 5 x 2 (eq. 19) */
+static const arm7_real arm7_wrist_1_gx[10] = {
+    -0.011362778f, 0.00343295047f,
+    -0.158743292f, 0.00266588945f,
+    -0.552857339f, 0.00227382919f,
+    -0.521176517f, -0.000896494952f,
+    -0.316713393f, -0.00205517956f,
 };
 
 /* G_r / L, 5 x 2 (eq. 19, constant reference) */
@@ -317,13 +317,13 @@ static const arm7_real arm7_wrist_1_gr[10] = {
     -0.400179595f, 0.0f,
 };
 
-/* unconstrained moves U_r, 5 x 2 (eq. 22) */
-static const arm7_real arm7_wrist_1_ur[10] = {
-    9.08023643f, -0.0f,
-    -10.2969561f, -0.0f,
-    2.70242476f, -0.0f,
-    0.458671629f, 0.0f,
-    1.11165917f, 0.0f,
+/* iteration matrix I - 2H/L, 5 x 5 (eq. 18) */
+static const arm7_real arm7_wrist_1_hs[25] = {
+    0.865416884f, -0.116345666f, -0.132189095f, -0.00622999854f, 0.0550314225f,
+    -0.116345666f, 0.87695992f, -0.198603362f, -0.0875287279f, -0.00365891098f,
+    -0.132189095f, -0.198603362f, 0.533287466f, -0.353024632f, -0.171903461f,
+    -0.00622999854f, -0.0875287279f, -0.353024632f, 0.600630939f, -0.290905118f,
+    0.0550314225f, -0.00365891098f, -0.171903461f, -0.290905118f, 0.694539964f,
 };
 
 /* warm-start shift by one control period, 5 x 5 */
@@ -337,15 +337,6 @@ static const arm7_real arm7_wrist_1_shift[25] = {
 
 /* ---- joint 6: wrist_2 (MCR, T = 0.004 s, N = 10, M = 5) ---- */
 
-/* G_x / L, 5 x 2 (eq. 19) */
-static const arm7_real arm7_wrist_2_gx[10] = {
-    -0.011362778f, 0.00343295047f,
-    -0.158743292f, 0.00266588945f,
-    -0.552857339f, 0.00227382919f,
-    -0.521176517f, -0.000896494952f,
-    -0.316713393f, -0.00205517956f,
-};
-
 /* unconstrained moves U_x, 5 x 2 (eq. 22) */
 static const arm7_real arm7_wrist_2_ux[10] = {
     -8.08029175f, -0.0420517288f,
@@ -355,13 +346,22 @@ static const arm7_real arm7_wrist_2_ux[10] = {
     -0.111706294f, -0.000226148419f,
 };
 
-/* iteration matrix I - 2H/L, 5 x 5 (eq. 18) */
-static const arm7_real arm7_wrist_2_hs[25] = {
-    0.865416884f, -0.116345666f, -0.132189095f, -0.00622999854f, 0.0550314225f,
-    -0.116345666f, 0.87695992f, -0.198603362f, -0.0875287279f, -0.00365891098f,
-    -0.132189095f, -0.198603362f, 0.533287466f, -0.353024632f, -0.171903461f,
-    -0.00622999854f, -0.0875287279f, -0.353024632f, 0.600630939f, -0.290905118f,
-    0.0550314225f, -0.00365891098f, -0.171903461f, -0.290905118f, 0.694539964f,
+/* unconstrained moves U_r, 5 x 2 (eq. 22) */
+static const arm7_real arm7_wrist_2_ur[10] = {
+    9.08023643f, -0.0f,
+    -10.2969561f, -0.0f,
+    2.70242476f, -0.0f,
+    0.458671629f, 0.0f,
+    1.11165917f, 0.0f,
+};
+
+/* G_x / L, 5 x 2 (eq. 19) */
+static const arm7_real arm7_wrist_2_gx[10] = {
+    -0.011362778f, 0.00343295047f,
+    -0.158743292f, 0.00266588945f,
+    -0.552857339f, 0.00227382919f,
+    -0.521176517f, -0.000896494952f,
+    -0.316713393f, -0.00205517956f,
 };
 
 /* G_r / L, 5 x 2 (eq. 19, constant reference) */
@@ -373,13 +373,13 @@ static const arm7_real arm7_wrist_2_gr[10] = {
     -0.400179595f, 0.0f,
 };
 
-/* unconstrained moves U_r, 5 x 2 (eq. 22) */
-static const arm7_real arm7_wrist_2_ur[10] = {
-    9.08023643f, -0.0f,
-    -10.2969561f, -0.0f,
-    2.70242476f, -0.0f,
-    0.458671629f, 0.0f,
-    1.11165917f, 0.0f,
+/* iteration matrix I - 2H/L, 5 x 5 (eq. 18) */
+static const arm7_real arm7_wrist_2_hs[25] = {
+    0.865416884f, -0.116345666f, -0.132189095f, -0.00622999854f, 0.0550314225f,
+    -0.116345666f, 0.87695992f, -0.198603362f, -0.0875287279f, -0.00365891098f,
+    -0.132189095f, -0.198603362f, 0.533287466f, -0.353024632f, -0.171903461f,
+    -0.00622999854f, -0.0875287279f, -0.353024632f, 0.600630939f, -0.290905118f,
+    0.0550314225f, -0.00365891098f, -0.171903461f, -0.290905118f, 0.694539964f,
 };
 
 /* warm-start shift by one control period, 5 x 5 */
@@ -402,7 +402,7 @@ static const fj_joint_f32 arm7_joints[ARM7_NUM_JOINTS] = {
         .tau_m_max = 200.0f,
         .beta = 0.799426675f,
         .gx = arm7_shoulder_pan_gx,
-        .gr = arm7_shoulder_pan_gx,
+        .gr = arm7_shoulder_pan_ux,
         .ux = arm7_shoulder_pan_ux,
         .ur = arm7_shoulder_pan_ux,
         .hs = arm7_shoulder_pan_hs,
@@ -410,6 +410,9 @@ static const fj_joint_f32 arm7_joints[ARM7_NUM_JOINTS] = {
         .dob_gain = 251.327408f,
         .dt = 0.00033333333f,
         .motor_inertia = 1.29999995f,
+        .method = FJ_METHOD_FAST_GRADIENT,
+        .hinv = NULL,
+        .tol = 0.0f,
     },
     {
         .n_moves = 10,
@@ -421,7 +424,7 @@ static const fj_joint_f32 arm7_joints[ARM7_NUM_JOINTS] = {
         .tau_m_max = 200.0f,
         .beta = 0.799426675f,
         .gx = arm7_shoulder_lift_gx,
-        .gr = arm7_shoulder_lift_gx,
+        .gr = arm7_shoulder_lift_ux,
         .ux = arm7_shoulder_lift_ux,
         .ur = arm7_shoulder_lift_ux,
         .hs = arm7_shoulder_lift_hs,
@@ -429,6 +432,9 @@ static const fj_joint_f32 arm7_joints[ARM7_NUM_JOINTS] = {
         .dob_gain = 251.327408f,
         .dt = 0.00033333333f,
         .motor_inertia = 1.29999995f,
+        .method = FJ_METHOD_FAST_GRADIENT,
+        .hinv = NULL,
+        .tol = 0.0f,
     },
     {
         .n_moves = 10,
@@ -440,7 +446,7 @@ static const fj_joint_f32 arm7_joints[ARM7_NUM_JOINTS] = {
         .tau_m_max = 120.0f,
         .beta = 0.800200641f,
         .gx = arm7_upper_arm_gx,
-        .gr = arm7_upper_arm_gx,
+        .gr = arm7_upper_arm_ux,
         .ux = arm7_upper_arm_ux,
         .ur = arm7_upper_arm_ux,
         .hs = arm7_upper_arm_hs,
@@ -448,6 +454,9 @@ static const fj_joint_f32 arm7_joints[ARM7_NUM_JOINTS] = {
         .dob_gain = 251.327408f,
         .dt = 0.00033333333f,
         .motor_inertia = 0.800000012f,
+        .method = FJ_METHOD_FAST_GRADIENT,
+        .hinv = NULL,
+        .tol = 0.0f,
     },
     {
         .n_moves = 10,
@@ -459,7 +468,7 @@ static const fj_joint_f32 arm7_joints[ARM7_NUM_JOINTS] = {
         .tau_m_max = 120.0f,
         .beta = 0.800200641f,
         .gx = arm7_elbow_gx,
-        .gr = arm7_elbow_gx,
+        .gr = arm7_elbow_ux,
         .ux = arm7_elbow_ux,
         .ur = arm7_elbow_ux,
         .hs = arm7_elbow_hs,
@@ -467,6 +476,9 @@ static const fj_joint_f32 arm7_joints[ARM7_NUM_JOINTS] = {
         .dob_gain = 251.327408f,
         .dt = 0.00033333333f,
         .motor_inertia = 0.800000012f,
+        .method = FJ_METHOD_FAST_GRADIENT,
+        .hinv = NULL,
+        .tol = 0.0f,
     },
     {
         .n_moves = 5,
@@ -478,7 +490,7 @@ static const fj_joint_f32 arm7_joints[ARM7_NUM_JOINTS] = {
         .tau_m_max = 60.0f,
         .beta = 0.698094487f,
         .gx = arm7_forearm_gx,
-        .gr = arm7_forearm_gx,
+        .gr = arm7_forearm_ux,
         .ux = arm7_forearm_ux,
         .ur = arm7_forearm_ux,
         .hs = arm7_forearm_hs,
@@ -486,6 +498,9 @@ static const fj_joint_f32 arm7_joints[ARM7_NUM_JOINTS] = {
         .dob_gain = 251.327408f,
         .dt = 0.00033333333f,
         .motor_inertia = 0.400000006f,
+        .method = FJ_METHOD_FAST_GRADIENT,
+        .hinv = NULL,
+        .tol = 0.0f,
     },
     {
         .n_moves = 5,
@@ -505,6 +520,9 @@ static const fj_joint_f32 arm7_joints[ARM7_NUM_JOINTS] = {
         .dob_gain = 251.327408f,
         .dt = 0.00033333333f,
         .motor_inertia = 0.25f,
+        .method = FJ_METHOD_FAST_GRADIENT,
+        .hinv = NULL,
+        .tol = 0.0f,
     },
     {
         .n_moves = 5,
@@ -524,6 +542,9 @@ static const fj_joint_f32 arm7_joints[ARM7_NUM_JOINTS] = {
         .dob_gain = 251.327408f,
         .dt = 0.00033333333f,
         .motor_inertia = 0.25f,
+        .method = FJ_METHOD_FAST_GRADIENT,
+        .hinv = NULL,
+        .tol = 0.0f,
     },
 };
 
@@ -536,7 +557,7 @@ void arm7_init(arm7_workspace *ws)
             ws->u_warm[i][k] = (arm7_real)0;
         }
     }
-    for (k = 0; k < (4 * ARM7_MAX_MOVES); ++k) {
+    for (k = 0; k < 40; ++k) {
         ws->scratch[k] = (arm7_real)0;
     }
     for (i = 0; i < ARM7_NUM_JOINTS; ++i) {

@@ -94,7 +94,7 @@ typedef struct {
 /** All mutable state, owned by the caller (608 bytes). */
 typedef struct {
     arm7_real u_warm[ARM7_NUM_JOINTS][ARM7_MAX_MOVES]; /* previous moves */
-    arm7_real scratch[4 * ARM7_MAX_MOVES];
+    arm7_real scratch[40];
     arm7_real dob[ARM7_NUM_JOINTS][6];        /* disturbance observer state */
 } arm7_workspace;
 

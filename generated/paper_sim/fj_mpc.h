@@ -23,6 +23,12 @@
 #define FJ_MAX_MOVES 50
 /** Scratch buffer length (in reals) that fj_mpc_step / fj_mpc_solve need for m moves. */
 #define FJ_SCRATCH_LEN(m) (4 * (m))
+/** Scratch length (in reals) of the active-set method: the 4 m of FJ_SCRATCH_LEN, then an
+ *  m x m block and 5 m more. */
+#define FJ_SCRATCH_LEN_AS(m) ((9 * (m)) + ((m) * (m)))
+/** Solver kinds of fj_joint.method. */
+#define FJ_METHOD_FAST_GRADIENT 0
+#define FJ_METHOD_ACTIVE_SET 1
 /** Observer state length (in reals): primed, momentum0, integral, tau_f_hat, tau_m_prev, tau_prev. */
 #define FJ_DOB_STATE_LEN 6
 

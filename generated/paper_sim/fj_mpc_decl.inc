@@ -20,6 +20,9 @@ typedef struct {
     FJ_REAL dob_gain;       /**< disturbance observer gain L = 2 pi bandwidth [1/s]; 0: no observer */
     FJ_REAL dt;             /**< control period [s] */
     FJ_REAL motor_inertia;  /**< B [kg m^2], for the observer's momentum */
+    int method;             /**< FJ_METHOD_FAST_GRADIENT or FJ_METHOD_ACTIVE_SET */
+    const FJ_REAL *hinv;    /**< M x M, (2H)^-1 (active set only) */
+    FJ_REAL tol;            /**< active set: bound violation treated as zero [Nm] */
 } FJ_NAME(fj_joint);
 
 /** Result of one control tick of one joint. */
@@ -38,7 +41,7 @@ typedef struct {
  * @param[in]     x_d      desired state (tau_d, tau_d')
  * @param[in]     lo,hi    bounds on every move, lo <= hi
  * @param[in,out] u        n_moves reals: start point in, solution out
- * @param[out]    scratch  FJ_SCRATCH_LEN(n_moves) reals
+ * @param[out]    scratch  FJ_SCRATCH_LEN(n_moves) reals (FJ_SCRATCH_LEN_AS for the active set)
  * @param[out]    iterations  iterations used
  * @return FJ_STATUS_UNCONSTRAINED or FJ_STATUS_CONSTRAINED
  */

@@ -74,7 +74,7 @@ typedef struct {
 /** All mutable state, owned by the caller (400 bytes). */
 typedef struct {
     paper_sim_real u_warm[PAPER_SIM_NUM_JOINTS][PAPER_SIM_MAX_MOVES]; /* previous moves */
-    paper_sim_real scratch[4 * PAPER_SIM_MAX_MOVES];
+    paper_sim_real scratch[40];
 } paper_sim_workspace;
 
 /** Clear the workspace (warm starts to zero). Call before the first step. */

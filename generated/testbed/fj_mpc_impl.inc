@@ -34,6 +34,160 @@ static void FJ_NAME(fj_affine)(const FJ_NAME(fj_joint) *jt, const FJ_REAL *a, co
     }
 }
 
+/* Dual active-set method (Goldfarb-Idnani) for min 1/2 u'(2H)u + f'u over the box, started at the
+ * unconstrained optimum u (in: u*, out: solution). Each change adds the most violated bound or
+ * drops a bound whose multiplier would turn negative; at most jt->iterations changes. The
+ * inverse S^-1 of hinv restricted to the active set is kept by bordering and Schur downdates.
+ * work: m x m block S^-1, then w, z, lam (m each), then act, order (m each, small integers).
+ * Returns the number of changes made. */
+static int FJ_NAME(fj_box_das)(const FJ_NAME(fj_joint) *jt, FJ_REAL lo, FJ_REAL hi, FJ_REAL *u,
+                               FJ_REAL *work)
+{
+    const int m = jt->n_moves;
+    const FJ_REAL *hinv = jt->hinv;
+    const FJ_REAL zero = (FJ_REAL)0;
+    FJ_REAL *sinv = &work[0];
+    FJ_REAL *w = &work[m * m];
+    FJ_REAL *z = &work[(m * m) + m];
+    FJ_REAL *lam = &work[(m * m) + (2 * m)];
+    FJ_REAL *act = &work[(m * m) + (3 * m)];   /* +1 upper, -1 lower, 0 free */
+    FJ_REAL *order = &work[(m * m) + (4 * m)]; /* active indices, in S^-1 order */
+    int changes = 0;
+    int n_act = 0;
+    int i;
+    int a;
+    int b;
+    int searching = 1;
+
+    for (i = 0; i < m; ++i) {
+        act[i] = zero;
+        lam[i] = zero;
+    }
+    while ((searching != 0) && (changes < jt->iterations)) {
+        FJ_REAL best = jt->tol;
+        FJ_REAL s = zero;
+        FJ_REAL lam_p = zero;
+        int p = -1;
+        int adding = 1;
+        for (i = 0; i < m; ++i) {
+            if (act[i] == zero) {
+                const FJ_REAL over = u[i] - hi;
+                const FJ_REAL under = lo - u[i];
+                if (over > best) {
+                    best = over;
+                    p = i;
+                    s = (FJ_REAL)1;
+                }
+                if (under > best) {
+                    best = under;
+                    p = i;
+                    s = (FJ_REAL)-1;
+                }
+            }
+        }
+        if (p < 0) {
+            searching = 0;
+        }
+        while ((searching != 0) && (adding != 0) && (changes < jt->iterations)) {
+            const FJ_REAL bound = (s > zero) ? hi : lo;
+            FJ_REAL delta = hinv[(p * m) + p];
+            for (a = 0; a < n_act; ++a) {
+                FJ_REAL acc = zero;
+                for (b = 0; b < n_act; ++b) {
+                    acc += sinv[(a * m) + b] * hinv[((int)order[b] * m) + p];
+                }
+                w[a] = acc;
+            }
+            for (a = 0; a < n_act; ++a) {
+                delta -= hinv[((int)order[a] * m) + p] * w[a];
+            }
+            if (!(delta > zero)) {
+                searching = 0; /* numerically dependent: keep the current point */
+            } else {
+                FJ_REAL t1 = zero;
+                FJ_REAL t2;
+                FJ_REAL t;
+                int blocking = -1;
+                for (i = 0; i < m; ++i) {
+                    FJ_REAL acc = hinv[(i * m) + p];
+                    for (a = 0; a < n_act; ++a) {
+                        acc -= hinv[(i * m) + (int)order[a]] * w[a];
+                    }
+                    z[i] = acc;
+                }
+                for (a = 0; a < n_act; ++a) {
+                    const FJ_REAL r = (s * act[(int)order[a]]) * w[a];
+                    if (r > zero) {
+                        const FJ_REAL q = lam[(int)order[a]] / r;
+                        if ((blocking < 0) || (q < t1)) {
+                            t1 = q;
+                            blocking = a;
+                        }
+                    }
+                }
+                t2 = (s * (u[p] - bound)) / delta;
+                t = ((blocking < 0) || (t2 <= t1)) ? t2 : t1;
+                for (i = 0; i < m; ++i) {
+                    if (act[i] == zero) {
+                        u[i] -= (t * s) * z[i];
+                    }
+                }
+                for (a = 0; a < n_act; ++a) {
+                    lam[(int)order[a]] -= t * ((s * act[(int)order[a]]) * w[a]);
+                }
+                lam_p += t;
+                ++changes;
+                if ((blocking < 0) || (t2 <= t1)) {
+                    /* add p: border S^-1 with w and delta */
+                    for (a = 0; a < n_act; ++a) {
+                        for (b = 0; b < n_act; ++b) {
+                            sinv[(a * m) + b] += (w[a] * w[b]) / delta;
+                        }
+                        sinv[(a * m) + n_act] = -w[a] / delta;
+                        sinv[(n_act * m) + a] = -w[a] / delta;
+                    }
+                    sinv[(n_act * m) + n_act] = (FJ_REAL)1 / delta;
+                    order[n_act] = (FJ_REAL)p;
+                    act[p] = s;
+                    lam[p] = lam_p;
+                    u[p] = bound;
+                    ++n_act;
+                    adding = 0;
+                } else {
+                    /* drop the blocking bound: Schur downdate of S^-1, then close the gap */
+                    const int q = (int)order[blocking];
+                    const FJ_REAL piv = sinv[(blocking * m) + blocking];
+                    for (a = 0; a < n_act; ++a) {
+                        for (b = 0; b < n_act; ++b) {
+                            if ((a != blocking) && (b != blocking)) {
+                                sinv[(a * m) + b] -= (sinv[(a * m) + blocking] * sinv[(blocking * m) + b]) / piv;
+                            }
+                        }
+                    }
+                    for (a = blocking; a < (n_act - 1); ++a) {
+                        order[a] = order[a + 1];
+                        for (b = 0; b < n_act; ++b) {
+                            sinv[(a * m) + b] = sinv[((a + 1) * m) + b];
+                        }
+                    }
+                    for (b = blocking; b < (n_act - 1); ++b) {
+                        for (a = 0; a < (n_act - 1); ++a) {
+                            sinv[(a * m) + b] = sinv[(a * m) + b + 1];
+                        }
+                    }
+                    --n_act;
+                    act[q] = zero;
+                    lam[q] = zero;
+                }
+            }
+        }
+    }
+    for (i = 0; i < m; ++i) {
+        u[i] = FJ_NAME(fj_clip)(u[i], lo, hi);
+    }
+    return changes;
+}
+
 int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const FJ_REAL x_d[2],
                           FJ_REAL lo, FJ_REAL hi, FJ_REAL *u, FJ_REAL *scratch, int *iterations)
 {
@@ -59,6 +213,12 @@ int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const
         }
         *iterations = 0;
         status = FJ_STATUS_UNCONSTRAINED;
+    } else if (jt->method == FJ_METHOD_ACTIVE_SET) {
+        for (i = 0; i < m; ++i) {
+            u[i] = y[i];
+        }
+        *iterations = FJ_NAME(fj_box_das)(jt, lo, hi, u, &scratch[4 * m]);
+        status = FJ_STATUS_CONSTRAINED;
     } else {
         /* Projected fast gradient, constant momentum, fixed budget:
          * y = z + beta (z - z_prev);  z = clip((I - 2H/L) y - G/L). */

@@ -11,20 +11,6 @@
 
 /* ---- joint 0: j1 (MNR, T = 0.01 s, N = 10, M = 10) ---- */
 
-/* G_x / L, 10 x 2 (eq. 19) */
-static const testbed_real testbed_j1_gx[20] = {
-    -0.0482370406f, 0.0416912921f,
-    -0.218551368f, 0.0373375714f,
-    -0.332535267f, 0.0313419886f,
-    -0.388601243f, 0.024478808f,
-    -0.391066194f, 0.0175093617f,
-    -0.349400342f, 0.011114045f,
-    -0.277043253f, 0.00583471311f,
-    -0.189897329f, 0.00203208346f,
-    -0.104633756f, -0.000138704534f,
-    -0.0369600803f, -0.00073270686f,
-};
-
 /* unconstrained moves U_x, 10 x 2 (eq. 22) */
 static const testbed_real testbed_j1_ux[20] = {
     -5.47535849f, -0.189599365f,
@@ -37,6 +23,20 @@ static const testbed_real testbed_j1_ux[20] = {
     0.15357174f, 0.000772305299f,
     0.099112235f, 0.00049843092f,
     0.0713637844f, 0.000358885212f,
+};
+
+/* G_x / L, 10 x 2 (eq. 19) */
+static const testbed_real testbed_j1_gx[20] = {
+    -0.0482370406f, 0.0416912921f,
+    -0.218551368f, 0.0373375714f,
+    -0.332535267f, 0.0313419886f,
+    -0.388601243f, 0.024478808f,
+    -0.391066194f, 0.0175093617f,
+    -0.349400342f, 0.011114045f,
+    -0.277043253f, 0.00583471311f,
+    -0.189897329f, 0.00203208346f,
+    -0.104633756f, -0.000138704534f,
+    -0.0369600803f, -0.00073270686f,
 };
 
 /* iteration matrix I - 2H/L, 10 x 10 (eq. 18) */
@@ -78,7 +78,7 @@ static const fj_joint_f32 testbed_joints[TESTBED_NUM_JOINTS] = {
         .tau_m_max = 100.0f,
         .beta = 0.90641439f,
         .gx = testbed_j1_gx,
-        .gr = testbed_j1_gx,
+        .gr = testbed_j1_ux,
         .ux = testbed_j1_ux,
         .ur = testbed_j1_ux,
         .hs = testbed_j1_hs,
@@ -86,6 +86,9 @@ static const fj_joint_f32 testbed_joints[TESTBED_NUM_JOINTS] = {
         .dob_gain = 0.0f,
         .dt = 0.00033333333f,
         .motor_inertia = 0.600000024f,
+        .method = FJ_METHOD_FAST_GRADIENT,
+        .hinv = NULL,
+        .tol = 0.0f,
     },
 };
 
@@ -98,7 +101,7 @@ void testbed_init(testbed_workspace *ws)
             ws->u_warm[i][k] = (testbed_real)0;
         }
     }
-    for (k = 0; k < (4 * TESTBED_MAX_MOVES); ++k) {
+    for (k = 0; k < 40; ++k) {
         ws->scratch[k] = (testbed_real)0;
     }
 }

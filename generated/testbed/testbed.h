@@ -74,7 +74,7 @@ typedef struct {
 /** All mutable state, owned by the caller (200 bytes). */
 typedef struct {
     testbed_real u_warm[TESTBED_NUM_JOINTS][TESTBED_MAX_MOVES]; /* previous moves */
-    testbed_real scratch[4 * TESTBED_MAX_MOVES];
+    testbed_real scratch[40];
 } testbed_workspace;
 
 /** Clear the workspace (warm starts to zero). Call before the first step. */
