@@ -20,18 +20,26 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 sys.path.insert(0, str(ROOT / "codegen"))
 
+import yaml  # noqa: E402
+
 import fjgen  # noqa: E402
 from fjgen.benchmarks import machine, update_section  # noqa: E402
 
 
 def build_target(name: str, workdir: Path, tamper: bool = False) -> Path:
-    """Generate ``examples/<name>.yaml`` and link it into the fuzz target.
+    """Generate ``examples/<name>.yaml`` and link it into the fuzz target; ``NAME:active_set``
+    switches the example to the dual active-set solver (40 changes).
 
     ``tamper`` narrows the limits the harness checks to +-1e-3 Nm, so a correct controller trips
     the check: the tests use it to show the oracle can fail.
     """
-    cfg = fjgen.load_config(ROOT / "examples" / f"{name}.yaml")
-    gen = workdir / name / "src"
+    base, _, method = name.partition(":")
+    data = yaml.safe_load((ROOT / "examples" / f"{base}.yaml").read_text())
+    if method:
+        data["name"] = f"{base}_{method}"
+        data["solver"] = {"method": method, "iterations": 40}
+    cfg = fjgen.load_config(data)
+    gen = workdir / name.replace(":", "_") / "src"
     fjgen.generate(cfg, gen, force=True)
     if tamper:
         header = gen / f"{cfg.name}.h"
@@ -41,7 +49,7 @@ def build_target(name: str, workdir: Path, tamper: bool = False) -> Path:
             header.read_text(),
         )
         header.write_text(text)
-    exe = workdir / name / "fuzz_step"
+    exe = gen.parent / "fuzz_step"
     clang = shutil.which("clang")
     if clang is None:
         raise SystemExit("run_fuzz: clang is not installed (apt-get install clang libclang-rt-dev)")
@@ -94,7 +102,11 @@ def run_target(exe: Path, seconds: int) -> tuple[int, int, str]:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=int, default=60)
-    ap.add_argument("--configs", nargs="+", default=["testbed", "paper_sim", "arm7"])
+    ap.add_argument(
+        "--configs",
+        nargs="+",
+        default=["testbed", "paper_sim", "arm7", "testbed:active_set", "paper_sim:active_set"],
+    )
     ap.add_argument("--workdir", type=Path, default=ROOT / "build" / "fuzz")
     ap.add_argument("--benchmarks", type=Path)
     args = ap.parse_args()
