@@ -13,12 +13,8 @@ from __future__ import annotations
 
 import argparse
 import copy
-import re
 import shutil
-import statistics
-import subprocess
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
@@ -28,261 +24,19 @@ ROOT = HERE.parent
 sys.path.insert(0, str(ROOT / "codegen"))
 
 import fjgen  # noqa: E402
-from fjgen.benchmarks import update_section  # noqa: E402
-
-ARM_CC = "arm-none-eabi-gcc"
-ARM_SIZE = "arm-none-eabi-size"
-QEMU = "qemu-system-arm"
-ICOUNT_SHIFT = 10
-CPU_FLAGS = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
-CFLAGS = ["-std=c99", "-O2", "-ffunction-sections", "-fdata-sections", "-Wall", "-Wextra", "-Werror"]
-#: Assumptions for the time estimate (QEMU counts instructions, not cycles).
-CLOCK_MHZ = 168.0
-CYCLES_PER_INSTRUCTION = 1.25
-INSTALL_HINT = (
-    "apt-get install -y --no-install-recommends gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm"
+from fjgen.benchmarks import example_config, update_section  # noqa: E402
+from fjgen.target import (  # noqa: E402
+    CFLAGS,
+    CLOCK_MHZ,
+    CPU_FLAGS,
+    CYCLES_PER_INSTRUCTION,
+    ICOUNT_SHIFT,
+    INSTALL_HINT,
+    TargetResult,
+    build_and_run_host,
+    build_and_run_target,
+    missing_tools,
 )
-
-
-def missing_tools() -> list[str]:
-    return [t for t in (ARM_CC, ARM_SIZE, QEMU) if shutil.which(t) is None]
-
-
-@dataclass
-class TargetResult:
-    name: str
-    precision: str
-    sets: list[dict[str, float]]
-    selftest: int
-    passed: bool
-    flash: int
-    ram: int
-    stack: int
-    workspace: int
-    output: str
-
-    @property
-    def instr_max(self) -> int:
-        return int(max(s["instr_max"] for s in self.sets))
-
-    @property
-    def instr_median(self) -> int:
-        return int(statistics.median(s["instr_median"] for s in self.sets))
-
-    @property
-    def instr_min(self) -> int:
-        return int(min(s["instr_min"] for s in self.sets))
-
-    def micros(self, instr: float) -> float:
-        return instr * CYCLES_PER_INSTRUCTION / CLOCK_MHZ
-
-
-def _run(cmd: list[str], **kw) -> subprocess.CompletedProcess[str]:
-    proc = subprocess.run(cmd, capture_output=True, text=True, **kw)
-    if proc.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)}\n{proc.stdout}\n{proc.stderr}")
-    return proc
-
-
-def _defines(prefix: str) -> list[str]:
-    return [
-        f'-DFW_HEADER="{prefix}.h"',
-        f'-DFW_VECTORS="{prefix}_vectors.h"',
-        f"-DFW_PREFIX={prefix}",
-        f"-DFW_UPPER={prefix.upper()}",
-    ]
-
-
-def parse_output(text: str) -> list[dict[str, float]]:
-    sets = []
-    for m in re.finditer(
-        r"set (\w+): max_dev (\S+) tol (\S+) over (\d+) status_mismatch (\d+) "
-        r"instr_min (\d+) instr_median (\d+) instr_max (\d+)",
-        text,
-    ):
-        sets.append(
-            {
-                "set": m.group(1),
-                "max_dev": float(m.group(2)),
-                "tol": float(m.group(3)),
-                "over": int(m.group(4)),
-                "status_mismatch": int(m.group(5)),
-                "instr_min": int(m.group(6)),
-                "instr_median": int(m.group(7)),
-                "instr_max": int(m.group(8)),
-            }
-        )
-    return sets
-
-
-def stack_of(objdir: Path, root: str) -> int:
-    """Worst-case stack of ``root``: its own frame plus the deepest callee chain (-fcallgraph-info=su)."""
-    frames: dict[str, int] = {}
-    edges: dict[str, set[str]] = {}
-    for ci in objdir.glob("*.ci"):
-        text = ci.read_text()
-        for m in re.finditer(r'node: \{ title: "([^"]+)" label: "([^"]*)"', text):
-            sm = re.search(r"(\d+) bytes \(static\)", m.group(2))
-            frames[m.group(1)] = max(frames.get(m.group(1), 0), int(sm.group(1)) if sm else 0)
-        for m in re.finditer(r'edge: \{ sourcename: "([^"]+)" targetname: "([^"]+)"', text):
-            edges.setdefault(m.group(1), set()).add(m.group(2))
-
-    def depth(f: str, seen: frozenset[str]) -> int:
-        if f in seen:
-            raise RuntimeError(f"recursion through {f}")
-        return frames.get(f, 0) + max((depth(c, seen | {f}) for c in edges.get(f, ())), default=0)
-
-    if root not in frames:
-        raise RuntimeError(f"no call-graph node for {root}")
-    return depth(root, frozenset())
-
-
-def build_and_run_target(cfg: fjgen.Config, workdir: Path, regenerate: bool = True) -> TargetResult:
-    """Generate ``cfg`` into ``workdir/src`` (unless ``regenerate`` is false), build, run on QEMU."""
-    gen = workdir / "src"
-    if regenerate:
-        fjgen.generate(cfg, gen, force=True)
-    objdir = workdir / "obj"
-    objdir.mkdir(parents=True, exist_ok=True)
-    prefix = cfg.name
-    controller = [gen / f"{prefix}.c", gen / ("fj_mpc_f32.c" if cfg.precision == "float" else "fj_mpc_f64.c")]
-    objs = []
-    for src in controller + [gen / f"{prefix}_selftest.c"]:
-        obj = objdir / (src.stem + ".o")
-        _run(
-            [
-                ARM_CC,
-                *CPU_FLAGS,
-                *CFLAGS,
-                "-fstack-usage",
-                "-fcallgraph-info=su",
-                "-I",
-                str(gen),
-                "-c",
-                str(src),
-                "-o",
-                str(obj),
-            ],
-            cwd=objdir,
-        )
-        objs.append(obj)
-    for src, extra in (
-        (HERE / "harness.c", [*_defines(prefix), "-DFW_TARGET", f"-DFW_ICOUNT_SHIFT={ICOUNT_SHIFT}"]),
-        (HERE / "startup.c", []),
-    ):
-        obj = objdir / (src.stem + ".o")
-        _run(
-            [
-                ARM_CC,
-                *CPU_FLAGS,
-                "-std=c99",
-                "-O2",
-                "-ffunction-sections",
-                "-fdata-sections",
-                *extra,
-                "-I",
-                str(gen),
-                "-c",
-                str(src),
-                "-o",
-                str(obj),
-            ]
-        )
-        objs.append(obj)
-    elf = workdir / "app.elf"
-    _run(
-        [
-            ARM_CC,
-            *CPU_FLAGS,
-            "--specs=rdimon.specs",
-            "-nostartfiles",
-            "-T",
-            str(HERE / "mps2_an386.ld"),
-            "-Wl,--gc-sections",
-            *map(str, objs),
-            "-o",
-            str(elf),
-        ]
-    )
-    size_out = _run([ARM_SIZE, *[str(objdir / (s.stem + ".o")) for s in controller]]).stdout
-    text = data = bss = 0
-    for line in size_out.splitlines()[1:]:
-        t, d, b = (int(v) for v in line.split()[:3])
-        text, data, bss = text + t, data + d, bss + b
-    proc = subprocess.run(
-        [
-            QEMU,
-            "-M",
-            "mps2-an386",
-            "-cpu",
-            "cortex-m4",
-            "-nographic",
-            "-monitor",
-            "none",
-            "-semihosting-config",
-            "enable=on,target=native",
-            "-icount",
-            f"shift={ICOUNT_SHIFT},align=off,sleep=off",
-            "-kernel",
-            str(elf),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    sets = parse_output(proc.stdout)
-    m = re.search(r"selftest: (\d+) mismatches", proc.stdout)
-    selftest = int(m.group(1)) if m else -1
-    des = fjgen.design(cfg)
-    from fjgen.emit import report_data
-
-    return TargetResult(
-        name=cfg.name,
-        precision=cfg.precision,
-        sets=sets,
-        selftest=selftest,
-        passed=proc.returncode == 0 and "result: PASS" in proc.stdout and len(sets) == 3,
-        flash=text + data,
-        ram=data + bss,
-        stack=stack_of(objdir, f"{prefix}_step"),
-        workspace=report_data(des)["workspace_bytes"],
-        output=proc.stdout + proc.stderr,
-    )
-
-
-def build_and_run_host(cfg: fjgen.Config, workdir: Path, compiler: str) -> tuple[bool, str]:
-    """The same harness on the host, under AddressSanitizer and UndefinedBehaviorSanitizer."""
-    gen = workdir / "src"
-    fjgen.generate(cfg, gen, force=True)
-    exe = workdir / f"host_{compiler}"
-    prefix = cfg.name
-    sources = [
-        gen / f"{prefix}.c",
-        gen / ("fj_mpc_f32.c" if cfg.precision == "float" else "fj_mpc_f64.c"),
-        gen / f"{prefix}_selftest.c",
-        HERE / "harness.c",
-    ]
-    _run(
-        [
-            compiler,
-            "-std=c99",
-            "-O1",
-            "-g",
-            "-fsanitize=address,undefined",
-            "-fno-sanitize-recover=all",
-            "-fno-omit-frame-pointer",
-            "-Wall",
-            "-Wextra",
-            *_defines(prefix),
-            "-I",
-            str(gen),
-            *map(str, sources),
-            "-o",
-            str(exe),
-        ]
-    )
-    proc = subprocess.run([str(exe)], capture_output=True, text=True, timeout=120)
-    return proc.returncode == 0 and "result: PASS" in proc.stdout, proc.stdout + proc.stderr
 
 
 def variant(base: dict, horizon: int, moves: int, iterations: int) -> fjgen.Config:
@@ -329,12 +83,7 @@ def main() -> int:
     ok = True
     results = []
     for name in args.configs:
-        base, _, method = name.partition(":")
-        data = yaml.safe_load((ROOT / "examples" / f"{base}.yaml").read_text())
-        if method:
-            data["name"] = f"{base}_{method}"
-            data["solver"] = {"method": method, "iterations": 40}
-        cfg = fjgen.load_config(data)
+        cfg = example_config(ROOT / "examples", name)
         r = build_and_run_target(cfg, args.workdir / name.replace(":", "_"))
         results.append(r)
         print(

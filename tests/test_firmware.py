@@ -123,3 +123,31 @@ def test_cppcheck_misra_clean(tmp_path, name):
     text = (ROOT / "firmware_sim" / "MISRA.md").read_text()
     for rule in MISRA_KEPT:
         assert f"Rule {rule}" in text
+
+
+def test_measure_target_adds_figures_to_report(tmp_path, arm_tools):
+    """fjgen --measure-target: the measured Cortex-M4F figures land in report.md and report.json."""
+    import json
+    import sys
+
+    out = tmp_path / "out"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "fjgen.cli",
+            "--config",
+            str(EXAMPLES / "testbed.yaml"),
+            "-o",
+            str(out),
+            "--measure-target",
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert proc.returncode == 0, proc.stderr
+    fig = json.loads((out / "report.json").read_text())["target_cortex_m4f"]
+    assert fig["instructions_per_step"]["max"] > fig["instructions_per_step"]["min"] > 0
+    assert 0 < fig["stack_bytes_step"] < 1024 and fig["flash_bytes"] > 0
+    assert fig["max_tau_m_deviation_from_host"] == 0.0
+    assert "Measured on an emulated Cortex-M4F" in (out / "report.md").read_text()

@@ -55,6 +55,23 @@ def test_wheel_in_clean_venv(tmp_path):
         check=True,
     ).stdout
     assert str(ROOT) not in where and "site-packages" in where
+    # the simulation ships too: a short closed loop through cffi from the installed wheel
+    sim = subprocess.run(
+        [
+            str(env_dir / "bin" / "fjgen"),
+            "simulate",
+            "--config",
+            str(cfg),
+            "--duration",
+            "0.01",
+            "--workdir",
+            str(work / "w"),
+        ],
+        cwd=work,
+        capture_output=True,
+        text=True,
+    )
+    assert sim.returncode == 0 and "rise_time" in sim.stdout, sim.stderr
     committed = ROOT / "generated" / "testbed"
     for f in committed.iterdir():
         assert (work / "out" / f.name).read_bytes() == f.read_bytes(), f.name

@@ -8,6 +8,8 @@ import platform
 import re
 from pathlib import Path
 
+from .config import Config, load_config
+
 
 def machine() -> str:
     """CPU model and core count of this machine."""
@@ -32,3 +34,16 @@ def update_section(path: Path, name: str, lines: list[str]) -> None:
     else:
         text = text.rstrip() + "\n\n" + section + "\n"
     path.write_text(text)
+
+
+def example_config(examples: Path, name: str) -> Config:
+    """``examples/<name>.yaml``; ``NAME:METHOD`` switches it to that solver method (40 changes or
+    iterations), renamed ``NAME_METHOD``."""
+    import yaml
+
+    base, _, method = name.partition(":")
+    data = yaml.safe_load((examples / f"{base}.yaml").read_text())
+    if method:
+        data["name"] = f"{base}_{method}"
+        data["solver"] = {"method": method, "iterations": 40}
+    return load_config(data)

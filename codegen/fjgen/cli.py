@@ -39,6 +39,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--force", action="store_true", help="replace an output folder that holds other files")
     p.add_argument("--strict", action="store_true", help="treat design warnings as errors")
+    p.add_argument(
+        "--measure-target",
+        action="store_true",
+        help="also build for a Cortex-M4F, run on QEMU and add flash, stack and instructions per step "
+        "to report.md/json (needs arm-none-eabi-gcc, newlib, qemu-system-arm)",
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="print only warnings and errors")
     return p
 
@@ -150,6 +156,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OutputError as exc:
         print(f"fjgen: error: {exc}", file=sys.stderr)
         return 2
+    if args.measure_target:
+        import tempfile
+
+        from . import target
+
+        missing = target.missing_tools()
+        if missing:
+            print(
+                f"fjgen: error: --measure-target needs {', '.join(missing)}; install: {target.INSTALL_HINT}",
+                file=sys.stderr,
+            )
+            return 2
+        with tempfile.TemporaryDirectory(prefix="fjgen-target-") as tmp:
+            try:
+                r = target.add_to_report(cfg, outdir, Path(tmp))
+            except RuntimeError as exc:
+                print(f"fjgen: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+                return 1
+        if not args.quiet:
+            print(
+                f"fjgen: Cortex-M4F: {r.instr_max} instructions per step at most, flash {r.flash} B, "
+                f"stack {r.stack} B (added to report.md)"
+            )
     if not args.quiet:
         print(f"fjgen: wrote {len(paths)} files for '{cfg.name}' to {outdir}")
     return 0

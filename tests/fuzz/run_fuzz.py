@@ -20,10 +20,9 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 sys.path.insert(0, str(ROOT / "codegen"))
 
-import yaml  # noqa: E402
 
 import fjgen  # noqa: E402
-from fjgen.benchmarks import machine, update_section  # noqa: E402
+from fjgen.benchmarks import example_config, machine, update_section  # noqa: E402
 
 
 def build_target(name: str, workdir: Path, tamper: bool = False) -> Path:
@@ -33,12 +32,7 @@ def build_target(name: str, workdir: Path, tamper: bool = False) -> Path:
     ``tamper`` narrows the limits the harness checks to +-1e-3 Nm, so a correct controller trips
     the check: the tests use it to show the oracle can fail.
     """
-    base, _, method = name.partition(":")
-    data = yaml.safe_load((ROOT / "examples" / f"{base}.yaml").read_text())
-    if method:
-        data["name"] = f"{base}_{method}"
-        data["solver"] = {"method": method, "iterations": 40}
-    cfg = fjgen.load_config(data)
+    cfg = example_config(ROOT / "examples", name)
     gen = workdir / name.replace(":", "_") / "src"
     fjgen.generate(cfg, gen, force=True)
     if tamper:

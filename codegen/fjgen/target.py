@@ -1,0 +1,340 @@
+"""Stage 8 (optional): build a generated controller into a bare-metal Cortex-M4F program, run it
+on QEMU ``mps2-an386`` with ``-icount`` (exact instruction counts) and measure flash, RAM and
+stack; the same harness on the host under ASan and UBSan.
+
+The harness, start-up code and linker script live in ``firmware_sim/`` (package data in a wheel).
+Needs ``arm-none-eabi-gcc``, newlib and ``qemu-system-arm``: :func:`missing_tools` says which are
+absent.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import statistics
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .config import Config
+from .emit import report_data
+from .resources import resource_dir
+
+ARM_CC = "arm-none-eabi-gcc"
+ARM_SIZE = "arm-none-eabi-size"
+QEMU = "qemu-system-arm"
+ICOUNT_SHIFT = 10
+CPU_FLAGS = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
+CFLAGS = ["-std=c99", "-O2", "-ffunction-sections", "-fdata-sections", "-Wall", "-Wextra", "-Werror"]
+#: Assumptions for the time estimate (QEMU counts instructions, not cycles).
+CLOCK_MHZ = 168.0
+CYCLES_PER_INSTRUCTION = 1.25
+INSTALL_HINT = (
+    "apt-get install -y --no-install-recommends gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm"
+)
+
+
+def missing_tools() -> list[str]:
+    return [t for t in (ARM_CC, ARM_SIZE, QEMU) if shutil.which(t) is None]
+
+
+@dataclass
+class TargetResult:
+    name: str
+    precision: str
+    sets: list[dict[str, Any]]
+    selftest: int
+    passed: bool
+    flash: int
+    ram: int
+    stack: int
+    workspace: int
+    output: str
+
+    @property
+    def instr_max(self) -> int:
+        return int(max(s["instr_max"] for s in self.sets))
+
+    @property
+    def instr_median(self) -> int:
+        return int(statistics.median(s["instr_median"] for s in self.sets))
+
+    @property
+    def instr_min(self) -> int:
+        return int(min(s["instr_min"] for s in self.sets))
+
+    def micros(self, instr: float) -> float:
+        return instr * CYCLES_PER_INSTRUCTION / CLOCK_MHZ
+
+
+def _run(cmd: list[str], **kw) -> subprocess.CompletedProcess[str]:
+    proc = subprocess.run(cmd, capture_output=True, text=True, **kw)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)}\n{proc.stdout}\n{proc.stderr}")
+    return proc
+
+
+def _defines(prefix: str) -> list[str]:
+    return [
+        f'-DFW_HEADER="{prefix}.h"',
+        f'-DFW_VECTORS="{prefix}_vectors.h"',
+        f"-DFW_PREFIX={prefix}",
+        f"-DFW_UPPER={prefix.upper()}",
+    ]
+
+
+def parse_output(text: str) -> list[dict[str, Any]]:
+    sets = []
+    for m in re.finditer(
+        r"set (\w+): max_dev (\S+) tol (\S+) over (\d+) status_mismatch (\d+) "
+        r"instr_min (\d+) instr_median (\d+) instr_max (\d+)",
+        text,
+    ):
+        sets.append(
+            {
+                "set": m.group(1),
+                "max_dev": float(m.group(2)),
+                "tol": float(m.group(3)),
+                "over": int(m.group(4)),
+                "status_mismatch": int(m.group(5)),
+                "instr_min": int(m.group(6)),
+                "instr_median": int(m.group(7)),
+                "instr_max": int(m.group(8)),
+            }
+        )
+    return sets
+
+
+def stack_of(objdir: Path, root: str) -> int:
+    """Worst-case stack of ``root``: its own frame plus the deepest callee chain (-fcallgraph-info=su)."""
+    frames: dict[str, int] = {}
+    edges: dict[str, set[str]] = {}
+    for ci in objdir.glob("*.ci"):
+        text = ci.read_text()
+        for m in re.finditer(r'node: \{ title: "([^"]+)" label: "([^"]*)"', text):
+            sm = re.search(r"(\d+) bytes \(static\)", m.group(2))
+            frames[m.group(1)] = max(frames.get(m.group(1), 0), int(sm.group(1)) if sm else 0)
+        for m in re.finditer(r'edge: \{ sourcename: "([^"]+)" targetname: "([^"]+)"', text):
+            edges.setdefault(m.group(1), set()).add(m.group(2))
+
+    def depth(f: str, seen: frozenset[str]) -> int:
+        if f in seen:
+            raise RuntimeError(f"recursion through {f}")
+        return frames.get(f, 0) + max((depth(c, seen | {f}) for c in edges.get(f, ())), default=0)
+
+    if root not in frames:
+        raise RuntimeError(f"no call-graph node for {root}")
+    return depth(root, frozenset())
+
+
+def build_and_run_target(
+    cfg: Config, workdir: Path, regenerate: bool = True, gen: Path | None = None
+) -> TargetResult:
+    """Generate ``cfg`` into ``workdir/src`` (unless ``regenerate`` is false, or ``gen`` names an
+    already generated folder), build it for the target and run it on QEMU."""
+    if gen is None:
+        gen = workdir / "src"
+    else:
+        regenerate = False
+    if regenerate:
+        _generate(cfg, gen, force=True)
+    objdir = workdir / "obj"
+    objdir.mkdir(parents=True, exist_ok=True)
+    prefix = cfg.name
+    controller = [gen / f"{prefix}.c", gen / ("fj_mpc_f32.c" if cfg.precision == "float" else "fj_mpc_f64.c")]
+    objs = []
+    for src in controller + [gen / f"{prefix}_selftest.c"]:
+        obj = objdir / (src.stem + ".o")
+        _run(
+            [
+                ARM_CC,
+                *CPU_FLAGS,
+                *CFLAGS,
+                "-fstack-usage",
+                "-fcallgraph-info=su",
+                "-I",
+                str(gen),
+                "-c",
+                str(src),
+                "-o",
+                str(obj),
+            ],
+            cwd=objdir,
+        )
+        objs.append(obj)
+    for src, extra in (
+        (_fw() / "harness.c", [*_defines(prefix), "-DFW_TARGET", f"-DFW_ICOUNT_SHIFT={ICOUNT_SHIFT}"]),
+        (_fw() / "startup.c", []),
+    ):
+        obj = objdir / (src.stem + ".o")
+        _run(
+            [
+                ARM_CC,
+                *CPU_FLAGS,
+                "-std=c99",
+                "-O2",
+                "-ffunction-sections",
+                "-fdata-sections",
+                *extra,
+                "-I",
+                str(gen),
+                "-c",
+                str(src),
+                "-o",
+                str(obj),
+            ]
+        )
+        objs.append(obj)
+    elf = workdir / "app.elf"
+    _run(
+        [
+            ARM_CC,
+            *CPU_FLAGS,
+            "--specs=rdimon.specs",
+            "-nostartfiles",
+            "-T",
+            str(_fw() / "mps2_an386.ld"),
+            "-Wl,--gc-sections",
+            *map(str, objs),
+            "-o",
+            str(elf),
+        ]
+    )
+    size_out = _run([ARM_SIZE, *[str(objdir / (s.stem + ".o")) for s in controller]]).stdout
+    text = data = bss = 0
+    for line in size_out.splitlines()[1:]:
+        t, d, b = (int(v) for v in line.split()[:3])
+        text, data, bss = text + t, data + d, bss + b
+    proc = subprocess.run(
+        [
+            QEMU,
+            "-M",
+            "mps2-an386",
+            "-cpu",
+            "cortex-m4",
+            "-nographic",
+            "-monitor",
+            "none",
+            "-semihosting-config",
+            "enable=on,target=native",
+            "-icount",
+            f"shift={ICOUNT_SHIFT},align=off,sleep=off",
+            "-kernel",
+            str(elf),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    sets = parse_output(proc.stdout)
+    m = re.search(r"selftest: (\d+) mismatches", proc.stdout)
+    selftest = int(m.group(1)) if m else -1
+    des = _design(cfg)
+    return TargetResult(
+        name=cfg.name,
+        precision=cfg.precision,
+        sets=sets,
+        selftest=selftest,
+        passed=proc.returncode == 0 and "result: PASS" in proc.stdout and len(sets) == 3,
+        flash=text + data,
+        ram=data + bss,
+        stack=stack_of(objdir, f"{prefix}_step"),
+        workspace=report_data(des)["workspace_bytes"],
+        output=proc.stdout + proc.stderr,
+    )
+
+
+def build_and_run_host(cfg: Config, workdir: Path, compiler: str) -> tuple[bool, str]:
+    """The same harness on the host, under AddressSanitizer and UndefinedBehaviorSanitizer."""
+    gen = workdir / "src"
+    _generate(cfg, gen, force=True)
+    exe = workdir / f"host_{compiler}"
+    prefix = cfg.name
+    sources = [
+        gen / f"{prefix}.c",
+        gen / ("fj_mpc_f32.c" if cfg.precision == "float" else "fj_mpc_f64.c"),
+        gen / f"{prefix}_selftest.c",
+        _fw() / "harness.c",
+    ]
+    _run(
+        [
+            compiler,
+            "-std=c99",
+            "-O1",
+            "-g",
+            "-fsanitize=address,undefined",
+            "-fno-sanitize-recover=all",
+            "-fno-omit-frame-pointer",
+            "-Wall",
+            "-Wextra",
+            *_defines(prefix),
+            "-I",
+            str(gen),
+            *map(str, sources),
+            "-o",
+            str(exe),
+        ]
+    )
+    proc = subprocess.run([str(exe)], capture_output=True, text=True, timeout=120)
+    return proc.returncode == 0 and "result: PASS" in proc.stdout, proc.stdout + proc.stderr
+
+
+def _fw() -> Path:
+    return resource_dir("firmware_sim")
+
+
+def _generate(cfg: Config, outdir: Path, force: bool = True) -> None:
+    from . import generate
+
+    generate(cfg, outdir, force=force)
+
+
+def _design(cfg: Config):  # noqa: ANN202 - the Design type
+    from .design import design
+
+    return design(cfg)
+
+
+def add_to_report(cfg: Config, outdir: Path, workdir: Path) -> TargetResult:
+    """Measure the controller generated in ``outdir`` on the emulated Cortex-M4F and add the
+    figures to its report.md and report.json (each replaced atomically)."""
+    import json
+    import os
+
+    r = build_and_run_target(cfg, workdir, gen=outdir)
+    if not r.passed:
+        raise RuntimeError(f"the target replay did not match the host:\n{r.output}")
+    period_us = 1e6 / cfg.control_rate_hz
+    us = r.micros(r.instr_max)
+    figures = {
+        "toolchain_flags": " ".join(CPU_FLAGS + CFLAGS),
+        "flash_bytes": r.flash,
+        "ram_bytes_static": r.ram,
+        "workspace_bytes": r.workspace,
+        "stack_bytes_step": r.stack,
+        "instructions_per_step": {"min": r.instr_min, "median": r.instr_median, "max": r.instr_max},
+        "estimate_us_max": round(us, 2),
+        "estimate_assumption": f"{CYCLES_PER_INSTRUCTION} cycles per instruction at {CLOCK_MHZ:g} MHz",
+        "share_of_period": round(us / period_us, 4),
+        "max_tau_m_deviation_from_host": max(s["max_dev"] for s in r.sets),
+    }
+    md = (outdir / "report.md").read_text()
+    md += (
+        "\n## Measured on an emulated Cortex-M4F (`fjgen --measure-target`)\n\n"
+        f"arm-none-eabi-gcc `{figures['toolchain_flags']}`, QEMU mps2-an386 with -icount (exact instruction "
+        f"counts), replaying {cfg.name}_vectors.h. These figures depend on the toolchain version.\n\n"
+        "| flash B | static RAM B | workspace B | stack of step B | instructions per step "
+        "min / median / max | est. us (max) | share of the period |\n|---|---|---|---|---|---|---|\n"
+        f"| {r.flash} | {r.ram} | {r.workspace} | {r.stack} | "
+        f"{r.instr_min} / {r.instr_median} / {r.instr_max} "
+        f"| {us:.1f} ({figures['estimate_assumption']}) "
+        f"| {100 * us / period_us:.1f} % of {period_us:.0f} us |\n"
+    )
+    data = json.loads((outdir / "report.json").read_text())
+    data["target_cortex_m4f"] = figures
+    for name, text in (("report.md", md), ("report.json", json.dumps(data, indent=2) + "\n")):
+        tmp = outdir / f".{name}.tmp"
+        tmp.write_text(text)
+        os.replace(tmp, outdir / name)
+    return r
