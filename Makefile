@@ -38,9 +38,12 @@ fuzz: $(STAMP)
 firmware: $(STAMP)
 	@$(PY) firmware_sim/run.py --sweep --benchmarks BENCHMARKS.md
 
-## bench: closed-loop speed (x real time) and controller call times, into BENCHMARKS.md
+## bench: closed-loop speed (x real time), controller call times, and the generated solvers beside
+## DAQP, OSQP and qpOASES on the same QPs (the peers are the `bench` extra), into BENCHMARKS.md
 bench: $(STAMP)
+	$(PY) -m pip install --quiet -e '.[bench]'
 	$(PY) tests/bench/run_bench.py --benchmarks BENCHMARKS.md
+	$(PY) tests/bench/solvers.py --benchmarks BENCHMARKS.md > /dev/null
 
 ## paper: rerun the paper's studies; writes docs/paper-reproduction.md and docs/figures/
 paper: $(STAMP)
