@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import os
 import shutil
 from pathlib import Path
 from typing import Any
@@ -52,8 +53,17 @@ def build(build_dir: Path):
     return _build
 
 
+def missing_system_tool(reason: str) -> None:
+    """A system tool a test needs is absent: skip with the reason on a developer's machine, but
+    fail under CI, where .ci/run installs every such tool, so a skip there means a broken install."""
+    if os.environ.get("CI"):
+        pytest.fail(f"CI: {reason} (.ci/run should have installed it)")
+    pytest.skip(reason)
+
+
 def require_tool(name: str) -> str:
     path = shutil.which(name)
     if path is None:
-        pytest.skip(f"{name} is not installed (.ci/run installs it with apt-get)")
+        missing_system_tool(f"{name} is not installed; .ci/run installs it with apt-get")
+    assert path is not None
     return path

@@ -12,7 +12,7 @@ import subprocess
 import sys
 
 import pytest
-from conftest import EXAMPLES, ROOT, example_dict, require_tool
+from conftest import EXAMPLES, ROOT, example_dict, missing_system_tool, require_tool
 
 import fjgen
 from fjgen.emit import render
@@ -27,7 +27,7 @@ spec.loader.exec_module(fw)
 def arm_tools():
     missing = fw.missing_tools()
     if missing:
-        pytest.skip(f"not run: {', '.join(missing)} missing; install with: {fw.INSTALL_HINT}")
+        missing_system_tool(f"not run: {', '.join(missing)} missing; install with: {fw.INSTALL_HINT}")
 
 
 @pytest.mark.parametrize("name", ["testbed", "arm7", "paper_sim", "testbed_active_set"])
@@ -84,7 +84,7 @@ def test_host_harness_under_sanitizers(tmp_path, compiler):
         ).returncode
         != 0
     ):
-        pytest.skip(f"{compiler} has no sanitizer runtime here (apt-get install libclang-rt-dev)")
+        missing_system_tool(f"{compiler} has no sanitizer runtime here (apt-get install libclang-rt-dev)")
     for name in ("testbed", "paper_sim"):
         ok, out = fw.build_and_run_host(
             fjgen.load_config(EXAMPLES / f"{name}.yaml"), tmp_path / name, compiler
@@ -100,7 +100,7 @@ MISRA_KEPT = ("2.5", "8.7", "8.9", "20.5", "20.10")
 def test_cppcheck_misra_clean(tmp_path, name):
     cppcheck = shutil.which("cppcheck")
     if cppcheck is None:
-        pytest.skip("not run: cppcheck missing; install with: apt-get install -y cppcheck")
+        missing_system_tool("not run: cppcheck missing; install with: apt-get install -y cppcheck")
     gen = tmp_path / name
     data = example_dict(name.removesuffix("_active_set"))
     if name.endswith("_active_set"):

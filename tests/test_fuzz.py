@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import ROOT, require_tool
+from conftest import ROOT, missing_system_tool, require_tool
 
 spec = importlib.util.spec_from_file_location("run_fuzz", ROOT / "tests" / "fuzz" / "run_fuzz.py")
 run_fuzz = importlib.util.module_from_spec(spec)
@@ -33,7 +33,7 @@ def _libfuzzer_available(tmp_path: Path) -> bool:
 @pytest.fixture
 def fuzz_ok(tmp_path):
     if not _libfuzzer_available(tmp_path):
-        pytest.skip("libFuzzer runtime missing: apt-get install libclang-rt-dev (.ci/run does)")
+        missing_system_tool("libFuzzer runtime missing: apt-get install libclang-rt-dev (.ci/run does)")
 
 
 @pytest.mark.parametrize("name", ["testbed", "paper_sim", "paper_sim:active_set"])
