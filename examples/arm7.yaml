@@ -12,9 +12,8 @@ mpc:
   q_tau: 250.0
   q_tau_dot: 0.05
   r: 1.0e-3
-solver:
-  iterations: 40
-  warm_start: true
+solver:                     # kind, selection rule and budget chosen offline (see report.md)
+  method: auto
 observer:                 # motor-side disturbance observer (gear friction): the step adds tau_f_hat
   bandwidth_hz: 40.0
 joints:

@@ -10,9 +10,8 @@ mpc:
   q_tau: 500.0
   q_tau_dot: 0.0
   r: 1.0e-3
-solver:
-  iterations: 30
-  warm_start: true
+solver:                     # kind, selection rule and budget chosen offline (see report.md)
+  method: auto
 joints:
   - name: j1
     motor_inertia: 1.6

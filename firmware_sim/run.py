@@ -69,8 +69,8 @@ def main() -> int:
     ap.add_argument(
         "--configs",
         nargs="+",
-        default=["testbed", "arm7", "paper_sim", "testbed:active_set", "arm7:active_set"],
-        help="example names; NAME:active_set runs it with the dual active-set solver (40 changes)",
+        default=["testbed", "arm7", "paper_sim", "testbed:fast_gradient:30", "arm7:fast_gradient:40"],
+        help="example names; NAME:METHOD[:BUDGET] runs it with that solver (see example_config)",
     )
     ap.add_argument("--workdir", type=Path, default=ROOT / "build" / "firmware")
     ap.add_argument("--benchmarks", type=Path)

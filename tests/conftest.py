@@ -24,10 +24,14 @@ def example_dict(name: str) -> dict[str, Any]:
 
 
 def with_precision(data: dict[str, Any], precision: str, **solver: Any) -> dict[str, Any]:
+    """``data`` in ``precision``; solver settings given replace the example's (a budget without a
+    method is a fast gradient budget, as in a config file)."""
     out = copy.deepcopy(data)
     out["precision"] = precision
     out["name"] = f"{out['name']}_{precision}"
-    out.setdefault("solver", {}).update(solver)
+    if solver:
+        out["solver"] = {k: v for k, v in out.get("solver", {}).items() if k not in ("method", "iterations")}
+        out["solver"].update(solver)
     return out
 
 

@@ -56,7 +56,7 @@ def test_strict_compile(tmp_path, family, lang, precision, name):
 
 def test_no_dependency_beyond_libc(tmp_path):
     """The generated sources include nothing but their own headers (not even libm); the objects
-    need only each other and what a compiler may emit for plain loops (memset, memcpy)."""
+    need only each other and what a compiler may emit for plain loops (memset, memcpy, memmove)."""
     out = tmp_path / "gen"
     paths = fjgen.generate(example_dict("arm7"), out)
     for p in paths:
@@ -73,7 +73,7 @@ def test_no_dependency_beyond_libc(tmp_path):
         for flag, into in (("--defined-only", defined), ("-u", undefined)):
             text = subprocess.run([nm, flag, str(obj)], capture_output=True, text=True, check=True).stdout
             into.update(line.split()[-1] for line in text.splitlines() if line.strip())
-    assert undefined - defined <= {"memset", "memcpy"}, undefined - defined
+    assert undefined - defined <= {"memset", "memcpy", "memmove"}, undefined - defined
 
 
 HARNESS = r"""

@@ -36,7 +36,7 @@ def fuzz_ok(tmp_path):
         missing_system_tool("libFuzzer runtime missing: apt-get install libclang-rt-dev (.ci/run does)")
 
 
-@pytest.mark.parametrize("name", ["testbed", "paper_sim", "paper_sim:active_set"])
+@pytest.mark.parametrize("name", ["testbed", "paper_sim", "paper_sim:fast_gradient:30"])
 def test_fuzz_step_briefly(tmp_path, fuzz_ok, name):
     exe = run_fuzz.build_target(name, tmp_path)
     rc, execs, log = run_fuzz.run_target(exe, 4)

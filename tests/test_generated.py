@@ -59,7 +59,8 @@ def test_constants_round_trip_bit_exact(precision):
     checked = 0
     for jd in des.joints:
         t = jd.tables
-        for key in ("gx", "ux", "hs", "shift") + (() if t.natural else ("gr", "ur")):
+        own = ("hinv",) if t.method == "active_set" else ("shift",)
+        for key in ("gx", "ux", "hs") + own + (() if t.natural else ("gr", "ur")):
             emitted = found[f"{des.config.name}_{jd.config.name}_{key}"]
             expect = getattr(t, key).reshape(-1)
             assert emitted.tobytes() == expect.tobytes(), key

@@ -37,13 +37,16 @@ def update_section(path: Path, name: str, lines: list[str]) -> None:
 
 
 def example_config(examples: Path, name: str) -> Config:
-    """``examples/<name>.yaml``; ``NAME:METHOD`` switches it to that solver method (40 changes or
-    iterations), renamed ``NAME_METHOD``."""
+    """``examples/<name>.yaml``; ``NAME:METHOD`` switches it to that solver method (budget chosen
+    offline; ``NAME:METHOD:BUDGET`` fixes it), renamed ``NAME_METHOD[_BUDGET]``."""
     import yaml
 
-    base, _, method = name.partition(":")
+    base, _, rest = name.partition(":")
+    method, _, budget = rest.partition(":")
     data = yaml.safe_load((examples / f"{base}.yaml").read_text())
     if method:
-        data["name"] = f"{base}_{method}"
-        data["solver"] = {"method": method, "iterations": 40}
+        data["name"] = "_".join(filter(None, (base, method, budget)))
+        data["solver"] = {"method": method}
+        if budget:
+            data["solver"]["iterations"] = int(budget)
     return load_config(data)

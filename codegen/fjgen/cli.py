@@ -17,9 +17,9 @@ from . import __version__
 from .config import ConfigError, load_config
 from .design import Design, design
 from .emit import OutputError, generate_design
+from .solver_design import ACCURACY_TARGET
 
 #: First-move accuracy the fixed budget should reach (the solver issue's targets) [Nm].
-ACCURACY_TARGET = {"float": 1e-2, "double": 1e-4}
 #: Condition number of H above which rounding the tables alone costs digits that matter.
 CONDITION_LIMIT = {"float": 1e6, "double": 1e12}
 
@@ -65,12 +65,13 @@ def design_warnings(des: Design) -> list[str]:
         err = jd.accuracy.worst_first_move_error
         if err > target:
             out.append(
-                f"joints[{i}] ({jd.config.name}): solver.iterations = {jd.tables.iterations} leaves a "
+                f"joints[{i}] ({jd.config.name}): the {jd.solver.method} budget of {jd.tables.iterations} "
+                "leaves a "
                 f"worst-case first-move error of {err:.3g} Nm when a bound is active (target {target:g} Nm "
                 f"in {des.config.precision}); the motor torque may then deviate from the MPC optimum"
                 + (
-                    "; raise solver.iterations or try solver.method: active_set"
-                    if des.config.solver.method == "fast_gradient"
+                    "; raise solver.iterations, or drop it and let fjgen choose (solver.method: auto)"
+                    if jd.solver.method == "fast_gradient"
                     else "; raise solver.iterations"
                 )
             )

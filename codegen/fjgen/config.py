@@ -74,9 +74,9 @@ class MpcSettings:
 class SolverSettings:
     """Fixed-budget solver settings (SPEC section 6)."""
 
-    iterations: int  #: fast_gradient: iterations; active_set: most active-set changes
+    iterations: int | None  #: fast_gradient: iterations; active_set: most changes; None: chosen offline
     warm_start: bool
-    method: str = "fast_gradient"  #: "fast_gradient" or "active_set"
+    method: str = "fast_gradient"  #: "fast_gradient", "active_set" or "auto" (chosen offline)
 
 
 @dataclass(frozen=True)
@@ -334,7 +334,7 @@ _MPC_DEFAULTS: dict[str, Any] = {
     "reference": "mnr",
     "q_tau_dot": 0.0,
 }
-_SOLVER_DEFAULTS: dict[str, Any] = {"iterations": 30, "warm_start": True}
+_SOLVER_DEFAULTS: dict[str, Any] = {"warm_start": True}
 
 
 def _require(mapping: Mapping[str, Any], key: str, where: str) -> Any:
@@ -401,20 +401,31 @@ def config_from_mapping(data: Any) -> Config:
 
     solver_raw = _mapping(top.get("solver", {}), "solver")
     _check_keys(solver_raw, _SOLVER_KEYS, "solver")
-    iterations = _integer(
-        solver_raw.get("iterations", _SOLVER_DEFAULTS["iterations"]),
-        "solver.iterations",
-        1,
-        MAX_ITERATIONS,
-        lambda n: f"about {n * 130} multiply-adds per joint and tick at M = 10",
-    )
+    iterations_raw = solver_raw.get("iterations", "auto")
+    iterations: int | None = None
+    if iterations_raw != "auto":
+        iterations = _integer(
+            iterations_raw,
+            "solver.iterations",
+            1,
+            MAX_ITERATIONS,
+            lambda n: f"about {n * 130} multiply-adds per joint and tick at M = 10",
+        )
     warm = solver_raw.get("warm_start", _SOLVER_DEFAULTS["warm_start"])
     if not isinstance(warm, bool):
         raise ConfigError("solver.warm_start", f"must be true or false, got {_describe(warm)}")
-    method = solver_raw.get("method", "fast_gradient")
-    if method not in ("fast_gradient", "active_set"):
+    # A budget given without a method is the fast gradient budget it always was; with neither,
+    # the generator chooses both by offline analysis.
+    method = solver_raw.get("method", "fast_gradient" if iterations is not None else "auto")
+    if method not in ("auto", "fast_gradient", "active_set"):
         raise ConfigError(
-            "solver.method", f"must be 'fast_gradient' or 'active_set', got {_describe(method)}"
+            "solver.method", f"must be 'auto', 'fast_gradient' or 'active_set', got {_describe(method)}"
+        )
+    if method == "auto" and iterations is not None:
+        raise ConfigError(
+            "solver.iterations",
+            f"a fixed budget ({iterations}) needs solver.method fast_gradient or active_set; "
+            "with method auto the generator chooses the budget",
         )
 
     joints_raw = _require(top, "joints", "")

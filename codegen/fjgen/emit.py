@@ -21,7 +21,7 @@ import numpy as np
 from . import __version__
 from .design import Design, JointDesign
 from .resources import resource_dir
-from .solver_design import multiply_adds
+from .solver_design import ACCURACY_TARGET, multiply_adds
 from .vectors import c_hex, make_vectors
 
 #: Runtime files copied next to the generated code, per precision.
@@ -97,6 +97,10 @@ def _tables(prefix: str, jd: JointDesign) -> dict[str, _Table]:
         out["ur"] = table("ur", t.ur, f"unconstrained moves U_r, {m} x 2 (eq. 22)")
     if t.method == "active_set":
         assert t.hinv is not None
+        out["gx"] = table("gx", t.gx, f"G_x, {m} x 2 (eq. 19)")
+        if not t.natural:
+            out["gr"] = table("gr", t.gr, f"G_r, {m} x 2 (eq. 19, constant reference)")
+        out["hs"] = table("hs", t.hs, f"QP Hessian 2H, {m} x {m} (eq. 18)")
         out["hinv"] = table("hinv", t.hinv, f"(2H)^-1 for the dual active-set method, {m} x {m} (eq. 18)")
         return out
     out["gx"] = table("gx", t.gx, f"G_x / L, {m} x 2 (eq. 19)")
@@ -121,7 +125,7 @@ def _sizes(design: Design) -> dict[str, int]:
     tables = 0
     for jd in design.joints:
         tables += sum(t.size for t in _tables("x", jd).values()) * real
-    descriptor = 6 * 4 + 7 * real + 7 * 4  # ints, reals, pointers on a 32-bit target
+    descriptor = 7 * 4 + 7 * real + 7 * 4  # ints, reals, pointers on a 32-bit target
     if real == 8:
         descriptor = (descriptor + 7) // 8 * 8
     workspace = real * (len(design.joints) * design.max_moves + _scratch_len(design))
@@ -165,6 +169,21 @@ def report_data(design: Design) -> dict[str, Any]:
                 "step_size": jd.fgm.step_size,
                 "momentum": jd.fgm.momentum,
                 "iterations": jd.tables.iterations,
+                "solver": {
+                    "method": jd.solver.method,
+                    "budget": jd.solver.iterations,
+                    "selection": (
+                        ("largest dual gain" if jd.solver.selection else "largest violation")
+                        if jd.solver.method == "active_set"
+                        else None
+                    ),
+                    "chosen_by": jd.solver.chosen_by,
+                    "most_changes_found": jd.solver.worst_changes,
+                    "m4_instructions_costliest_tick_estimate": jd.solver.worst_tick_estimate,
+                    "m4_instructions_bound_estimate": jd.solver.bound_estimate,
+                    "searched": jd.solver.searched,
+                    "options": list(jd.solver.notes),
+                },
                 "uses_tau_d_dot": jd.uses_tau_d_dot,
                 "first_move_error": {
                     "worst": float(f"{acc.worst_first_move_error:.4g}"),
@@ -183,11 +202,8 @@ def report_data(design: Design) -> dict[str, Any]:
         "name": cfg.name,
         "precision": cfg.precision,
         "control_rate_hz": cfg.control_rate_hz,
-        "solver": (
-            "dual active set (Goldfarb-Idnani), at most `iterations` changes; exact fast path"
-            if cfg.solver.method == "active_set"
-            else "projected fast gradient, constant momentum, fixed budget; exact fast path"
-        ),
+        "solver": ", ".join(sorted({_SOLVER_NAMES[jd.solver.method] for jd in design.joints}))
+        + "; exact fast path",
         "warm_start": cfg.solver.warm_start,
         **sizes,
         "multiply_adds_per_tick": {
@@ -196,6 +212,12 @@ def report_data(design: Design) -> dict[str, Any]:
         },
         "joints": joints,
     }
+
+
+_SOLVER_NAMES = {
+    "active_set": "dual active set (Goldfarb-Idnani), at most `budget` changes",
+    "fast_gradient": "projected fast gradient, constant momentum, fixed budget",
+}
 
 
 def _environment() -> jinja2.Environment:
@@ -244,6 +266,7 @@ def _template_context(design: Design) -> dict[str, Any]:
                 "dob_gain": c_real(jd.observer_gain, cfg.precision),
                 "tol": c_real(jd.tables.tol if jd.tables.tol is not None else 0.0, cfg.precision),
                 "active_set": jd.tables.method == "active_set",
+                "solver": jd.solver,
                 "motor_inertia": c_real(jd.config.motor_inertia, cfg.precision),
             }
         )
@@ -263,9 +286,11 @@ def _template_context(design: Design) -> dict[str, Any]:
         "version": __version__,
         "hash": cfg.digest(),
         "real": cfg.precision,
+        "target": ACCURACY_TARGET[cfg.precision],
         "suffix": suffix,
         "joints": joints,
         "max_moves": design.max_moves,
+        "max_budget": max(jd.tables.iterations for jd in design.joints),
         "has_observer": design.has_observer,
         "scratch_len": _scratch_len(design),
         "input_fields": design.input_fields,

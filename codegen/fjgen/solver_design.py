@@ -163,11 +163,12 @@ class AccuracyReport:
 class SolverTables:
     """Everything the C solver of one joint reads, already in the target precision.
 
-    ``gx``, ``gr`` are the gradient maps scaled by ``1/L`` (so the C code forms ``G/L``
-    directly); ``ux``, ``ur`` the unconstrained move maps of eq. (22); ``hs`` the iteration matrix;
-    ``shift`` the warm-start map. With ``natural`` (MNR) the C code forms ``e = x - x_d`` first
-    and uses only ``gx`` and ``ux`` (``G_r = -G_x``), which keeps the float data path exact at
-    ``x = x_d``.
+    ``gx``, ``gr`` are the gradient maps, scaled by ``1/L`` for the fast gradient method (so the
+    C code forms ``G/L`` directly) and unscaled for the active set; ``ux``, ``ur`` the
+    unconstrained move maps of eq. (22); ``hs`` the iteration matrix ``I - 2H/L`` (fast gradient)
+    or the QP Hessian ``2H`` (active set); ``shift`` the warm-start map. With ``natural`` (MNR)
+    the C code forms ``e = x - x_d`` first and uses only ``gx`` and ``ux`` (``G_r = -G_x``),
+    which keeps the float data path exact at ``x = x_d``.
     """
 
     gx: np.ndarray  #: (M, 2)
@@ -182,12 +183,13 @@ class SolverTables:
     method: str = "fast_gradient"  #: or "active_set"
     hinv: np.ndarray | None = None  #: (M, M) (2H)^-1, active set only
     tol: np.floating | None = None  #: active set: bound violation treated as zero [Nm]
+    selection: int = 1  #: active set: add the largest violation (0) or the largest dual gain (1)
 
     @property
     def scratch_len(self) -> int:
         """Reals of scratch the C solve needs (FJ_SCRATCH_LEN / FJ_SCRATCH_LEN_AS)."""
         m = self.hs.shape[0]
-        return 4 * m if self.method == "fast_gradient" else 9 * m + m * m
+        return 4 * m if self.method == "fast_gradient" else 8 * m + m * m
 
     @property
     def dtype(self) -> np.dtype:
@@ -207,6 +209,7 @@ def make_tables(
     method: str = "fast_gradient",
     h: np.ndarray | None = None,
     torque_span: float = 1.0,
+    selection: int = 1,
 ) -> SolverTables:
     """Cast the solver data to the target precision (the values the C tables hold).
 
@@ -215,17 +218,21 @@ def make_tables(
     """
     dt = np.dtype(dtype)
     hinv = tol = None
+    gscale = 1.0 / params.lipschitz
+    hs = params.iteration_matrix
     if method == "active_set":
         assert h is not None
         hinv = np.linalg.inv(2.0 * h)
         hinv = (0.5 * (hinv + hinv.T)).astype(dt)
         tol = dt.type(64 * np.finfo(dt).eps * torque_span)
+        gscale = 1.0
+        hs = 2.0 * h
     return SolverTables(
-        gx=(g_x / params.lipschitz).astype(dt),
-        gr=(g_r / params.lipschitz).astype(dt),
+        gx=(g_x * gscale).astype(dt),
+        gr=(g_r * gscale).astype(dt),
         ux=u_x.astype(dt),
         ur=u_r.astype(dt),
-        hs=params.iteration_matrix.astype(dt),
+        hs=hs.astype(dt),
         shift=shift.astype(dt),
         beta=dt.type(params.momentum),
         natural=natural,
@@ -233,7 +240,23 @@ def make_tables(
         method=method,
         hinv=hinv,
         tol=tol,
+        selection=selection,
     )
+
+
+def random_qps(
+    tau_m_min: float, tau_m_max: float, natural_w2: float, samples: int, seed: int, spread: float = 1.5
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Random QP data ``(x, x_d, a_q_hat)``, shapes (k, 2), (k, 2), (k,): ``tau, tau_d`` uniform
+    in ``spread`` times the motor range, ``tau', tau_d'`` the same times ``sqrt(K/B)``,
+    ``a_q_hat`` in 0.3 times the range. Interior (fast path) and saturated instances both occur."""
+    rng = np.random.default_rng(seed)
+    span = max(abs(tau_m_min), abs(tau_m_max))
+    scale = np.array([spread * span, spread * span * np.sqrt(natural_w2)])
+    x = rng.uniform(-1.0, 1.0, (samples, 2)) * scale
+    xd = rng.uniform(-1.0, 1.0, (samples, 2)) * scale
+    a = rng.uniform(-0.3, 0.3, samples) * span
+    return x, xd, a
 
 
 def first_move_accuracy(
@@ -256,12 +279,7 @@ def first_move_accuracy(
     the double-precision QP.
 
     """
-    rng = np.random.default_rng(seed)
-    span = max(abs(tau_m_min), abs(tau_m_max))
-    scale = np.array([1.5 * span, 1.5 * span * np.sqrt(natural_w2)])
-    x = rng.uniform(-1.0, 1.0, (samples, 2)) * scale
-    xd = rng.uniform(-1.0, 1.0, (samples, 2)) * scale
-    a = rng.uniform(-0.3, 0.3, samples) * span
+    x, xd, a = random_qps(tau_m_min, tau_m_max, natural_w2, samples, seed)
     lo = tau_m_min + a
     hi = tau_m_max + a
     m = h.shape[0]
@@ -297,10 +315,117 @@ def multiply_adds(
     """
     affine = (2 if natural else 4) * moves
     if method == "active_set":
-        per_iteration = 3 * moves * moves + 3 * moves  # w, z, the S^-1 update; multipliers, u
+        # a change: multiplier rates |A||F|, the step |F|, then a downdate (|F|-1)^2 or a
+        # bordering 2|F|^2 + |F|; at most 2 m^2 + 2 m. Then the gradient and one refinement, 2 m^2.
+        per_iteration = 2 * moves * moves + 2 * moves
         fast = affine
-        return {"fast": fast, "per_iteration": per_iteration, "worst": fast + iterations * per_iteration}
+        worst = 2 * fast + 2 * moves * moves + iterations * per_iteration
+        return {"fast": fast, "per_iteration": per_iteration, "worst": worst}
     shift = moves * moves if warm_start else 0
     per_iteration = moves * moves + moves
     fast = shift + affine
     return {"fast": fast, "per_iteration": per_iteration, "worst": fast + affine + iterations * per_iteration}
+
+
+#: Worst-case first-move error the generator aims for, by precision [Nm] (issue: solver accuracy).
+ACCURACY_TARGET = {"float": 1e-2, "double": 1e-4}
+
+# Cortex-M4F instruction estimates of the runtime's pieces (arm-none-eabi-gcc -O2, calibrated on
+# QEMU -icount counts of the generated code; BENCHMARKS.md compares them with measurements).
+_M4_STEP = 900  # a constrained tick outside the solver: checks, both affine maps, clamp
+_M4_FGM_ITER = (8, 14)  # per multiply-add, per move
+_M4_DAS = {"select": 14, "row": 14, "elem": 8, "change": 90}
+
+
+def das_change_cost(kind: str, nf: int, na: int, selection: int) -> int:
+    """Estimated Cortex-M4F instructions of one active-set change with ``nf`` free and ``na``
+    active moves before it (the loops of ``fj_box_das``)."""
+    c = _M4_DAS
+    cost = c["change"] + 6 * nf + na * (c["row"] + c["elem"] * nf) + 6 * na
+    if kind == "add":
+        cost += (c["select"] + (4 if selection else 0)) * nf
+        cost += (nf - 1) * c["row"] + c["elem"] * (nf * (nf - 1)) // 2
+    else:
+        cost += nf * c["row"] + c["elem"] * (nf * nf + (nf * (nf + 1)) // 2)
+    return cost
+
+
+def das_tick_cost(trace: list[tuple[str, int, int]], moves: int, selection: int) -> int:
+    """Estimated instructions of a constrained tick whose changes are ``trace``, with the final
+    refinement on the remaining free set."""
+    nf = trace[-1][1] - (1 if trace[-1][0] == "add" else -1) if trace else moves
+    refine = nf * (_M4_DAS["row"] + _M4_DAS["elem"] * moves) + nf * (_M4_DAS["row"] + _M4_DAS["elem"] * nf)
+    return _M4_STEP + sum(das_change_cost(k, f, a, selection) for k, f, a in trace) + refine
+
+
+def das_bound(moves: int, budget: int, selection: int) -> int:
+    """Instructions a constrained tick cannot exceed at ``budget`` changes (each change at its
+    most expensive split of the moves into free and active)."""
+    worst = max(
+        das_change_cost(kind, nf, moves - nf, selection)
+        for kind in ("add", "drop")
+        for nf in range(1, moves + 1)
+    )
+    refine = moves * (2 * _M4_DAS["row"] + 2 * _M4_DAS["elem"] * moves)
+    return _M4_STEP + budget * worst + refine
+
+
+def fgm_tick_cost(moves: int, iterations: int) -> int:
+    """Estimated instructions of a constrained fast-gradient tick."""
+    return _M4_STEP + iterations * (_M4_FGM_ITER[0] * moves * moves + _M4_FGM_ITER[1] * moves)
+
+
+@dataclass(frozen=True)
+class SolverChoice:
+    """The solver kind and budget of one joint, and the offline search behind them."""
+
+    method: str  #: "fast_gradient" or "active_set"
+    iterations: int  #: the budget (iterations or active-set changes)
+    selection: int  #: active set: 0 largest violation, 1 largest dual gain
+    chosen_by: str  #: "config" (given) or "analysis"
+    worst_changes: int  #: active set: most changes any analysed instance needed (0 for FGM)
+    worst_tick_estimate: int  #: estimated M4 instructions of the costliest analysed tick
+    bound_estimate: int  #: estimated M4 instructions no tick exceeds at the budget
+    searched: str  #: how the instances were drawn
+    notes: tuple[str, ...] = ()  #: the options weighed, one line each
+
+
+def _analysis_set(tau_m_min: float, tau_m_max: float, w2: float) -> tuple[np.ndarray, ...]:
+    """The generator's instances: 400 as :func:`first_move_accuracy` draws them, 200 with four
+    times the spread (deep saturation, huge unconstrained moves)."""
+    x1, xd1, a1 = random_qps(tau_m_min, tau_m_max, w2, 400, 1)
+    x2, xd2, a2 = random_qps(tau_m_min, tau_m_max, w2, 200, 2, spread=6.0)
+    return np.vstack([x1, x2]), np.vstack([xd1, xd2]), np.concatenate([a1, a2])
+
+
+ANALYSIS_SET = (
+    "400 random QPs as for the accuracy figure plus 200 with 6x the spread (seeds 1, 2); "
+    "cold start, twin of the C solver in the target precision"
+)
+
+
+def das_survey(
+    tables: SolverTables, tau_m_min: float, tau_m_max: float, w2: float, cap: int
+) -> tuple[int, int, int]:
+    """Run the active-set twin with budget ``cap`` on the analysis set: (most changes, costliest
+    tick estimate, instances that hit the cap)."""
+    x, xd, a = _analysis_set(tau_m_min, tau_m_max, w2)
+    dt = tables.dtype
+    xt, xdt = x.astype(dt), xd.astype(dt)
+    lo = dt.type(tau_m_min) + a.astype(dt)
+    hi = dt.type(tau_m_max) + a.astype(dt)
+    unc = twin.affine(tables.ux, tables.ur, xt.T, xdt.T, tables.natural)
+    g = twin.affine(tables.gx, tables.gr, xt.T, xdt.T, tables.natural)
+    inside = np.all((unc >= lo) & (unc <= hi), axis=0)
+    from dataclasses import replace
+
+    capped = replace(tables, iterations=cap)
+    most = worst = hits = 0
+    m = tables.hs.shape[0]
+    for k in np.flatnonzero(~inside):
+        trace: list[tuple[str, int, int]] = []
+        _, changes = twin.box_das(capped, lo[k], hi[k], unc[:, k], g[:, k], trace)
+        most = max(most, changes)
+        hits += changes >= cap
+        worst = max(worst, das_tick_cost(trace, m, tables.selection))
+    return most, worst, hits

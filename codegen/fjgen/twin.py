@@ -94,16 +94,17 @@ def solve(
     inside = np.all((unc >= lo_t) & (unc <= hi_t), axis=0)
     if t.method == "active_set":
         out = np.array(unc, copy=True)
+        gv = affine(t.gx, t.gr, x, xd, t.natural)
         if out.ndim == 1:
             changes = 0
             if not inside:
-                out, changes = box_das(t, lo_t, hi_t, out)
+                out, changes = box_das(t, lo_t, hi_t, out, gv)
             return out, np.asarray(changes)
         used = np.zeros(out.shape[1:], dtype=int)
         lo_b = np.broadcast_to(lo_t, out.shape[1:])
         hi_b = np.broadcast_to(hi_t, out.shape[1:])
         for k in np.flatnonzero(~inside):
-            out[:, k], used[k] = box_das(t, lo_b[k], hi_b[k], out[:, k])
+            out[:, k], used[k] = box_das(t, lo_b[k], hi_b[k], out[:, k], gv[:, k])
         return out, used
     c = affine(t.gx, t.gr, x, xd, t.natural)
     z = fgm(t.hs, c, lo_t, hi_t, float(t.beta), t.iterations, np.asarray(u0, dt))
@@ -112,106 +113,133 @@ def solve(
     return out, used
 
 
-def box_das(t: SolverTables, lo: Any, hi: Any, u_star: np.ndarray) -> tuple[np.ndarray, int]:
-    """Twin of ``fj_box_das``: the dual active-set method from the unconstrained optimum, with
-    the C code's operations in its order and precision. Returns (moves, changes)."""
+def _lower_mirrored(a: np.ndarray) -> np.ndarray:
+    """The lower triangle of ``a`` mirrored onto the upper (the C code computes only that)."""
+    return np.tril(a) + np.tril(a, -1).T
+
+
+def box_das(
+    t: SolverTables,
+    lo: Any,
+    hi: Any,
+    u_star: np.ndarray,
+    g: np.ndarray,
+    trace: list[tuple[str, int, int]] | None = None,
+) -> tuple[np.ndarray, int]:
+    """Twin of ``fj_box_das``: the dual active-set method on the free set, from the
+    unconstrained optimum ``u_star`` with gradient offset ``g``, with the C code's operations in
+    its order and precision (element-wise steps vectorised, sums left to right).
+
+    Returns (moves, changes). With ``trace``, each change appends ``("add" | "drop", |F|, |A|)``
+    (sizes before the change), which is what its cost depends on.
+    """
     assert t.hinv is not None and t.tol is not None
     dt = t.dtype
     f = dt.type
     m = t.hinv.shape[0]
-    hinv = t.hinv
+    am = t.hs
     zero = f(0)
     lo = f(lo)
     hi = f(hi)
+    tol = f(t.tol)
     u = np.array(u_star, dtype=dt)
-    sinv = np.zeros((m, m), dt)
-    w = np.zeros(m, dt)
-    z = np.zeros(m, dt)
+    g = np.asarray(g, dtype=dt)
+    minv = np.array(t.hinv, dtype=dt)
+    fidx = list(range(m))
+    aidx: list[int] = []
     lam = np.zeros(m, dt)
-    act = np.zeros(m, dt)
-    order = [0] * m
+    sgn = np.zeros(m, dt)
     changes = 0
-    n_act = 0
     searching = True
-    while searching and changes < t.iterations:
-        best = t.tol
-        s = zero
-        lam_p = zero
-        p = -1
-        adding = True
-        for i in range(m):
-            if act[i] == zero:
-                over = u[i] - hi
-                under = lo - u[i]
-                if over > best:
-                    best, p, s = over, i, f(1)
-                if under > best:
-                    best, p, s = under, i, f(-1)
-        if p < 0:
-            searching = False
-        while searching and adding and changes < t.iterations:
-            bound = hi if s > zero else lo
-            delta = hinv[p, p]
-            t1 = zero
-            blocking = -1
-            for a in range(n_act):
-                acc = zero
-                for b in range(n_act):
-                    acc = acc + sinv[a, b] * hinv[order[b], p]
-                w[a] = acc
-            for a in range(n_act):
-                delta = delta - hinv[order[a], p] * w[a]
-            if not delta > zero:
-                searching = False
+    with np.errstate(all="ignore"):
+        while searching and changes < t.iterations:
+            nf = len(fidx)
+            fi = np.array(fidx, dtype=int)
+            uf = u[fi]
+            over = uf - hi
+            under = lo - uf
+            viol = np.where(over > under, over, under)
+            score = (viol * viol) / np.diagonal(minv)[:nf] if t.selection else viol
+            kp: int = -1
+            best = zero
+            s = zero
+            for cand in np.flatnonzero(viol > tol):
+                if kp < 0 or score[cand] > best:
+                    best, kp = score[cand], int(cand)
+                    s = f(1) if over[cand] > under[cand] else f(-1)
+            if kp < 0:
                 break
-            for i in range(m):
-                acc = hinv[i, p]
-                for a in range(n_act):
-                    acc = acc - hinv[i, order[a]] * w[a]
-                z[i] = acc
-            for a in range(n_act):
-                r = (s * act[order[a]]) * w[a]
-                if r > zero:
-                    q = lam[order[a]] / r
-                    if blocking < 0 or q < t1:
-                        t1, blocking = q, a
-            t2 = (s * (u[p] - bound)) / delta
-            step = t2 if (blocking < 0 or t2 <= t1) else t1
-            for i in range(m):
-                if act[i] == zero:
-                    u[i] = u[i] - (step * s) * z[i]
-            for a in range(n_act):
-                lam[order[a]] = lam[order[a]] - step * ((s * act[order[a]]) * w[a])
-            lam_p = lam_p + step
-            changes += 1
-            if blocking < 0 or t2 <= t1:
-                for a in range(n_act):
-                    for b in range(n_act):
-                        sinv[a, b] = sinv[a, b] + (w[a] * w[b]) / delta
-                    sinv[a, n_act] = -w[a] / delta
-                    sinv[n_act, a] = -w[a] / delta
-                sinv[n_act, n_act] = f(1) / delta
-                order[n_act] = p
-                act[p] = s
-                lam[p] = lam_p
-                u[p] = bound
-                n_act += 1
-                adding = False
-            else:
-                q_idx = order[blocking]
-                piv = sinv[blocking, blocking]
-                for a in range(n_act):
-                    for b in range(n_act):
-                        if a != blocking and b != blocking:
-                            sinv[a, b] = sinv[a, b] - (sinv[a, blocking] * sinv[blocking, b]) / piv
-                for a in range(blocking, n_act - 1):
-                    order[a] = order[a + 1]
-                    sinv[a, :n_act] = sinv[a + 1, :n_act]
-                for b in range(blocking, n_act - 1):
-                    sinv[: n_act - 1, b] = sinv[: n_act - 1, b + 1]
-                n_act -= 1
-                act[q_idx] = zero
-                lam[q_idx] = zero
+            lam_p = zero
+            while changes < t.iterations:
+                nf = len(fidx)
+                fi = np.array(fidx, dtype=int)
+                p = fidx[kp]
+                bound = hi if s > zero else lo
+                d = minv[kp, :nf].copy()
+                dpp = d[kp]
+                if not dpp > zero:
+                    searching = False
+                    break
+                t_full = (s * (u[p] - bound)) / dpp
+                ai = np.array(aidx, dtype=int)
+                rates = np.zeros(0, dt)
+                blocking: int = -1
+                t_block = zero
+                if ai.size:
+                    acc = am[ai, fi[0]] * d[0]
+                    for a in range(1, nf):
+                        acc = acc + am[ai, fi[a]] * d[a]
+                    rates = (sgn[ai] * s) * acc
+                    for cand in np.flatnonzero(rates < zero):
+                        ratio = lam[ai[cand]] / -rates[cand]
+                        if blocking < 0 or ratio < t_block:
+                            t_block, blocking = ratio, int(cand)
+                full = blocking < 0 or t_full <= t_block
+                step = t_full if full else t_block
+                u[fi] = u[fi] - (s * step) * d
+                if ai.size:
+                    lam[ai] = lam[ai] + step * rates
+                lam_p = lam_p + step
+                changes += 1
+                if trace is not None:
+                    trace.append(("add" if full else "drop", nf, len(aidx)))
+                if full:
+                    keep = np.array([a for a in range(nf) if a != kp], dtype=int)
+                    c = d[keep] / dpp
+                    block = minv[np.ix_(keep, keep)] - c[:, None] * d[keep][None, :]
+                    minv[: nf - 1, : nf - 1] = _lower_mirrored(block)
+                    del fidx[kp]
+                    aidx.append(p)
+                    sgn[p] = s
+                    lam[p] = lam_p
+                    u[p] = bound
+                    break
+                q = aidx[blocking]
+                w = am[q, fi]
+                y = matvec(minv[:nf, :nf], w) if nf else np.zeros(0, dt)
+                sig = am[q, q]
+                for a in range(nf):
+                    sig = sig - w[a] * y[a]
+                if not sig > zero:
+                    searching = False
+                    break
+                c = y / sig
+                minv[:nf, :nf] = _lower_mirrored(minv[:nf, :nf] + c[:, None] * y[None, :])
+                minv[:nf, nf] = -c
+                minv[nf, :nf] = -c
+                minv[nf, nf] = f(1) / sig
+                fidx.append(q)
+                aidx[blocking] = aidx[-1]
+                aidx.pop()
+                sgn[q] = zero
+                lam[q] = zero
+        nf = len(fidx)
+        if nf:
+            fi = np.array(fidx, dtype=int)
+            acc = g[fi]
+            for b in range(m):
+                acc = acc + am[fi, b] * u[b]
+            u[fi] = u[fi] - matvec(minv[:nf, :nf], acc)
     return clip(u, lo, hi), changes
 
 

@@ -4,7 +4,7 @@
 /** Constant description of one joint's controller; all tables are row-major. */
 typedef struct {
     int n_moves;            /**< M, number of free moves (1..FJ_MAX_MOVES) */
-    int iterations;         /**< fixed iteration budget of the fast gradient method */
+    int iterations;         /**< fixed budget: fast gradient iterations, or active-set changes */
     int natural_reference;  /**< 1: MNR (gradient from x - x_d), 0: MCR */
     int uses_tau_d_dot;     /**< 0 when tau_d' has no influence (MCR with Q_tau_dot = 0) */
     int warm_start;         /**< 1: start from the shifted previous solution, 0: from zero */
@@ -15,7 +15,7 @@ typedef struct {
     const FJ_REAL *gr;      /**< M x 2 (unused for MNR) */
     const FJ_REAL *ux;      /**< M x 2 */
     const FJ_REAL *ur;      /**< M x 2 (unused for MNR) */
-    const FJ_REAL *hs;      /**< M x M */
+    const FJ_REAL *hs;      /**< M x M: I - 2H/L (fast gradient) or 2H (active set) */
     const FJ_REAL *shift;   /**< M x M */
     FJ_REAL dob_gain;       /**< disturbance observer gain L = 2 pi bandwidth [1/s]; 0: no observer */
     FJ_REAL dt;             /**< control period [s] */
@@ -23,6 +23,7 @@ typedef struct {
     int method;             /**< FJ_METHOD_FAST_GRADIENT or FJ_METHOD_ACTIVE_SET */
     const FJ_REAL *hinv;    /**< M x M, (2H)^-1 (active set only) */
     FJ_REAL tol;            /**< active set: bound violation treated as zero [Nm] */
+    int selection;          /**< active set: bound to add, 0 largest violation, 1 largest dual gain */
 } FJ_NAME(fj_joint);
 
 /** Result of one control tick of one joint. */

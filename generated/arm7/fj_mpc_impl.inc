@@ -34,153 +34,247 @@ static void FJ_NAME(fj_affine)(const FJ_NAME(fj_joint) *jt, const FJ_REAL *a, co
     }
 }
 
-/* Dual active-set method (Goldfarb-Idnani) for min 1/2 u'(2H)u + f'u over the box, started at the
- * unconstrained optimum u (in: u*, out: solution). Each change adds the most violated bound or
- * drops a bound whose multiplier would turn negative; at most jt->iterations changes. The
- * inverse S^-1 of hinv restricted to the active set is kept by bordering and Schur downdates.
- * work: m x m block S^-1, then w, z, lam (m each), then act, order (m each, small integers).
- * Returns the number of changes made. */
+/* The active-set method keeps minv = (A_FF)^-1, symmetric, as its lower triangle only: entry
+ * (a, b) with b <= a at minv[a * m + b]. */
+
+/* y = minv w for the nf x nf symmetric minv (lower triangle), summed over b in order. */
+static void FJ_NAME(fj_symv)(const FJ_REAL *minv, int m, const FJ_REAL *w, int nf, FJ_REAL *y)
+{
+    int a;
+    int b;
+    for (a = 0; a < nf; ++a) {
+        const FJ_REAL *row = &minv[a * m];
+        FJ_REAL acc = row[0] * w[0];
+        for (b = 1; b <= a; ++b) {
+            acc += row[b] * w[b];
+        }
+        for (b = a + 1; b < nf; ++b) {
+            acc += minv[(b * m) + a] * w[b];
+        }
+        y[a] = acc;
+    }
+}
+
+/* Remove position k from the free set: Schur downdate of src = (A_FF)^-1 by its pivot row d
+ * (gathered beforehand) into dst, compacting rows and columns (dst may be src: every write goes
+ * to a lower-triangle position already read). Also compacts the packed moves uf and the index
+ * list idx (nf entries each). */
+static void FJ_NAME(fj_das_downdate)(const FJ_REAL *src, FJ_REAL *dst, int m, const FJ_REAL *d, int k,
+                                     int nf, FJ_REAL *uf, unsigned char *idx)
+{
+    const FJ_REAL piv = d[k];
+    int a;
+    int b;
+    for (a = 0; a < k; ++a) { /* rows before k keep their place */
+        const FJ_REAL c = d[a] / piv;
+        const FJ_REAL *in = &src[a * m];
+        FJ_REAL *out = &dst[a * m];
+        for (b = 0; b <= a; ++b) {
+            out[b] = in[b] - (c * d[b]);
+        }
+    }
+    for (a = k + 1; a < nf; ++a) { /* rows after k move up by one, columns after k left */
+        const FJ_REAL c = d[a] / piv;
+        const FJ_REAL *in = &src[a * m];
+        FJ_REAL *out = &dst[(a - 1) * m];
+        for (b = 0; b < k; ++b) {
+            out[b] = in[b] - (c * d[b]);
+        }
+        for (b = k + 1; b <= a; ++b) {
+            out[b - 1] = in[b] - (c * d[b]);
+        }
+        idx[a - 1] = idx[a];
+        uf[a - 1] = uf[a];
+    }
+}
+
+/* Append variable i to the free set: border minv = (A_FF)^-1 with column A[F, i]. w, y: nf
+ * reals of workspace. Returns 0 (minv unchanged) when the bordered matrix is not numerically
+ * positive definite. */
+static int FJ_NAME(fj_das_border)(FJ_REAL *minv, int m, const FJ_REAL *am, int i, int nf,
+                                  unsigned char *idx, FJ_REAL *w, FJ_REAL *y)
+{
+    const FJ_REAL *col = &am[i * m]; /* A is symmetric: row i is column i */
+    FJ_REAL sig = col[i];
+    int a;
+    int ok = 0;
+    for (a = 0; a < nf; ++a) {
+        w[a] = col[idx[a]];
+    }
+    FJ_NAME(fj_symv)(minv, m, w, nf, y);
+    for (a = 0; a < nf; ++a) {
+        sig -= w[a] * y[a];
+    }
+    if (sig > (FJ_REAL)0) {
+        FJ_REAL *last = &minv[nf * m];
+        for (a = 0; a < nf; ++a) {
+            const FJ_REAL c = y[a] / sig;
+            FJ_REAL *row = &minv[a * m];
+            int b;
+            for (b = 0; b <= a; ++b) {
+                row[b] += c * y[b];
+            }
+            last[a] = -c;
+        }
+        last[nf] = (FJ_REAL)1 / sig;
+        idx[nf] = (unsigned char)i;
+        ok = 1;
+    }
+    return ok;
+}
+
+/* Dual active-set method (Goldfarb-Idnani, specialised to bounds) for min 1/2 u'Au + g'u over
+ * the box, A = 2H (jt->hs), started at the unconstrained optimum: u holds u* on entry and the
+ * solution on return. Every iterate is optimal on its free set F with the other moves at their
+ * bounds; minv = (A_FF)^-1 and the free moves uf are kept packed in free-set order, so a change
+ * costs O(|F| m). Each step pushes the free move with the largest violation (jt->selection 0)
+ * or the largest dual gain violation^2 / minv_pp (1) to its bound, dropping first any bound
+ * whose multiplier would turn negative; at most jt->iterations changes. Last, one step of iterative refinement on the final free set
+ * recomputes the free moves from the gradient g (not from the large u*), which keeps the float
+ * result accurate. minv starts as the table (2H)^-1 and is copied out by the first downdate.
+ * work: minv (m x m), then uf, w, y, lam (m each). Returns the number of changes. */
 static int FJ_NAME(fj_box_das)(const FJ_NAME(fj_joint) *jt, FJ_REAL lo, FJ_REAL hi, FJ_REAL *u,
-                               FJ_REAL *work)
+                               const FJ_REAL *g, FJ_REAL *work)
 {
     const int m = jt->n_moves;
-    const FJ_REAL *hinv = jt->hinv;
+    const FJ_REAL *am = jt->hs;
     const FJ_REAL zero = (FJ_REAL)0;
-    FJ_REAL *sinv = &work[0];
-    FJ_REAL *w = &work[m * m];
-    FJ_REAL *z = &work[(m * m) + m];
-    FJ_REAL *lam = &work[(m * m) + (2 * m)];
-    FJ_REAL *act = &work[(m * m) + (3 * m)];   /* +1 upper, -1 lower, 0 free */
-    FJ_REAL *order = &work[(m * m) + (4 * m)]; /* active indices, in S^-1 order */
+    const FJ_REAL tol = jt->tol;
+    const int gain = jt->selection; /* 1: largest dual gain, 0: largest violation */
+    FJ_REAL *minv = &work[0];
+    FJ_REAL *uf = &work[m * m];
+    FJ_REAL *w = &work[(m * m) + m];
+    FJ_REAL *y = &work[(m * m) + (2 * m)];
+    FJ_REAL *lam = &work[(m * m) + (3 * m)];
+    const FJ_REAL *cur = jt->hinv;    /* minv until the first downdate, then the work copy */
+    unsigned char fidx[FJ_MAX_MOVES]; /* free moves, in minv order */
+    unsigned char aidx[FJ_MAX_MOVES]; /* moves at a bound */
+    signed char sgn[FJ_MAX_MOVES];    /* per active entry: +1 at the upper bound, -1 at the lower */
+    int nf = m;
+    int na = 0;
     int changes = 0;
-    int n_act = 0;
+    int searching = 1;
     int i;
     int a;
     int b;
-    int searching = 1;
 
     for (i = 0; i < m; ++i) {
-        act[i] = zero;
-        lam[i] = zero;
+        fidx[i] = (unsigned char)i;
+        uf[i] = u[i];
     }
     while ((searching != 0) && (changes < jt->iterations)) {
-        FJ_REAL best = jt->tol;
+        FJ_REAL best = zero;
         FJ_REAL s = zero;
         FJ_REAL lam_p = zero;
-        int p = -1;
+        int kp = -1;
         int adding = 1;
-        for (i = 0; i < m; ++i) {
-            if (act[i] == zero) {
-                const FJ_REAL over = u[i] - hi;
-                const FJ_REAL under = lo - u[i];
-                if (over > best) {
-                    best = over;
-                    p = i;
-                    s = (FJ_REAL)1;
-                }
-                if (under > best) {
-                    best = under;
-                    p = i;
-                    s = (FJ_REAL)-1;
+        for (a = 0; a < nf; ++a) {
+            const FJ_REAL over = uf[a] - hi;
+            const FJ_REAL under = lo - uf[a];
+            if ((over > tol) || (under > tol)) {
+                const FJ_REAL viol = (over > under) ? over : under;
+                const FJ_REAL score = (gain != 0) ? ((viol * viol) / cur[(a * m) + a]) : viol;
+                if ((kp < 0) || (score > best)) {
+                    best = score;
+                    kp = a;
+                    s = (over > under) ? (FJ_REAL)1 : (FJ_REAL)-1;
                 }
             }
         }
-        if (p < 0) {
+        if (kp < 0) {
             searching = 0;
         }
         while ((searching != 0) && (adding != 0) && (changes < jt->iterations)) {
+            const int p = (int)fidx[kp];
             const FJ_REAL bound = (s > zero) ? hi : lo;
-            FJ_REAL delta = hinv[(p * m) + p];
-            for (a = 0; a < n_act; ++a) {
-                FJ_REAL acc = zero;
-                for (b = 0; b < n_act; ++b) {
-                    acc += sinv[(a * m) + b] * hinv[((int)order[b] * m) + p];
-                }
-                w[a] = acc;
+            const FJ_REAL *rowk = &cur[kp * m];
+            FJ_REAL dpp;
+            /* w = row kp of the symmetric minv: the step direction of the free moves */
+            for (a = 0; a <= kp; ++a) {
+                w[a] = rowk[a];
             }
-            for (a = 0; a < n_act; ++a) {
-                delta -= hinv[((int)order[a] * m) + p] * w[a];
+            for (a = kp + 1; a < nf; ++a) {
+                w[a] = cur[(a * m) + kp];
             }
-            if (!(delta > zero)) {
-                searching = 0; /* numerically dependent: keep the current point */
+            dpp = w[kp];
+            if (!(dpp > zero)) {
+                searching = 0; /* numerically singular: keep the current point */
             } else {
-                FJ_REAL t1 = zero;
-                FJ_REAL t2;
+                const FJ_REAL t_full = (s * (uf[kp] - bound)) / dpp;
+                FJ_REAL t_block = zero;
                 FJ_REAL t;
+                FJ_REAL st;
                 int blocking = -1;
-                for (i = 0; i < m; ++i) {
-                    FJ_REAL acc = hinv[(i * m) + p];
-                    for (a = 0; a < n_act; ++a) {
-                        acc -= hinv[(i * m) + (int)order[a]] * w[a];
+                for (b = 0; b < na; ++b) {
+                    const FJ_REAL *row = &am[(int)aidx[b] * m];
+                    FJ_REAL acc = row[fidx[0]] * w[0];
+                    FJ_REAL rate;
+                    for (a = 1; a < nf; ++a) {
+                        acc += row[fidx[a]] * w[a];
                     }
-                    z[i] = acc;
-                }
-                for (a = 0; a < n_act; ++a) {
-                    const FJ_REAL r = (s * act[(int)order[a]]) * w[a];
-                    if (r > zero) {
-                        const FJ_REAL q = lam[(int)order[a]] / r;
-                        if ((blocking < 0) || (q < t1)) {
-                            t1 = q;
-                            blocking = a;
+                    rate = ((sgn[b] > 0) ? s : -s) * acc;
+                    y[b] = rate;
+                    if (rate < zero) {
+                        const FJ_REAL ratio = lam[b] / -rate;
+                        if ((blocking < 0) || (ratio < t_block)) {
+                            t_block = ratio;
+                            blocking = b;
                         }
                     }
                 }
-                t2 = (s * (u[p] - bound)) / delta;
-                t = ((blocking < 0) || (t2 <= t1)) ? t2 : t1;
-                for (i = 0; i < m; ++i) {
-                    if (act[i] == zero) {
-                        u[i] -= (t * s) * z[i];
-                    }
+                t = ((blocking < 0) || (t_full <= t_block)) ? t_full : t_block;
+                st = s * t;
+                for (a = 0; a < nf; ++a) {
+                    uf[a] -= st * w[a];
                 }
-                for (a = 0; a < n_act; ++a) {
-                    lam[(int)order[a]] -= t * ((s * act[(int)order[a]]) * w[a]);
+                for (b = 0; b < na; ++b) {
+                    lam[b] += t * y[b];
                 }
                 lam_p += t;
                 ++changes;
-                if ((blocking < 0) || (t2 <= t1)) {
-                    /* add p: border S^-1 with w and delta */
-                    for (a = 0; a < n_act; ++a) {
-                        for (b = 0; b < n_act; ++b) {
-                            sinv[(a * m) + b] += (w[a] * w[b]) / delta;
-                        }
-                        sinv[(a * m) + n_act] = -w[a] / delta;
-                        sinv[(n_act * m) + a] = -w[a] / delta;
-                    }
-                    sinv[(n_act * m) + n_act] = (FJ_REAL)1 / delta;
-                    order[n_act] = (FJ_REAL)p;
-                    act[p] = s;
-                    lam[p] = lam_p;
+                if ((blocking < 0) || (t_full <= t_block)) {
+                    /* p reaches its bound: it leaves the free set */
+                    FJ_NAME(fj_das_downdate)(cur, minv, m, w, kp, nf, uf, fidx);
+                    cur = minv;
+                    --nf;
+                    aidx[na] = (unsigned char)p;
+                    sgn[na] = (s > zero) ? (signed char)1 : (signed char)-1;
+                    lam[na] = lam_p;
                     u[p] = bound;
-                    ++n_act;
+                    ++na;
                     adding = 0;
                 } else {
-                    /* drop the blocking bound: Schur downdate of S^-1, then close the gap */
-                    const int q = (int)order[blocking];
-                    const FJ_REAL piv = sinv[(blocking * m) + blocking];
-                    for (a = 0; a < n_act; ++a) {
-                        for (b = 0; b < n_act; ++b) {
-                            if ((a != blocking) && (b != blocking)) {
-                                sinv[(a * m) + b] -= (sinv[(a * m) + blocking] * sinv[(blocking * m) + b]) / piv;
-                            }
-                        }
+                    /* a multiplier reaches zero first: that bound is dropped, p stays at kp */
+                    const int q = (int)aidx[blocking];
+                    if (FJ_NAME(fj_das_border)(minv, m, am, q, nf, fidx, w, y) == 0) {
+                        searching = 0;
+                    } else {
+                        uf[nf] = u[q];
+                        ++nf;
+                        --na; /* the last entry takes the dropped one's place */
+                        aidx[blocking] = aidx[na];
+                        sgn[blocking] = sgn[na];
+                        lam[blocking] = lam[na];
                     }
-                    for (a = blocking; a < (n_act - 1); ++a) {
-                        order[a] = order[a + 1];
-                        for (b = 0; b < n_act; ++b) {
-                            sinv[(a * m) + b] = sinv[((a + 1) * m) + b];
-                        }
-                    }
-                    for (b = blocking; b < (n_act - 1); ++b) {
-                        for (a = 0; a < (n_act - 1); ++a) {
-                            sinv[(a * m) + b] = sinv[(a * m) + b + 1];
-                        }
-                    }
-                    --n_act;
-                    act[q] = zero;
-                    lam[q] = zero;
                 }
             }
         }
+    }
+    /* Iterative refinement on the final free set: u_F -= minv (A u + g)_F. */
+    for (a = 0; a < nf; ++a) {
+        u[fidx[a]] = uf[a];
+    }
+    for (a = 0; a < nf; ++a) {
+        const FJ_REAL *row = &am[(int)fidx[a] * m];
+        FJ_REAL acc = g[fidx[a]];
+        for (b = 0; b < m; ++b) {
+            acc += row[b] * u[b];
+        }
+        w[a] = acc;
+    }
+    FJ_NAME(fj_symv)(cur, m, w, nf, y);
+    for (a = 0; a < nf; ++a) {
+        u[fidx[a]] = uf[a] - y[a];
     }
     for (i = 0; i < m; ++i) {
         u[i] = FJ_NAME(fj_clip)(u[i], lo, hi);
@@ -217,7 +311,8 @@ int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const
         for (i = 0; i < m; ++i) {
             u[i] = y[i];
         }
-        *iterations = FJ_NAME(fj_box_das)(jt, lo, hi, u, &scratch[4 * m]);
+        FJ_NAME(fj_affine)(jt, jt->gx, jt->gr, x, x_d, c);
+        *iterations = FJ_NAME(fj_box_das)(jt, lo, hi, u, c, &scratch[4 * m]);
         status = FJ_STATUS_CONSTRAINED;
     } else {
         /* Projected fast gradient, constant momentum, fixed budget:

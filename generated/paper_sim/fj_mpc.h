@@ -7,9 +7,11 @@
  * The runtime never allocates, keeps no state of its own and uses no libm.
  *
  * Numbers computed offline by fjgen (see report.md next to the generated code):
- *   gx, gr  gradient maps scaled by 1/L:   G/L = gx x + gr x_d   (MNR: gx (x - x_d))
+ *   gx, gr  gradient maps:                 G/L = gx x + gr x_d   (MNR: gx (x - x_d))
+ *           (fast gradient: scaled by 1/L; active set: G itself)
  *   ux, ur  unconstrained move maps:       U*  = ux x + ur x_d   (MNR: ux (x - x_d))
- *   hs      iteration matrix I - 2H/L, beta the momentum, shift the warm-start map.
+ *   hs      fast gradient: iteration matrix I - 2H/L, beta the momentum, shift the warm-start
+ *           map; active set: the QP Hessian 2H, with hinv = (2H)^-1.
  *
  * Compile with an ISO C mode (-std=c99 or later) and without -ffast-math: the finiteness checks
  * rely on IEEE arithmetic, and contracting a*b+c into fma would break bit-equality with the host.
@@ -24,8 +26,8 @@
 /** Scratch buffer length (in reals) that fj_mpc_step / fj_mpc_solve need for m moves. */
 #define FJ_SCRATCH_LEN(m) (4 * (m))
 /** Scratch length (in reals) of the active-set method: the 4 m of FJ_SCRATCH_LEN, then an
- *  m x m block and 5 m more. */
-#define FJ_SCRATCH_LEN_AS(m) ((9 * (m)) + ((m) * (m)))
+ *  m x m block and 4 m more. */
+#define FJ_SCRATCH_LEN_AS(m) ((8 * (m)) + ((m) * (m)))
 /** Solver kinds of fj_joint.method. */
 #define FJ_METHOD_FAST_GRADIENT 0
 #define FJ_METHOD_ACTIVE_SET 1

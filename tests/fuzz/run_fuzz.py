@@ -26,8 +26,8 @@ from fjgen.benchmarks import example_config, machine, update_section  # noqa: E4
 
 
 def build_target(name: str, workdir: Path, tamper: bool = False) -> Path:
-    """Generate ``examples/<name>.yaml`` and link it into the fuzz target; ``NAME:active_set``
-    switches the example to the dual active-set solver (40 changes).
+    """Generate ``examples/<name>.yaml`` and link it into the fuzz target; ``NAME:METHOD[:BUDGET]``
+    switches the example's solver (see ``fjgen.benchmarks.example_config``).
 
     ``tamper`` narrows the limits the harness checks to +-1e-3 Nm, so a correct controller trips
     the check: the tests use it to show the oracle can fail.
@@ -99,7 +99,7 @@ def main() -> int:
     ap.add_argument(
         "--configs",
         nargs="+",
-        default=["testbed", "paper_sim", "arm7", "testbed:active_set", "paper_sim:active_set"],
+        default=["testbed", "paper_sim", "arm7", "testbed:fast_gradient:30", "paper_sim:fast_gradient:30"],
     )
     ap.add_argument("--workdir", type=Path, default=ROOT / "build" / "fuzz")
     ap.add_argument("--benchmarks", type=Path)
