@@ -6,12 +6,18 @@
  * deviation is within the tolerance the generator states and the self-test passes.
  *
  * Build with -DFW_HEADER='"x.h"' -DFW_VECTORS='"x_vectors.h"' -DFW_PREFIX=x -DFW_UPPER=X, and on
- * the target -DFW_TARGET -DFW_ICOUNT_SHIFT=10.
+ * the target -DFW_TARGET -DFW_ICOUNT_SHIFT=10. With -DFW_INSTANCES='"x_instances.h"' it also
+ * runs every instance of that file as one cold-started step (workspace freshly initialised, so
+ * nothing leans on a warm start) and prints the instruction counts and the largest deviation
+ * from the tau_m the host twin computed.
  */
 #include <stdio.h>
 #include <stdlib.h>
 #include FW_HEADER
 #include FW_VECTORS
+#ifdef FW_INSTANCES
+#include FW_INSTANCES
+#endif
 
 #define FW_CAT_(a, b) a##b
 #define FW_CAT(a, b) FW_CAT_(a, b)
@@ -113,6 +119,51 @@ int main(void)
                instr[FW_TICKS / 2], instr[FW_TICKS - 1]);
         failures += over + status_mismatch;
     }
+#ifdef FW_INSTANCES
+    {
+        static unsigned long inst_instr[FW_N_INSTANCES];
+        double worst = 0.0;
+        int argmax = 0;
+        unsigned long top = 0ul;
+        for (k = 0; k < FW_N_INSTANCES; ++k) {
+            FW_P(_init)(&ws);
+            for (i = 0; i < FW_NJ; ++i) {
+                in.tau[i] = fw_instances[k][0][i];
+                in.tau_dot[i] = fw_instances[k][1][i];
+                in.tau_d[i] = fw_instances[k][2][i];
+                in.tau_d_dot[i] = fw_instances[k][3][i];
+                in.a_q_hat[i] = fw_instances[k][4][i];
+#if FW_U(_HAS_OBSERVER)
+                in.theta_dot[i] = fw_instances[k][5][i];
+#endif
+            }
+            t0 = fw_now();
+            FW_P(_step)(&ws, &in, &out);
+            t1 = fw_now();
+            inst_instr[k] = fw_instructions(t1 - t0 - overhead);
+            if (inst_instr[k] > top) {
+                top = inst_instr[k];
+                argmax = k;
+            }
+            for (i = 0; i < FW_NJ; ++i) {
+                double d = (double)out.tau_m[i] - (double)fw_instances_tau_m[k][i];
+                if (d < 0.0) {
+                    d = -d;
+                }
+                if (d > worst) {
+                    worst = d;
+                }
+            }
+        }
+        sort(inst_instr, FW_N_INSTANCES);
+        printf("instances %d: max_dev %.3e instr_min %lu instr_median %lu instr_p99 %lu instr_max %lu argmax %d\n",
+               FW_N_INSTANCES, worst, inst_instr[0], inst_instr[FW_N_INSTANCES / 2],
+               inst_instr[(FW_N_INSTANCES * 99) / 100], inst_instr[FW_N_INSTANCES - 1], argmax);
+        if (worst > 0.0) {
+            ++failures;
+        }
+    }
+#endif
     self = FW_P(_selftest)(&ws);
     printf("selftest: %d mismatches\n", self);
     printf("result: %s\n", (failures == 0 && self == 0) ? "PASS" : "FAIL");

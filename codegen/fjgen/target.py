@@ -17,6 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from .config import Config
 from .emit import report_data
 from .resources import resource_dir
@@ -51,6 +53,8 @@ class TargetResult:
     stack: int
     workspace: int
     output: str
+    #: the instance replay (``instances=``): n, max_dev, instr_min/median/p99/max, argmax
+    instances: dict[str, Any] | None = None
 
     @property
     def instr_max(self) -> int:
@@ -106,6 +110,47 @@ def parse_output(text: str) -> list[dict[str, Any]]:
     return sets
 
 
+def parse_instances(text: str) -> dict[str, Any] | None:
+    m = re.search(
+        r"instances (\d+): max_dev (\S+) instr_min (\d+) instr_median (\d+) instr_p99 (\d+) "
+        r"instr_max (\d+) argmax (\d+)",
+        text,
+    )
+    if m is None:
+        return None
+    keys = ("n", "max_dev", "instr_min", "instr_median", "instr_p99", "instr_max", "argmax")
+    return {k: (float(v) if k == "max_dev" else int(v)) for k, v in zip(keys, m.groups(), strict=True)}
+
+
+def write_instances(cfg: Config, inputs: np.ndarray, path: Path) -> None:
+    """Write ``inputs`` (k, fields, joints: tau, tau_dot, tau_d, tau_d_dot, a_q_hat[, theta_dot])
+    as a C header for the harness, with the tau_m each cold-started step must give (host twin)."""
+    from .emit import c_hex
+
+    des = _design(cfg)
+    k, fields, nj = inputs.shape
+    expected = np.zeros((k, nj))
+    for j in range(nj):
+        tw = des.step_twin(j)
+        for i in range(k):
+            tw.reset()
+            expected[i, j] = float(tw.step(*inputs[i, :, j])[0])
+    real = "float" if cfg.precision == "float" else "double"
+    rows = []
+    for i in range(k):
+        cells = ", ".join(
+            "{" + ", ".join(c_hex(v, cfg.precision) for v in inputs[i, f]) + "}" for f in range(fields)
+        )
+        rows.append(f"    {{{cells}}},")
+    tau = [("    {" + ", ".join(c_hex(v, cfg.precision) for v in expected[i]) + "},") for i in range(k)]
+    path.write_text(
+        "/* QP instances for the firmware harness, written by fjgen.target.write_instances. */\n"
+        f"#define FW_N_INSTANCES {k}\n"
+        f"static const {real} fw_instances[{k}][{fields}][{nj}] = {{\n" + "\n".join(rows) + "\n};\n"
+        f"static const {real} fw_instances_tau_m[{k}][{nj}] = {{\n" + "\n".join(tau) + "\n};\n"
+    )
+
+
 def stack_of(objdir: Path, root: str) -> int:
     """Worst-case stack of ``root``: its own frame plus the deepest callee chain (-fcallgraph-info=su)."""
     frames: dict[str, int] = {}
@@ -129,10 +174,15 @@ def stack_of(objdir: Path, root: str) -> int:
 
 
 def build_and_run_target(
-    cfg: Config, workdir: Path, regenerate: bool = True, gen: Path | None = None
+    cfg: Config,
+    workdir: Path,
+    regenerate: bool = True,
+    gen: Path | None = None,
+    instances: np.ndarray | None = None,
 ) -> TargetResult:
     """Generate ``cfg`` into ``workdir/src`` (unless ``regenerate`` is false, or ``gen`` names an
-    already generated folder), build it for the target and run it on QEMU."""
+    already generated folder), build it for the target and run it on QEMU. ``instances``
+    (k, fields, joints) adds a replay of k cold-started steps (see :func:`write_instances`)."""
     if gen is None:
         gen = workdir / "src"
     else:
@@ -163,8 +213,12 @@ def build_and_run_target(
             cwd=objdir,
         )
         objs.append(obj)
+    harness_defs = [*_defines(prefix), "-DFW_TARGET", f"-DFW_ICOUNT_SHIFT={ICOUNT_SHIFT}"]
+    if instances is not None:
+        write_instances(cfg, instances, workdir / f"{prefix}_instances.h")
+        harness_defs += [f'-DFW_INSTANCES="{prefix}_instances.h"', "-I", str(workdir)]
     for src, extra in (
-        (_fw() / "harness.c", [*_defines(prefix), "-DFW_TARGET", f"-DFW_ICOUNT_SHIFT={ICOUNT_SHIFT}"]),
+        (_fw() / "harness.c", harness_defs),
         (_fw() / "startup.c", []),
     ):
         obj = objdir / (src.stem + ".o")
@@ -225,9 +279,10 @@ def build_and_run_target(
         ],
         capture_output=True,
         text=True,
-        timeout=120,
+        timeout=600,
     )
     sets = parse_output(proc.stdout)
+    inst = parse_instances(proc.stdout)
     m = re.search(r"selftest: (\d+) mismatches", proc.stdout)
     selftest = int(m.group(1)) if m else -1
     des = _design(cfg)
@@ -236,12 +291,16 @@ def build_and_run_target(
         precision=cfg.precision,
         sets=sets,
         selftest=selftest,
-        passed=proc.returncode == 0 and "result: PASS" in proc.stdout and len(sets) == 3,
+        passed=proc.returncode == 0
+        and "result: PASS" in proc.stdout
+        and len(sets) == 3
+        and (instances is None or (inst is not None and inst["max_dev"] == 0.0)),
         flash=text + data,
         ram=data + bss,
         stack=stack_of(objdir, f"{prefix}_step"),
         workspace=report_data(des)["workspace_bytes"],
         output=proc.stdout + proc.stderr,
+        instances=inst,
     )
 
 

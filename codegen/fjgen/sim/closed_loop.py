@@ -100,13 +100,15 @@ def simulate(
     workdir: str | Path | None = None,
     backend: str = "c",
     progress: Callable[[float], None] | None = None,
+    record: list[np.ndarray] | None = None,
 ) -> Trajectory:
     """Run one scenario in closed loop and return the trajectory.
 
     ``controller``: mcr or mnr (the generated MPC with that reference model), fbl (nominal,
     unsaturated) or fbl-sat. ``backend`` applies to the MPC: "c", "twin" or "exact".
     ``duration`` defaults to ``simulation.duration`` (step) or one second past the release
-    (contact).
+    (contact). ``record``: a list the MPC appends its inputs to each tick, shape (6, joints):
+    tau, tau', tau_d, tau_d', a_q_hat, theta' (see :func:`closed_loop_inputs`).
     """
     sim = config.simulation
     assert sim is not None
@@ -131,7 +133,9 @@ def simulate(
 
     if controller in ("mcr", "mnr"):
         wd = Path(workdir) if workdir is not None else Path(tempfile.mkdtemp(prefix="fjgen-sim-"))
-        ctl: MpcController | FblController = MpcController(config, controller, wd, backend)
+        mpc = MpcController(config, controller, wd, backend)
+        mpc.log = record
+        ctl: MpcController | FblController = mpc
     else:
         des = design(config)
         k_tau = np.array([sim.fbl_k_tau or jd.gains["K_tau_equivalent"] for jd in des.joints])
@@ -205,6 +209,19 @@ def simulate(
         tau_m_max=hi,
         **rows,
     )
+
+
+def closed_loop_inputs(
+    config: Config, scenarios: tuple[str, ...] = SCENARIOS, backend: str = "exact"
+) -> np.ndarray:
+    """The inputs the MPC of ``config`` (its own reference model) receives in each scenario's
+    closed loop, every tick stacked: (ticks, 6, joints). With the default backend each tick's QP
+    is solved exactly, so the states are those of the ideal controller."""
+    reference = config.joints[0].mpc.reference
+    rows: list[np.ndarray] = []
+    for scenario in scenarios:
+        simulate(config, scenario, reference, backend=backend, record=rows)
+    return np.stack(rows)
 
 
 def print_progress(fraction: float) -> None:

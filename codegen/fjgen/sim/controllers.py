@@ -36,6 +36,8 @@ class MpcController:
         self.u = np.zeros(len(joints))
         self.status = np.zeros(len(joints), int)
         self.iterations = np.zeros(len(joints), int)
+        #: when a list, every call appends its inputs (6, joints): the QPs the loop poses
+        self.log: list[np.ndarray] | None = None
 
     def reset(self) -> None:
         if self.backend == "c":
@@ -46,6 +48,8 @@ class MpcController:
 
     def __call__(self, tau, tau_dot, tau_d, tau_d_dot, a_q_hat, theta_dot) -> np.ndarray:
         """``a_q_hat`` is the coupling -B q''_hat; a configured observer adds tau_f_hat itself."""
+        if self.log is not None:
+            self.log.append(np.array([tau, tau_dot, tau_d, tau_d_dot, a_q_hat, theta_dot], float))
         if self.backend == "c":
             tau_m, self.u, self.iterations, self.status = self.ctl.step_views(
                 tau, tau_dot, tau_d, tau_d_dot, a_q_hat, theta_dot
