@@ -30,11 +30,11 @@ def arm_tools():
         missing_system_tool(f"not run: {', '.join(missing)} missing; install with: {fw.INSTALL_HINT}")
 
 
-@pytest.mark.parametrize("name", ["testbed", "arm7", "paper_sim", "testbed_active_set"])
+@pytest.mark.parametrize("name", ["testbed", "arm7", "paper_sim", "testbed_fast_gradient"])
 def test_qemu_replay_matches_host(tmp_path, arm_tools, name):
-    if name.endswith("_active_set"):
-        data = example_dict(name.removesuffix("_active_set"))
-        data["solver"] = {"method": "active_set", "iterations": 40}
+    if name.endswith("_fast_gradient"):
+        data = example_dict(name.removesuffix("_fast_gradient"))
+        data["solver"] = {"method": "fast_gradient", "iterations": 30}
         cfg = fjgen.load_config(data)
     else:
         cfg = fjgen.load_config(EXAMPLES / f"{name}.yaml")
@@ -49,6 +49,20 @@ def test_qemu_replay_matches_host(tmp_path, arm_tools, name):
     track, step = r.sets[0], r.sets[1]
     assert track["instr_max"] * 5 < step["instr_max"]
     assert 0 < r.stack < 1024 and r.flash > 0
+
+
+def test_qemu_instance_replay_is_bit_exact(tmp_path, arm_tools):
+    """Cold-started steps on random instances: the target's tau_m equals the host twin's bit for
+    bit, and the counts are ordered and positive."""
+    from fjgen import instances
+
+    cfg = fjgen.load_config(EXAMPLES / "testbed.yaml")
+    inputs = instances.random_inputs(fjgen.design(cfg), 60, seed=5)
+    r = fw.build_and_run_target(cfg, tmp_path / "inst", instances=inputs)
+    assert r.passed, r.output
+    inst = r.instances
+    assert inst is not None and inst["n"] == 60 and inst["max_dev"] == 0.0
+    assert 0 < inst["instr_min"] <= inst["instr_median"] <= inst["instr_p99"] <= inst["instr_max"]
 
 
 def test_qemu_counts_are_reproducible(tmp_path, arm_tools):
@@ -96,15 +110,15 @@ def test_host_harness_under_sanitizers(tmp_path, compiler):
 MISRA_KEPT = ("2.5", "8.7", "8.9", "20.5", "20.10")
 
 
-@pytest.mark.parametrize("name", ["testbed", "paper_sim", "arm7", "arm7_active_set"])
+@pytest.mark.parametrize("name", ["testbed", "paper_sim", "arm7", "arm7_fast_gradient"])
 def test_cppcheck_misra_clean(tmp_path, name):
     cppcheck = shutil.which("cppcheck")
     if cppcheck is None:
         missing_system_tool("not run: cppcheck missing; install with: apt-get install -y cppcheck")
     gen = tmp_path / name
-    data = example_dict(name.removesuffix("_active_set"))
-    if name.endswith("_active_set"):
-        data["solver"] = {"method": "active_set", "iterations": 40}
+    data = example_dict(name.removesuffix("_fast_gradient"))
+    if name.endswith("_fast_gradient"):
+        data["solver"] = {"method": "fast_gradient", "iterations": 40}
     fjgen.generate(data, gen)
     cmd = [
         cppcheck,

@@ -1,0 +1,112 @@
+"""The accuracy the solver promises, on instance sets the tests draw themselves.
+
+Targets (the solver issue): worst first-move error, cold start, at most 1e-2 Nm in float and 1e-4
+Nm in double, on random QPs (interior and saturated) and on the QPs the closed loops of the
+paper's step and contact scenarios pose. The generated C (through cffi) and its numpy twin are
+both compared with the exact box-QP solution of the double-precision QP (KKT-checked dual active
+set, itself checked against qpOASES in test_numerics).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+from conftest import example_dict, with_precision
+
+import fjgen
+from fjgen import instances, twin
+from fjgen.cli import design_warnings
+from fjgen.emit import report_data
+from fjgen.solver_design import ACCURACY_TARGET, das_survey
+
+
+@functools.cache
+def closed_loop(name: str) -> np.ndarray:
+    """The constrained ticks of both scenarios, thinned to at most about 300 (the states do not
+    depend on the precision: the loop runs with the exact solver)."""
+    des = fjgen.design(fjgen.load_config(example_dict(name)))
+    inputs = instances.closed_loop_inputs(des)
+    constrained = inputs[instances.first_move_errors(des, 0, inputs).constrained]
+    return constrained[:: max(1, len(constrained) // 300)]
+
+
+def check_set(build, name: str, precision: str, inputs: np.ndarray) -> instances.Errors:
+    cfg = fjgen.load_config(with_precision(example_dict(name), precision))
+    des = fjgen.design(cfg)
+    jd = des.joints[0]
+    assert jd.solver.method == "active_set"  # what the offline analysis picks for the examples
+    twin_err = instances.first_move_errors(des, 0, inputs)
+    # the generated C on the same instances, cold (solve_qp), bit for bit the twin
+    ctl = build(with_precision(example_dict(name), precision))
+    x, xd, lo, hi = instances.qp_data(jd, inputs, 0)
+    dt = des.dtype
+    lo_t = dt.type(jd.config.tau_m_min) + inputs[:, 4, 0].astype(dt)
+    hi_t = dt.type(jd.config.tau_m_max) + inputs[:, 4, 0].astype(dt)
+    c_first = np.array(
+        [ctl.solve_qp(x[k], xd[k], float(lo_t[k]), float(hi_t[k]))[0] for k in range(len(x))], float
+    )
+    u_twin, _ = twin.solve(
+        jd.tables, x.T.astype(dt), xd.T.astype(dt), lo_t, hi_t, np.zeros((jd.moves, len(x)), dt)
+    )
+    assert np.array_equal(c_first, u_twin[0].astype(float))
+    return twin_err
+
+
+@pytest.mark.parametrize("precision", ["float", "double"])
+@pytest.mark.parametrize("name", ["testbed", "paper_sim"])
+def test_first_move_error_random_qps(build, name, precision):
+    des = fjgen.design(fjgen.load_config(with_precision(example_dict(name), precision)))
+    inputs = instances.random_inputs(des, 300, seed=424242)  # not a seed the generator uses
+    err = check_set(build, name, precision, inputs)
+    assert err.constrained.sum() > 250  # mostly saturated: the hard cases
+    assert err.worst <= ACCURACY_TARGET[precision], err.worst
+
+
+@pytest.mark.parametrize("precision", ["float", "double"])
+@pytest.mark.parametrize("name", ["testbed", "paper_sim"])
+def test_first_move_error_closed_loop_qps(build, name, precision):
+    inputs = closed_loop(name)
+    assert len(inputs) > 100
+    err = check_set(build, name, precision, inputs)
+    assert err.worst <= ACCURACY_TARGET[precision], err.worst
+
+
+@pytest.mark.parametrize("name", ["testbed", "paper_sim", "arm7"])
+def test_budget_covers_every_instance_of_the_search(name):
+    """The chosen budget is never the limit on the analysis set: rerunning with a budget far
+    above it changes no instance (so the accuracy figure is that of a finished solve)."""
+    des = fjgen.design(fjgen.load_config(example_dict(name)))
+    for jd in des.joints:
+        c = jd.config
+        most, _, hits = das_survey(
+            jd.tables, c.tau_m_min, c.tau_m_max, c.stiffness / c.motor_inertia, jd.tables.iterations
+        )
+        assert hits == 0 and most == jd.solver.worst_changes <= jd.tables.iterations
+
+
+def test_too_small_a_budget_warns():
+    data = with_precision(example_dict("paper_sim"), "float", method="active_set", iterations=3)
+    des = fjgen.design(fjgen.load_config(data))
+    assert des.joints[0].accuracy.worst_first_move_error > 1e-2
+    (msg,) = [w for w in design_warnings(des) if "budget" in w]
+    assert "active_set budget of 3" in msg and "raise solver.iterations" in msg
+
+
+def test_fast_gradient_without_budget_gets_one_that_meets_the_target():
+    """method: fast_gradient without iterations searches the budget (testbed: a few hundred)."""
+    data = with_precision(example_dict("testbed"), "double", method="fast_gradient")
+    jd = fjgen.design(fjgen.load_config(data)).joints[0]
+    assert jd.solver.method == "fast_gradient" and jd.solver.chosen_by == "analysis"
+    assert jd.accuracy.worst_first_move_error <= 1e-4
+    assert 100 < jd.tables.iterations <= 4096
+
+
+def test_auto_weighs_both_kinds_and_reports_them():
+    des = fjgen.design(fjgen.load_config(example_dict("testbed")))
+    data = report_data(des)["joints"][0]["solver"]
+    assert data["method"] == "active_set" and data["chosen_by"] == "analysis"
+    assert data["budget"] >= data["most_changes_found"] > 0
+    text = " ".join(data["options"])
+    assert "largest violation" in text and "largest dual gain" in text and "fast gradient" in text
