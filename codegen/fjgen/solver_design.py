@@ -332,16 +332,16 @@ ACCURACY_TARGET = {"float": 1e-2, "double": 1e-4}
 
 # Cortex-M4F instruction estimates of the runtime's pieces (arm-none-eabi-gcc -O2, calibrated on
 # QEMU -icount counts of the generated code; BENCHMARKS.md compares them with measurements).
-_M4_STEP = 900  # a constrained tick outside the solver: checks, both affine maps, clamp
-_M4_FGM_ITER = (8, 14)  # per multiply-add, per move
-_M4_DAS = {"select": 14, "row": 14, "elem": 8, "change": 90}
+_M4_STEP = 1250  # a constrained tick outside the solver: checks, both affine maps, clamp
+_M4_FGM_ITER = (9, 14)  # per multiply-add, per move
+_M4_DAS = {"select": 19, "row": 19, "elem": 11, "change": 125, "vector": 8}
 
 
 def das_change_cost(kind: str, nf: int, na: int, selection: int) -> int:
     """Estimated Cortex-M4F instructions of one active-set change with ``nf`` free and ``na``
     active moves before it (the loops of ``fj_box_das``)."""
     c = _M4_DAS
-    cost = c["change"] + 6 * nf + na * (c["row"] + c["elem"] * nf) + 6 * na
+    cost = c["change"] + c["vector"] * (nf + na) + na * (c["row"] + c["elem"] * nf)
     if kind == "add":
         cost += (c["select"] + (4 if selection else 0)) * nf
         cost += (nf - 1) * c["row"] + c["elem"] * (nf * (nf - 1)) // 2
