@@ -17,6 +17,7 @@ import shutil
 import sys
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 HERE = Path(__file__).resolve().parent
@@ -24,6 +25,7 @@ ROOT = HERE.parent
 sys.path.insert(0, str(ROOT / "codegen"))
 
 import fjgen  # noqa: E402
+from fjgen import instances  # noqa: E402
 from fjgen.benchmarks import example_config, update_section  # noqa: E402
 from fjgen.target import (  # noqa: E402
     CFLAGS,
@@ -39,12 +41,31 @@ from fjgen.target import (  # noqa: E402
 )
 
 
-def variant(base: dict, horizon: int, moves: int, iterations: int) -> fjgen.Config:
+def variant(base: dict, horizon: int, moves: int, iterations: int | None) -> fjgen.Config:
+    """The base config with N and M changed; ``iterations`` a fast gradient budget, or None for
+    the solver the offline analysis chooses."""
     data = copy.deepcopy(base)
-    data["name"] = f"{base['name']}_n{horizon}_m{moves}_i{iterations}"
+    data["name"] = f"{base['name']}_n{horizon}_m{moves}_" + (f"i{iterations}" if iterations else "auto")
     data["mpc"].update(horizon=horizon, moves=moves)
-    data["solver"]["iterations"] = iterations
+    data["solver"] = (
+        {"method": "fast_gradient", "iterations": iterations} if iterations else {"method": "auto"}
+    )
     return fjgen.load_config(data)
+
+
+def instance_inputs(cfg: fjgen.Config) -> tuple[np.ndarray, str]:
+    """400 random ticks (seed 11) and, for one-joint configs, the constrained ticks of the step
+    and contact closed loops (every QP solved exactly; thinned to at most 600)."""
+    des = fjgen.design(cfg)
+    parts = [instances.random_inputs(des, 400, 11)]
+    text = "400 random"
+    if len(cfg.joints) == 1:
+        loop = instances.closed_loop_inputs(des)
+        loop = loop[instances.first_move_errors(des, 0, loop).constrained]
+        loop = loop[:: max(1, len(loop) // 600)]
+        parts.append(loop)
+        text += f" + {len(loop)} closed-loop"
+    return np.concatenate(parts), text
 
 
 def _table(results: list[TargetResult], period_us: float) -> list[str]:
@@ -69,7 +90,14 @@ def main() -> int:
     ap.add_argument(
         "--configs",
         nargs="+",
-        default=["testbed", "arm7", "paper_sim", "testbed:fast_gradient:30", "arm7:fast_gradient:40"],
+        default=[
+            "testbed",
+            "arm7",
+            "paper_sim",
+            "paper_sim@float",
+            "testbed:fast_gradient:30",
+            "arm7:fast_gradient:40",
+        ],
         help="example names; NAME:METHOD[:BUDGET] runs it with that solver (see example_config)",
     )
     ap.add_argument("--workdir", type=Path, default=ROOT / "build" / "firmware")
@@ -82,13 +110,17 @@ def main() -> int:
         return 2
     ok = True
     results = []
+    replays = []
     for name in args.configs:
         cfg = example_config(ROOT / "examples", name)
-        r = build_and_run_target(cfg, args.workdir / name.replace(":", "_"))
+        inputs, text = instance_inputs(cfg)
+        r = build_and_run_target(cfg, args.workdir / cfg.name, instances=inputs)
         results.append(r)
+        replays.append((cfg, text, r))
         print(
             f"firmware {name}: {'PASS' if r.passed else 'FAIL'}; instructions per step "
-            f"{r.instr_min}/{r.instr_median}/{r.instr_max}; flash {r.flash} B; stack {r.stack} B"
+            f"{r.instr_min}/{r.instr_median}/{r.instr_max}; instances {r.instances}; flash {r.flash} B; "
+            f"stack {r.stack} B"
         )
         if not r.passed:
             print(r.output, file=sys.stderr)
@@ -97,7 +129,7 @@ def main() -> int:
             if shutil.which(cc) is None:
                 print(f"firmware {name}: host {cc} not installed, not run", file=sys.stderr)
                 continue
-            passed, out = build_and_run_host(cfg, args.workdir / name.replace(":", "_"), cc)
+            passed, out = build_and_run_host(cfg, args.workdir / cfg.name, cc)
             print(f"host {cc} ASan+UBSan {name}: {'PASS' if passed else 'FAIL'}")
             if not passed:
                 print(out, file=sys.stderr)
@@ -106,21 +138,25 @@ def main() -> int:
     if args.sweep:
         base = yaml.safe_load((ROOT / "examples" / "testbed.yaml").read_text())
         grid = [
+            (5, 5, None),
+            (10, 5, None),
+            (10, 10, None),
+            (20, 5, None),
+            (20, 10, None),
             (5, 5, 30),
-            (10, 5, 30),
             (10, 10, 30),
-            (20, 5, 30),
             (20, 10, 30),
-            (20, 20, 30),
-            (10, 10, 10),
             (10, 10, 100),
-            (10, 10, 300),
         ]
         for n, m, it in grid:
             cfg = variant(base, n, m, it)
-            r = build_and_run_target(cfg, args.workdir / "sweep" / cfg.name)
+            r = build_and_run_target(
+                cfg,
+                args.workdir / "sweep" / cfg.name,
+                instances=instances.random_inputs(fjgen.design(cfg), 200, 11),
+            )
             ok &= r.passed
-            sweep.append((n, m, it, r))
+            sweep.append((n, m, it, fjgen.design(cfg).joints[0], r))
             print(f"sweep N={n} M={m} iterations={it}: {r.instr_max} instructions max, flash {r.flash} B")
     if args.benchmarks:
         period = 1e6 / 3000.0
@@ -137,21 +173,44 @@ def main() -> int:
             "at 3 kHz. Max deviation: |tau_m| target vs host build over all vector sets.",
             "",
             *_table(results, period),
+            "",
+            "Cold-started steps on instance sets (`instances=`: the workspace initialised before every "
+            "step, so nothing leans on a warm start; tau_m equal to the host twin's bit for bit), against "
+            "the generator's estimate for the costliest tick it analysed (report.md; the estimate models "
+            "single-precision arithmetic on the FPU, while a double config such as paper_sim runs in "
+            "software floating point on the M4F, which paper_sim@float shows):",
+            "",
+            "| config | solver | instances | instructions min / median / p99 / max | est. us (max) "
+            "| generator's estimate | max deviation from host |",
+            "|---|---|---|---|---|---|---|",
         ]
+        for cfg, text, r in replays:
+            inst = r.instances or {}
+            jd = fjgen.design(cfg).joints
+            solver = ", ".join(sorted({f"{j.solver.method} ({j.tables.iterations})" for j in jd}))
+            est = sum(j.solver.worst_tick_estimate for j in jd)
+            top = inst.get("instr_max", 0)
+            lines.append(
+                f"| {cfg.name} | {solver} | {text} | {inst.get('instr_min')} / {inst.get('instr_median')} / "
+                f"{inst.get('instr_p99')} / {top} | {r.micros(top):.1f} | {est} | {inst.get('max_dev')} |"
+            )
         if sweep:
             lines += [
                 "",
-                "Growth with the horizon N, the moves M and the iteration budget (testbed weights, "
-                "float, instructions per step over the vector sets):",
+                "Growth with the horizon N and the moves M (testbed weights, float), for the solver the "
+                "generator chooses and for the fast gradient method at fixed budgets; instructions per "
+                "cold step over 200 random instances and the vectors:",
                 "",
-                "| N | M | iterations | flash B | stack B | instructions min / median / max "
-                "| est. us (max) |",
-                "|---|---|---|---|---|---|---|",
+                "| N | M | solver | flash B | stack B | instructions median / max | est. us (max) "
+                "| first-move error (report) |",
+                "|---|---|---|---|---|---|---|---|",
             ]
-            for n, m, it, r in sweep:
+            for n, m, _, jd, r in sweep:
+                top = max(r.instr_max, (r.instances or {}).get("instr_max", 0))
                 lines.append(
-                    f"| {n} | {m} | {it} | {r.flash} | {r.stack} | {r.instr_min} / {r.instr_median} / "
-                    f"{r.instr_max} | {r.micros(r.instr_max):.1f} |"
+                    f"| {n} | {m} | {jd.solver.method} ({jd.tables.iterations}) | {r.flash} | {r.stack} | "
+                    f"{(r.instances or {}).get('instr_median')} / {top} | {r.micros(top):.1f} | "
+                    f"{jd.accuracy.worst_first_move_error:.2g} Nm |"
                 )
         update_section(args.benchmarks, "firmware", lines)
     return 0 if ok else 1

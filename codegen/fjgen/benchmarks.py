@@ -38,9 +38,11 @@ def update_section(path: Path, name: str, lines: list[str]) -> None:
 
 def example_config(examples: Path, name: str) -> Config:
     """``examples/<name>.yaml``; ``NAME:METHOD`` switches it to that solver method (budget chosen
-    offline; ``NAME:METHOD:BUDGET`` fixes it), renamed ``NAME_METHOD[_BUDGET]``."""
+    offline; ``NAME:METHOD:BUDGET`` fixes it), renamed ``NAME_METHOD[_BUDGET]``; a suffix
+    ``@float`` or ``@double`` changes the precision (name suffixed likewise)."""
     import yaml
 
+    name, _, precision = name.partition("@")
     base, _, rest = name.partition(":")
     method, _, budget = rest.partition(":")
     data = yaml.safe_load((examples / f"{base}.yaml").read_text())
@@ -49,4 +51,7 @@ def example_config(examples: Path, name: str) -> Config:
         data["solver"] = {"method": method}
         if budget:
             data["solver"]["iterations"] = int(budget)
+    if precision:
+        data["precision"] = precision
+        data["name"] = f"{data['name']}_{precision}"
     return load_config(data)
