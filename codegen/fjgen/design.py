@@ -107,6 +107,10 @@ class Design:
 
 #: Largest fast gradient budget the generator tries when it chooses one.
 MAX_AUTO_ITERATIONS = 4096
+#: The active set reads the inverses after its first change from a table up to this size per joint.
+FIRST_TABLE_BYTES = 16384
+#: The closing refinement is left out when the error without it is below target / REFINE_MARGIN.
+REFINE_MARGIN = 20.0
 
 
 def _choose_solver(
@@ -133,9 +137,14 @@ def _choose_solver(
     options: list[tuple[int, solver_design.SolverChoice, solver_design.SolverTables, Any]] = []
     if want in ("auto", "active_set"):
         cap = fixed if fixed is not None else 20 * m
+        # the inverses after the first change as a table when they are small (m^3 reals)
+        first = (
+            m**3 * np.dtype(np.float32 if config.precision == "float" else np.float64).itemsize
+            <= FIRST_TABLE_BYTES
+        )
         survey = {}
         for selection in (0, 1):
-            t = tables_for("active_set", cap, selection)
+            t = tables_for("active_set", cap, selection, first)
             survey[selection] = solver_design.das_survey(t, joint.tau_m_min, joint.tau_m_max, w2, cap)
             most, worst, hits = survey[selection]
             notes.append(
@@ -146,8 +155,22 @@ def _choose_solver(
         selection = min(survey, key=lambda k: (survey[k][1], survey[k][0]))
         most, worst, _ = survey[selection]
         budget = fixed if fixed is not None else min(MAX_ITERATIONS, most + max(2, -(-most // 4)))
-        t = tables_for("active_set", budget, selection)
+        # the closing refinement only where the accuracy needs it (ill-conditioned weights in float)
+        t = tables_for("active_set", budget, selection, first, refine=False)
         acc = accuracy_of(t)
+        refined = acc.worst_first_move_error > target / REFINE_MARGIN
+        notes.append(
+            f"without the closing refinement: worst first-move error {acc.worst_first_move_error:.3g} Nm, "
+            + ("so it is kept" if refined else f"within target / {REFINE_MARGIN:g}, so it is left out")
+        )
+        if refined:
+            t = tables_for("active_set", budget, selection, first, refine=True)
+            acc = accuracy_of(t)
+        if first:
+            notes.append(
+                f"first change from a table of {m}^3 reals ({m**3 * t.dtype.itemsize} B of flash) "
+                "instead of a downdate"
+            )
         ch = solver_design.SolverChoice(
             "active_set",
             budget,
@@ -155,7 +178,7 @@ def _choose_solver(
             "config" if want == "active_set" and fixed is not None else "analysis",
             most,
             worst,
-            solver_design.das_bound(m, budget, selection),
+            solver_design.das_bound(m, budget, selection),  # the table and refinement only lower it
             solver_design.ANALYSIS_SET,
         )
         options.append((worst, ch, t, acc))
@@ -234,7 +257,9 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
     fgm = solver_design.fgm_parameters(h)
     shift = solver_design.shift_matrix(mpc.blocking, mpc.prediction_dt, config.control_period)
 
-    def tables_for(method: str, iterations: int, selection: int = 1) -> solver_design.SolverTables:
+    def tables_for(
+        method: str, iterations: int, selection: int = 1, first_table: bool = False, refine: bool = True
+    ) -> solver_design.SolverTables:
         return solver_design.make_tables(
             fgm,
             g_x,
@@ -249,6 +274,8 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
             h,
             max(abs(joint.tau_m_min), abs(joint.tau_m_max)),
             selection,
+            first_table,
+            refine,
         )
 
     def accuracy_of(tables: solver_design.SolverTables) -> solver_design.AccuracyReport:

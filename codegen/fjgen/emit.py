@@ -102,6 +102,12 @@ def _tables(prefix: str, jd: JointDesign) -> dict[str, _Table]:
             out["gr"] = table("gr", t.gr, f"G_r, {m} x 2 (eq. 19, constant reference)")
         out["hs"] = table("hs", t.hs, f"QP Hessian 2H, {m} x {m} (eq. 18)")
         out["hinv"] = table("hinv", t.hinv, f"(2H)^-1 for the dual active-set method, {m} x {m} (eq. 18)")
+        if t.hinv1 is not None:
+            out["hinv1"] = table(
+                "hinv1",
+                t.hinv1.reshape(m * m, m),
+                f"(2H)^-1 after the first change: block k with move k at its bound, {m} x {m} x {m}",
+            )
         return out
     out["gx"] = table("gx", t.gx, f"G_x / L, {m} x 2 (eq. 19)")
     if not t.natural:
@@ -125,7 +131,7 @@ def _sizes(design: Design) -> dict[str, int]:
     tables = 0
     for jd in design.joints:
         tables += sum(t.size for t in _tables("x", jd).values()) * real
-    descriptor = 7 * 4 + 7 * real + 7 * 4  # ints, reals, pointers on a 32-bit target
+    descriptor = 8 * 4 + 7 * real + 8 * 4  # ints, reals, pointers on a 32-bit target
     if real == 8:
         descriptor = (descriptor + 7) // 8 * 8
     workspace = real * (len(design.joints) * design.max_moves + _scratch_len(design))

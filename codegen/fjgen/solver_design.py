@@ -184,6 +184,8 @@ class SolverTables:
     hinv: np.ndarray | None = None  #: (M, M) (2H)^-1, active set only
     tol: np.floating | None = None  #: active set: bound violation treated as zero [Nm]
     selection: int = 1  #: active set: add the largest violation (0) or the largest dual gain (1)
+    hinv1: np.ndarray | None = None  #: active set: (M, M, M), block k the inverse with move k bound
+    refine: bool = True  #: active set: refine the free moves once from the gradient at the end
 
     @property
     def scratch_len(self) -> int:
@@ -210,14 +212,17 @@ def make_tables(
     h: np.ndarray | None = None,
     torque_span: float = 1.0,
     selection: int = 1,
+    first_table: bool = False,
+    refine: bool = True,
 ) -> SolverTables:
     """Cast the solver data to the target precision (the values the C tables hold).
 
     For the active set, ``h`` gives ``(2H)^-1`` and ``torque_span`` (the largest motor torque)
     scales the violation tolerance: 64 units in the last place of the torque range.
+    ``first_table`` adds the inverses after the first change (:func:`first_change_inverses`).
     """
     dt = np.dtype(dtype)
-    hinv = tol = None
+    hinv = tol = hinv1 = None
     gscale = 1.0 / params.lipschitz
     hs = params.iteration_matrix
     if method == "active_set":
@@ -227,6 +232,8 @@ def make_tables(
         tol = dt.type(64 * np.finfo(dt).eps * torque_span)
         gscale = 1.0
         hs = 2.0 * h
+        if first_table:
+            hinv1 = first_change_inverses(h).astype(dt)
     return SolverTables(
         gx=(g_x * gscale).astype(dt),
         gr=(g_r * gscale).astype(dt),
@@ -241,7 +248,23 @@ def make_tables(
         hinv=hinv,
         tol=tol,
         selection=selection,
+        hinv1=hinv1,
+        refine=refine if method == "active_set" else True,
     )
+
+
+def first_change_inverses(h: np.ndarray) -> np.ndarray:
+    """Block k: the inverse of 2H without row and column k (free moves in their order, padded
+    with zeros to M x M), the matrix the first change of the active set leaves when move k goes
+    to its bound. Computed in double by direct inversion, so the first change adds no rounding."""
+    a = 2.0 * h
+    m = a.shape[0]
+    out = np.zeros((m, m, m))
+    for k in range(m):
+        keep = [i for i in range(m) if i != k]
+        inv = np.linalg.inv(a[np.ix_(keep, keep)])
+        out[k, : m - 1, : m - 1] = 0.5 * (inv + inv.T)
+    return out
 
 
 def random_qps(
@@ -350,12 +373,24 @@ def das_change_cost(kind: str, nf: int, na: int, selection: int) -> int:
     return cost
 
 
-def das_tick_cost(trace: list[tuple[str, int, int]], moves: int, selection: int) -> int:
+def das_tick_cost(
+    trace: list[tuple[str, int, int]],
+    moves: int,
+    selection: int,
+    first_table: bool = False,
+    refine: bool = True,
+) -> int:
     """Estimated instructions of a constrained tick whose changes are ``trace``, with the final
-    refinement on the remaining free set."""
+    refinement on the remaining free set (``refine``); ``first_table``: the first change reads
+    its inverse from the table instead of downdating."""
     nf = trace[-1][1] - (1 if trace[-1][0] == "add" else -1) if trace else moves
-    refine = nf * (_M4_DAS["row"] + _M4_DAS["elem"] * moves) + nf * (_M4_DAS["row"] + _M4_DAS["elem"] * nf)
-    return _M4_STEP + sum(das_change_cost(k, f, a, selection) for k, f, a in trace) + refine
+    cost = _M4_STEP + sum(das_change_cost(k, f, a, selection) for k, f, a in trace)
+    if refine:
+        cost += nf * (_M4_DAS["row"] + _M4_DAS["elem"] * moves) + nf * (_M4_DAS["row"] + _M4_DAS["elem"] * nf)
+    if first_table and trace and trace[0][0] == "add":
+        f0 = trace[0][1]
+        cost -= (f0 - 1) * _M4_DAS["row"] + _M4_DAS["elem"] * (f0 * (f0 - 1)) // 2
+    return cost
 
 
 def das_bound(moves: int, budget: int, selection: int) -> int:
@@ -427,5 +462,6 @@ def das_survey(
         _, changes = twin.box_das(capped, lo[k], hi[k], unc[:, k], g[:, k], trace)
         most = max(most, changes)
         hits += changes >= cap
-        worst = max(worst, das_tick_cost(trace, m, tables.selection))
+        cost = das_tick_cost(trace, m, tables.selection, tables.hinv1 is not None, tables.refine)
+        worst = max(worst, cost)
     return most, worst, hits

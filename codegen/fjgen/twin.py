@@ -147,92 +147,14 @@ def box_das(
     minv = np.array(t.hinv, dtype=dt)
     fidx = list(range(m))
     aidx: list[int] = []
+    from_hinv = True  # minv is still the table (2H)^-1: no bound has been added yet
     lam = np.zeros(m, dt)
     sgn = np.zeros(m, dt)
     changes = 0
-    searching = True
-    with np.errstate(all="ignore"):
-        while searching and changes < t.iterations:
-            nf = len(fidx)
-            fi = np.array(fidx, dtype=int)
-            uf = u[fi]
-            over = uf - hi
-            under = lo - uf
-            viol = np.where(over > under, over, under)
-            score = (viol * viol) / np.diagonal(minv)[:nf] if t.selection else viol
-            kp: int = -1
-            best = zero
-            s = zero
-            for cand in np.flatnonzero(viol > tol):
-                if kp < 0 or score[cand] > best:
-                    best, kp = score[cand], int(cand)
-                    s = f(1) if over[cand] > under[cand] else f(-1)
-            if kp < 0:
-                break
-            lam_p = zero
-            while changes < t.iterations:
-                nf = len(fidx)
-                fi = np.array(fidx, dtype=int)
-                p = fidx[kp]
-                bound = hi if s > zero else lo
-                d = minv[kp, :nf].copy()
-                dpp = d[kp]
-                if not dpp > zero:
-                    searching = False
-                    break
-                t_full = (s * (u[p] - bound)) / dpp
-                ai = np.array(aidx, dtype=int)
-                rates = np.zeros(0, dt)
-                blocking: int = -1
-                t_block = zero
-                if ai.size:
-                    acc = am[ai, fi[0]] * d[0]
-                    for a in range(1, nf):
-                        acc = acc + am[ai, fi[a]] * d[a]
-                    rates = (sgn[ai] * s) * acc
-                    for cand in np.flatnonzero(rates < zero):
-                        ratio = lam[ai[cand]] / -rates[cand]
-                        if blocking < 0 or ratio < t_block:
-                            t_block, blocking = ratio, int(cand)
-                full = blocking < 0 or t_full <= t_block
-                step = t_full if full else t_block
-                u[fi] = u[fi] - (s * step) * d
-                if ai.size:
-                    lam[ai] = lam[ai] + step * rates
-                lam_p = lam_p + step
-                changes += 1
-                if trace is not None:
-                    trace.append(("add" if full else "drop", nf, len(aidx)))
-                if full:
-                    keep = np.array([a for a in range(nf) if a != kp], dtype=int)
-                    c = d[keep] / dpp
-                    block = minv[np.ix_(keep, keep)] - c[:, None] * d[keep][None, :]
-                    minv[: nf - 1, : nf - 1] = _lower_mirrored(block)
-                    del fidx[kp]
-                    aidx.append(p)
-                    sgn[p] = s
-                    lam[p] = lam_p
-                    u[p] = bound
-                    break
-                q = aidx[blocking]
-                w = am[q, fi]
-                y = matvec(minv[:nf, :nf], w) if nf else np.zeros(0, dt)
-                sig = am[q, q]
-                for a in range(nf):
-                    sig = sig - w[a] * y[a]
-                if not sig > zero:
-                    searching = False
-                    break
-                c = y / sig
-                minv[:nf, :nf] = _lower_mirrored(minv[:nf, :nf] + c[:, None] * y[None, :])
-                minv[:nf, nf] = -c
-                minv[nf, :nf] = -c
-                minv[nf, nf] = f(1) / sig
-                fidx.append(q)
-                aidx[blocking] = aidx[-1]
-                aidx.pop()
-                sgn[q] = zero
-                lam[q] = zero
+    refined = False
+    failed = False
+
+    def refine() -> None:  # uf -= minv (A u + G)_F
         nf = len(fidx)
         if nf:
             fi = np.array(fidx, dtype=int)
@@ -240,6 +162,118 @@ def box_das(
             for b in range(m):
                 acc = acc + am[fi, b] * u[b]
             u[fi] = u[fi] - matvec(minv[:nf, :nf], acc)
+
+    with np.errstate(all="ignore"):
+        while True:  # passes: the search, then (with t.refine) a refinement and a new look
+            start = changes
+            searching = True
+            while searching and changes < t.iterations:
+                nf = len(fidx)
+                fi = np.array(fidx, dtype=int)
+                uf = u[fi]
+                kp: int = -1
+                s = zero
+                if t.selection:  # largest dual gain: violation^2 / minv_pp, first of equal ones
+                    over = uf - hi
+                    under = lo - uf
+                    viol = np.where(over > under, over, under)
+                    score = (viol * viol) / np.diagonal(minv)[:nf]
+                    best = zero
+                    for cand in np.flatnonzero(viol > tol):
+                        if kp < 0 or score[cand] > best:
+                            best, kp = score[cand], int(cand)
+                            s = f(1) if over[cand] > under[cand] else f(-1)
+                elif nf:  # largest violation, from the largest and the smallest free move
+                    kmax = kmin = 0
+                    for a in range(1, nf):
+                        if uf[a] > uf[kmax]:
+                            kmax = a
+                        if uf[a] < uf[kmin]:
+                            kmin = a
+                    over_m = uf[kmax] - hi
+                    under_m = lo - uf[kmin]
+                    if over_m > tol and not under_m > over_m:
+                        kp, s = kmax, f(1)
+                    elif under_m > tol:
+                        kp, s = kmin, f(-1)
+                if kp < 0:
+                    break
+                lam_p = zero
+                while changes < t.iterations:
+                    nf = len(fidx)
+                    fi = np.array(fidx, dtype=int)
+                    p = fidx[kp]
+                    bound = hi if s > zero else lo
+                    d = minv[kp, :nf].copy()
+                    dpp = d[kp]
+                    if not dpp > zero:
+                        searching = False
+                        failed = True
+                        break
+                    t_full = (s * (u[p] - bound)) / dpp
+                    ai = np.array(aidx, dtype=int)
+                    rates = np.zeros(0, dt)
+                    blocking: int = -1
+                    t_block = zero
+                    if ai.size:
+                        acc = am[ai, fi[0]] * d[0]
+                        for a in range(1, nf):
+                            acc = acc + am[ai, fi[a]] * d[a]
+                        rates = (sgn[ai] * s) * acc
+                        for cand in np.flatnonzero(rates < zero):
+                            ratio = lam[ai[cand]] / -rates[cand]
+                            if blocking < 0 or ratio < t_block:
+                                t_block, blocking = ratio, int(cand)
+                    full = blocking < 0 or t_full <= t_block
+                    step = t_full if full else t_block
+                    u[fi] = u[fi] - (s * step) * d
+                    if ai.size:
+                        lam[ai] = lam[ai] + step * rates
+                    lam_p = lam_p + step
+                    changes += 1
+                    if trace is not None:
+                        trace.append(("add" if full else "drop", nf, len(aidx)))
+                    if full:
+                        keep = np.array([a for a in range(nf) if a != kp], dtype=int)
+                        if from_hinv and t.hinv1 is not None:  # the first change: from the table
+                            minv[: nf - 1, : nf - 1] = _lower_mirrored(t.hinv1[kp, : nf - 1, : nf - 1])
+                        else:
+                            c = d[keep] / dpp
+                            block = minv[np.ix_(keep, keep)] - c[:, None] * d[keep][None, :]
+                            minv[: nf - 1, : nf - 1] = _lower_mirrored(block)
+                        del fidx[kp]
+                        from_hinv = False
+                        aidx.append(p)
+                        sgn[p] = s
+                        lam[p] = lam_p
+                        u[p] = bound
+                        break
+                    q = aidx[blocking]
+                    w = am[q, fi]
+                    y = matvec(minv[:nf, :nf], w) if nf else np.zeros(0, dt)
+                    sig = am[q, q]
+                    for a in range(nf):
+                        sig = sig - w[a] * y[a]
+                    if not sig > zero:
+                        searching = False
+                        failed = True
+                        break
+                    c = y / sig
+                    minv[:nf, :nf] = _lower_mirrored(minv[:nf, :nf] + c[:, None] * y[None, :])
+                    minv[:nf, nf] = -c
+                    minv[nf, :nf] = -c
+                    minv[nf, nf] = f(1) / sig
+                    fidx.append(q)
+                    aidx[blocking] = aidx[-1]
+                    aidx.pop()
+                    sgn[q] = zero
+                    lam[q] = zero
+            if not t.refine or failed or (changes == start and refined):
+                break
+            refine()
+            refined = True
+            if changes >= t.iterations:
+                break
     return clip(u, lo, hi), changes
 
 
@@ -354,6 +388,7 @@ class StepTwin:
         if not (np.all(np.isfinite(u)) and np.isfinite(tau_m)):
             self.u_warm[:] = 0
             return self._fallback(), self.t.dtype.type(0), int(used), STATUS_NUMERIC
-        self.u_warm[:] = u
+        if self.warm_start:
+            self.u_warm[:] = u
         status = STATUS_UNCONSTRAINED if used == 0 else STATUS_CONSTRAINED
         return clip(np.array(tau_m), self.lo_m, self.hi_m)[()], u[0], int(used), status

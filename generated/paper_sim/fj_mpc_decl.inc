@@ -24,6 +24,8 @@ typedef struct {
     const FJ_REAL *hinv;    /**< M x M, (2H)^-1 (active set only) */
     FJ_REAL tol;            /**< active set: bound violation treated as zero [Nm] */
     int selection;          /**< active set: bound to add, 0 largest violation, 1 largest dual gain */
+    const FJ_REAL *hinv1;   /**< active set: M blocks of M x M, (2H)^-1 with move k at its bound; or NULL */
+    int refine;             /**< active set: 1 to refine the free moves once from the gradient */
 } FJ_NAME(fj_joint);
 
 /** Result of one control tick of one joint. */

@@ -57,10 +57,10 @@ static void FJ_NAME(fj_symv)(const FJ_REAL *minv, int m, const FJ_REAL *w, int n
 
 /* Remove position k from the free set: Schur downdate of src = (A_FF)^-1 by its pivot row d
  * (gathered beforehand) into dst, compacting rows and columns (dst may be src: every write goes
- * to a lower-triangle position already read). Also compacts the packed moves uf and the index
- * list idx (nf entries each). */
+ * to a lower-triangle position already read). Also takes the step uf -= st d of the free moves
+ * and compacts them and the index list idx (nf entries each). */
 static void FJ_NAME(fj_das_downdate)(const FJ_REAL *src, FJ_REAL *dst, int m, const FJ_REAL *d, int k,
-                                     int nf, FJ_REAL *uf, unsigned char *idx)
+                                     int nf, FJ_REAL st, FJ_REAL *uf, unsigned char *idx)
 {
     const FJ_REAL piv = d[k];
     int a;
@@ -72,6 +72,7 @@ static void FJ_NAME(fj_das_downdate)(const FJ_REAL *src, FJ_REAL *dst, int m, co
         for (b = 0; b <= a; ++b) {
             out[b] = in[b] - (c * d[b]);
         }
+        uf[a] -= st * d[a];
     }
     for (a = k + 1; a < nf; ++a) { /* rows after k move up by one, columns after k left */
         const FJ_REAL c = d[a] / piv;
@@ -84,7 +85,7 @@ static void FJ_NAME(fj_das_downdate)(const FJ_REAL *src, FJ_REAL *dst, int m, co
             out[b - 1] = in[b] - (c * d[b]);
         }
         idx[a - 1] = idx[a];
-        uf[a - 1] = uf[a];
+        uf[a - 1] = uf[a] - (st * d[a]);
     }
 }
 
@@ -123,37 +124,73 @@ static int FJ_NAME(fj_das_border)(FJ_REAL *minv, int m, const FJ_REAL *am, int i
     return ok;
 }
 
+/* One step of iterative refinement of the free moves: uf -= minv (A u + G)_F with the moves at
+ * their bounds in u (G from the tables, not from the large u*). w, y: nf reals of workspace. */
+static void FJ_NAME(fj_das_refine)(const FJ_NAME(fj_joint) *jt, const FJ_REAL *g, const FJ_REAL *minv,
+                                   int nf, const unsigned char *idx, FJ_REAL *uf, FJ_REAL *u, FJ_REAL *w,
+                                   FJ_REAL *y)
+{
+    const int m = jt->n_moves;
+    int a;
+    int b;
+    for (a = 0; a < nf; ++a) {
+        u[idx[a]] = uf[a];
+    }
+    for (a = 0; a < nf; ++a) {
+        const FJ_REAL *row = &jt->hs[(int)idx[a] * m];
+        FJ_REAL acc = g[idx[a]];
+        for (b = 0; b < m; ++b) {
+            acc += row[b] * u[b];
+        }
+        w[a] = acc;
+    }
+    FJ_NAME(fj_symv)(minv, m, w, nf, y);
+    for (a = 0; a < nf; ++a) {
+        uf[a] -= y[a];
+    }
+}
+
 /* Dual active-set method (Goldfarb-Idnani, specialised to bounds) for min 1/2 u'Au + g'u over
  * the box, A = 2H (jt->hs), started at the unconstrained optimum: u holds u* on entry and the
  * solution on return. Every iterate is optimal on its free set F with the other moves at their
  * bounds; minv = (A_FF)^-1 and the free moves uf are kept packed in free-set order, so a change
  * costs O(|F| m). Each step pushes the free move with the largest violation (jt->selection 0)
  * or the largest dual gain violation^2 / minv_pp (1) to its bound, dropping first any bound
- * whose multiplier would turn negative; at most jt->iterations changes. Last, one step of iterative refinement on the final free set
- * recomputes the free moves from the gradient g (not from the large u*), which keeps the float
- * result accurate. minv starts as the table (2H)^-1 and is copied out by the first downdate.
- * work: minv (m x m), then uf, w, y, lam (m each). Returns the number of changes. */
+ * whose multiplier would turn negative; at most jt->iterations changes. With jt->refine, when no
+ * bound is violated one step of iterative refinement recomputes the free moves from the gradient
+ * G (not from the large u*), which keeps the float result accurate on ill-conditioned weights,
+ * and the search goes on if that moved a free move past its bound.
+ * minv starts as the table (2H)^-1; after the first change it is the table hinv1 (when given)
+ * or the work copy that the downdates write.
+ * g: G (read only with jt->refine). scratch: the signs of the active bounds (m reals), then
+ * from 4 m on minv (m x m), uf, w, y, lam (m each); u may be scratch[3 m .. 4 m), g
+ * scratch[m .. 2 m). Returns the number of changes. */
 static int FJ_NAME(fj_box_das)(const FJ_NAME(fj_joint) *jt, FJ_REAL lo, FJ_REAL hi, FJ_REAL *u,
-                               const FJ_REAL *g, FJ_REAL *work)
+                               const FJ_REAL *g, FJ_REAL *scratch)
 {
     const int m = jt->n_moves;
     const FJ_REAL *am = jt->hs;
     const FJ_REAL zero = (FJ_REAL)0;
     const FJ_REAL tol = jt->tol;
+    FJ_REAL *work = &scratch[4 * m];
     const int gain = jt->selection; /* 1: largest dual gain, 0: largest violation */
     FJ_REAL *minv = &work[0];
     FJ_REAL *uf = &work[m * m];
     FJ_REAL *w = &work[(m * m) + m];
     FJ_REAL *y = &work[(m * m) + (2 * m)];
     FJ_REAL *lam = &work[(m * m) + (3 * m)];
+    FJ_REAL *sgn = &scratch[0]; /* per active entry: +1 at the upper bound, -1 at the lower */
     const FJ_REAL *cur = jt->hinv;    /* minv until the first downdate, then the work copy */
     unsigned char fidx[FJ_MAX_MOVES]; /* free moves, in minv order */
     unsigned char aidx[FJ_MAX_MOVES]; /* moves at a bound */
-    signed char sgn[FJ_MAX_MOVES];    /* per active entry: +1 at the upper bound, -1 at the lower */
+    FJ_REAL t_prev = zero; /* step length of the last change, its multiplier step still pending */
+    int pending = 0;       /* active entries whose step t_prev y is pending */
+    int refined = 0;       /* 1: refined at least once */
+    int failed = 0;        /* 1: stopped on a numerically singular step */
     int nf = m;
     int na = 0;
     int changes = 0;
-    int searching = 1;
+    int passes = 1;        /* 0 once the search (and refinement) is done */
     int i;
     int a;
     int b;
@@ -162,122 +199,188 @@ static int FJ_NAME(fj_box_das)(const FJ_NAME(fj_joint) *jt, FJ_REAL lo, FJ_REAL 
         fidx[i] = (unsigned char)i;
         uf[i] = u[i];
     }
-    while ((searching != 0) && (changes < jt->iterations)) {
-        FJ_REAL best = zero;
-        FJ_REAL s = zero;
-        FJ_REAL lam_p = zero;
-        int kp = -1;
-        int adding = 1;
-        for (a = 0; a < nf; ++a) {
-            const FJ_REAL over = uf[a] - hi;
-            const FJ_REAL under = lo - uf[a];
-            if ((over > tol) || (under > tol)) {
-                const FJ_REAL viol = (over > under) ? over : under;
-                const FJ_REAL score = (gain != 0) ? ((viol * viol) / cur[(a * m) + a]) : viol;
-                if ((kp < 0) || (score > best)) {
-                    best = score;
-                    kp = a;
-                    s = (over > under) ? (FJ_REAL)1 : (FJ_REAL)-1;
-                }
-            }
-        }
-        if (kp < 0) {
-            searching = 0;
-        }
-        while ((searching != 0) && (adding != 0) && (changes < jt->iterations)) {
-            const int p = (int)fidx[kp];
-            const FJ_REAL bound = (s > zero) ? hi : lo;
-            const FJ_REAL *rowk = &cur[kp * m];
-            FJ_REAL dpp;
-            /* w = row kp of the symmetric minv: the step direction of the free moves */
-            for (a = 0; a <= kp; ++a) {
-                w[a] = rowk[a];
-            }
-            for (a = kp + 1; a < nf; ++a) {
-                w[a] = cur[(a * m) + kp];
-            }
-            dpp = w[kp];
-            if (!(dpp > zero)) {
-                searching = 0; /* numerically singular: keep the current point */
-            } else {
-                const FJ_REAL t_full = (s * (uf[kp] - bound)) / dpp;
-                FJ_REAL t_block = zero;
-                FJ_REAL t;
-                FJ_REAL st;
-                int blocking = -1;
-                for (b = 0; b < na; ++b) {
-                    const FJ_REAL *row = &am[(int)aidx[b] * m];
-                    FJ_REAL acc = row[fidx[0]] * w[0];
-                    FJ_REAL rate;
-                    for (a = 1; a < nf; ++a) {
-                        acc += row[fidx[a]] * w[a];
-                    }
-                    rate = ((sgn[b] > 0) ? s : -s) * acc;
-                    y[b] = rate;
-                    if (rate < zero) {
-                        const FJ_REAL ratio = lam[b] / -rate;
-                        if ((blocking < 0) || (ratio < t_block)) {
-                            t_block = ratio;
-                            blocking = b;
+    while (passes != 0) {
+        const int start = changes;
+        int searching = 1;
+        while ((searching != 0) && (changes < jt->iterations)) {
+            FJ_REAL best = zero;
+            FJ_REAL s = zero;
+            FJ_REAL lam_p = zero;
+            int kp = -1;
+            int adding = 1;
+            if (gain != 0) {
+                for (a = 0; a < nf; ++a) {
+                    const FJ_REAL over = uf[a] - hi;
+                    const FJ_REAL under = lo - uf[a];
+                    if ((over > tol) || (under > tol)) {
+                        const FJ_REAL viol = (over > under) ? over : under;
+                        const FJ_REAL score = (viol * viol) / cur[(a * m) + a];
+                        if ((kp < 0) || (score > best)) {
+                            best = score;
+                            kp = a;
+                            s = (over > under) ? (FJ_REAL)1 : (FJ_REAL)-1;
                         }
                     }
                 }
-                t = ((blocking < 0) || (t_full <= t_block)) ? t_full : t_block;
-                st = s * t;
-                for (a = 0; a < nf; ++a) {
-                    uf[a] -= st * w[a];
+            } else if (nf > 0) {
+                /* largest violation: decided by the largest and the smallest free move (the first of
+                 * equal ones); the upper bound wins a tie */
+                int kmax = 0;
+                int kmin = 0;
+                FJ_REAL vmax = uf[0];
+                FJ_REAL vmin = uf[0];
+                FJ_REAL over;
+                FJ_REAL under;
+                for (a = 1; a < nf; ++a) {
+                    const FJ_REAL v = uf[a];
+                    if (v > vmax) {
+                        vmax = v;
+                        kmax = a;
+                    }
+                    if (v < vmin) {
+                        vmin = v;
+                        kmin = a;
+                    }
                 }
-                for (b = 0; b < na; ++b) {
-                    lam[b] += t * y[b];
-                }
-                lam_p += t;
-                ++changes;
-                if ((blocking < 0) || (t_full <= t_block)) {
-                    /* p reaches its bound: it leaves the free set */
-                    FJ_NAME(fj_das_downdate)(cur, minv, m, w, kp, nf, uf, fidx);
-                    cur = minv;
-                    --nf;
-                    aidx[na] = (unsigned char)p;
-                    sgn[na] = (s > zero) ? (signed char)1 : (signed char)-1;
-                    lam[na] = lam_p;
-                    u[p] = bound;
-                    ++na;
-                    adding = 0;
+                over = vmax - hi;
+                under = lo - vmin;
+                if ((over > tol) && !(under > over)) {
+                    kp = kmax;
+                    s = (FJ_REAL)1;
+                } else if (under > tol) {
+                    kp = kmin;
+                    s = (FJ_REAL)-1;
                 } else {
-                    /* a multiplier reaches zero first: that bound is dropped, p stays at kp */
-                    const int q = (int)aidx[blocking];
-                    if (FJ_NAME(fj_das_border)(minv, m, am, q, nf, fidx, w, y) == 0) {
-                        searching = 0;
+                    kp = -1;
+                }
+            } else {
+                kp = -1;
+            }
+            if (kp < 0) {
+                searching = 0;
+            }
+            while ((searching != 0) && (adding != 0) && (changes < jt->iterations)) {
+                const int p = (int)fidx[kp];
+                const FJ_REAL bound = (s > zero) ? hi : lo;
+                const FJ_REAL *rowk = &cur[kp * m];
+                FJ_REAL dpp;
+                /* w = row kp of the symmetric minv: the step direction of the free moves */
+                for (a = 0; a <= kp; ++a) {
+                    w[a] = rowk[a];
+                }
+                for (a = kp + 1; a < nf; ++a) {
+                    w[a] = cur[(a * m) + kp];
+                }
+                dpp = w[kp];
+                if (!(dpp > zero)) {
+                    searching = 0; /* numerically singular: keep the current point */
+                    failed = 1;
+                } else {
+                    const FJ_REAL t_full = (s * (uf[kp] - bound)) / dpp;
+                    FJ_REAL t_block = zero;
+                    FJ_REAL t;
+                    FJ_REAL st;
+                    int blocking = -1;
+                    for (b = 0; b < na; ++b) {
+                        const FJ_REAL *row = &am[(int)aidx[b] * m];
+                        FJ_REAL acc = row[fidx[0]] * w[0];
+                        FJ_REAL rate;
+                        if (b < pending) {
+                            lam[b] += t_prev * y[b]; /* the multiplier step of the previous change */
+                        }
+                        for (a = 1; a < nf; ++a) {
+                            acc += row[fidx[a]] * w[a];
+                        }
+                        rate = (sgn[b] * s) * acc;
+                        y[b] = rate;
+                        if (rate < zero) {
+                            const FJ_REAL ratio = lam[b] / -rate;
+                            if ((blocking < 0) || (ratio < t_block)) {
+                                t_block = ratio;
+                                blocking = b;
+                            }
+                        }
+                    }
+                    t = ((blocking < 0) || (t_full <= t_block)) ? t_full : t_block;
+                    st = s * t;
+                    t_prev = t; /* lam += t y is taken at the next change's rates, or below */
+                    pending = na;
+                    lam_p += t;
+                    ++changes;
+                    if ((blocking < 0) || (t_full <= t_block)) {
+                        /* p reaches its bound: it leaves the free set */
+                        if ((cur == jt->hinv) && (jt->hinv1 != NULL)) {
+                            /* the first change: the downdated inverse is a table */
+                            cur = &jt->hinv1[kp * m * m];
+                            for (a = 0; a < kp; ++a) {
+                                uf[a] -= st * w[a];
+                            }
+                            for (a = kp + 1; a < nf; ++a) {
+                                fidx[a - 1] = fidx[a];
+                                uf[a - 1] = uf[a] - (st * w[a]);
+                            }
+                        } else {
+                            FJ_NAME(fj_das_downdate)(cur, minv, m, w, kp, nf, st, uf, fidx);
+                            cur = minv;
+                        }
+                        --nf;
+                        aidx[na] = (unsigned char)p;
+                        sgn[na] = s;
+                        lam[na] = lam_p;
+                        u[p] = bound;
+                        ++na;
+                        adding = 0;
                     } else {
-                        uf[nf] = u[q];
-                        ++nf;
-                        --na; /* the last entry takes the dropped one's place */
-                        aidx[blocking] = aidx[na];
-                        sgn[blocking] = sgn[na];
-                        lam[blocking] = lam[na];
+                        /* a multiplier reaches zero first: that bound is dropped, p stays at kp */
+                        const int q = (int)aidx[blocking];
+                        for (a = 0; a < nf; ++a) {
+                            uf[a] -= st * w[a];
+                        }
+                        for (b = 0; b < na; ++b) { /* the multiplier step now: bordering reuses y */
+                            lam[b] += t * y[b];
+                        }
+                        pending = 0;
+                        if (cur != minv) { /* still the table: bordering needs the work copy */
+                            for (a = 0; a < nf; ++a) {
+                                for (b = 0; b <= a; ++b) {
+                                    minv[(a * m) + b] = cur[(a * m) + b];
+                                }
+                            }
+                            cur = minv;
+                        }
+                        if (FJ_NAME(fj_das_border)(minv, m, am, q, nf, fidx, w, y) == 0) {
+                            searching = 0;
+                            failed = 1;
+                        } else {
+                            uf[nf] = u[q];
+                            ++nf;
+                            --na; /* the last entry takes the dropped one's place */
+                            aidx[blocking] = aidx[na];
+                            sgn[blocking] = sgn[na];
+                            lam[blocking] = lam[na];
+                        }
                     }
                 }
             }
         }
-    }
-    /* Iterative refinement on the final free set: u_F -= minv (A u + g)_F. */
-    for (a = 0; a < nf; ++a) {
-        u[fidx[a]] = uf[a];
-    }
-    for (a = 0; a < nf; ++a) {
-        const FJ_REAL *row = &am[(int)fidx[a] * m];
-        FJ_REAL acc = g[fidx[a]];
-        for (b = 0; b < m; ++b) {
-            acc += row[b] * u[b];
+        /* No bound violated (or the budget spent): refine the free moves, then look again, since
+         * refining may push one past its bound; stop once a pass changes nothing. */
+        if ((jt->refine == 0) || (failed != 0) || ((changes == start) && (refined != 0))) {
+            passes = 0;
+        } else {
+            for (b = 0; b < pending; ++b) {
+                lam[b] += t_prev * y[b]; /* y is the refinement's workspace */
+            }
+            pending = 0;
+            FJ_NAME(fj_das_refine)(jt, g, cur, nf, fidx, uf, u, w, y);
+            refined = 1;
+            if (changes >= jt->iterations) {
+                passes = 0;
+            }
         }
-        w[a] = acc;
     }
-    FJ_NAME(fj_symv)(cur, m, w, nf, y);
-    for (a = 0; a < nf; ++a) {
-        u[fidx[a]] = uf[a] - y[a];
-    }
-    for (i = 0; i < m; ++i) {
-        u[i] = FJ_NAME(fj_clip)(u[i], lo, hi);
+    for (a = 0; a < nf; ++a) { /* the moves at a bound hold it exactly; clip the free ones */
+        u[fidx[a]] = FJ_NAME(fj_clip)(uf[a], lo, hi);
     }
     return changes;
 }
@@ -311,8 +414,10 @@ int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const
         for (i = 0; i < m; ++i) {
             u[i] = y[i];
         }
-        FJ_NAME(fj_affine)(jt, jt->gx, jt->gr, x, x_d, c);
-        *iterations = FJ_NAME(fj_box_das)(jt, lo, hi, u, c, &scratch[4 * m]);
+        if (jt->refine != 0) { /* G, for the refinement; the unconstrained optimum is in u now */
+            FJ_NAME(fj_affine)(jt, jt->gx, jt->gr, x, x_d, y);
+        }
+        *iterations = FJ_NAME(fj_box_das)(jt, lo, hi, u, y, scratch);
         status = FJ_STATUS_CONSTRAINED;
     } else {
         /* Projected fast gradient, constant momentum, fixed budget:
@@ -380,14 +485,15 @@ static void FJ_NAME(fj_mpc_step_valid)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_w
     const FJ_REAL lo = jt->tau_m_min + a_q_hat;
     const FJ_REAL hi = jt->tau_m_max + a_q_hat;
     FJ_REAL tau_m;
-    int finite = 1;
+    FJ_REAL nan_if_not_finite = zero;
+    int finite;
     int i;
     int j;
     int iterations = 0;
     int status;
 
     /* Start point: the previous solution advanced by one control period, or zero. */
-    for (i = 0; i < m; ++i) {
+    for (i = 0; (i < m) && (jt->method != FJ_METHOD_ACTIVE_SET); ++i) {
         FJ_REAL acc = zero;
         if (jt->warm_start != 0) {
             const FJ_REAL *row = &jt->shift[i * m];
@@ -402,10 +508,10 @@ static void FJ_NAME(fj_mpc_step_valid)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_w
     status = FJ_NAME(fj_mpc_solve)(jt, x, x_d, lo, hi, u, scratch, &iterations);
 
     for (i = 0; i < m; ++i) {
-        finite &= FJ_NAME(fj_finite)(u[i]);
+        nan_if_not_finite += u[i] - u[i]; /* 0 for every finite move, NaN once one is not */
     }
     tau_m = u[0] - a_q_hat;
-    finite &= FJ_NAME(fj_finite)(tau_m);
+    finite = FJ_NAME(fj_finite)(tau_m) & ((nan_if_not_finite == zero) ? 1 : 0);
     if (finite == 0) {
         FJ_NAME(fj_mpc_reset)(jt, u_warm);
         res->tau_m = FJ_NAME(fj_clip)(zero, jt->tau_m_min, jt->tau_m_max);
@@ -413,7 +519,7 @@ static void FJ_NAME(fj_mpc_step_valid)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_w
         res->iterations = iterations;
         res->status = FJ_STATUS_NUMERIC;
     } else {
-        for (i = 0; i < m; ++i) {
+        for (i = 0; (i < m) && (jt->warm_start != 0); ++i) { /* kept only where it is read */
             u_warm[i] = u[i];
         }
         res->tau_m = FJ_NAME(fj_clip)(tau_m, jt->tau_m_min, jt->tau_m_max);
@@ -462,8 +568,9 @@ void FJ_NAME(fj_mpc_step)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL 
     }
     xd[0] = x_d[0];
     xd[1] = (jt->uses_tau_d_dot != 0) ? x_d[1] : (FJ_REAL)0;
-    finite = FJ_NAME(fj_finite)(x[0]) & FJ_NAME(fj_finite)(x[1]) & FJ_NAME(fj_finite)(xd[0]) &
-             FJ_NAME(fj_finite)(xd[1]) & FJ_NAME(fj_finite)(a_q_hat);
+    /* v - v is 0 for a finite v and NaN otherwise; one NaN makes the sum NaN */
+    finite = FJ_NAME(fj_finite)((((x[0] - x[0]) + (x[1] - x[1])) + ((xd[0] - xd[0]) + (xd[1] - xd[1]))) +
+                                (a_q_hat - a_q_hat));
     if (observer != 0) {
         finite &= FJ_NAME(fj_finite)(theta_dot);
     }
