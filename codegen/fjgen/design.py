@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, is_dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -214,8 +215,6 @@ def _choose_solver(
         if want == "fast_gradient" or acc.worst_first_move_error <= target:
             options.append(entry)
     _, choice, tables, accuracy = min(options, key=lambda o: (o[3].worst_first_move_error > target, o[0]))
-    from dataclasses import replace
-
     return replace(choice, notes=tuple(notes)), tables, accuracy
 
 
@@ -311,7 +310,27 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
     )
 
 
+@functools.lru_cache(maxsize=64)
 def design(config: Config) -> Design:
-    """Compute the numerics of every joint of a validated config."""
+    """Compute the numerics of every joint of a validated config.
+
+    The offline solver analysis takes a second or more per joint, so designs are cached per
+    config (a frozen, hashable value); their arrays are read-only, so a cached design cannot be
+    changed under another caller.
+    """
     dtype = np.dtype(np.float32 if config.precision == "float" else np.float64)
-    return Design(config, tuple(design_joint(j, config, dtype) for j in config.joints))
+    out = Design(config, tuple(design_joint(j, config, dtype) for j in config.joints))
+    _freeze(out)
+    return out
+
+
+def _freeze(obj: Any) -> None:
+    """Make every numpy array reachable through the dataclass fields of ``obj`` read-only."""
+    if isinstance(obj, np.ndarray):
+        obj.flags.writeable = False
+    elif isinstance(obj, tuple | list):
+        for item in obj:
+            _freeze(item)
+    elif is_dataclass(obj) and not isinstance(obj, type):
+        for f in fields(obj):
+            _freeze(getattr(obj, f.name))

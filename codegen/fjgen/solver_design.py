@@ -11,7 +11,7 @@ C code (:mod:`fjgen.twin`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -452,8 +452,6 @@ def das_survey(
     unc = twin.affine(tables.ux, tables.ur, xt.T, xdt.T, tables.natural)
     g = twin.affine(tables.gx, tables.gr, xt.T, xdt.T, tables.natural)
     inside = np.all((unc >= lo) & (unc <= hi), axis=0)
-    from dataclasses import replace
-
     capped = replace(tables, iterations=cap)
     most = worst = hits = 0
     m = tables.hs.shape[0]
