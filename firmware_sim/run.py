@@ -25,8 +25,8 @@ ROOT = HERE.parent
 sys.path.insert(0, str(ROOT / "codegen"))
 
 import fjgen  # noqa: E402
-from fjgen import instances  # noqa: E402
 from fjgen.benchmarks import example_config, update_section  # noqa: E402
+from fjgen.solvers import instances  # noqa: E402
 from fjgen.target import (  # noqa: E402
     CFLAGS,
     CLOCK_MHZ,

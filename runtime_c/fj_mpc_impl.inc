@@ -1,6 +1,6 @@
 /* Implementation of one precision of the fjgen runtime. Included by fj_mpc_f32.c and
  * fj_mpc_f64.c with FJ_REAL and FJ_NAME(name) defined. The numpy twin of this code is
- * fjgen.solver_design.solve_twin: keep the two in the same operation order. */
+ * fjgen.solvers.twin (solve, box_das, StepTwin): keep the two in the same operation order. */
 
 /* 1 when v is neither NaN nor infinite (v - v is NaN exactly for those). */
 static int FJ_NAME(fj_finite)(FJ_REAL v)

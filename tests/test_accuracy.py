@@ -16,10 +16,10 @@ import pytest
 from conftest import example_dict, with_precision
 
 import fjgen
-from fjgen import instances, twin
 from fjgen.cli import design_warnings
 from fjgen.emit import report_data
-from fjgen.solver_design import ACCURACY_TARGET, das_survey
+from fjgen.solvers import instances, twin
+from fjgen.solvers.analysis import ACCURACY_TARGET, das_survey
 
 
 @functools.cache

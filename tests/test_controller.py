@@ -8,7 +8,7 @@ import pytest
 from conftest import example_dict, with_precision
 
 import fjgen
-from fjgen import twin
+from fjgen.solvers import twin
 
 PRECISIONS = ("float", "double")
 #: Twin against C: both evaluate the same operations in the same order; they agree to the last

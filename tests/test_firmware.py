@@ -54,7 +54,7 @@ def test_qemu_replay_matches_host(tmp_path, arm_tools, name):
 def test_qemu_instance_replay_is_bit_exact(tmp_path, arm_tools):
     """Cold-started steps on random instances: the target's tau_m equals the host twin's bit for
     bit, and the counts are ordered and positive."""
-    from fjgen import instances
+    from fjgen.solvers import instances
 
     cfg = fjgen.load_config(EXAMPLES / "testbed.yaml")
     inputs = instances.random_inputs(fjgen.design(cfg), 60, seed=5)

@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import fjgen
-from fjgen import twin
+from fjgen.solvers import twin
 
 PRECISIONS = ("float", "double")
 FIELDS = ("tau", "tau_dot", "tau_d", "tau_d_dot", "a_q_hat")

@@ -8,7 +8,8 @@ import scipy.integrate
 from conftest import example_dict
 
 import fjgen
-from fjgen import qp, solver_design, twin
+from fjgen import qp
+from fjgen.solvers import reference, tables, twin
 
 
 def _joint(name: str, **mpc):
@@ -156,7 +157,7 @@ def test_exact_box_qp_against_qpoases(name):
         a = rng.uniform(-0.3, 0.3) * lim
         g = jd.G_x @ x + jd.G_r @ xd
         lo, hi = -lim + a, lim + a
-        ours = solver_design.solve_box_qp(jd.H, g, np.full(m, lo), np.full(m, hi))
+        ours = reference.solve_box_qp(jd.H, g, np.full(m, lo), np.full(m, hi))
         ref = np.array(solver(h=hsym, g=g, lbx=lo, ubx=hi)["x"]).ravel()
         np.testing.assert_allclose(ours, ref, atol=1e-6 * lim)
         active += np.any(np.isclose(ours, lo) | np.isclose(ours, hi))
@@ -177,11 +178,11 @@ def test_unconstrained_law_is_eq23():
 
 def test_shift_matrix():
     """Shift by a full prediction step is the classic shift; by a fraction it interpolates."""
-    s = solver_design.shift_matrix((1, 1, 1), 0.01, 0.01)
+    s = tables.shift_matrix((1, 1, 1), 0.01, 0.01)
     np.testing.assert_allclose(s, [[0, 1, 0], [0, 0, 1], [0, 0, 1]])
-    s = solver_design.shift_matrix((1, 1), 0.01, 0.0025)
+    s = tables.shift_matrix((1, 1), 0.01, 0.0025)
     np.testing.assert_allclose(s, [[0.75, 0.25], [0, 1]])
-    np.testing.assert_allclose(solver_design.shift_matrix((1, 2, 3), 0.004, 1 / 3000).sum(axis=1), 1.0)
+    np.testing.assert_allclose(tables.shift_matrix((1, 2, 3), 0.004, 1 / 3000).sum(axis=1), 1.0)
 
 
 def test_fgm_converges_to_exact():
@@ -193,5 +194,5 @@ def test_fgm_converges_to_exact():
         g = jd.G_x @ (rng.uniform(-1.5, 1.5, 2) * [100, 2500])
         lo, hi = -100.0, 100.0
         z = twin.fgm(p.iteration_matrix, g / p.lipschitz, lo, hi, p.momentum, 3000, np.zeros(jd.moves))
-        exact = solver_design.solve_box_qp(jd.H, g, np.full(jd.moves, lo), np.full(jd.moves, hi))
+        exact = reference.solve_box_qp(jd.H, g, np.full(jd.moves, lo), np.full(jd.moves, hi))
         np.testing.assert_allclose(z, exact, atol=1e-6)

@@ -4,7 +4,7 @@ The pipeline (one module per stage)::
 
     load_config -> design -> generate -> build
     config.py     model.py, qp.py,       emit.py    cffi_build.py
-                  solver_design.py
+                  solvers/ (reference, tables, cost, explicit, analysis, twin)
 """
 
 from __future__ import annotations

@@ -17,7 +17,7 @@ from . import __version__
 from .config import ConfigError, load_config
 from .design import Design, design
 from .emit import OutputError, generate_design
-from .solver_design import ACCURACY_TARGET
+from .solvers.analysis import ACCURACY_TARGET
 
 #: First-move accuracy the fixed budget should reach (the solver issue's targets) [Nm].
 #: Condition number of H above which rounding the tables alone costs digits that matter.

@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable
-from dataclasses import dataclass, field, fields, is_dataclass, replace
+from dataclasses import dataclass, field, fields, is_dataclass
 from typing import Any
 
 import numpy as np
 
-from . import model, qp, solver_design
-from .config import MAX_ITERATIONS, Config, JointConfig
-from .twin import DobTwin, StepTwin
+from . import model, qp
+from .config import Config, JointConfig
+from .solvers import analysis, reference
+from .solvers import tables as tab
+from .solvers.twin import DobTwin, StepTwin
 
 
 @dataclass(frozen=True)
@@ -35,11 +36,11 @@ class JointDesign:
     K_x: np.ndarray  #: eq. (23): u = -K_x x + K_c x_d
     K_c: np.ndarray
     gains: dict[str, float]
-    fgm: solver_design.FgmParameters
+    fgm: tab.FgmParameters
     shift: np.ndarray
-    tables: solver_design.SolverTables  #: the C tables, in the target precision
-    accuracy: solver_design.AccuracyReport
-    solver: solver_design.SolverChoice
+    tables: tab.SolverTables  #: the C tables, in the target precision
+    accuracy: analysis.AccuracyReport
+    solver: analysis.SolverChoice
     observer_gain: float = 0.0  #: disturbance observer gain 2 pi bandwidth [1/s]; 0: none
 
     @property
@@ -60,7 +61,7 @@ class JointDesign:
         """Exact move vector of the box-constrained QP for state ``x`` and reference ``x_d``."""
         g = self.G_x @ np.asarray(x, float) + self.G_r @ np.asarray(x_d, float)
         m = self.moves
-        return solver_design.solve_box_qp(self.H, g, np.full(m, u_min), np.full(m, u_max))
+        return reference.solve_box_qp(self.H, g, np.full(m, u_min), np.full(m, u_max))
 
 
 @dataclass(frozen=True)
@@ -106,140 +107,6 @@ class Design:
         return base + (("theta_dot",) if self.has_observer else ())
 
 
-#: Largest fast gradient budget the generator tries when it chooses one.
-MAX_AUTO_ITERATIONS = 4096
-#: The active set reads the inverses after its first change from a table up to this size per joint.
-FIRST_TABLE_BYTES = 16384
-#: The closing refinement is left out when the error without it is below target / REFINE_MARGIN.
-REFINE_MARGIN = 20.0
-
-
-def _choose_solver(
-    joint: JointConfig,
-    config: Config,
-    tables_for: Callable[..., solver_design.SolverTables],
-    accuracy_of: Callable[[solver_design.SolverTables], solver_design.AccuracyReport],
-) -> tuple[solver_design.SolverChoice, solver_design.SolverTables, solver_design.AccuracyReport]:
-    """The solver kind, selection rule and budget of one joint: what the config fixes, the rest
-    by offline analysis on the generator's instance set (:data:`solver_design.ANALYSIS_SET`).
-
-    Active set: both selection rules run with a generous cap; the rule whose costliest tick is
-    cheaper wins, and the budget is the most changes any instance needed plus a quarter (at least
-    two) in reserve. Fast gradient: the smallest budget (of 16, 32, ... refined by bisection)
-    whose worst first-move error meets the target. ``auto`` takes the active set unless the fast
-    gradient method meets the target at a lower estimated cost.
-    """
-    want = config.solver.method
-    fixed = config.solver.iterations
-    target = solver_design.ACCURACY_TARGET[config.precision]
-    m = joint.mpc.moves
-    w2 = joint.stiffness / joint.motor_inertia
-    notes: list[str] = []
-    options: list[tuple[int, solver_design.SolverChoice, solver_design.SolverTables, Any]] = []
-    if want in ("auto", "active_set"):
-        cap = fixed if fixed is not None else 20 * m
-        # the inverses after the first change as a table when they are small (m^3 reals)
-        first = (
-            m**3 * np.dtype(np.float32 if config.precision == "float" else np.float64).itemsize
-            <= FIRST_TABLE_BYTES
-        )
-        survey = {}
-        for selection in (0, 1):
-            t = tables_for("active_set", cap, selection, first)
-            survey[selection] = solver_design.das_survey(t, joint.tau_m_min, joint.tau_m_max, w2, cap)
-            most, worst, hits = survey[selection]
-            notes.append(
-                f"active set, {'largest dual gain' if selection else 'largest violation'} first: at most "
-                f"{most} changes{f' ({hits} instances hit the cap of {cap})' if hits else ''}, costliest "
-                f"tick about {worst} M4 instructions"
-            )
-        selection = min(survey, key=lambda k: (survey[k][1], survey[k][0]))
-        most, worst, _ = survey[selection]
-        budget = fixed if fixed is not None else min(MAX_ITERATIONS, most + max(2, -(-most // 4)))
-        # the closing refinement only where the accuracy needs it (ill-conditioned weights in float)
-        t = tables_for("active_set", budget, selection, first, refine=False)
-        acc = accuracy_of(t)
-        refined = acc.worst_first_move_error > target / REFINE_MARGIN
-        notes.append(
-            f"without the closing refinement: worst first-move error {acc.worst_first_move_error:.3g} Nm, "
-            + ("so it is kept" if refined else f"within target / {REFINE_MARGIN:g}, so it is left out")
-        )
-        if refined:
-            t = tables_for("active_set", budget, selection, first, refine=True)
-            acc = accuracy_of(t)
-        if first:
-            notes.append(
-                f"first change from a table of {m}^3 reals ({m**3 * t.dtype.itemsize} B of flash) "
-                "instead of a downdate"
-            )
-        ch = solver_design.SolverChoice(
-            "active_set",
-            budget,
-            selection,
-            "config" if want == "active_set" and fixed is not None else "analysis",
-            most,
-            worst,
-            solver_design.das_bound(m, budget, selection),  # the table and refinement only lower it
-            solver_design.ANALYSIS_SET,
-        )
-        options.append((worst, ch, t, acc))
-    if want in ("auto", "fast_gradient"):
-        if fixed is not None and want == "fast_gradient":
-            iters = fixed
-        elif want == "fast_gradient":
-            iters = _fgm_budget(tables_for, accuracy_of, target)
-        else:  # auto: the fast gradient budget that costs what the active set costs
-            iters = max(
-                1,
-                (options[0][0] - solver_design.fgm_tick_cost(m, 0))
-                // (solver_design.fgm_tick_cost(m, 1) - solver_design.fgm_tick_cost(m, 0)),
-            )
-        t = tables_for("fast_gradient", iters)
-        acc = accuracy_of(t)
-        cost = solver_design.fgm_tick_cost(m, iters)
-        notes.append(
-            f"fast gradient, {iters} iterations: worst first-move error {acc.worst_first_move_error:.3g} Nm, "
-            f"about {cost} M4 instructions per constrained tick"
-        )
-        ch = solver_design.SolverChoice(
-            "fast_gradient",
-            iters,
-            1,
-            "config" if fixed is not None else "analysis",
-            0,
-            cost,
-            cost,
-            solver_design.ANALYSIS_SET,
-        )
-        entry = (cost, ch, t, acc)
-        if want == "fast_gradient" or acc.worst_first_move_error <= target:
-            options.append(entry)
-    _, choice, tables, accuracy = min(options, key=lambda o: (o[3].worst_first_move_error > target, o[0]))
-    return replace(choice, notes=tuple(notes)), tables, accuracy
-
-
-def _fgm_budget(
-    tables_for: Callable[..., solver_design.SolverTables],
-    accuracy_of: Callable[[solver_design.SolverTables], solver_design.AccuracyReport],
-    target: float,
-) -> int:
-    """Smallest fast gradient budget meeting ``target`` (or the largest tried)."""
-
-    def misses(iterations: int) -> bool:
-        return accuracy_of(tables_for("fast_gradient", iterations)).worst_first_move_error > target
-
-    lo, hi = 0, 16
-    while hi < MAX_AUTO_ITERATIONS and misses(hi):
-        lo, hi = hi, 2 * hi
-    while hi - lo > max(1, hi // 16):
-        mid = (lo + hi) // 2
-        if misses(mid):
-            lo = mid
-        else:
-            hi = mid
-    return hi
-
-
 def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDesign:
     """Run stages 2-4 for one joint."""
     mpc = joint.mpc
@@ -253,13 +120,13 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
     u_x, u_r = qp.unconstrained_maps(h, g_x, g_r)
     k_x, k_c = qp.feedback_gains(u_x, u_r)
     gains = qp.equivalent_fbl_gains(k_x, joint.motor_inertia, joint.stiffness)
-    fgm = solver_design.fgm_parameters(h)
-    shift = solver_design.shift_matrix(mpc.blocking, mpc.prediction_dt, config.control_period)
+    fgm = tab.fgm_parameters(h)
+    shift = tab.shift_matrix(mpc.blocking, mpc.prediction_dt, config.control_period)
 
     def tables_for(
         method: str, iterations: int, selection: int = 1, first_table: bool = False, refine: bool = True
-    ) -> solver_design.SolverTables:
-        return solver_design.make_tables(
+    ) -> tab.SolverTables:
+        return tab.make_tables(
             fgm,
             g_x,
             g_r,
@@ -277,12 +144,12 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
             refine,
         )
 
-    def accuracy_of(tables: solver_design.SolverTables) -> solver_design.AccuracyReport:
-        return solver_design.first_move_accuracy(
+    def accuracy_of(tables: tab.SolverTables) -> analysis.AccuracyReport:
+        return analysis.first_move_accuracy(
             h, g_x, g_r, tables, joint.tau_m_min, joint.tau_m_max, joint.stiffness / joint.motor_inertia
         )
 
-    choice, tables, accuracy = _choose_solver(joint, config, tables_for, accuracy_of)
+    choice, tables, accuracy = analysis.choose_solver(joint, config, tables_for, accuracy_of)
     return JointDesign(
         config=joint,
         A_c=a_c,

@@ -21,7 +21,8 @@ import numpy as np
 from . import __version__
 from .design import Design, JointDesign
 from .resources import resource_dir
-from .solver_design import ACCURACY_TARGET, multiply_adds
+from .solvers.analysis import ACCURACY_TARGET
+from .solvers.cost import multiply_adds
 from .vectors import c_hex, make_vectors
 
 #: Runtime files copied next to the generated code, per precision.

@@ -1,6 +1,6 @@
 """Test vectors for the generated controller: inputs and the outputs the C code must produce.
 
-The expected outputs come from the numpy twin of the runtime (:mod:`fjgen.twin`), which the tests
+The expected outputs come from the numpy twin of the runtime (:mod:`fjgen.solvers.twin`), which the tests
 prove equal to the host build bit for bit; they are emitted as exact hex-float literals into
 ``<name>_vectors.h``, which ``<name>_selftest()`` and the firmware harness replay.
 """

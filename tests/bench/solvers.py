@@ -30,7 +30,7 @@ ROOT = HERE.parents[1]
 
 import fjgen  # noqa: E402
 from fjgen.benchmarks import machine, update_section  # noqa: E402
-from fjgen.solver_design import solve_box_qp  # noqa: E402
+from fjgen.solvers.reference import solve_box_qp  # noqa: E402
 
 HARNESS = r"""
 #define _POSIX_C_SOURCE 199309L
@@ -76,7 +76,7 @@ int main(int argc, char **argv)
 def instance_sets(des, n: int) -> dict[str, tuple[np.ndarray, ...]]:
     """Random QPs (the report's distribution, seed 11) and the constrained QPs of the closed loops
     (step and contact, each tick solved exactly), at most ``n`` of each; (x, xd, lo, hi)."""
-    from fjgen import instances
+    from fjgen.solvers import instances
 
     jd = des.joints[0]
     out = {}
@@ -251,7 +251,7 @@ def budget_curves(data: dict, qps: tuple[np.ndarray, ...]) -> dict[str, list[tup
     """Worst and 95th-percentile first-move error against the budget, both kinds (twin)."""
     from dataclasses import replace
 
-    from fjgen import twin
+    from fjgen.solvers import twin
 
     cfg = fjgen.load_config(data)
     jd = fjgen.design(cfg).joints[0]

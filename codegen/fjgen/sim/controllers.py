@@ -12,7 +12,7 @@ import numpy as np
 
 from ..config import Config
 from ..design import Design, design
-from ..twin import DobTwin
+from ..solvers.twin import DobTwin
 
 
 class MpcController:

@@ -9,21 +9,26 @@ An instance is one cold-started control tick: the inputs ``tau, tau', tau_d, tau
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from . import solver_design, twin
-from .design import Design, JointDesign
+from . import twin
+from .analysis import random_qps
+from .tables import SolverTables
+
+if TYPE_CHECKING:
+    from ..design import Design, JointDesign
 
 FIELDS = ("tau", "tau_dot", "tau_d", "tau_d_dot", "a_q_hat", "theta_dot")
 
 
 def random_inputs(des: Design, samples: int, seed: int, spread: float = 1.5) -> np.ndarray:
-    """``samples`` random ticks, each joint drawn as :func:`solver_design.random_qps` does."""
+    """``samples`` random ticks, each joint drawn as :func:`random_qps` does."""
     out = np.zeros((samples, len(FIELDS), len(des.joints)))
     for j, jd in enumerate(des.joints):
         c = jd.config
-        x, xd, a = solver_design.random_qps(
+        x, xd, a = random_qps(
             c.tau_m_min, c.tau_m_max, c.stiffness / c.motor_inertia, samples, seed + j, spread
         )
         out[:, 0:2, j], out[:, 2:4, j], out[:, 4, j] = x, xd, a
@@ -32,7 +37,7 @@ def random_inputs(des: Design, samples: int, seed: int, spread: float = 1.5) -> 
 
 def closed_loop_inputs(des: Design, scenarios: tuple[str, ...] = ("step", "contact")) -> np.ndarray:
     """Every tick's inputs in the closed loops of ``scenarios``, each QP solved exactly."""
-    from .sim.closed_loop import closed_loop_inputs as run
+    from ..sim.closed_loop import closed_loop_inputs as run
 
     return run(des.config, scenarios)
 
@@ -66,7 +71,7 @@ def qp_data(jd: JointDesign, inputs: np.ndarray, j: int) -> tuple[np.ndarray, ..
 
 
 def first_move_errors(
-    des: Design, j: int, inputs: np.ndarray, tables: solver_design.SolverTables | None = None
+    des: Design, j: int, inputs: np.ndarray, tables: SolverTables | None = None
 ) -> Errors:
     """The twin of the C solver (cold start, target precision) against the exact box-QP solution
     of the double-precision QP, for joint ``j`` on every instance of ``inputs``."""

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    from .solver_design import SolverTables
+    from .tables import SolverTables
 
 
 def clip(v: np.ndarray, lo: np.ndarray | float, hi: np.ndarray | float) -> np.ndarray:

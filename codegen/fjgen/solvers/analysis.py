@@ -1,0 +1,280 @@
+"""The offline analysis: random instance draws, surveys of the active set on them, the accuracy a
+budget buys, and the record of the choice of solver kind and budget.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from ..config import MAX_ITERATIONS, Config, JointConfig
+from . import cost as m4
+from . import twin
+from .cost import das_tick_cost
+from .reference import solve_box_qp
+from .tables import SolverTables
+
+#: Worst-case first-move error the generator aims for, by precision [Nm] (issue: solver accuracy).
+ACCURACY_TARGET = {"float": 1e-2, "double": 1e-4}
+
+@dataclass(frozen=True)
+class AccuracyReport:
+    """What the fixed budget buys: first-move error against the exact QP solution."""
+
+    samples: int
+    constrained_samples: int
+    worst_first_move_error: float
+    p95_first_move_error: float
+    method: str
+
+
+def random_qps(
+    tau_m_min: float, tau_m_max: float, natural_w2: float, samples: int, seed: int, spread: float = 1.5
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Random QP data ``(x, x_d, a_q_hat)``, shapes (k, 2), (k, 2), (k,): ``tau, tau_d`` uniform
+    in ``spread`` times the motor range, ``tau', tau_d'`` the same times ``sqrt(K/B)``,
+    ``a_q_hat`` in 0.3 times the range. Interior (fast path) and saturated instances both occur."""
+    rng = np.random.default_rng(seed)
+    span = max(abs(tau_m_min), abs(tau_m_max))
+    scale = np.array([spread * span, spread * span * np.sqrt(natural_w2)])
+    x = rng.uniform(-1.0, 1.0, (samples, 2)) * scale
+    xd = rng.uniform(-1.0, 1.0, (samples, 2)) * scale
+    a = rng.uniform(-0.3, 0.3, samples) * span
+    return x, xd, a
+
+
+def first_move_accuracy(
+    h: np.ndarray,
+    g_x: np.ndarray,
+    g_r: np.ndarray,
+    tables: SolverTables,
+    tau_m_min: float,
+    tau_m_max: float,
+    natural_w2: float,
+    samples: int = 400,
+    seed: int = 1,
+) -> AccuracyReport:
+    """Worst first-move error of the cold-started fixed-budget solver over random QP instances.
+
+    Instances draw ``tau, tau_d`` uniformly in 1.5x the motor range, ``tau', tau_d'`` in the same
+    range times the natural frequency ``sqrt(K/B)``, and ``a_q_hat`` in 0.3x the range, so both
+    interior (fast path, exact) and saturated instances occur. The solver is the twin of the C
+    code in the target precision, data path included; the reference is :func:`solve_box_qp` on
+    the double-precision QP.
+
+    """
+    x, xd, a = random_qps(tau_m_min, tau_m_max, natural_w2, samples, seed)
+    lo = tau_m_min + a
+    hi = tau_m_max + a
+    m = h.shape[0]
+    approx, used = twin.solve(tables, x.T, xd.T, lo, hi, np.zeros((m, samples)))
+    g = x @ g_x.T + xd @ g_r.T
+    errors = np.zeros(samples)
+    constrained = np.flatnonzero(used > 0)
+    for k in constrained:
+        exact = solve_box_qp(h, g[k], np.full(m, lo[k]), np.full(m, hi[k]))
+        errors[k] = abs(float(approx[0, k]) - exact[0])
+    return AccuracyReport(
+        samples=samples,
+        constrained_samples=int(constrained.size),
+        worst_first_move_error=float(errors.max()),
+        p95_first_move_error=float(np.percentile(errors[constrained], 95)) if constrained.size else 0.0,
+        method=(
+            f"{samples} random QPs (seed {seed}): tau, tau_d uniform in +-1.5 max|tau_m|, their "
+            f"derivatives scaled by sqrt(K/B), a_q_hat in +-0.3 max|tau_m|; cold start; "
+            f"{tables.dtype.name} twin of the C solver against the exact box-QP solution "
+            "(dual active set, KKT-checked)"
+        ),
+    )
+
+
+@dataclass(frozen=True)
+class SolverChoice:
+    """The solver kind and budget of one joint, and the offline search behind them."""
+
+    method: str  #: "fast_gradient" or "active_set"
+    iterations: int  #: the budget (iterations or active-set changes)
+    selection: int  #: active set: 0 largest violation, 1 largest dual gain
+    chosen_by: str  #: "config" (given) or "analysis"
+    worst_changes: int  #: active set: most changes any analysed instance needed (0 for FGM)
+    worst_tick_estimate: int  #: estimated M4 instructions of the costliest analysed tick
+    bound_estimate: int  #: estimated M4 instructions no tick exceeds at the budget
+    searched: str  #: how the instances were drawn
+    notes: tuple[str, ...] = ()  #: the options weighed, one line each
+
+
+def _analysis_set(tau_m_min: float, tau_m_max: float, w2: float) -> tuple[np.ndarray, ...]:
+    """The generator's instances: 400 as :func:`first_move_accuracy` draws them, 200 with four
+    times the spread (deep saturation, huge unconstrained moves)."""
+    x1, xd1, a1 = random_qps(tau_m_min, tau_m_max, w2, 400, 1)
+    x2, xd2, a2 = random_qps(tau_m_min, tau_m_max, w2, 200, 2, spread=6.0)
+    return np.vstack([x1, x2]), np.vstack([xd1, xd2]), np.concatenate([a1, a2])
+
+
+ANALYSIS_SET = (
+    "400 random QPs as for the accuracy figure plus 200 with 6x the spread (seeds 1, 2); "
+    "cold start, twin of the C solver in the target precision"
+)
+
+
+def das_survey(
+    tables: SolverTables, tau_m_min: float, tau_m_max: float, w2: float, cap: int
+) -> tuple[int, int, int]:
+    """Run the active-set twin with budget ``cap`` on the analysis set: (most changes, costliest
+    tick estimate, instances that hit the cap)."""
+    x, xd, a = _analysis_set(tau_m_min, tau_m_max, w2)
+    dt = tables.dtype
+    xt, xdt = x.astype(dt), xd.astype(dt)
+    lo = dt.type(tau_m_min) + a.astype(dt)
+    hi = dt.type(tau_m_max) + a.astype(dt)
+    unc = twin.affine(tables.ux, tables.ur, xt.T, xdt.T, tables.natural)
+    g = twin.affine(tables.gx, tables.gr, xt.T, xdt.T, tables.natural)
+    inside = np.all((unc >= lo) & (unc <= hi), axis=0)
+    capped = replace(tables, iterations=cap)
+    most = worst = hits = 0
+    m = tables.hs.shape[0]
+    for k in np.flatnonzero(~inside):
+        trace: list[tuple[str, int, int]] = []
+        _, changes = twin.box_das(capped, lo[k], hi[k], unc[:, k], g[:, k], trace)
+        most = max(most, changes)
+        hits += changes >= cap
+        cost = das_tick_cost(trace, m, tables.selection, tables.hinv1 is not None, tables.refine)
+        worst = max(worst, cost)
+    return most, worst, hits
+
+
+#: Largest fast gradient budget the generator tries when it chooses one.
+MAX_AUTO_ITERATIONS = 4096
+#: The active set reads the inverses after its first change from a table up to this size per joint.
+FIRST_TABLE_BYTES = 16384
+#: The closing refinement is left out when the error without it is below target / REFINE_MARGIN.
+REFINE_MARGIN = 20.0
+
+
+def choose_solver(
+    joint: JointConfig,
+    config: Config,
+    tables_for: Callable[..., SolverTables],
+    accuracy_of: Callable[[SolverTables], AccuracyReport],
+) -> tuple[SolverChoice, SolverTables, AccuracyReport]:
+    """The solver kind, selection rule and budget of one joint: what the config fixes, the rest
+    by offline analysis on the generator's instance set (:data:`ANALYSIS_SET`).
+
+    Active set: both selection rules run with a generous cap; the rule whose costliest tick is
+    cheaper wins, and the budget is the most changes any instance needed plus a quarter (at least
+    two) in reserve. Fast gradient: the smallest budget (of 16, 32, ... refined by bisection)
+    whose worst first-move error meets the target. ``auto`` takes the active set unless the fast
+    gradient method meets the target at a lower estimated cost.
+    """
+    want = config.solver.method
+    fixed = config.solver.iterations
+    target = ACCURACY_TARGET[config.precision]
+    m = joint.mpc.moves
+    w2 = joint.stiffness / joint.motor_inertia
+    notes: list[str] = []
+    options: list[tuple[int, SolverChoice, SolverTables, Any]] = []
+    if want in ("auto", "active_set"):
+        cap = fixed if fixed is not None else 20 * m
+        # the inverses after the first change as a table when they are small (m^3 reals)
+        first = (
+            m**3 * np.dtype(np.float32 if config.precision == "float" else np.float64).itemsize
+            <= FIRST_TABLE_BYTES
+        )
+        survey = {}
+        for selection in (0, 1):
+            t = tables_for("active_set", cap, selection, first)
+            survey[selection] = das_survey(t, joint.tau_m_min, joint.tau_m_max, w2, cap)
+            most, worst, hits = survey[selection]
+            notes.append(
+                f"active set, {'largest dual gain' if selection else 'largest violation'} first: at most "
+                f"{most} changes{f' ({hits} instances hit the cap of {cap})' if hits else ''}, costliest "
+                f"tick about {worst} M4 instructions"
+            )
+        selection = min(survey, key=lambda k: (survey[k][1], survey[k][0]))
+        most, worst, _ = survey[selection]
+        budget = fixed if fixed is not None else min(MAX_ITERATIONS, most + max(2, -(-most // 4)))
+        # the closing refinement only where the accuracy needs it (ill-conditioned weights in float)
+        t = tables_for("active_set", budget, selection, first, refine=False)
+        acc = accuracy_of(t)
+        refined = acc.worst_first_move_error > target / REFINE_MARGIN
+        notes.append(
+            f"without the closing refinement: worst first-move error {acc.worst_first_move_error:.3g} Nm, "
+            + ("so it is kept" if refined else f"within target / {REFINE_MARGIN:g}, so it is left out")
+        )
+        if refined:
+            t = tables_for("active_set", budget, selection, first, refine=True)
+            acc = accuracy_of(t)
+        if first:
+            notes.append(
+                f"first change from a table of {m}^3 reals ({m**3 * t.dtype.itemsize} B of flash) "
+                "instead of a downdate"
+            )
+        ch = SolverChoice(
+            "active_set",
+            budget,
+            selection,
+            "config" if want == "active_set" and fixed is not None else "analysis",
+            most,
+            worst,
+            m4.das_bound(m, budget, selection),  # the table and refinement only lower it
+            ANALYSIS_SET,
+        )
+        options.append((worst, ch, t, acc))
+    if want in ("auto", "fast_gradient"):
+        if fixed is not None and want == "fast_gradient":
+            iters = fixed
+        elif want == "fast_gradient":
+            iters = fgm_budget(tables_for, accuracy_of, target)
+        else:  # auto: the fast gradient budget that costs what the active set costs
+            iters = max(
+                1,
+                (options[0][0] - m4.fgm_tick_cost(m, 0))
+                // (m4.fgm_tick_cost(m, 1) - m4.fgm_tick_cost(m, 0)),
+            )
+        t = tables_for("fast_gradient", iters)
+        acc = accuracy_of(t)
+        cost = m4.fgm_tick_cost(m, iters)
+        notes.append(
+            f"fast gradient, {iters} iterations: worst first-move error {acc.worst_first_move_error:.3g} Nm, "
+            f"about {cost} M4 instructions per constrained tick"
+        )
+        ch = SolverChoice(
+            "fast_gradient",
+            iters,
+            1,
+            "config" if fixed is not None else "analysis",
+            0,
+            cost,
+            cost,
+            ANALYSIS_SET,
+        )
+        entry = (cost, ch, t, acc)
+        if want == "fast_gradient" or acc.worst_first_move_error <= target:
+            options.append(entry)
+    _, choice, tables, accuracy = min(options, key=lambda o: (o[3].worst_first_move_error > target, o[0]))
+    return replace(choice, notes=tuple(notes)), tables, accuracy
+
+
+def fgm_budget(
+    tables_for: Callable[..., SolverTables],
+    accuracy_of: Callable[[SolverTables], AccuracyReport],
+    target: float,
+) -> int:
+    """Smallest fast gradient budget meeting ``target`` (or the largest tried)."""
+
+    def misses(iterations: int) -> bool:
+        return accuracy_of(tables_for("fast_gradient", iterations)).worst_first_move_error > target
+
+    lo, hi = 0, 16
+    while hi < MAX_AUTO_ITERATIONS and misses(hi):
+        lo, hi = hi, 2 * hi
+    while hi - lo > max(1, hi // 16):
+        mid = (lo + hi) // 2
+        if misses(mid):
+            lo = mid
+        else:
+            hi = mid
+    return hi

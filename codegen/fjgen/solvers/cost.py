@@ -1,0 +1,84 @@
+"""The Cortex-M4F cost model of each solver kind (instructions, calibrated on QEMU -icount counts
+of the generated code) and the multiply-adds of a tick."""
+
+from __future__ import annotations
+
+
+def multiply_adds(
+    moves: int, iterations: int, natural: bool, warm_start: bool, method: str = "fast_gradient"
+) -> dict[str, int]:
+    """Multiply-adds of one joint's tick in the C runtime, by path (counts of the loops; for the
+    active set an upper bound per change, with every move active).
+
+    ``fast``: the tick when the unconstrained optimum is inside the bounds; ``worst``: a tick with
+    an active bound that uses the whole budget.
+    """
+    affine = (2 if natural else 4) * moves
+    if method == "active_set":
+        # a change: multiplier rates |A||F|, the step |F|, then a downdate (|F|-1)^2 or a
+        # bordering 2|F|^2 + |F|; at most 2 m^2 + 2 m. Then the gradient and one refinement, 2 m^2.
+        per_iteration = 2 * moves * moves + 2 * moves
+        fast = affine
+        worst = 2 * fast + 2 * moves * moves + iterations * per_iteration
+        return {"fast": fast, "per_iteration": per_iteration, "worst": worst}
+    shift = moves * moves if warm_start else 0
+    per_iteration = moves * moves + moves
+    fast = shift + affine
+    return {"fast": fast, "per_iteration": per_iteration, "worst": fast + affine + iterations * per_iteration}
+
+
+# Cortex-M4F instruction estimates of the runtime's pieces (arm-none-eabi-gcc -O2, calibrated on
+# QEMU -icount counts of the generated code; BENCHMARKS.md compares them with measurements).
+_M4_STEP = 1250  # a constrained tick outside the solver: checks, both affine maps, clamp
+_M4_FGM_ITER = (9, 14)  # per multiply-add, per move
+_M4_DAS = {"select": 19, "row": 19, "elem": 11, "change": 125, "vector": 8}
+
+
+def das_change_cost(kind: str, nf: int, na: int, selection: int) -> int:
+    """Estimated Cortex-M4F instructions of one active-set change with ``nf`` free and ``na``
+    active moves before it (the loops of ``fj_box_das``)."""
+    c = _M4_DAS
+    cost = c["change"] + c["vector"] * (nf + na) + na * (c["row"] + c["elem"] * nf)
+    if kind == "add":
+        cost += (c["select"] + (4 if selection else 0)) * nf
+        cost += (nf - 1) * c["row"] + c["elem"] * (nf * (nf - 1)) // 2
+    else:
+        cost += nf * c["row"] + c["elem"] * (nf * nf + (nf * (nf + 1)) // 2)
+    return cost
+
+
+def das_tick_cost(
+    trace: list[tuple[str, int, int]],
+    moves: int,
+    selection: int,
+    first_table: bool = False,
+    refine: bool = True,
+) -> int:
+    """Estimated instructions of a constrained tick whose changes are ``trace``, with the final
+    refinement on the remaining free set (``refine``); ``first_table``: the first change reads
+    its inverse from the table instead of downdating."""
+    nf = trace[-1][1] - (1 if trace[-1][0] == "add" else -1) if trace else moves
+    cost = _M4_STEP + sum(das_change_cost(k, f, a, selection) for k, f, a in trace)
+    if refine:
+        cost += nf * (_M4_DAS["row"] + _M4_DAS["elem"] * moves) + nf * (_M4_DAS["row"] + _M4_DAS["elem"] * nf)
+    if first_table and trace and trace[0][0] == "add":
+        f0 = trace[0][1]
+        cost -= (f0 - 1) * _M4_DAS["row"] + _M4_DAS["elem"] * (f0 * (f0 - 1)) // 2
+    return cost
+
+
+def das_bound(moves: int, budget: int, selection: int) -> int:
+    """Instructions a constrained tick cannot exceed at ``budget`` changes (each change at its
+    most expensive split of the moves into free and active)."""
+    worst = max(
+        das_change_cost(kind, nf, moves - nf, selection)
+        for kind in ("add", "drop")
+        for nf in range(1, moves + 1)
+    )
+    refine = moves * (2 * _M4_DAS["row"] + 2 * _M4_DAS["elem"] * moves)
+    return _M4_STEP + budget * worst + refine
+
+
+def fgm_tick_cost(moves: int, iterations: int) -> int:
+    """Estimated instructions of a constrained fast-gradient tick."""
+    return _M4_STEP + iterations * (_M4_FGM_ITER[0] * moves * moves + _M4_FGM_ITER[1] * moves)
