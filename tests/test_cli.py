@@ -255,3 +255,42 @@ def test_condition_warning():
     data["precision"] = "float"
     msgs = design_warnings(design(load_config(data)))
     assert any("condition number" in m and "raise r" in m for m in msgs)
+
+
+def test_simulate_default_runs_the_configured_controller(tmp_path):
+    """``fjgen simulate`` without --controller runs arm7 as generated (five MNR joints, two MCR):
+    the CSV's motor torques are those of the twin of that controller (to the CSV's 10 digits),
+    and ``--controller mnr`` gives other torques on the two MCR joints."""
+    import numpy as np
+
+    import fjgen
+    from fjgen.sim import simulate
+
+    cfg = fjgen.load_config(EXAMPLES / "arm7.yaml")
+    csv = {}
+    for name, extra in (("default", ()), ("mnr", ("--controller", "mnr"))):
+        csv[name] = tmp_path / f"{name}.csv"
+        proc = run(
+            "simulate",
+            "--config",
+            str(EXAMPLES / "arm7.yaml"),
+            "--duration",
+            "0.05",
+            "--csv",
+            str(csv[name]),
+            "--workdir",
+            str(tmp_path / "w"),
+            *extra,
+        )
+        assert proc.returncode == 0, proc.stderr
+    twin = simulate(cfg, "step", "mpc", duration=0.05, backend="twin")
+    cols = {}
+    for name, path in csv.items():
+        lines = [ln for ln in path.read_text().splitlines() if not ln.startswith("#")]
+        header = lines[0].split(",")
+        data = np.loadtxt(lines[1:], delimiter=",")
+        cols[name] = data[:, [header.index(f"tau_m_{j.name}") for j in cfg.joints]]
+    assert cols["default"].shape == twin.tau_m.shape == (150, 7)
+    np.testing.assert_allclose(cols["default"], twin.tau_m, rtol=1e-9, atol=1e-12)
+    np.testing.assert_array_equal(cols["mnr"][:, :5], cols["default"][:, :5])
+    assert np.abs(cols["mnr"][:, 5:] - cols["default"][:, 5:]).max(axis=0).min() > 1.0

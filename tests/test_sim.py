@@ -205,3 +205,25 @@ def test_observer_c_equals_twin_in_closed_loop(tmp_path):
     c = simulate(cfg, "step", "mnr", duration=0.3, workdir=tmp_path)
     t = simulate(cfg, "step", "mnr", duration=0.3, backend="twin")
     np.testing.assert_array_equal(c.tau_m, t.tau_m)
+
+
+def test_mpc_runs_each_joints_configured_reference(tmp_path):
+    """arm7 has five MNR and two MCR joints. ``mpc`` (the default) runs the C exactly as fjgen
+    generates it for the config: joint by joint bit-identical to the numpy twin of the joint's
+    configured reference model (the joints are independent: link_model independent, one observer
+    per joint). Forcing ``mnr`` for all joints keeps the MNR joints and changes the two MCR ones."""
+    cfg = fjgen.load_config(EXAMPLES / "arm7.yaml")
+    refs = [j.mpc.reference for j in cfg.joints]
+    assert refs == ["mnr"] * 5 + ["mcr"] * 2 and cfg.simulation.link_model == "independent"
+    c = simulate(cfg, "step", duration=0.1, workdir=tmp_path)
+    assert c.controller == "mpc"
+    forced = {r: simulate(cfg, "step", r, duration=0.1, backend="twin") for r in ("mnr", "mcr")}
+    for j, r in enumerate(refs):
+        np.testing.assert_array_equal(c.tau_m[:, j], forced[r].tau_m[:, j], err_msg=cfg.joints[j].name)
+        np.testing.assert_array_equal(c.q[:, j], forced[r].q[:, j], err_msg=cfg.joints[j].name)
+    assert np.any(c.status[:, 5:] == 1)  # the MCR joints reach their bounds: the solver ran
+    # --controller mnr: the same on the MNR joints, far from the configured MCR joints
+    np.testing.assert_array_equal(forced["mnr"].tau_m[:, :5], c.tau_m[:, :5])
+    assert np.abs(forced["mnr"].tau_m[:, 5:] - c.tau_m[:, 5:]).max(axis=0).min() > 1.0
+    # and the old behaviour, joint 0's reference for all, is not what mpc runs
+    assert not np.array_equal(forced[refs[0]].tau_m, c.tau_m)

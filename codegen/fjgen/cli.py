@@ -86,7 +86,14 @@ def _simulate_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--config", required=True, metavar="FILE")
     p.add_argument("--scenario", choices=SCENARIOS, default="step")
-    p.add_argument("--controller", choices=CONTROLLERS, default="mnr")
+    p.add_argument(
+        "--controller",
+        choices=CONTROLLERS,
+        default="mpc",
+        help="mpc (default): the controller fjgen generates for the config, each joint with its configured "
+        "reference; mcr, mnr: the generated MPC with that reference for every joint; fbl, fbl-sat: "
+        "feedback linearisation, nominal or saturated",
+    )
     p.add_argument("--duration", type=float, metavar="S", help="seconds (default: simulation.duration)")
     p.add_argument("--csv", metavar="FILE", help="write one row per control tick")
     p.add_argument("--plot", metavar="PNG", help="write a figure of q, tau, tau_m and e")

@@ -18,7 +18,10 @@ from .controllers import FblController, MpcController
 from .plant import Plant
 from .sensors import FilteredDifference, Sensors
 
-CONTROLLERS = ("mcr", "mnr", "fbl", "fbl-sat")
+#: "mpc": the generated controller as configured (each joint its own reference model); "mcr", "mnr":
+#: the generated controller with that reference for every joint; "fbl", "fbl-sat": feedback
+#: linearisation (4), nominal or with tau_m clipped to the motor limits.
+CONTROLLERS = ("mpc", "mcr", "mnr", "fbl", "fbl-sat")
 SCENARIOS = ("step", "contact")
 #: Cutoff of the filtered differences used for numerically differentiated signals [Hz].
 NUMERIC_CUTOFF_HZ = 200.0
@@ -95,7 +98,7 @@ def contact_profile(t: float, c) -> tuple[float, float, float]:
 def simulate(
     config: Config,
     scenario: str = "step",
-    controller: str = "mnr",
+    controller: str = "mpc",
     duration: float | None = None,
     workdir: str | Path | None = None,
     backend: str = "c",
@@ -104,8 +107,9 @@ def simulate(
 ) -> Trajectory:
     """Run one scenario in closed loop and return the trajectory.
 
-    ``controller``: mcr or mnr (the generated MPC with that reference model), fbl (nominal,
-    unsaturated) or fbl-sat. ``backend`` applies to the MPC: "c", "twin" or "exact".
+    ``controller``: mpc (the generated MPC as configured, each joint with its own reference
+    model), mcr or mnr (the generated MPC with that reference model for every joint), fbl
+    (nominal, unsaturated) or fbl-sat. ``backend`` applies to the MPC: "c", "twin" or "exact".
     ``duration`` defaults to ``simulation.duration`` (step) or one second past the release
     (contact). ``record``: a list the MPC appends its inputs to each tick, shape (6, joints):
     tau, tau', tau_d, tau_d', a_q_hat, theta' (see :func:`closed_loop_inputs`).
@@ -131,7 +135,7 @@ def simulate(
     k_d = sim.k_d
     d_d = np.full(n, sim.d_d) if sim.d_d is not None else 2.0 * np.sqrt(k_d * m)
 
-    if controller in ("mcr", "mnr"):
+    if controller in ("mpc", "mcr", "mnr"):
         wd = Path(workdir) if workdir is not None else Path(tempfile.mkdtemp(prefix="fjgen-sim-"))
         mpc = MpcController(config, controller, wd, backend)
         mpc.log = record
@@ -214,13 +218,12 @@ def simulate(
 def closed_loop_inputs(
     config: Config, scenarios: tuple[str, ...] = SCENARIOS, backend: str = "exact"
 ) -> np.ndarray:
-    """The inputs the MPC of ``config`` (its own reference model) receives in each scenario's
-    closed loop, every tick stacked: (ticks, 6, joints). With the default backend each tick's QP
-    is solved exactly, so the states are those of the ideal controller."""
-    reference = config.joints[0].mpc.reference
+    """The inputs the MPC of ``config`` (each joint its own configured reference model) receives
+    in each scenario's closed loop, every tick stacked: (ticks, 6, joints). With the default
+    backend each tick's QP is solved exactly, so the states are those of the ideal controller."""
     rows: list[np.ndarray] = []
     for scenario in scenarios:
-        simulate(config, scenario, reference, backend=backend, record=rows)
+        simulate(config, scenario, "mpc", backend=backend, record=rows)
     return np.stack(rows)
 
 

@@ -17,11 +17,22 @@ from ..solvers.twin import DobTwin
 
 class MpcController:
     """The generated controller; ``backend`` "c" (cffi), "twin" (numpy twin of the C code) or
-    "exact" (every tick's QP solved exactly, for comparison)."""
+    "exact" (every tick's QP solved exactly, for comparison).
+
+    ``reference`` "mpc": exactly the controller ``fjgen`` generates for ``config``, each joint
+    with its configured reference model; "mcr" or "mnr": that reference for every joint.
+    """
 
     def __init__(self, config: Config, reference: str, workdir: Path, backend: str = "c"):
-        joints = tuple(replace(j, mpc=replace(j.mpc, reference=reference)) for j in config.joints)
-        cfg = replace(config, name=f"{config.name}_{reference}", joints=joints)
+        if reference == "mpc":
+            cfg = config
+        elif reference in ("mcr", "mnr"):
+            joints = tuple(replace(j, mpc=replace(j.mpc, reference=reference)) for j in config.joints)
+            cfg = replace(config, name=f"{config.name}_{reference}", joints=joints)
+        else:
+            raise ValueError(f"reference must be mpc, mcr or mnr, got {reference!r}")
+        joints = cfg.joints
+        self.config = cfg
         self.design: Design = design(cfg)
         self.backend = backend
         self.dtype = self.design.dtype

@@ -7,7 +7,13 @@ from pathlib import Path
 
 from .closed_loop import Trajectory
 
-LABELS = {"mcr": "MCR", "mnr": "MNR", "fbl": "FBL (nominal)", "fbl-sat": "FBL (saturated)"}
+LABELS = {
+    "mpc": "MPC (as configured)",
+    "mcr": "MCR",
+    "mnr": "MNR",
+    "fbl": "FBL (nominal)",
+    "fbl-sat": "FBL (saturated)",
+}
 SIGNALS = {
     "q": ("link position q [rad]", lambda tr: tr.q[:, 0]),
     "tau": ("joint torque tau [Nm]", lambda tr: tr.tau[:, 0]),
