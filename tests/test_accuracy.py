@@ -73,17 +73,27 @@ def test_first_move_error_closed_loop_qps(build, name, precision):
     assert err.worst <= ACCURACY_TARGET[precision], err.worst
 
 
+#: "Far above" the chosen budget: this many times it.
+FAR = 20
+
+
 @pytest.mark.parametrize("name", ["testbed", "paper_sim", "arm7"])
 def test_budget_covers_every_instance_of_the_search(name):
-    """The chosen budget is never the limit on the analysis set: rerunning with a budget far
-    above it changes no instance (so the accuracy figure is that of a finished solve)."""
+    """The chosen budget is never the limit on the analysis set: with a budget FAR times larger
+    no instance needs more changes than the chosen budget allows, none reaches even the larger
+    cap, and the costliest tick is the same (so the accuracy figure is that of a finished solve)."""
     des = fjgen.design(fjgen.load_config(example_dict(name)))
     for jd in des.joints:
         c = jd.config
-        most, _, hits = das_survey(
-            jd.tables, c.tau_m_min, c.tau_m_max, c.stiffness / c.motor_inertia, jd.tables.iterations
-        )
-        assert hits == 0 and most == jd.solver.worst_changes <= jd.tables.iterations
+        assert jd.solver.method == "active_set", jd.config.name
+        budget = jd.tables.iterations
+        args = (c.tau_m_min, c.tau_m_max, c.stiffness / c.motor_inertia)
+        most, cost, hits = das_survey(jd.tables, *args, budget)
+        most_far, cost_far, hits_far = das_survey(jd.tables, *args, FAR * budget)
+        assert hits_far == 0, jd.config.name  # every instance finishes below the larger cap
+        assert most_far < budget, (jd.config.name, most_far, budget)  # ... and below the budget
+        assert (most, cost, hits) == (most_far, cost_far, 0), jd.config.name
+        assert most_far == jd.solver.worst_changes, jd.config.name
 
 
 def test_too_small_a_budget_warns():

@@ -11,9 +11,6 @@ import fjgen
 from fjgen.solvers import twin
 
 PRECISIONS = ("float", "double")
-#: Twin against C: both evaluate the same operations in the same order; they agree to the last
-#: bit in practice, and this tolerance only allows for a libm-free compiler reordering nothing.
-TWIN_RTOL = {"float": 1e-6, "double": 1e-13}
 
 
 def _random_inputs(rng, jd, n):
@@ -40,7 +37,9 @@ def _random_inputs(rng, jd, n):
 @pytest.mark.parametrize("precision", PRECISIONS)
 @pytest.mark.parametrize("name", ["paper_sim", "testbed", "arm7"])
 def test_step_matches_twin(build, name, precision, method):
-    """A sequence of ticks (warm start carried over) agrees with the numpy twin, every joint."""
+    """A sequence of ticks (warm start carried over) equals the numpy twin bit for bit, every
+    joint: both evaluate the same operations in the same order and precision (the C is built
+    without contraction into fused multiply-adds), so no tolerance is needed."""
     ctl = build(with_precision(example_dict(name), precision, method=method, iterations=40))
     des = ctl.design
     twins = [des.step_twin(j) for j in range(len(des.joints))]
@@ -54,8 +53,8 @@ def test_step_matches_twin(build, name, precision, method):
         for j, tw in enumerate(twins):
             tau_m, u, iters, status = tw.step(*row[j])
             assert res.status[j] == status and res.iterations[j] == iters
-            np.testing.assert_allclose(res.tau_m[j], tau_m, rtol=TWIN_RTOL[precision], atol=1e-30)
-            np.testing.assert_allclose(res.u[j], u, rtol=TWIN_RTOL[precision], atol=1e-30)
+            np.testing.assert_array_equal(res.tau_m[j], tau_m)
+            np.testing.assert_array_equal(res.u[j], u)
             statuses.add(status)
     assert statuses >= {twin.STATUS_UNCONSTRAINED, twin.STATUS_CONSTRAINED}
 

@@ -27,8 +27,15 @@ def test_committed_output_is_current(tmp_path, name):
 
 
 def test_two_runs_identical():
+    """Two designs computed independently (the cache bypassed: the offline analysis, tables and
+    report run twice) render to the same bytes, and to what the cached design renders."""
     cfg = fjgen.load_config(example_dict("arm7"))
-    assert render(fjgen.design(cfg)) == render(fjgen.design(cfg))
+    first, second = fjgen.design.__wrapped__(cfg), fjgen.design.__wrapped__(cfg)
+    assert first is not second
+    assert first.joints[0].tables.hs is not second.joints[0].tables.hs  # nothing shared
+    files = render(first)
+    assert files == render(second)
+    assert files == render(fjgen.design(cfg))
 
 
 def test_header_has_version_and_hash(tmp_path):
@@ -79,10 +86,17 @@ def test_c_real_round_trips(value):
 
 
 def test_manifest_lists_every_file(tmp_path):
-    paths = fjgen.generate(example_dict("testbed"), tmp_path / "o")
-    listed = (tmp_path / "o" / MANIFEST).read_text().split()
+    """generate returns the paths it wrote: every file of the output folder but the manifest,
+    each holding exactly what render gives; the manifest lists the same names."""
+    out = tmp_path / "o"
+    paths = fjgen.generate(example_dict("testbed"), out)
+    listed = (out / MANIFEST).read_text().split()
     assert sorted(listed) == sorted(p.name for p in paths)
     assert {"testbed.h", "testbed.c", "CMakeLists.txt", "sources.txt", "report.json", "report.md"} <= set(
         listed
     )
-    assert isinstance(Path(paths[0]), Path)
+    assert sorted(Path(p) for p in paths) == sorted(p for p in out.iterdir() if p.name != MANIFEST)
+    files = render(fjgen.design(fjgen.load_config(example_dict("testbed"))))
+    assert set(files) == set(listed)
+    for p in paths:
+        assert Path(p).read_bytes() == files[Path(p).name].encode("utf-8"), p

@@ -105,15 +105,17 @@ def test_generated_c_equals_numpy_twin_in_closed_loop(tmp_path, name, controller
 @pytest.mark.parametrize(
     "name,controller,q_tol,tau_tol",
     [
-        ("testbed", "mnr", 1e-5, 1e-2),
-        ("testbed", "mcr", 1e-5, 1e-2),
-        ("paper_sim", "mnr", 2e-3, 1.0),
-        ("paper_sim", "mcr", 2e-3, 1.0),
+        ("testbed", "mnr", 2e-6, 1e-2),
+        ("testbed", "mcr", 2e-6, 1e-2),
+        ("paper_sim", "mnr", 1e-13, 1e-10),
+        ("paper_sim", "mcr", 1e-13, 1e-10),
     ],
 )
 def test_fixed_budget_close_to_exact_qp(tmp_path, name, controller, q_tol, tau_tol):
     """The fixed-budget controller's trajectory stays within a stated tolerance of the loop
-    whose QP is solved exactly every tick (paper_sim is ill-conditioned: looser, see report.md)."""
+    whose QP is solved exactly every tick: about ten times the largest difference measured over
+    the whole step (testbed, float: 2.3e-7 rad and 1.1e-3 Nm; paper_sim, double: 1.0e-14 rad and
+    8.4e-12 Nm), so a solver that stops short of the exact solution on the constrained ticks fails."""
     cfg = fjgen.load_config(EXAMPLES / f"{name}.yaml")
     c = simulate(cfg, "step", controller, workdir=tmp_path)
     e = simulate(cfg, "step", controller, backend="exact")
