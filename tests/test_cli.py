@@ -294,3 +294,20 @@ def test_simulate_default_runs_the_configured_controller(tmp_path):
     np.testing.assert_allclose(cols["default"], twin.tau_m, rtol=1e-9, atol=1e-12)
     np.testing.assert_array_equal(cols["mnr"][:, :5], cols["default"][:, :5])
     assert np.abs(cols["mnr"][:, 5:] - cols["default"][:, 5:]).max(axis=0).min() > 1.0
+
+
+def test_help_lists_every_subcommand():
+    """``fjgen --help`` names each subcommand main() dispatches on; each answers its own --help."""
+    from fjgen.cli import SUBCOMMANDS
+
+    assert set(SUBCOMMANDS) == {"generate", "simulate"}  # the words main() dispatches on
+    top = run("--help")
+    assert top.returncode == 0, top.stderr
+    assert "fjgen simulate" in top.stdout  # in the usage line
+    listed = [line.split()[0] for line in top.stdout.split("subcommands:", 1)[1].strip().splitlines()]
+    assert listed == list(SUBCOMMANDS)
+    sim = run("simulate", "--help")
+    assert sim.returncode == 0 and sim.stdout.startswith("usage: fjgen simulate")
+    assert "{mpc,mcr,mnr,fbl,fbl-sat}" in sim.stdout and "mpc (default)" in sim.stdout
+    gen = run("generate", "--help")
+    assert gen.returncode == 0 and "--measure-target" in gen.stdout

@@ -172,12 +172,42 @@ def test_cli_simulate_writes_csv(tmp_path):
         text=True,
     )
     assert proc.returncode == 0, proc.stderr
-    header = csv.read_text().splitlines()[0].split(",")
+    lines = csv.read_text().splitlines()
+    header = lines[0].split(",")
     assert header[:8] == ["t", "q", "q_dot", "theta", "tau", "tau_d", "tau_m", "e"]
+    comments = [ln for ln in lines if ln.startswith("#")]
+    # testbed has delay_ticks: 1, and the file says what that means for u and tau_m
+    assert any("tau_m lags u by 1 tick" in ln for ln in comments), comments
     data = np.loadtxt(csv, delimiter=",", skiprows=1)
-    assert data.shape == (150, len(header))
+    assert data.shape == (150, len(header)) and len(lines) == 1 + len(comments) + 150
     np.testing.assert_allclose(data[:, 7], data[:, 4] - data[:, 5], atol=1e-6)
     assert "rise_time" in proc.stdout
+
+
+@pytest.mark.parametrize("delay", [1, 0])
+def test_tau_m_and_u_timing(tmp_path, delay):
+    """What the CSV comments say: with delay_ticks 1 the tau_m of tick k is the clipped
+    u - a_q_hat of tick k - 1 (the C's own float arithmetic, so exact); with 0, of tick k."""
+    data = example_dict("testbed")
+    data["simulation"]["delay_ticks"] = delay
+    data["name"] += f"_d{delay}"
+    cfg = fjgen.load_config(data)
+    inputs: list[np.ndarray] = []
+    tr = simulate(cfg, "step", "mnr", duration=0.05, workdir=tmp_path, record=inputs)
+    assert tr.delay_ticks == delay
+    f32 = np.float32
+    a = np.array(inputs)[:, 4, 0].astype(f32)
+    formed = np.clip(tr.u[:, 0].astype(f32) - a, f32(-100.0), f32(100.0)).astype(float)
+    assert np.any(formed != formed[0])  # not a constant, so a shift shows
+    if delay:
+        assert tr.tau_m[0, 0] == 0.0
+        np.testing.assert_array_equal(tr.tau_m[1:, 0], formed[:-1])
+        assert not np.array_equal(tr.tau_m[:, 0], formed)
+    else:
+        np.testing.assert_array_equal(tr.tau_m[:, 0], formed)
+    comment = " ".join(tr.csv_comments())
+    assert ("lags u by 1 tick" in comment) == bool(delay)
+    assert ("same tick" in comment) == (not delay)
 
 
 def _friction_config(observer: bool):

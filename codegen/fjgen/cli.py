@@ -1,6 +1,7 @@
 """Stage 7: the ``fjgen`` command line.
 
-    fjgen --config joint.yaml [-o DIR] [--force] [--strict]
+    fjgen [generate] --config joint.yaml [-o DIR] [--force] [--strict] [--measure-target]
+    fjgen simulate --config joint.yaml [--scenario S] [--controller C] [--csv FILE] [--plot PNG]
 
 Exit status 0 on success, 2 for a bad config or an output folder it will not touch (one line on
 stderr, never a traceback), 1 for an unexpected internal error.
@@ -24,10 +25,20 @@ from .solvers.analysis import ACCURACY_TARGET
 CONDITION_LIMIT = {"float": 1e6, "double": 1e12}
 
 
+#: The subcommands and what each does; ``generate`` is the default when none is given.
+SUBCOMMANDS = {
+    "generate": "write the C controller, its tests and reports for a config (the default)",
+    "simulate": "run the generated controller (or FBL) in closed loop; see fjgen simulate --help",
+}
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="fjgen",
+        usage="fjgen [generate] --config FILE [options]\n       fjgen simulate --config FILE [options]",
         description="Generate a dependency-free C MPC joint-torque controller from a joint config.",
+        epilog="subcommands:\n" + "\n".join(f"  {name:<10} {text}" for name, text in SUBCOMMANDS.items()),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--version", action="version", version=f"fjgen {__version__}")
     p.add_argument("--config", required=True, metavar="FILE", help="joint configuration (YAML)")
@@ -95,7 +106,12 @@ def _simulate_parser() -> argparse.ArgumentParser:
         "feedback linearisation, nominal or saturated",
     )
     p.add_argument("--duration", type=float, metavar="S", help="seconds (default: simulation.duration)")
-    p.add_argument("--csv", metavar="FILE", help="write one row per control tick")
+    p.add_argument(
+        "--csv",
+        metavar="FILE",
+        help="write one row per control tick; # lines after the column names say what each column "
+        "means and that tau_m lags u by one tick when simulation.delay_ticks is 1",
+    )
     p.add_argument("--plot", metavar="PNG", help="write a figure of q, tau, tau_m and e")
     p.add_argument(
         "--workdir", metavar="DIR", help="where the controller is compiled (default: a temp folder)"

@@ -52,6 +52,19 @@ def call_times(cfg, workdir, n=20000):
     return out
 
 
+def solver_label(cfg) -> str:
+    """What the generated solver of joint 0 runs, read from its design (not a fixed text)."""
+    jd = fjgen.design(cfg).joints[0]
+    t = jd.tables
+    if jd.solver.method == "active_set":
+        rule = "largest dual gain" if t.selection else "largest violation"
+        return (
+            f"dual active set, at most {t.iterations} changes of the active set (rule: {rule}"
+            f"{', with refinement' if t.refine else ''}; the analysis set needs {jd.solver.worst_changes})"
+        )
+    return f"fast gradient, {t.iterations} iterations"
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--benchmarks", type=Path)
@@ -82,8 +95,8 @@ def main() -> int:
             "## Closed loop and controller calls (`make bench`)",
             "",
             f"On {machine()}; medians of {args.repeats} runs; the testbed config (one joint, 3 kHz, "
-            "float, 30 iterations), the tick loop alone (the build excluded). Real-time factor = simulated "
-            "time / wall time; the target is at least 10x for a one-joint loop through cffi.",
+            f"float, {solver_label(bed)}), the tick loop alone (the build excluded). Real-time factor = "
+            "simulated time / wall time; the target is at least 10x for a one-joint loop through cffi.",
             "",
             "| scenario | controller | backend | simulated s | wall s | x real time |",
             "|---|---|---|---|---|---|",

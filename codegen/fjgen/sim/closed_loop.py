@@ -29,7 +29,14 @@ NUMERIC_CUTOFF_HZ = 200.0
 
 @dataclass
 class Trajectory:
-    """One row per control tick; arrays (ticks, joints) except ``t``."""
+    """One row per control tick; arrays (ticks, joints) except ``t``.
+
+    ``u`` is what the torque controller computed in the tick (the MPC's first move, or FBL's
+    u); ``tau_m`` is the motor torque the plant receives during the tick. With
+    ``simulation.delay_ticks: 1`` that torque was computed in the previous tick: ``tau_m[k]``
+    comes from ``u[k - 1]`` (minus a_q_hat, clipped to the limits), so the two columns are one
+    tick apart; with 0 they belong to the same tick.
+    """
 
     t: np.ndarray
     q: np.ndarray
@@ -48,6 +55,7 @@ class Trajectory:
     tau_m_min: np.ndarray = field(default_factory=lambda: np.zeros(0))
     tau_m_max: np.ndarray = field(default_factory=lambda: np.zeros(0))
     loop_seconds: float = 0.0  #: wall time of the tick loop alone (set-up and build excluded)
+    delay_ticks: int = 0  #: ticks between computing a motor torque and applying it (0 or 1)
 
     @property
     def e(self) -> np.ndarray:
@@ -62,10 +70,36 @@ class Trajectory:
                 cols[key if len(self.joint_names) == 1 else f"{key}_{name}"] = arr[:, j]
         return cols
 
+    def csv_comments(self) -> list[str]:
+        """What the columns of :meth:`to_csv` mean, one line each (written as ``#`` lines)."""
+        if self.delay_ticks:
+            timing = (
+                f"tau_m lags u by {self.delay_ticks} tick (simulation.delay_ticks: {self.delay_ticks}): "
+                f"the tau_m of a row was computed from the u of the row before"
+            )
+        else:
+            timing = "tau_m and u belong to the same tick (simulation.delay_ticks: 0)"
+        return [
+            f"fjgen simulate: scenario {self.scenario}, controller {self.controller}; one row per control "
+            "tick, t [s] its start",
+            "q [rad], q_dot [rad/s], theta [rad] (motor side, link units): the state at t; tau (joint), "
+            "tau_d, e = tau - tau_d [Nm]",
+            "u [Nm]: what the torque controller computed in this tick (MPC first move, or FBL's u); "
+            "tau_m [Nm]: the motor torque the plant receives during this tick, formed from u by the "
+            "pre-compensation (5) and the motor limits",
+            timing,
+            "status: 0 unconstrained, 1 a bound active, 2 bad input, 3 numeric fallback (FBL: 0); "
+            "iterations: active-set changes or FGM iterations of this tick",
+        ]
+
     def to_csv(self, path: str | Path) -> None:
+        """The column names, then ``#`` lines that say what the columns mean and how tau_m and u
+        are timed (:meth:`csv_comments`), then one row per tick. Read with
+        ``numpy.loadtxt(path, delimiter=",", skiprows=1)`` (it skips the ``#`` lines)."""
         cols = self.columns()
         data = np.column_stack(list(cols.values()))
-        np.savetxt(path, data, delimiter=",", header=",".join(cols), comments="", fmt="%.10g")
+        header = ",".join(cols) + "\n" + "\n".join(f"# {line}" for line in self.csv_comments())
+        np.savetxt(path, data, delimiter=",", header=header, comments="", fmt="%.10g")
 
 
 def contact_profile(t: float, c) -> tuple[float, float, float]:
@@ -209,6 +243,7 @@ def simulate(
         joint_names=tuple(j.name for j in config.joints),
         controller=controller,
         scenario=scenario,
+        delay_ticks=sim.delay_ticks,
         tau_m_min=lo,
         tau_m_max=hi,
         **rows,

@@ -5,6 +5,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
+
 from .closed_loop import Trajectory
 
 LABELS = {
@@ -48,7 +50,10 @@ def overlay(
     for tr in runs:
         ax.plot(tr.t, get(tr), label=LABELS.get(tr.controller, tr.controller), linewidth=1.1)
     if reference:
-        ax.plot(runs[0].t, runs[0].tau_d[:, 0], "k--", linewidth=0.9, label="tau_d (MNR run)")
+        first = runs[0]
+        shared = all(np.array_equal(tr.tau_d[:, 0], first.tau_d[:, 0]) for tr in runs)
+        which = "" if shared else f" ({LABELS.get(first.controller, first.controller)} run)"
+        ax.plot(first.t, first.tau_d[:, 0], "k--", linewidth=0.9, label=f"tau_d{which}")
     if ylim is not None:
         ax.set_ylim(*ylim)
     ax.set_xlabel("t [s]")
