@@ -23,6 +23,8 @@ MAX_HORIZON = 100
 MAX_MOVES = 50
 MAX_ITERATIONS = 20000
 MAX_JOINTS = 64
+#: Default flash cap of the explicit law's tables per joint (``solver.max_table_bytes``).
+DEFAULT_MAX_TABLE_BYTES = 16384
 MAX_NAME_LENGTH = 32
 #: Config files larger than this are refused before parsing.
 MAX_FILE_BYTES = 1 << 20
@@ -76,7 +78,8 @@ class SolverSettings:
 
     iterations: int | None  #: fast_gradient: iterations; active_set: most changes; None: chosen offline
     warm_start: bool
-    method: str = "fast_gradient"  #: "fast_gradient", "active_set" or "auto" (chosen offline)
+    method: str = "fast_gradient"  #: "fast_gradient", "active_set", "explicit" or "auto" (chosen offline)
+    max_table_bytes: int = DEFAULT_MAX_TABLE_BYTES  #: flash cap of the explicit law's tables per joint
 
 
 @dataclass(frozen=True)
@@ -175,6 +178,8 @@ class Config:
             data.pop("observer_bandwidth_hz")
         if data["solver"]["method"] == "fast_gradient":  # likewise the default solver
             data["solver"].pop("method")
+        if data["solver"]["max_table_bytes"] == DEFAULT_MAX_TABLE_BYTES:  # and the default cap
+            data["solver"].pop("max_table_bytes")
         for joint in data["joints"]:
             joint.pop("plant")
         return data
@@ -319,7 +324,7 @@ _CONTACT_KEYS = (
     "release_time",
 )
 _MPC_KEYS = ("reference", "prediction_dt", "horizon", "moves", "blocking", "q_tau", "q_tau_dot", "r")
-_SOLVER_KEYS = ("iterations", "warm_start", "method")
+_SOLVER_KEYS = ("iterations", "warm_start", "method", "max_table_bytes")
 _JOINT_KEYS = (
     "name",
     "motor_inertia",
@@ -417,10 +422,23 @@ def config_from_mapping(data: Any) -> Config:
     # A budget given without a method is the fast gradient budget it always was; with neither,
     # the generator chooses both by offline analysis.
     method = solver_raw.get("method", "fast_gradient" if iterations is not None else "auto")
-    if method not in ("auto", "fast_gradient", "active_set"):
+    if method not in ("auto", "fast_gradient", "active_set", "explicit"):
         raise ConfigError(
-            "solver.method", f"must be 'auto', 'fast_gradient' or 'active_set', got {_describe(method)}"
+            "solver.method",
+            f"must be 'auto', 'fast_gradient', 'active_set' or 'explicit', got {_describe(method)}",
         )
+    if method == "explicit" and iterations is not None:
+        raise ConfigError(
+            "solver.iterations",
+            f"the explicit law has no budget, got {iterations}; leave it out or set it to auto",
+        )
+    max_table_bytes = _integer(
+        solver_raw.get("max_table_bytes", DEFAULT_MAX_TABLE_BYTES),
+        "solver.max_table_bytes",
+        256,
+        1 << 24,
+        lambda n: f"{n} bytes of flash per joint",
+    )
     if method == "auto" and iterations is not None:
         raise ConfigError(
             "solver.iterations",
@@ -481,7 +499,7 @@ def config_from_mapping(data: Any) -> Config:
         name,
         str(precision),
         rate,
-        SolverSettings(iterations, warm, str(method)),
+        SolverSettings(iterations, warm, str(method), max_table_bytes),
         tuple(joints),
         simulation,
         observer,

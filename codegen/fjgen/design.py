@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass, field, fields, is_dataclass
+import time
+from dataclasses import dataclass, field, fields, is_dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from . import model, qp
-from .config import Config, JointConfig
-from .solvers import analysis, reference
+from .config import Config, ConfigError, JointConfig
+from .solvers import analysis, cost, explicit, reference
 from .solvers import tables as tab
 from .solvers.twin import DobTwin, StepTwin
 
@@ -149,7 +150,60 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
             h, g_x, g_r, tables, joint.tau_m_min, joint.tau_m_max, joint.stiffness / joint.motor_inertia
         )
 
-    choice, tables, accuracy = analysis.choose_solver(joint, config, tables_for, accuracy_of)
+    uses_tau_d_dot = bool(np.any(g_r[:, 1] != 0.0))
+
+    def explicit_for(das: tab.SolverTables, auto: bool) -> tuple[tab.SolverTables, explicit.Certificate]:
+        par = explicit.parameter(
+            h,
+            g_x,
+            g_r,
+            mpc.reference == "mnr",
+            uses_tau_d_dot,
+            joint.tau_m_min,
+            joint.tau_m_max,
+            float(np.sqrt(joint.stiffness / joint.motor_inertia)),
+        )
+        try:
+            part = explicit.partition(
+                par, max_regions=analysis.AUTO_MAX_REGIONS if auto else explicit.MAX_REGIONS
+            )
+            t0 = time.perf_counter()
+            tree = explicit.build_tree(part)
+            tree_s = time.perf_counter() - t0
+        except explicit.ExplicitTooLarge as exc:
+            more = " (auto stops there; solver.method: explicit goes on)" if auto else ""
+            raise analysis.ExplicitNotUsed(f"{exc}{more}") from exc
+        except RuntimeError as exc:
+            raise analysis.ExplicitNotUsed(f"the exploration did not close: {exc}") from exc
+        xt = tab.explicit_tables(
+            replace(das, hinv1=None), tree, part.laws, part.free_law, joint.tau_m_min, joint.tau_m_max
+        )
+        assert xt.xp_planes is not None and xt.xp_nodes is not None and xt.xp_laws is not None
+        cert = explicit.Certificate(
+            regions=len(part.regions),
+            laws=len(xt.xp_laws),
+            tree_nodes=len(xt.xp_nodes),
+            tree_depth_max=tree.depth_max,
+            table_bytes=cost.explicit_table_bytes(
+                len(xt.xp_planes), len(xt.xp_nodes), len(xt.xp_laws), par.dim, dtype.itemsize
+            ),
+            certified_m4_instructions=cost.explicit_tick_cost(tree.depth_max, par.dim),
+            facets_checked=part.facets_checked,
+            partition_seconds=part.seconds,
+            tree_seconds=tree_s,
+            deepest_theta=tuple(float(v) for v in tree.deepest_point),
+            parameter=par.names,
+        )
+        return xt, cert
+
+    try:
+        choice, tables, accuracy = analysis.choose_solver(
+            joint, config, tables_for, accuracy_of, explicit_for
+        )
+    except analysis.ExplicitNotUsed as exc:
+        raise ConfigError(
+            f"joints[{config.joints.index(joint)}] ({joint.name}): solver.method", f"explicit: {exc}"
+        ) from exc
     return JointDesign(
         config=joint,
         A_c=a_c,

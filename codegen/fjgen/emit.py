@@ -34,7 +34,12 @@ MANIFEST = ".fjgen-manifest"
 #: Status codes of the runtime (runtime_c/fj_mpc.h), re-exported with the user's prefix.
 STATUS_CODES = (
     ("UNCONSTRAINED", 0, "unconstrained optimum inside the bounds: exact solution"),
-    ("CONSTRAINED", 1, "a bound is active: the fixed-budget solver ran its full budget"),
+    (
+        "CONSTRAINED",
+        1,
+        "a bound is active: the solver ran (fast gradient: its full budget; active set: until no bound "
+        "is violated, at most its budget; explicit law: a law other than the unconstrained one)",
+    ),
     ("BAD_INPUT", 2, "a used input was NaN or infinite: fallback torque, warm start cleared"),
     ("NUMERIC", 3, "an intermediate result overflowed: fallback torque, warm start cleared"),
     ("BAD_ARGUMENT", 4, "solve_qp only: bad joint index, non-finite bounds or u_min > u_max"),
@@ -77,10 +82,14 @@ class _Table:
     cols: int
     values: tuple[float, ...]
     comment: str
+    integer: bool = False  #: a table of shorts (the explicit law's tree), else of reals
 
     @property
     def size(self) -> int:
         return self.rows * self.cols
+
+    def nbytes(self, real_bytes: int) -> int:
+        return self.size * (2 if self.integer else real_bytes)
 
 
 def _tables(prefix: str, jd: JointDesign) -> dict[str, _Table]:
@@ -88,15 +97,32 @@ def _tables(prefix: str, jd: JointDesign) -> dict[str, _Table]:
     jn = jd.config.name
     m = jd.moves
 
-    def table(key: str, arr: np.ndarray, comment: str) -> _Table:
+    def table(key: str, arr: np.ndarray, comment: str, integer: bool = False) -> _Table:
         flat = tuple(float(v) for v in np.asarray(arr).reshape(-1))
         rows, cols = np.asarray(arr).shape
-        return _Table(f"{prefix}_{jn}_{key}", rows, cols, flat, comment)
+        return _Table(f"{prefix}_{jn}_{key}", rows, cols, flat, comment, integer)
 
     out = {"ux": table("ux", t.ux, f"unconstrained moves U_x, {m} x 2 (eq. 22)")}
     if not t.natural:
         out["ur"] = table("ur", t.ur, f"unconstrained moves U_r, {m} x 2 (eq. 22)")
-    if t.method == "active_set":
+    if t.method == "explicit":
+        assert t.xp_planes is not None and t.xp_nodes is not None and t.xp_laws is not None
+        d = t.xp_dim
+        out["xp_planes"] = table(
+            "xp_planes", t.xp_planes, f"explicit law: {len(t.xp_planes)} planes a . theta <= b, {d} + 1 each"
+        )
+        if len(t.xp_nodes):
+            out["xp_nodes"] = table(
+                "xp_nodes",
+                t.xp_nodes,
+                f"explicit law: {len(t.xp_nodes)} tree nodes: plane, next if true, "
+                "next if false (< 0: leaf -(law + 1))",
+                integer=True,
+            )
+        out["xp_laws"] = table(
+            "xp_laws", t.xp_laws, f"explicit law: {len(t.xp_laws)} first-move laws v_0 = k . theta + k_0"
+        )
+    if t.method in ("active_set", "explicit"):
         assert t.hinv is not None
         out["gx"] = table("gx", t.gx, f"G_x, {m} x 2 (eq. 19)")
         if not t.natural:
@@ -126,15 +152,28 @@ def _scratch_len(design: Design) -> int:
     return max(jd.tables.scratch_len for jd in design.joints)
 
 
+#: Fields of fj_joint (runtime_c/fj_mpc_decl.inc) in order: i int, r real, p pointer.
+_DESCRIPTOR = "iiiiirrrpppppprrripripiiiiippp"
+
+
+def _descriptor_bytes(real: int) -> int:
+    """sizeof(fj_joint) on a 32-bit target (AAPCS: int and pointer 4 bytes, a real aligned to its
+    size), laid out field by field."""
+    size = {"i": 4, "p": 4, "r": real}
+    offset = 0
+    for f in _DESCRIPTOR:
+        offset = -(-offset // size[f]) * size[f] + size[f]
+    align = max(size.values())
+    return -(-offset // align) * align
+
+
 def _sizes(design: Design) -> dict[str, int]:
     """Bytes of constant tables, of the descriptors (ILP32 target) and of the workspace."""
     real = design.dtype.itemsize
     tables = 0
     for jd in design.joints:
-        tables += sum(t.size for t in _tables("x", jd).values()) * real
-    descriptor = 8 * 4 + 7 * real + 8 * 4  # ints, reals, pointers on a 32-bit target
-    if real == 8:
-        descriptor = (descriptor + 7) // 8 * 8
+        tables += sum(t.nbytes(real) for t in _tables("x", jd).values())
+    descriptor = _descriptor_bytes(real)
     workspace = real * (len(design.joints) * design.max_moves + _scratch_len(design))
     if design.has_observer:
         workspace += real * 6 * len(design.joints)
@@ -147,7 +186,13 @@ def _sizes(design: Design) -> dict[str, int]:
 
 def _macs(design: Design, jd: JointDesign) -> dict[str, int]:
     return multiply_adds(
-        jd.moves, jd.tables.iterations, jd.tables.natural, design.config.solver.warm_start, jd.tables.method
+        jd.moves,
+        jd.tables.iterations,
+        jd.tables.natural,
+        design.config.solver.warm_start,
+        jd.tables.method,
+        jd.tables.xp_depth,
+        jd.tables.xp_dim,
     )
 
 
@@ -190,6 +235,7 @@ def report_data(design: Design) -> dict[str, Any]:
                     "m4_instructions_bound_estimate": jd.solver.bound_estimate,
                     "searched": jd.solver.searched,
                     "options": list(jd.solver.notes),
+                    "explicit": jd.solver.explicit.as_dict() if jd.solver.explicit is not None else None,
                 },
                 "uses_tau_d_dot": jd.uses_tau_d_dot,
                 "first_move_error": {
@@ -199,7 +245,7 @@ def report_data(design: Design) -> dict[str, Any]:
                     "constrained_samples": acc.constrained_samples,
                     "method": acc.method,
                 },
-                "const_bytes": sum(t.size for t in _tables("x", jd).values()) * design.dtype.itemsize,
+                "const_bytes": sum(t.nbytes(design.dtype.itemsize) for t in _tables("x", jd).values()),
                 "multiply_adds": _macs(design, jd),
             }
         )
@@ -222,6 +268,7 @@ def report_data(design: Design) -> dict[str, Any]:
 
 
 _SOLVER_NAMES = {
+    "explicit": "explicit law (complete partition, search tree, certified worst case)",
     "active_set": "dual active set (Goldfarb-Idnani), at most `budget` changes",
     "fast_gradient": "projected fast gradient, constant momentum, fixed budget",
 }
@@ -259,8 +306,12 @@ def _template_context(design: Design) -> dict[str, Any]:
                         "size": t.size,
                         "cols": t.cols,
                         "comment": t.comment,
+                        "ctype": "short" if t.integer else f"{prefix}_real",
                         "rows": [
-                            [c_real(v, cfg.precision) for v in t.values[r * t.cols : (r + 1) * t.cols]]
+                            [
+                                str(int(v)) if t.integer else c_real(v, cfg.precision)
+                                for v in t.values[r * t.cols : (r + 1) * t.cols]
+                            ]
                             for r in range(t.rows)
                         ],
                     }
@@ -273,6 +324,11 @@ def _template_context(design: Design) -> dict[str, Any]:
                 "dob_gain": c_real(jd.observer_gain, cfg.precision),
                 "tol": c_real(jd.tables.tol if jd.tables.tol is not None else 0.0, cfg.precision),
                 "active_set": jd.tables.method == "active_set",
+                "method_macro": {
+                    "fast_gradient": "FJ_METHOD_FAST_GRADIENT",
+                    "active_set": "FJ_METHOD_ACTIVE_SET",
+                    "explicit": "FJ_METHOD_EXPLICIT",
+                }[jd.tables.method],
                 "solver": jd.solver,
                 "motor_inertia": c_real(jd.config.motor_inertia, cfg.precision),
             }

@@ -12,6 +12,9 @@
  *   ux, ur  unconstrained move maps:       U*  = ux x + ur x_d   (MNR: ux (x - x_d))
  *   hs      fast gradient: iteration matrix I - 2H/L, beta the momentum, shift the warm-start
  *           map; active set: the QP Hessian 2H, with hinv = (2H)^-1.
+ *   xp_*    explicit law: a binary search tree over hyperplanes of theta (each node one dot
+ *           product and a compare), each leaf an affine first-move law v_0 = k . theta + k_0,
+ *           the step clamps v_0 to the motor limits (SPEC section 10).
  *
  * Compile with an ISO C mode (-std=c99 or later) and without -ffast-math: the finiteness checks
  * rely on IEEE arithmetic, and contracting a*b+c into fma would break bit-equality with the host.
@@ -31,12 +34,16 @@
 /** Solver kinds of fj_joint.method. */
 #define FJ_METHOD_FAST_GRADIENT 0
 #define FJ_METHOD_ACTIVE_SET 1
+#define FJ_METHOD_EXPLICIT 2
+/** Longest parameter of the explicit law: MCR (tau, tau', tau_d, tau_d', c). */
+#define FJ_XP_MAX_DIM 5
 /** Observer state length (in reals): primed, momentum0, integral, tau_f_hat, tau_m_prev, tau_prev. */
 #define FJ_DOB_STATE_LEN 6
 
 /** Unconstrained optimum inside the box: the returned moves are the exact QP solution. */
 #define FJ_STATUS_UNCONSTRAINED 0
-/** A bound is active: the fixed-budget fast gradient solver ran its full budget. */
+/** A bound is active: the solver ran (fast gradient: its full budget; active set: until no bound
+ *  is violated, at most its budget of changes; explicit law: a law other than the unconstrained one). */
 #define FJ_STATUS_CONSTRAINED 1
 /** A used input was NaN or infinite: fallback torque, warm start cleared. */
 #define FJ_STATUS_BAD_INPUT 2

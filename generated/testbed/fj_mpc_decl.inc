@@ -26,6 +26,13 @@ typedef struct {
     int selection;          /**< active set: bound to add, 0 largest violation, 1 largest dual gain */
     const FJ_REAL *hinv1;   /**< active set: M blocks of M x M, (2H)^-1 with move k at its bound; or NULL */
     int refine;             /**< active set: 1 to refine the free moves once from the gradient */
+    int xp_dim;             /**< explicit law: length d of theta (3 MNR, 4 or 5 MCR); 0 without the law */
+    int xp_root;            /**< explicit law: first node of the tree, or -(law + 1) */
+    int xp_depth;           /**< explicit law: most comparisons on any path */
+    int xp_free_law;        /**< explicit law: the law of the unconstrained region, -1: none */
+    const FJ_REAL *xp_planes; /**< explicit law: planes x (d + 1), plane k: a . theta <= b */
+    const short *xp_nodes;  /**< explicit law: nodes x 3: plane, next if true, next if false (< 0: leaf -(law + 1)) */
+    const FJ_REAL *xp_laws; /**< explicit law: laws x (d + 1), v_0 = k . theta + k_0 */
 } FJ_NAME(fj_joint);
 
 /** Result of one control tick of one joint. */
@@ -33,7 +40,7 @@ typedef struct {
     FJ_REAL tau_m;          /**< motor torque, always finite and within [tau_m_min, tau_m_max] */
     FJ_REAL u;              /**< virtual input u = tau_m + a_q_hat before the final clamp (0 on fallback) */
     FJ_REAL tau_f_hat;      /**< motor-side disturbance estimate of the observer (0 without one) */
-    int iterations;         /**< solver iterations used (0 on the exact fast path) */
+    int iterations;         /**< solver iterations used (0 on the exact fast path and for the explicit law) */
     int status;             /**< FJ_STATUS_* */
 } FJ_NAME(fj_result);
 

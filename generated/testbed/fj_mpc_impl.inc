@@ -1,6 +1,6 @@
 /* Implementation of one precision of the fjgen runtime. Included by fj_mpc_f32.c and
  * fj_mpc_f64.c with FJ_REAL and FJ_NAME(name) defined. The numpy twin of this code is
- * fjgen.solver_design.solve_twin: keep the two in the same operation order. */
+ * fjgen.solvers.twin (solve, box_das, StepTwin): keep the two in the same operation order. */
 
 /* 1 when v is neither NaN nor infinite (v - v is NaN exactly for those). */
 static int FJ_NAME(fj_finite)(FJ_REAL v)
@@ -32,6 +32,59 @@ static void FJ_NAME(fj_affine)(const FJ_NAME(fj_joint) *jt, const FJ_REAL *a, co
                      (r[(2 * i) + 1] * x_d[1]);
         }
     }
+}
+
+/* The explicit law (SPEC section 10): theta = (tau - tau_d, tau' - tau_d', c) for MNR, or
+ * (tau, tau', tau_d[, tau_d'], c) for MCR, c the shift of the bounds; walk the tree (at most
+ * xp_depth nodes, each one dot product and a compare), evaluate the leaf's law. Writes v_0 before
+ * the clamp and returns the law's index. */
+static int FJ_NAME(fj_xp_eval)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const FJ_REAL x_d[2],
+                               FJ_REAL c, FJ_REAL *v)
+{
+    FJ_REAL th[FJ_XP_MAX_DIM];
+    const int d = jt->xp_dim;
+    const FJ_REAL *k;
+    FJ_REAL acc;
+    int next = jt->xp_root;
+    int law = 0;
+    int n;
+    int i;
+    int step;
+
+    if (jt->natural_reference != 0) {
+        th[0] = x[0] - x_d[0];
+        th[1] = x[1] - x_d[1];
+        n = 2;
+    } else {
+        th[0] = x[0];
+        th[1] = x[1];
+        th[2] = x_d[0];
+        n = 3;
+        if (d == FJ_XP_MAX_DIM) {
+            th[3] = x_d[1];
+            n = 4;
+        }
+    }
+    th[n] = c;
+    for (step = 0; (step < jt->xp_depth) && (next >= 0); ++step) {
+        const short *node = &jt->xp_nodes[3 * next];
+        const FJ_REAL *p = &jt->xp_planes[(int)node[0] * (d + 1)];
+        acc = p[0] * th[0];
+        for (i = 1; i < d; ++i) {
+            acc += p[i] * th[i];
+        }
+        next = (acc <= p[d]) ? (int)node[1] : (int)node[2];
+    }
+    if (next < 0) {
+        law = -next - 1;
+    }
+    k = &jt->xp_laws[law * (d + 1)];
+    acc = k[0] * th[0];
+    for (i = 1; i < d; ++i) {
+        acc += k[i] * th[i];
+    }
+    *v = acc + k[d];
+    return law;
 }
 
 /* The active-set method keeps minv = (A_FF)^-1, symmetric, as its lower triangle only: entry
@@ -410,7 +463,7 @@ int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const
         }
         *iterations = 0;
         status = FJ_STATUS_UNCONSTRAINED;
-    } else if (jt->method == FJ_METHOD_ACTIVE_SET) {
+    } else if (jt->method != FJ_METHOD_FAST_GRADIENT) { /* active set (also solve_qp of the explicit law) */
         for (i = 0; i < m; ++i) {
             u[i] = y[i];
         }
@@ -461,6 +514,16 @@ int FJ_NAME(fj_mpc_solve_cold)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2],
     *iterations = 0;
     if ((FJ_NAME(fj_finite)(lo) != 0) && (FJ_NAME(fj_finite)(hi) != 0) && (lo <= hi)) {
         status = FJ_NAME(fj_mpc_solve)(jt, x, x_d, lo, hi, u, scratch, iterations);
+        if (jt->method == FJ_METHOD_EXPLICIT) {
+            /* bounds of the configured width: the first move from the law, the others stay the
+             * active set's */
+            const FJ_REAL c = lo - jt->tau_m_min;
+            if ((c + jt->tau_m_max) == hi) {
+                FJ_REAL v;
+                (void)FJ_NAME(fj_xp_eval)(jt, x, x_d, c, &v);
+                u[0] = FJ_NAME(fj_clip)(v, jt->tau_m_min, jt->tau_m_max) + c;
+            }
+        }
     }
     return status;
 }
@@ -492,8 +555,25 @@ static void FJ_NAME(fj_mpc_step_valid)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_w
     int iterations = 0;
     int status;
 
+    if (jt->method == FJ_METHOD_EXPLICIT) {
+        FJ_REAL v;
+        const int law = FJ_NAME(fj_xp_eval)(jt, x, x_d, a_q_hat, &v);
+        res->iterations = 0;
+        if (FJ_NAME(fj_finite)(v) == 0) {
+            res->tau_m = FJ_NAME(fj_clip)(zero, jt->tau_m_min, jt->tau_m_max);
+            res->u = zero;
+            res->status = FJ_STATUS_NUMERIC;
+        } else {
+            tau_m = FJ_NAME(fj_clip)(v, jt->tau_m_min, jt->tau_m_max);
+            res->tau_m = tau_m;
+            res->u = tau_m + a_q_hat;
+            res->status = ((law == jt->xp_free_law) && (tau_m == v)) ? FJ_STATUS_UNCONSTRAINED
+                                                                       : FJ_STATUS_CONSTRAINED;
+        }
+        return;
+    }
     /* Start point: the previous solution advanced by one control period, or zero. */
-    for (i = 0; (i < m) && (jt->method != FJ_METHOD_ACTIVE_SET); ++i) {
+    for (i = 0; (i < m) && (jt->method == FJ_METHOD_FAST_GRADIENT); ++i) {
         FJ_REAL acc = zero;
         if (jt->warm_start != 0) {
             const FJ_REAL *row = &jt->shift[i * m];

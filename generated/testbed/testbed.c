@@ -196,6 +196,13 @@ static const fj_joint_f32 testbed_joints[TESTBED_NUM_JOINTS] = {
         .selection = 0,
         .hinv1 = testbed_j1_hinv1,
         .refine = 0,
+        .xp_dim = 0,
+        .xp_root = 0,
+        .xp_depth = 0,
+        .xp_free_law = -1,
+        .xp_planes = NULL,
+        .xp_nodes = NULL,
+        .xp_laws = NULL,
     },
 };
 

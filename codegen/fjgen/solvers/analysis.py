@@ -20,6 +20,7 @@ from .tables import SolverTables
 #: Worst-case first-move error the generator aims for, by precision [Nm] (issue: solver accuracy).
 ACCURACY_TARGET = {"float": 1e-2, "double": 1e-4}
 
+
 @dataclass(frozen=True)
 class AccuracyReport:
     """What the fixed budget buys: first-move error against the exact QP solution."""
@@ -104,6 +105,7 @@ class SolverChoice:
     bound_estimate: int  #: estimated M4 instructions no tick exceeds at the budget
     searched: str  #: how the instances were drawn
     notes: tuple[str, ...] = ()  #: the options weighed, one line each
+    explicit: Any = None  #: the explicit law's certificate (:class:`fjgen.solvers.explicit.Certificate`)
 
 
 def _analysis_set(tau_m_min: float, tau_m_max: float, w2: float) -> tuple[np.ndarray, ...]:
@@ -159,6 +161,7 @@ def choose_solver(
     config: Config,
     tables_for: Callable[..., SolverTables],
     accuracy_of: Callable[[SolverTables], AccuracyReport],
+    explicit_for: Callable[[SolverTables, bool], tuple[SolverTables, Any]] | None = None,
 ) -> tuple[SolverChoice, SolverTables, AccuracyReport]:
     """The solver kind, selection rule and budget of one joint: what the config fixes, the rest
     by offline analysis on the generator's instance set (:data:`ANALYSIS_SET`).
@@ -167,7 +170,12 @@ def choose_solver(
     cheaper wins, and the budget is the most changes any instance needed plus a quarter (at least
     two) in reserve. Fast gradient: the smallest budget (of 16, 32, ... refined by bisection)
     whose worst first-move error meets the target. ``auto`` takes the active set unless the fast
-    gradient method meets the target at a lower estimated cost.
+    gradient method meets the target at a lower estimated cost. Explicit law (``explicit_for``):
+    the complete partition and its tree (:mod:`fjgen.solvers.explicit`); ``auto`` takes it when
+    its tables fit ``solver.max_table_bytes``, it meets the target on the analysis instances, and
+    its certified worst case is below the bounds that hold for the iterative kinds (the active
+    set's bound at its budget, the fast gradient method's fixed cost). ``auto`` skips partitions
+    of more than :data:`AUTO_MAX_REGIONS` regions, to bound the generation time.
     """
     want = config.solver.method
     fixed = config.solver.iterations
@@ -176,7 +184,7 @@ def choose_solver(
     w2 = joint.stiffness / joint.motor_inertia
     notes: list[str] = []
     options: list[tuple[int, SolverChoice, SolverTables, Any]] = []
-    if want in ("auto", "active_set"):
+    if want in ("auto", "active_set", "explicit"):
         cap = fixed if fixed is not None else 20 * m
         # the inverses after the first change as a table when they are small (m^3 reals)
         first = (
@@ -231,8 +239,7 @@ def choose_solver(
         else:  # auto: the fast gradient budget that costs what the active set costs
             iters = max(
                 1,
-                (options[0][0] - m4.fgm_tick_cost(m, 0))
-                // (m4.fgm_tick_cost(m, 1) - m4.fgm_tick_cost(m, 0)),
+                (options[0][0] - m4.fgm_tick_cost(m, 0)) // (m4.fgm_tick_cost(m, 1) - m4.fgm_tick_cost(m, 0)),
             )
         t = tables_for("fast_gradient", iters)
         acc = accuracy_of(t)
@@ -254,8 +261,72 @@ def choose_solver(
         entry = (cost, ch, t, acc)
         if want == "fast_gradient" or acc.worst_first_move_error <= target:
             options.append(entry)
+    if want == "explicit":
+        options = [o for o in options if o[1].method == "active_set"]
     _, choice, tables, accuracy = min(options, key=lambda o: (o[3].worst_first_move_error > target, o[0]))
+    if want in ("auto", "explicit") and explicit_for is not None:
+        das = next(o for o in options if o[1].method == "active_set")
+        iterative_bound = (
+            min(o[1].bound_estimate for o in options if o[3].worst_first_move_error <= target)
+            if any(o[3].worst_first_move_error <= target for o in options)
+            else None
+        )
+        try:
+            xt, cert = explicit_for(das[2], want == "auto")
+        except ExplicitNotUsed as exc:
+            if want == "explicit":
+                raise
+            notes.append(f"explicit law not used: {exc}")
+        else:
+            xacc = accuracy_of(xt)
+            fits = cert.table_bytes <= config.solver.max_table_bytes
+            good = xacc.worst_first_move_error <= target
+            cheaper = iterative_bound is None or cert.certified_m4_instructions < iterative_bound
+            notes.append(
+                f"explicit law: {cert.regions} regions, {cert.laws} laws, tree of {cert.tree_nodes} nodes "
+                f"(depth {cert.tree_depth_max}), {cert.table_bytes} B of tables (cap "
+                f"{config.solver.max_table_bytes} B), certified {cert.certified_m4_instructions} M4 "
+                f"instructions, worst first-move error {xacc.worst_first_move_error:.3g} Nm"
+            )
+            if want == "explicit" and not fits:
+                raise ExplicitNotUsed(
+                    f"its tables need {cert.table_bytes} B, above solver.max_table_bytes = "
+                    f"{config.solver.max_table_bytes}"
+                )
+            if want == "explicit" or (fits and good and cheaper):
+                choice = SolverChoice(
+                    "explicit",
+                    0,
+                    das[1].selection,
+                    "config" if want == "explicit" else "analysis",
+                    0,
+                    cert.certified_m4_instructions,
+                    cert.certified_m4_instructions,
+                    "the complete partition (every input, proven); accuracy on " + ANALYSIS_SET,
+                    explicit=cert,
+                )
+                tables, accuracy = xt, xacc
+                notes.append("so the explicit law is used")
+            else:
+                why = [
+                    w
+                    for w, bad in (
+                        ("its tables exceed the cap", not fits),
+                        ("it misses the accuracy target", not good),
+                        ("it is not cheaper", not cheaper),
+                    )
+                    if bad
+                ]
+                notes.append("so it is not used: " + ", ".join(why))
     return replace(choice, notes=tuple(notes)), tables, accuracy
+
+
+class ExplicitNotUsed(RuntimeError):
+    """The explicit law cannot be used for a joint (too many regions, too large)."""
+
+
+#: ``auto`` tries the explicit law's tree only up to this many critical regions.
+AUTO_MAX_REGIONS = 400
 
 
 def fgm_budget(

@@ -5,7 +5,13 @@ from __future__ import annotations
 
 
 def multiply_adds(
-    moves: int, iterations: int, natural: bool, warm_start: bool, method: str = "fast_gradient"
+    moves: int,
+    iterations: int,
+    natural: bool,
+    warm_start: bool,
+    method: str = "fast_gradient",
+    xp_depth: int = 0,
+    xp_dim: int = 0,
 ) -> dict[str, int]:
     """Multiply-adds of one joint's tick in the C runtime, by path (counts of the loops; for the
     active set an upper bound per change, with every move active).
@@ -14,6 +20,8 @@ def multiply_adds(
     an active bound that uses the whole budget.
     """
     affine = (2 if natural else 4) * moves
+    if method == "explicit":  # the walk: a dot product per node; the leaf's law
+        return {"fast": xp_dim, "per_iteration": xp_dim, "worst": (xp_depth + 1) * xp_dim}
     if method == "active_set":
         # a change: multiplier rates |A||F|, the step |F|, then a downdate (|F|-1)^2 or a
         # bordering 2|F|^2 + |F|; at most 2 m^2 + 2 m. Then the gradient and one refinement, 2 m^2.
@@ -82,3 +90,21 @@ def das_bound(moves: int, budget: int, selection: int) -> int:
 def fgm_tick_cost(moves: int, iterations: int) -> int:
     """Estimated instructions of a constrained fast-gradient tick."""
     return _M4_STEP + iterations * (_M4_FGM_ITER[0] * moves * moves + _M4_FGM_ITER[1] * moves)
+
+
+# The explicit law's step (fj_xp_eval inside fj_mpc_step_valid): a fixed part (input checks,
+# theta, the law's evaluation and the clamp) and a part per node of the walk, each linear in the
+# parameter length d. Calibrated on QEMU -icount counts (tests/test_firmware.py checks that no
+# measured step exceeds the certificate).
+_M4_XP = {"base": 170, "base_dim": 6, "node": 16, "node_dim": 4}
+
+
+def explicit_tick_cost(depth: int, dim: int) -> int:
+    """Cortex-M4F instructions of one joint's explicit step whose walk visits ``depth`` nodes."""
+    c = _M4_XP
+    return c["base"] + c["base_dim"] * dim + depth * (c["node"] + c["node_dim"] * dim)
+
+
+def explicit_table_bytes(planes: int, nodes: int, laws: int, dim: int, real_bytes: int) -> int:
+    """Flash of the explicit law's tables: planes and laws of d + 1 reals, nodes of three shorts."""
+    return (planes + laws) * (dim + 1) * real_bytes + nodes * 3 * 2

@@ -4,7 +4,8 @@ warm-start shift, the active set's inverses, cast to the target precision in :cl
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -95,12 +96,25 @@ class SolverTables:
     selection: int = 1  #: active set: add the largest violation (0) or the largest dual gain (1)
     hinv1: np.ndarray | None = None  #: active set: (M, M, M), block k the inverse with move k bound
     refine: bool = True  #: active set: refine the free moves once from the gradient at the end
+    # the explicit law (method "explicit"); the active-set fields above then serve only solve_qp
+    xp_planes: np.ndarray | None = None  #: (planes, d + 1): plane k is xp_planes[k, :d] . theta <= [k, d]
+    xp_nodes: np.ndarray | None = None  #: (nodes, 3) int: plane, child if true, child if false
+    xp_laws: np.ndarray | None = None  #: (laws, d + 1): v_0 = xp_laws[l, :d] . theta + xp_laws[l, d]
+    xp_root: int = 0  #: first node, or -(law + 1) when one law covers everything
+    xp_depth: int = 0  #: most comparisons on any path (the loop bound of the C walk)
+    xp_free_law: int = -1  #: the law of the unconstrained region (status UNCONSTRAINED), -1: none
+    xp_limits: tuple[Any, Any] | None = None  #: (tau_m_min, tau_m_max) in the target precision
 
     @property
     def scratch_len(self) -> int:
         """Reals of scratch the C solve needs (FJ_SCRATCH_LEN / FJ_SCRATCH_LEN_AS)."""
         m = self.hs.shape[0]
         return 4 * m if self.method == "fast_gradient" else 8 * m + m * m
+
+    @property
+    def xp_dim(self) -> int:
+        """Length d of the explicit law's parameter theta (0 without the law)."""
+        return 0 if self.xp_planes is None else int(self.xp_planes.shape[1] - 1)
 
     @property
     def dtype(self) -> np.dtype:
@@ -174,3 +188,41 @@ def first_change_inverses(h: np.ndarray) -> np.ndarray:
         inv = np.linalg.inv(a[np.ix_(keep, keep)])
         out[k, : m - 1, : m - 1] = 0.5 * (inv + inv.T)
     return out
+
+
+def explicit_tables(
+    das: SolverTables, tree: Any, laws: np.ndarray, free_law: int, tau_m_min: float, tau_m_max: float
+) -> SolverTables:
+    """The active-set tables ``das`` (for solve_qp's other bounds) with the explicit law added:
+    only the planes and laws the tree uses, renumbered, in the target precision."""
+    dt = das.dtype
+    used_laws = sorted(
+        {int(-c - 1) for c in tree.children.reshape(-1) if c < 0}
+        | ({int(-tree.root - 1)} if tree.root < 0 else set())
+    )
+    law_index = {old: new for new, old in enumerate(used_laws)}
+    planes: list[tuple[float, ...]] = []
+    plane_index: dict[tuple[float, ...], int] = {}
+    nodes = np.zeros((len(tree.nodes), 3), dtype=np.int64)
+
+    def child(c: int) -> int:
+        return int(c) if c >= 0 else -(law_index[int(-c - 1)] + 1)
+
+    for k, row in enumerate(tree.nodes):
+        key = tuple(float(v) for v in row.astype(dt))
+        if key not in plane_index:
+            plane_index[key] = len(planes)
+            planes.append(key)
+        nodes[k] = (plane_index[key], child(tree.children[k, 0]), child(tree.children[k, 1]))
+    d = laws.shape[1] - 1
+    return replace(
+        das,
+        method="explicit",
+        xp_planes=np.array(planes, dtype=dt).reshape(-1, d + 1),
+        xp_nodes=nodes,
+        xp_laws=laws[used_laws].astype(dt),
+        xp_root=child(tree.root),
+        xp_depth=int(tree.depth_max),
+        xp_free_law=law_index.get(free_law, -1),
+        xp_limits=(dt.type(tau_m_min), dt.type(tau_m_max)),
+    )

@@ -5,6 +5,7 @@ can measure offline what a fixed budget buys.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -73,6 +74,39 @@ def affine(ax: np.ndarray, ar: np.ndarray, x: np.ndarray, xd: np.ndarray, natura
     return col(ax[:, 0]) * x[0] + col(ax[:, 1]) * x[1] + col(ar[:, 0]) * xd[0] + col(ar[:, 1]) * xd[1]
 
 
+def explicit_theta(t: SolverTables, x: np.ndarray, xd: np.ndarray, c: Any) -> list[Any]:
+    """The parameter of the explicit law as the C code forms it (SPEC section 10)."""
+    if t.natural:
+        return [x[0] - xd[0], x[1] - xd[1], c]
+    out = [x[0], x[1], xd[0]]
+    if t.xp_dim == 5:
+        out.append(xd[1])
+    return out + [c]
+
+
+def explicit_law(t: SolverTables, theta: list[Any]) -> tuple[Any, int]:
+    """Twin of ``fj_xp_eval``: walk the tree, evaluate the leaf's law (sums left to right).
+    Returns (v_0 before the clamp, law index)."""
+    assert t.xp_planes is not None and t.xp_nodes is not None and t.xp_laws is not None
+    d = t.xp_dim
+    nxt = t.xp_root
+    for _ in range(t.xp_depth):
+        if nxt < 0:
+            break
+        plane_no, if_true, if_false = (int(v) for v in t.xp_nodes[nxt])
+        p = t.xp_planes[plane_no]
+        acc = p[0] * theta[0]
+        for i in range(1, d):
+            acc = acc + p[i] * theta[i]
+        nxt = if_true if acc <= p[d] else if_false
+    law = -nxt - 1 if nxt < 0 else 0
+    k = t.xp_laws[law]
+    acc = k[0] * theta[0]
+    for i in range(1, d):
+        acc = acc + k[i] * theta[i]
+    return acc + k[d], int(law)
+
+
 def solve(
     t: SolverTables,
     x: np.ndarray,
@@ -92,6 +126,20 @@ def solve(
     hi_t = np.asarray(hi, dt)
     unc = affine(t.ux, t.ur, x, xd, t.natural)
     inside = np.all((unc >= lo_t) & (unc <= hi_t), axis=0)
+    if t.method == "explicit":  # solve_qp: the active set, then the law for the first move
+        t_das = replace(t, method="active_set")
+        out, used = solve(t_das, x, xd, lo_t, hi_t, u0)
+        assert t.xp_limits is not None
+        lo_m, hi_m = t.xp_limits
+        if out.ndim == 1:
+            return _explicit_first(t, x, xd, lo_t, hi_t, lo_m, hi_m, out), used
+        lo_b = np.broadcast_to(lo_t, out.shape[1:])
+        hi_b = np.broadcast_to(hi_t, out.shape[1:])
+        for col in range(out.shape[1]):
+            out[:, col] = _explicit_first(
+                t, x[:, col], xd[:, col], lo_b[col], hi_b[col], lo_m, hi_m, out[:, col]
+            )
+        return out, used
     if t.method == "active_set":
         out = np.array(unc, copy=True)
         gv = affine(t.gx, t.gr, x, xd, t.natural)
@@ -111,6 +159,18 @@ def solve(
     out = np.where(inside, unc, z)
     used = np.where(inside, 0, t.iterations)
     return out, used
+
+
+def _explicit_first(t: SolverTables, x: Any, xd: Any, lo: Any, hi: Any, lo_m: Any, hi_m: Any, u: np.ndarray):
+    """``fj_mpc_solve_cold`` for the explicit kind: with bounds of the configured width the
+    first move comes from the law (c = lo - tau_m_min), else it stays the active set's."""
+    with np.errstate(all="ignore"):
+        c = lo - lo_m
+        if c + hi_m == hi:
+            v, _ = explicit_law(t, explicit_theta(t, x, xd, c))
+            u = u.copy()
+            u[0] = clip(np.array(v), lo_m, hi_m)[()] + c
+    return u
 
 
 def _lower_mirrored(a: np.ndarray) -> np.ndarray:
@@ -380,6 +440,13 @@ class StepTwin:
 
     def _valid(self, x: np.ndarray, xd: np.ndarray, a: Any) -> tuple[Any, Any, int, int]:
         """``fj_mpc_step_valid``: bounds, warm start, solve, output guard."""
+        if self.t.method == "explicit":
+            v, law = explicit_law(self.t, explicit_theta(self.t, x, xd, a))
+            if not np.isfinite(v):
+                return self._fallback(), self.t.dtype.type(0), 0, STATUS_NUMERIC
+            tau_m = clip(np.array(v), self.lo_m, self.hi_m)[()]
+            free = law == self.t.xp_free_law and tau_m == v
+            return tau_m, tau_m + a, 0, STATUS_UNCONSTRAINED if free else STATUS_CONSTRAINED
         lo = self.lo_m + a
         hi = self.hi_m + a
         u0 = matvec(self.t.shift, self.u_warm) if self.warm_start else np.zeros_like(self.u_warm)

@@ -1,0 +1,75 @@
+/**
+ * @file fj_mpc.h
+ * @brief fjgen runtime: box-constrained MPC step for one elastic joint.
+ *
+ * Hand-written, generic over the problem size: the generated code supplies the constant tables
+ * of each joint in an fj_joint_f32 / fj_joint_f64 descriptor and the caller-owned buffers.
+ * The runtime never allocates, keeps no state of its own and uses no libm.
+ *
+ * Numbers computed offline by fjgen (see report.md next to the generated code):
+ *   gx, gr  gradient maps:                 G/L = gx x + gr x_d   (MNR: gx (x - x_d))
+ *           (fast gradient: scaled by 1/L; active set: G itself)
+ *   ux, ur  unconstrained move maps:       U*  = ux x + ur x_d   (MNR: ux (x - x_d))
+ *   hs      fast gradient: iteration matrix I - 2H/L, beta the momentum, shift the warm-start
+ *           map; active set: the QP Hessian 2H, with hinv = (2H)^-1.
+ *   xp_*    explicit law: a binary search tree over hyperplanes of theta (each node one dot
+ *           product and a compare), each leaf an affine first-move law v_0 = k . theta + k_0,
+ *           the step clamps v_0 to the motor limits (SPEC section 10).
+ *
+ * Compile with an ISO C mode (-std=c99 or later) and without -ffast-math: the finiteness checks
+ * rely on IEEE arithmetic, and contracting a*b+c into fma would break bit-equality with the host.
+ */
+#ifndef FJ_MPC_H
+#define FJ_MPC_H
+
+#include <stddef.h>
+
+/** Largest number of free moves the runtime handles (matches fjgen's MAX_MOVES). */
+#define FJ_MAX_MOVES 50
+/** Scratch buffer length (in reals) that fj_mpc_step / fj_mpc_solve need for m moves. */
+#define FJ_SCRATCH_LEN(m) (4 * (m))
+/** Scratch length (in reals) of the active-set method: the 4 m of FJ_SCRATCH_LEN, then an
+ *  m x m block and 4 m more. */
+#define FJ_SCRATCH_LEN_AS(m) ((8 * (m)) + ((m) * (m)))
+/** Solver kinds of fj_joint.method. */
+#define FJ_METHOD_FAST_GRADIENT 0
+#define FJ_METHOD_ACTIVE_SET 1
+#define FJ_METHOD_EXPLICIT 2
+/** Longest parameter of the explicit law: MCR (tau, tau', tau_d, tau_d', c). */
+#define FJ_XP_MAX_DIM 5
+/** Observer state length (in reals): primed, momentum0, integral, tau_f_hat, tau_m_prev, tau_prev. */
+#define FJ_DOB_STATE_LEN 6
+
+/** Unconstrained optimum inside the box: the returned moves are the exact QP solution. */
+#define FJ_STATUS_UNCONSTRAINED 0
+/** A bound is active: the solver ran (fast gradient: its full budget; active set: until no bound
+ *  is violated, at most its budget of changes; explicit law: a law other than the unconstrained one). */
+#define FJ_STATUS_CONSTRAINED 1
+/** A used input was NaN or infinite: fallback torque, warm start cleared. */
+#define FJ_STATUS_BAD_INPUT 2
+/** An intermediate result overflowed: fallback torque, warm start cleared. */
+#define FJ_STATUS_NUMERIC 3
+/** fj_mpc_solve_cold only: bounds not finite or u_min > u_max; nothing solved. */
+#define FJ_STATUS_BAD_ARGUMENT 4
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define FJ_REAL float
+#define FJ_NAME(name) name##_f32
+#include "fj_mpc_decl.inc"
+#undef FJ_REAL
+#undef FJ_NAME
+
+#define FJ_REAL double
+#define FJ_NAME(name) name##_f64
+#include "fj_mpc_decl.inc"
+#undef FJ_REAL
+#undef FJ_NAME
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* FJ_MPC_H */

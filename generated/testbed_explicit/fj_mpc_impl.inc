@@ -1,0 +1,679 @@
+/* Implementation of one precision of the fjgen runtime. Included by fj_mpc_f32.c and
+ * fj_mpc_f64.c with FJ_REAL and FJ_NAME(name) defined. The numpy twin of this code is
+ * fjgen.solvers.twin (solve, box_das, StepTwin): keep the two in the same operation order. */
+
+/* 1 when v is neither NaN nor infinite (v - v is NaN exactly for those). */
+static int FJ_NAME(fj_finite)(FJ_REAL v)
+{
+    const FJ_REAL d = v - v;
+    return (d == d) ? 1 : 0;
+}
+
+static FJ_REAL FJ_NAME(fj_clip)(FJ_REAL v, FJ_REAL lo, FJ_REAL hi)
+{
+    return (v < lo) ? lo : ((v > hi) ? hi : v);
+}
+
+/* out = a x + r x_d, or a (x - x_d) for the natural reference; a, r are m x 2. */
+static void FJ_NAME(fj_affine)(const FJ_NAME(fj_joint) *jt, const FJ_REAL *a, const FJ_REAL *r,
+                               const FJ_REAL x[2], const FJ_REAL x_d[2], FJ_REAL *out)
+{
+    int i;
+    const int m = jt->n_moves;
+    if (jt->natural_reference != 0) {
+        const FJ_REAL e0 = x[0] - x_d[0];
+        const FJ_REAL e1 = x[1] - x_d[1];
+        for (i = 0; i < m; ++i) {
+            out[i] = (a[2 * i] * e0) + (a[(2 * i) + 1] * e1);
+        }
+    } else {
+        for (i = 0; i < m; ++i) {
+            out[i] = (((a[2 * i] * x[0]) + (a[(2 * i) + 1] * x[1])) + (r[2 * i] * x_d[0])) +
+                     (r[(2 * i) + 1] * x_d[1]);
+        }
+    }
+}
+
+/* The explicit law (SPEC section 10): theta = (tau - tau_d, tau' - tau_d', c) for MNR, or
+ * (tau, tau', tau_d[, tau_d'], c) for MCR, c the shift of the bounds; walk the tree (at most
+ * xp_depth nodes, each one dot product and a compare), evaluate the leaf's law. Writes v_0 before
+ * the clamp and returns the law's index. */
+static int FJ_NAME(fj_xp_eval)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const FJ_REAL x_d[2],
+                               FJ_REAL c, FJ_REAL *v)
+{
+    FJ_REAL th[FJ_XP_MAX_DIM];
+    const int d = jt->xp_dim;
+    const FJ_REAL *k;
+    FJ_REAL acc;
+    int next = jt->xp_root;
+    int law = 0;
+    int n;
+    int i;
+    int step;
+
+    if (jt->natural_reference != 0) {
+        th[0] = x[0] - x_d[0];
+        th[1] = x[1] - x_d[1];
+        n = 2;
+    } else {
+        th[0] = x[0];
+        th[1] = x[1];
+        th[2] = x_d[0];
+        n = 3;
+        if (d == FJ_XP_MAX_DIM) {
+            th[3] = x_d[1];
+            n = 4;
+        }
+    }
+    th[n] = c;
+    for (step = 0; (step < jt->xp_depth) && (next >= 0); ++step) {
+        const short *node = &jt->xp_nodes[3 * next];
+        const FJ_REAL *p = &jt->xp_planes[(int)node[0] * (d + 1)];
+        acc = p[0] * th[0];
+        for (i = 1; i < d; ++i) {
+            acc += p[i] * th[i];
+        }
+        next = (acc <= p[d]) ? (int)node[1] : (int)node[2];
+    }
+    if (next < 0) {
+        law = -next - 1;
+    }
+    k = &jt->xp_laws[law * (d + 1)];
+    acc = k[0] * th[0];
+    for (i = 1; i < d; ++i) {
+        acc += k[i] * th[i];
+    }
+    *v = acc + k[d];
+    return law;
+}
+
+/* The active-set method keeps minv = (A_FF)^-1, symmetric, as its lower triangle only: entry
+ * (a, b) with b <= a at minv[a * m + b]. */
+
+/* y = minv w for the nf x nf symmetric minv (lower triangle), summed over b in order. */
+static void FJ_NAME(fj_symv)(const FJ_REAL *minv, int m, const FJ_REAL *w, int nf, FJ_REAL *y)
+{
+    int a;
+    int b;
+    for (a = 0; a < nf; ++a) {
+        const FJ_REAL *row = &minv[a * m];
+        FJ_REAL acc = row[0] * w[0];
+        for (b = 1; b <= a; ++b) {
+            acc += row[b] * w[b];
+        }
+        for (b = a + 1; b < nf; ++b) {
+            acc += minv[(b * m) + a] * w[b];
+        }
+        y[a] = acc;
+    }
+}
+
+/* Remove position k from the free set: Schur downdate of src = (A_FF)^-1 by its pivot row d
+ * (gathered beforehand) into dst, compacting rows and columns (dst may be src: every write goes
+ * to a lower-triangle position already read). Also takes the step uf -= st d of the free moves
+ * and compacts them and the index list idx (nf entries each). */
+static void FJ_NAME(fj_das_downdate)(const FJ_REAL *src, FJ_REAL *dst, int m, const FJ_REAL *d, int k,
+                                     int nf, FJ_REAL st, FJ_REAL *uf, unsigned char *idx)
+{
+    const FJ_REAL piv = d[k];
+    int a;
+    int b;
+    for (a = 0; a < k; ++a) { /* rows before k keep their place */
+        const FJ_REAL c = d[a] / piv;
+        const FJ_REAL *in = &src[a * m];
+        FJ_REAL *out = &dst[a * m];
+        for (b = 0; b <= a; ++b) {
+            out[b] = in[b] - (c * d[b]);
+        }
+        uf[a] -= st * d[a];
+    }
+    for (a = k + 1; a < nf; ++a) { /* rows after k move up by one, columns after k left */
+        const FJ_REAL c = d[a] / piv;
+        const FJ_REAL *in = &src[a * m];
+        FJ_REAL *out = &dst[(a - 1) * m];
+        for (b = 0; b < k; ++b) {
+            out[b] = in[b] - (c * d[b]);
+        }
+        for (b = k + 1; b <= a; ++b) {
+            out[b - 1] = in[b] - (c * d[b]);
+        }
+        idx[a - 1] = idx[a];
+        uf[a - 1] = uf[a] - (st * d[a]);
+    }
+}
+
+/* Append variable i to the free set: border minv = (A_FF)^-1 with column A[F, i]. w, y: nf
+ * reals of workspace. Returns 0 (minv unchanged) when the bordered matrix is not numerically
+ * positive definite. */
+static int FJ_NAME(fj_das_border)(FJ_REAL *minv, int m, const FJ_REAL *am, int i, int nf,
+                                  unsigned char *idx, FJ_REAL *w, FJ_REAL *y)
+{
+    const FJ_REAL *col = &am[i * m]; /* A is symmetric: row i is column i */
+    FJ_REAL sig = col[i];
+    int a;
+    int ok = 0;
+    for (a = 0; a < nf; ++a) {
+        w[a] = col[idx[a]];
+    }
+    FJ_NAME(fj_symv)(minv, m, w, nf, y);
+    for (a = 0; a < nf; ++a) {
+        sig -= w[a] * y[a];
+    }
+    if (sig > (FJ_REAL)0) {
+        FJ_REAL *last = &minv[nf * m];
+        for (a = 0; a < nf; ++a) {
+            const FJ_REAL c = y[a] / sig;
+            FJ_REAL *row = &minv[a * m];
+            int b;
+            for (b = 0; b <= a; ++b) {
+                row[b] += c * y[b];
+            }
+            last[a] = -c;
+        }
+        last[nf] = (FJ_REAL)1 / sig;
+        idx[nf] = (unsigned char)i;
+        ok = 1;
+    }
+    return ok;
+}
+
+/* One step of iterative refinement of the free moves: uf -= minv (A u + G)_F with the moves at
+ * their bounds in u (G from the tables, not from the large u*). w, y: nf reals of workspace. */
+static void FJ_NAME(fj_das_refine)(const FJ_NAME(fj_joint) *jt, const FJ_REAL *g, const FJ_REAL *minv,
+                                   int nf, const unsigned char *idx, FJ_REAL *uf, FJ_REAL *u, FJ_REAL *w,
+                                   FJ_REAL *y)
+{
+    const int m = jt->n_moves;
+    int a;
+    int b;
+    for (a = 0; a < nf; ++a) {
+        u[idx[a]] = uf[a];
+    }
+    for (a = 0; a < nf; ++a) {
+        const FJ_REAL *row = &jt->hs[(int)idx[a] * m];
+        FJ_REAL acc = g[idx[a]];
+        for (b = 0; b < m; ++b) {
+            acc += row[b] * u[b];
+        }
+        w[a] = acc;
+    }
+    FJ_NAME(fj_symv)(minv, m, w, nf, y);
+    for (a = 0; a < nf; ++a) {
+        uf[a] -= y[a];
+    }
+}
+
+/* Dual active-set method (Goldfarb-Idnani, specialised to bounds) for min 1/2 u'Au + g'u over
+ * the box, A = 2H (jt->hs), started at the unconstrained optimum: u holds u* on entry and the
+ * solution on return. Every iterate is optimal on its free set F with the other moves at their
+ * bounds; minv = (A_FF)^-1 and the free moves uf are kept packed in free-set order, so a change
+ * costs O(|F| m). Each step pushes the free move with the largest violation (jt->selection 0)
+ * or the largest dual gain violation^2 / minv_pp (1) to its bound, dropping first any bound
+ * whose multiplier would turn negative; at most jt->iterations changes. With jt->refine, when no
+ * bound is violated one step of iterative refinement recomputes the free moves from the gradient
+ * G (not from the large u*), which keeps the float result accurate on ill-conditioned weights,
+ * and the search goes on if that moved a free move past its bound.
+ * minv starts as the table (2H)^-1; after the first change it is the table hinv1 (when given)
+ * or the work copy that the downdates write.
+ * g: G (read only with jt->refine). scratch: the signs of the active bounds (m reals), then
+ * from 4 m on minv (m x m), uf, w, y, lam (m each); u may be scratch[3 m .. 4 m), g
+ * scratch[m .. 2 m). Returns the number of changes. */
+static int FJ_NAME(fj_box_das)(const FJ_NAME(fj_joint) *jt, FJ_REAL lo, FJ_REAL hi, FJ_REAL *u,
+                               const FJ_REAL *g, FJ_REAL *scratch)
+{
+    const int m = jt->n_moves;
+    const FJ_REAL *am = jt->hs;
+    const FJ_REAL zero = (FJ_REAL)0;
+    const FJ_REAL tol = jt->tol;
+    FJ_REAL *work = &scratch[4 * m];
+    const int gain = jt->selection; /* 1: largest dual gain, 0: largest violation */
+    FJ_REAL *minv = &work[0];
+    FJ_REAL *uf = &work[m * m];
+    FJ_REAL *w = &work[(m * m) + m];
+    FJ_REAL *y = &work[(m * m) + (2 * m)];
+    FJ_REAL *lam = &work[(m * m) + (3 * m)];
+    FJ_REAL *sgn = &scratch[0]; /* per active entry: +1 at the upper bound, -1 at the lower */
+    const FJ_REAL *cur = jt->hinv;    /* minv until the first downdate, then the work copy */
+    unsigned char fidx[FJ_MAX_MOVES]; /* free moves, in minv order */
+    unsigned char aidx[FJ_MAX_MOVES]; /* moves at a bound */
+    FJ_REAL t_prev = zero; /* step length of the last change, its multiplier step still pending */
+    int pending = 0;       /* active entries whose step t_prev y is pending */
+    int refined = 0;       /* 1: refined at least once */
+    int failed = 0;        /* 1: stopped on a numerically singular step */
+    int nf = m;
+    int na = 0;
+    int changes = 0;
+    int passes = 1;        /* 0 once the search (and refinement) is done */
+    int i;
+    int a;
+    int b;
+
+    for (i = 0; i < m; ++i) {
+        fidx[i] = (unsigned char)i;
+        uf[i] = u[i];
+    }
+    while (passes != 0) {
+        const int start = changes;
+        int searching = 1;
+        while ((searching != 0) && (changes < jt->iterations)) {
+            FJ_REAL best = zero;
+            FJ_REAL s = zero;
+            FJ_REAL lam_p = zero;
+            int kp = -1;
+            int adding = 1;
+            if (gain != 0) {
+                for (a = 0; a < nf; ++a) {
+                    const FJ_REAL over = uf[a] - hi;
+                    const FJ_REAL under = lo - uf[a];
+                    if ((over > tol) || (under > tol)) {
+                        const FJ_REAL viol = (over > under) ? over : under;
+                        const FJ_REAL score = (viol * viol) / cur[(a * m) + a];
+                        if ((kp < 0) || (score > best)) {
+                            best = score;
+                            kp = a;
+                            s = (over > under) ? (FJ_REAL)1 : (FJ_REAL)-1;
+                        }
+                    }
+                }
+            } else if (nf > 0) {
+                /* largest violation: decided by the largest and the smallest free move (the first of
+                 * equal ones); the upper bound wins a tie */
+                int kmax = 0;
+                int kmin = 0;
+                FJ_REAL vmax = uf[0];
+                FJ_REAL vmin = uf[0];
+                FJ_REAL over;
+                FJ_REAL under;
+                for (a = 1; a < nf; ++a) {
+                    const FJ_REAL v = uf[a];
+                    if (v > vmax) {
+                        vmax = v;
+                        kmax = a;
+                    }
+                    if (v < vmin) {
+                        vmin = v;
+                        kmin = a;
+                    }
+                }
+                over = vmax - hi;
+                under = lo - vmin;
+                if ((over > tol) && !(under > over)) {
+                    kp = kmax;
+                    s = (FJ_REAL)1;
+                } else if (under > tol) {
+                    kp = kmin;
+                    s = (FJ_REAL)-1;
+                } else {
+                    kp = -1;
+                }
+            } else {
+                kp = -1;
+            }
+            if (kp < 0) {
+                searching = 0;
+            }
+            while ((searching != 0) && (adding != 0) && (changes < jt->iterations)) {
+                const int p = (int)fidx[kp];
+                const FJ_REAL bound = (s > zero) ? hi : lo;
+                const FJ_REAL *rowk = &cur[kp * m];
+                FJ_REAL dpp;
+                /* w = row kp of the symmetric minv: the step direction of the free moves */
+                for (a = 0; a <= kp; ++a) {
+                    w[a] = rowk[a];
+                }
+                for (a = kp + 1; a < nf; ++a) {
+                    w[a] = cur[(a * m) + kp];
+                }
+                dpp = w[kp];
+                if (!(dpp > zero)) {
+                    searching = 0; /* numerically singular: keep the current point */
+                    failed = 1;
+                } else {
+                    const FJ_REAL t_full = (s * (uf[kp] - bound)) / dpp;
+                    FJ_REAL t_block = zero;
+                    FJ_REAL t;
+                    FJ_REAL st;
+                    int blocking = -1;
+                    for (b = 0; b < na; ++b) {
+                        const FJ_REAL *row = &am[(int)aidx[b] * m];
+                        FJ_REAL acc = row[fidx[0]] * w[0];
+                        FJ_REAL rate;
+                        if (b < pending) {
+                            lam[b] += t_prev * y[b]; /* the multiplier step of the previous change */
+                        }
+                        for (a = 1; a < nf; ++a) {
+                            acc += row[fidx[a]] * w[a];
+                        }
+                        rate = (sgn[b] * s) * acc;
+                        y[b] = rate;
+                        if (rate < zero) {
+                            const FJ_REAL ratio = lam[b] / -rate;
+                            if ((blocking < 0) || (ratio < t_block)) {
+                                t_block = ratio;
+                                blocking = b;
+                            }
+                        }
+                    }
+                    t = ((blocking < 0) || (t_full <= t_block)) ? t_full : t_block;
+                    st = s * t;
+                    t_prev = t; /* lam += t y is taken at the next change's rates, or below */
+                    pending = na;
+                    lam_p += t;
+                    ++changes;
+                    if ((blocking < 0) || (t_full <= t_block)) {
+                        /* p reaches its bound: it leaves the free set */
+                        if ((cur == jt->hinv) && (jt->hinv1 != NULL)) {
+                            /* the first change: the downdated inverse is a table */
+                            cur = &jt->hinv1[kp * m * m];
+                            for (a = 0; a < kp; ++a) {
+                                uf[a] -= st * w[a];
+                            }
+                            for (a = kp + 1; a < nf; ++a) {
+                                fidx[a - 1] = fidx[a];
+                                uf[a - 1] = uf[a] - (st * w[a]);
+                            }
+                        } else {
+                            FJ_NAME(fj_das_downdate)(cur, minv, m, w, kp, nf, st, uf, fidx);
+                            cur = minv;
+                        }
+                        --nf;
+                        aidx[na] = (unsigned char)p;
+                        sgn[na] = s;
+                        lam[na] = lam_p;
+                        u[p] = bound;
+                        ++na;
+                        adding = 0;
+                    } else {
+                        /* a multiplier reaches zero first: that bound is dropped, p stays at kp */
+                        const int q = (int)aidx[blocking];
+                        for (a = 0; a < nf; ++a) {
+                            uf[a] -= st * w[a];
+                        }
+                        for (b = 0; b < na; ++b) { /* the multiplier step now: bordering reuses y */
+                            lam[b] += t * y[b];
+                        }
+                        pending = 0;
+                        if (cur != minv) { /* still the table: bordering needs the work copy */
+                            for (a = 0; a < nf; ++a) {
+                                for (b = 0; b <= a; ++b) {
+                                    minv[(a * m) + b] = cur[(a * m) + b];
+                                }
+                            }
+                            cur = minv;
+                        }
+                        if (FJ_NAME(fj_das_border)(minv, m, am, q, nf, fidx, w, y) == 0) {
+                            searching = 0;
+                            failed = 1;
+                        } else {
+                            uf[nf] = u[q];
+                            ++nf;
+                            --na; /* the last entry takes the dropped one's place */
+                            aidx[blocking] = aidx[na];
+                            sgn[blocking] = sgn[na];
+                            lam[blocking] = lam[na];
+                        }
+                    }
+                }
+            }
+        }
+        /* No bound violated (or the budget spent): refine the free moves, then look again, since
+         * refining may push one past its bound; stop once a pass changes nothing. */
+        if ((jt->refine == 0) || (failed != 0) || ((changes == start) && (refined != 0))) {
+            passes = 0;
+        } else {
+            for (b = 0; b < pending; ++b) {
+                lam[b] += t_prev * y[b]; /* y is the refinement's workspace */
+            }
+            pending = 0;
+            FJ_NAME(fj_das_refine)(jt, g, cur, nf, fidx, uf, u, w, y);
+            refined = 1;
+            if (changes >= jt->iterations) {
+                passes = 0;
+            }
+        }
+    }
+    for (a = 0; a < nf; ++a) { /* the moves at a bound hold it exactly; clip the free ones */
+        u[fidx[a]] = FJ_NAME(fj_clip)(uf[a], lo, hi);
+    }
+    return changes;
+}
+
+int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const FJ_REAL x_d[2],
+                          FJ_REAL lo, FJ_REAL hi, FJ_REAL *u, FJ_REAL *scratch, int *iterations)
+{
+    const int m = jt->n_moves;
+    const FJ_REAL beta = jt->beta;
+    FJ_REAL *c = &scratch[0];
+    FJ_REAL *y = &scratch[m];
+    FJ_REAL *zp = &scratch[2 * m];
+    int i;
+    int inside = 1;
+    int status;
+
+    /* Fast path (SPEC section 5): the unconstrained optimum, exact when it lies in the box. */
+    FJ_NAME(fj_affine)(jt, jt->ux, jt->ur, x, x_d, y);
+    for (i = 0; i < m; ++i) {
+        if (!((y[i] >= lo) && (y[i] <= hi))) {
+            inside = 0;
+        }
+    }
+    if (inside != 0) {
+        for (i = 0; i < m; ++i) {
+            u[i] = y[i];
+        }
+        *iterations = 0;
+        status = FJ_STATUS_UNCONSTRAINED;
+    } else if (jt->method != FJ_METHOD_FAST_GRADIENT) { /* active set (also solve_qp of the explicit law) */
+        for (i = 0; i < m; ++i) {
+            u[i] = y[i];
+        }
+        if (jt->refine != 0) { /* G, for the refinement; the unconstrained optimum is in u now */
+            FJ_NAME(fj_affine)(jt, jt->gx, jt->gr, x, x_d, y);
+        }
+        *iterations = FJ_NAME(fj_box_das)(jt, lo, hi, u, y, scratch);
+        status = FJ_STATUS_CONSTRAINED;
+    } else {
+        /* Projected fast gradient, constant momentum, fixed budget:
+         * y = z + beta (z - z_prev);  z = clip((I - 2H/L) y - G/L). */
+        int j;
+        int k;
+        FJ_NAME(fj_affine)(jt, jt->gx, jt->gr, x, x_d, c);
+        for (i = 0; i < m; ++i) {
+            u[i] = FJ_NAME(fj_clip)(u[i], lo, hi);
+            zp[i] = u[i];
+        }
+        for (k = 0; k < jt->iterations; ++k) {
+            for (i = 0; i < m; ++i) {
+                y[i] = u[i] + (beta * (u[i] - zp[i]));
+                zp[i] = u[i];
+            }
+            for (i = 0; i < m; ++i) {
+                const FJ_REAL *row = &jt->hs[i * m];
+                FJ_REAL acc = row[0] * y[0];
+                for (j = 1; j < m; ++j) {
+                    acc += row[j] * y[j];
+                }
+                u[i] = FJ_NAME(fj_clip)(acc - c[i], lo, hi);
+            }
+        }
+        *iterations = jt->iterations;
+        status = FJ_STATUS_CONSTRAINED;
+    }
+    return status;
+}
+
+int FJ_NAME(fj_mpc_solve_cold)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2],
+                               const FJ_REAL x_d[2], FJ_REAL lo, FJ_REAL hi, FJ_REAL *u,
+                               FJ_REAL *scratch, int *iterations)
+{
+    int i;
+    int status = FJ_STATUS_BAD_ARGUMENT;
+    for (i = 0; i < jt->n_moves; ++i) {
+        u[i] = (FJ_REAL)0;
+    }
+    *iterations = 0;
+    if ((FJ_NAME(fj_finite)(lo) != 0) && (FJ_NAME(fj_finite)(hi) != 0) && (lo <= hi)) {
+        status = FJ_NAME(fj_mpc_solve)(jt, x, x_d, lo, hi, u, scratch, iterations);
+        if (jt->method == FJ_METHOD_EXPLICIT) {
+            /* bounds of the configured width: the first move from the law, the others stay the
+             * active set's */
+            const FJ_REAL c = lo - jt->tau_m_min;
+            if ((c + jt->tau_m_max) == hi) {
+                FJ_REAL v;
+                (void)FJ_NAME(fj_xp_eval)(jt, x, x_d, c, &v);
+                u[0] = FJ_NAME(fj_clip)(v, jt->tau_m_min, jt->tau_m_max) + c;
+            }
+        }
+    }
+    return status;
+}
+
+void FJ_NAME(fj_mpc_reset)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm)
+{
+    int i;
+    for (i = 0; i < jt->n_moves; ++i) {
+        u_warm[i] = (FJ_REAL)0;
+    }
+}
+
+/* The step after the input check: bounds, warm start, solve, output guard. */
+static void FJ_NAME(fj_mpc_step_valid)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL *scratch,
+                                       const FJ_REAL x[2], const FJ_REAL x_d[2], FJ_REAL a_q_hat,
+                                       FJ_NAME(fj_result) *res)
+{
+    const int m = jt->n_moves;
+    const FJ_REAL zero = (FJ_REAL)0;
+    FJ_REAL *u = &scratch[3 * m];
+    /* Input bounds from the motor limits and the pre-compensation (5): tau_m = u - a_q_hat. */
+    const FJ_REAL lo = jt->tau_m_min + a_q_hat;
+    const FJ_REAL hi = jt->tau_m_max + a_q_hat;
+    FJ_REAL tau_m;
+    FJ_REAL nan_if_not_finite = zero;
+    int finite;
+    int i;
+    int j;
+    int iterations = 0;
+    int status;
+
+    if (jt->method == FJ_METHOD_EXPLICIT) {
+        FJ_REAL v;
+        const int law = FJ_NAME(fj_xp_eval)(jt, x, x_d, a_q_hat, &v);
+        res->iterations = 0;
+        if (FJ_NAME(fj_finite)(v) == 0) {
+            res->tau_m = FJ_NAME(fj_clip)(zero, jt->tau_m_min, jt->tau_m_max);
+            res->u = zero;
+            res->status = FJ_STATUS_NUMERIC;
+        } else {
+            tau_m = FJ_NAME(fj_clip)(v, jt->tau_m_min, jt->tau_m_max);
+            res->tau_m = tau_m;
+            res->u = tau_m + a_q_hat;
+            res->status = ((law == jt->xp_free_law) && (tau_m == v)) ? FJ_STATUS_UNCONSTRAINED
+                                                                       : FJ_STATUS_CONSTRAINED;
+        }
+        return;
+    }
+    /* Start point: the previous solution advanced by one control period, or zero. */
+    for (i = 0; (i < m) && (jt->method == FJ_METHOD_FAST_GRADIENT); ++i) {
+        FJ_REAL acc = zero;
+        if (jt->warm_start != 0) {
+            const FJ_REAL *row = &jt->shift[i * m];
+            acc = row[0] * u_warm[0];
+            for (j = 1; j < m; ++j) {
+                acc += row[j] * u_warm[j];
+            }
+        }
+        u[i] = acc;
+    }
+
+    status = FJ_NAME(fj_mpc_solve)(jt, x, x_d, lo, hi, u, scratch, &iterations);
+
+    for (i = 0; i < m; ++i) {
+        nan_if_not_finite += u[i] - u[i]; /* 0 for every finite move, NaN once one is not */
+    }
+    tau_m = u[0] - a_q_hat;
+    finite = FJ_NAME(fj_finite)(tau_m) & ((nan_if_not_finite == zero) ? 1 : 0);
+    if (finite == 0) {
+        FJ_NAME(fj_mpc_reset)(jt, u_warm);
+        res->tau_m = FJ_NAME(fj_clip)(zero, jt->tau_m_min, jt->tau_m_max);
+        res->u = zero;
+        res->iterations = iterations;
+        res->status = FJ_STATUS_NUMERIC;
+    } else {
+        for (i = 0; (i < m) && (jt->warm_start != 0); ++i) { /* kept only where it is read */
+            u_warm[i] = u[i];
+        }
+        res->tau_m = FJ_NAME(fj_clip)(tau_m, jt->tau_m_min, jt->tau_m_max);
+        res->u = u[0];
+        res->iterations = iterations;
+        res->status = status;
+    }
+}
+
+void FJ_NAME(fj_dob_reset)(FJ_REAL *dob)
+{
+    int i;
+    for (i = 0; i < FJ_DOB_STATE_LEN; ++i) {
+        dob[i] = (FJ_REAL)0;
+    }
+}
+
+/* Momentum observer, explicit Euler: r_k = L (B theta'_k - p_0 - I_k),
+ * I_k = I_{k-1} + dt (tau_m,k-1 - tau_k-1 + r_k-1). State: see FJ_DOB_STATE_LEN. */
+static FJ_REAL FJ_NAME(fj_dob_update)(const FJ_NAME(fj_joint) *jt, FJ_REAL *dob, FJ_REAL theta_dot)
+{
+    const FJ_REAL momentum = jt->motor_inertia * theta_dot;
+    if (dob[0] == (FJ_REAL)0) {
+        dob[0] = (FJ_REAL)1;
+        dob[1] = momentum;
+        dob[2] = (FJ_REAL)0;
+        dob[3] = (FJ_REAL)0;
+    } else {
+        dob[2] += jt->dt * ((dob[4] - dob[5]) + dob[3]);
+        dob[3] = jt->dob_gain * ((momentum - dob[1]) - dob[2]);
+    }
+    return dob[3];
+}
+
+void FJ_NAME(fj_mpc_step)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL *dob, FJ_REAL *scratch,
+                          const FJ_REAL x[2], const FJ_REAL x_d[2], FJ_REAL a_q_hat,
+                          FJ_REAL theta_dot, FJ_NAME(fj_result) *res)
+{
+    int observer = 0;
+    FJ_REAL xd[2];
+    FJ_REAL tau_f_hat = (FJ_REAL)0;
+    int finite;
+
+    if ((dob != NULL) && (jt->dob_gain > (FJ_REAL)0)) {
+        observer = 1;
+    }
+    xd[0] = x_d[0];
+    xd[1] = (jt->uses_tau_d_dot != 0) ? x_d[1] : (FJ_REAL)0;
+    /* v - v is 0 for a finite v and NaN otherwise; one NaN makes the sum NaN */
+    finite = FJ_NAME(fj_finite)((((x[0] - x[0]) + (x[1] - x[1])) + ((xd[0] - xd[0]) + (xd[1] - xd[1]))) +
+                                (a_q_hat - a_q_hat));
+    if (observer != 0) {
+        finite &= FJ_NAME(fj_finite)(theta_dot);
+    }
+    if (finite == 0) {
+        FJ_NAME(fj_mpc_reset)(jt, u_warm);
+        res->tau_m = FJ_NAME(fj_clip)((FJ_REAL)0, jt->tau_m_min, jt->tau_m_max);
+        res->u = (FJ_REAL)0;
+        res->iterations = 0;
+        res->status = FJ_STATUS_BAD_INPUT;
+    } else {
+        if (observer != 0) {
+            tau_f_hat = FJ_NAME(fj_dob_update)(jt, dob, theta_dot);
+        }
+        FJ_NAME(fj_mpc_step_valid)(jt, u_warm, scratch, x, xd, a_q_hat + tau_f_hat, res);
+    }
+    if (observer != 0) {
+        if ((res->status >= FJ_STATUS_BAD_INPUT) || (FJ_NAME(fj_finite)(tau_f_hat) == 0)) {
+            FJ_NAME(fj_dob_reset)(dob);
+            tau_f_hat = (FJ_REAL)0;
+        } else {
+            dob[4] = res->tau_m;  /* what the motor gets this tick */
+            dob[5] = x[0];
+        }
+    }
+    res->tau_f_hat = tau_f_hat;
+}

@@ -1,0 +1,113 @@
+"""The explicit law in the generated C: bit for bit equal to its numpy twin (step and solve_qp),
+exact to the targets against the exact QP on instances drawn here, and guarded like the other
+kinds. The geometry (completeness of the partition, the tree) is tested in test_explicit.py."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import EXAMPLES, example_dict, with_precision
+
+import fjgen
+from fjgen.solvers import instances, reference, twin
+
+#: First-move error targets of the explicit law (issue 10), with the inputs rounded to the precision.
+TARGET = {"float": 1e-3, "double": 1e-9}
+
+
+def _config(precision: str) -> dict:
+    return with_precision(example_dict("testbed_explicit"), precision)
+
+
+@pytest.mark.parametrize("precision", ["float", "double"])
+def test_example_uses_the_explicit_law(precision):
+    des = fjgen.design(fjgen.load_config(_config(precision)))
+    jd = des.joints[0]
+    assert jd.solver.method == "explicit" and jd.tables.method == "explicit"
+    cert = jd.solver.explicit
+    assert cert.table_bytes <= des.config.solver.max_table_bytes
+    assert cert.tree_depth_max == jd.tables.xp_depth and cert.tree_nodes == len(jd.tables.xp_nodes)
+
+
+def _hostile_and_random(jd, rng: np.random.Generator, n: int) -> np.ndarray:
+    lim = max(abs(jd.config.tau_m_min), abs(jd.config.tau_m_max))
+    w = jd.natural_frequency
+    scale = np.array([lim, lim * w, lim, lim * w, 0.3 * lim])
+    mag = 10.0 ** rng.uniform(-2, 1.2, (n, 1))  # up to 15x the ranges
+    return rng.uniform(-1, 1, (n, 5)) * scale * mag
+
+
+@pytest.mark.parametrize("precision", ["float", "double"])
+@pytest.mark.parametrize("name", ["testbed_explicit", "arm7"])
+def test_step_matches_twin(build, name, precision):
+    """Every tick equals the twin bit for bit: same walk, same sums in the same order."""
+    ctl = build(with_precision(example_dict(name), precision))
+    des = ctl.design
+    assert any(jd.tables.method == "explicit" for jd in des.joints)
+    twins = [des.step_twin(j) for j in range(len(des.joints))]
+    rng = np.random.default_rng(3)
+    inputs = np.stack([_hostile_and_random(jd, rng, 300) for jd in des.joints], axis=1)
+    statuses = set()
+    for row in inputs:
+        extra = [rng.normal(size=len(des.joints))] if des.has_observer else []
+        res = ctl.step(*row.T, *extra)
+        for j, tw in enumerate(twins):
+            args = list(row[j]) + ([extra[0][j]] if extra else [])
+            tau_m, u, iters, status = tw.step(*args)
+            assert res.status[j] == status and res.iterations[j] == iters
+            np.testing.assert_array_equal(res.tau_m[j], tau_m)
+            np.testing.assert_array_equal(res.u[j], u)
+            if des.joints[j].tables.method == "explicit":
+                statuses.add(status)
+    assert statuses >= {twin.STATUS_UNCONSTRAINED, twin.STATUS_CONSTRAINED}
+
+
+@pytest.mark.parametrize("precision", ["float", "double"])
+def test_first_move_meets_targets(precision):
+    """Random instances over ten times the analysis range and the closed loops' QPs: the law's
+    first move against the exact QP solution (double precision, KKT-checked reference)."""
+    des = fjgen.design(fjgen.load_config(_config(precision)))
+    sets = [
+        instances.random_inputs(des, 1500, seed=21, spread=15.0),
+        instances.random_inputs(des, 1500, seed=22),
+        instances.closed_loop_inputs(des)[::3],
+    ]
+    worst = max(instances.first_move_errors(des, 0, s).worst for s in sets)
+    assert worst <= TARGET[precision], worst
+
+
+def test_solve_qp_first_move_from_the_law(build):
+    """solve_qp with bounds of the configured width: the first move from the law (equal to the
+    twin bit for bit, exact to the target); other widths: the active set's exact solution."""
+    ctl = build(_config("double"))
+    des = ctl.design
+    jd = des.joints[0]
+    rng = np.random.default_rng(8)
+    for k in range(200):
+        x = rng.uniform(-1, 1, 2) * [150, 150 * jd.natural_frequency]
+        xd = rng.uniform(-1, 1, 2) * [150, 150 * jd.natural_frequency]
+        a = rng.uniform(-30, 30)
+        width = 200.0 if k % 2 else 150.0
+        lo, hi = -100.0 + a, -100.0 + width + a
+        u, _, status = ctl.solve_qp_full(x, xd, lo, hi, 0)
+        exact = reference.solve_box_qp(
+            jd.H, jd.G_x @ x + jd.G_r @ xd, np.full(jd.moves, lo), np.full(jd.moves, hi)
+        )
+        assert abs(u[0] - exact[0]) <= 1e-8, (k, u[0], exact[0])
+        tw, _ = twin.solve(jd.tables, x, xd, lo, hi, np.zeros(jd.moves))
+        np.testing.assert_array_equal(u[: jd.moves], tw)
+
+
+def test_guards_hold(build):
+    """Hostile inputs: NaN and infinities give BAD_INPUT and 0 Nm; 1e30 stays within limits."""
+    ctl = build(_config("float"))
+    for bad in (np.nan, np.inf, -np.inf):
+        res = ctl.step([bad], [0.0], [0.0], [0.0], [0.0])
+        assert res.status[0] == twin.STATUS_BAD_INPUT and res.tau_m[0] == 0.0
+    for big in (1e30, -1e30, 3e38):
+        res = ctl.step([big], [-big], [0.0], [big], [0.0])
+        assert np.isfinite(res.tau_m[0]) and -100.0 <= res.tau_m[0] <= 100.0
+
+
+def test_example_file_is_listed():
+    assert (EXAMPLES / "testbed_explicit.yaml").is_file()
