@@ -85,7 +85,9 @@ def test_budget_covers_every_instance_of_the_search(name):
     des = fjgen.design(fjgen.load_config(example_dict(name)))
     for jd in des.joints:
         c = jd.config
-        assert jd.solver.method == "active_set", jd.config.name
+        assert jd.solver.method in ("active_set", "explicit"), jd.config.name
+        if jd.solver.method == "explicit":  # no budget in its step (tests/test_explicit_c.py)
+            continue
         budget = jd.tables.iterations
         args = (c.tau_m_min, c.tau_m_max, c.stiffness / c.motor_inertia)
         most, cost, hits = das_survey(jd.tables, *args, budget)

@@ -111,3 +111,32 @@ def test_guards_hold(build):
 
 def test_example_file_is_listed():
     assert (EXAMPLES / "testbed_explicit.yaml").is_file()
+
+
+def test_certificate_holds_on_qemu(tmp_path):
+    """The certified worst case (the deepest path of the tree, cost model) against QEMU -icount
+    counts on the deepest leaf's inputs and on random instances; the target's tau_m equals the
+    host twin's bit for bit."""
+    from conftest import missing_system_tool
+
+    from fjgen.target import INSTALL_HINT, build_and_run_target, missing_tools
+
+    missing = missing_tools()
+    if missing:
+        missing_system_tool(f"not run: {', '.join(missing)} missing; install with: {INSTALL_HINT}")
+    cfg = fjgen.load_config(EXAMPLES / "testbed_explicit.yaml")
+    des = fjgen.design(cfg)
+    cert = des.joints[0].solver.explicit
+    deep = np.zeros((1, 6, 1))
+    deep[0, 0, 0], deep[0, 1, 0], deep[0, 4, 0] = cert.deepest_theta  # (e_tau, e_tau_dot, c)
+    sets = {"deepest": deep, "random": instances.random_inputs(des, 200, seed=5, spread=4.0)}
+    most = {}
+    for name, inputs in sets.items():
+        r = build_and_run_target(cfg, tmp_path / name, instances=inputs)
+        assert r.passed, r.output
+        assert r.instances is not None and r.instances["max_dev"] == 0.0
+        assert 0 < r.instances["instr_max"] <= cert.certified_m4_instructions, (name, r.instances)
+        most[name] = r.instances["instr_max"]
+    # the deepest leaf is the costliest path, and the certificate is tight on it (within 10 %)
+    assert most["deepest"] >= most["random"]
+    assert most["deepest"] >= 0.9 * cert.certified_m4_instructions

@@ -92,11 +92,14 @@ def fgm_tick_cost(moves: int, iterations: int) -> int:
     return _M4_STEP + iterations * (_M4_FGM_ITER[0] * moves * moves + _M4_FGM_ITER[1] * moves)
 
 
-# The explicit law's step (fj_xp_eval inside fj_mpc_step_valid): a fixed part (input checks,
-# theta, the law's evaluation and the clamp) and a part per node of the walk, each linear in the
-# parameter length d. Calibrated on QEMU -icount counts (tests/test_firmware.py checks that no
-# measured step exceeds the certificate).
-_M4_XP = {"base": 170, "base_dim": 6, "node": 16, "node_dim": 4}
+# The explicit law's step of one joint (fj_xp_eval inside fj_mpc_step_valid): a fixed part
+# (input checks, theta, the law and the clamp) and a part per node of the walk, each linear in the
+# parameter length d. Calibrated on QEMU -icount counts of testbed_explicit (d = 3, arm-none-eabi-gcc
+# 12 -O2): 567 instructions at the deepest leaf (11 nodes), 421 to 498 at depths 7 to 9, so a node
+# costs 34 to 39 depending on the branch; the model takes 40 per node and 150 fixed, at or above
+# every count seen (tests/test_explicit_c.py replays the deepest leaf and random instances on QEMU
+# and fails if a count exceeds the certificate).
+_M4_XP = {"base": 132, "base_dim": 6, "node": 25, "node_dim": 5}
 
 
 def explicit_tick_cost(depth: int, dim: int) -> int:
