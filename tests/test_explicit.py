@@ -403,26 +403,25 @@ def _accept_out(testbed: Case) -> tuple[np.ndarray, dict]:
 
 def test_acceptable_laws_within_their_documented_tolerance(testbed: Case):
     """4 (the module's contract). Each law acceptable_laws marks for a region, clamped, is the
-    region's first move on points of the region to LAW_TOLERANCE times the largest motor torque
-    (2e-4 Nm on testbed)."""
-    par = testbed.par
+    region's first move on points of the region: LAW_TOLERANCE is rounding level (1e-10 Nm on
+    testbed), the evaluation at the points adds rounding of the same order, so 1e-8 Nm."""
     _, out = _accept_out(testbed)
-    assert out["worst"] <= explicit.LAW_TOLERANCE * max(abs(par.lo), abs(par.hi)) * (1 + 1e-9), out
+    assert out["worst"] <= 1e-8, out  # LAW_TOLERANCE is rounding level; evaluation adds ~1e-10
 
 
 def test_acceptable_laws_clamp_to_the_regions_move(testbed: Case):
-    """4 (as specified). The same to TOL_ACCEPT = 1e-6 Nm. Fails as of writing: 130 of 67173
-    (region, law) pairs differ by more, worst 1.18e-4 Nm, near vertices of small regions, since
-    LAW_TOLERANCE lets laws within 2e-6 of the torque span stand in."""
+    """4 (as specified). The same to TOL_ACCEPT = 1e-6 Nm. (It failed, worst 1.18e-4 Nm near the
+    vertices of small regions, while LAW_TOLERANCE let laws within 2e-6 of the torque span stand
+    in; the tolerance is now rounding level.)"""
     _, out = _accept_out(testbed)
     assert out["bad"] == 0, out
 
 
 def test_tree_on_region_points(testbed: Case, tree: explicit.Tree):
     """3 on the points where laws differ most: every region's vertices and interior points near
-    them. The clamped leaf law against the clamped exact first move, to the acceptable laws'
-    LAW_TOLERANCE times the largest motor torque (at 1e-8 Nm, 7 of about 14000 points fail as of
-    writing, worst 2.8e-5 Nm)."""
+    them (all on or next to boundaries). The clamped leaf law against the clamped exact first move,
+    to the stated bound for points the tree sends to a neighbouring cell
+    (explicit.boundary_error_bound, double; measured about 2e-6 Nm, bound about 1e-4 Nm)."""
     part, par = testbed.part, testbed.par
     rng = np.random.default_rng(14)
     phi = np.vstack(
@@ -432,7 +431,9 @@ def test_tree_on_region_points(testbed: Case, tree: explicit.Tree):
     laws = np.array([walk(tree, x)[0] for x in th])
     v = np.clip(law_value(part.laws, laws, th), par.lo, par.hi)
     ex = np.clip(exact_first(par, th), par.lo, par.hi)
-    assert np.max(np.abs(v - ex)) <= explicit.LAW_TOLERANCE * max(abs(par.lo), abs(par.hi))
+    phi_norm = float(np.abs(phi).max())
+    bound = explicit.boundary_error_bound(part, float(np.finfo(np.float64).eps), phi_norm)
+    assert np.max(np.abs(v - ex)) <= bound, (np.max(np.abs(v - ex)), bound)
 
 
 def test_regions_distinct_and_full_dimensional(case: Case):

@@ -472,9 +472,24 @@ def _width(a: np.ndarray, b: np.ndarray, verts: np.ndarray, rays: np.ndarray) ->
     return float(ext.min()) if len(ext) else np.inf
 
 
-#: A law may stand in for a region's own law where the two differ by at most this share of the
-#: largest motor torque on the whole region (vertices, and exactly along its rays).
-LAW_TOLERANCE = 2e-6
+#: A law stands in for a region's own law only where the two agree to rounding (this share of the
+#: largest motor torque) on the whole region: at its vertices, and exactly along its rays.
+LAW_TOLERANCE = 1e-12
+
+
+def law_lipschitz(part: Partition) -> float:
+    """Largest gradient norm of the first-move laws in the scaled coordinates phi [Nm per unit]:
+    the Lipschitz constant of the continuous law v_0*(phi)."""
+    kphi = (part.laws[:, :-1] * part.parameter.scale) @ part.basis
+    return float(np.linalg.norm(kphi, axis=1).max())
+
+
+def boundary_error_bound(part: Partition, eps: float, phi_norm: float) -> float:
+    """Largest first-move error of a point the tree sends to a neighbouring cell [Nm]: such a point
+    lies within ``SLIVER`` (a piece left out of a cell) plus the rounding of a node's dot product
+    (``4 eps (1 + |phi|)`` for unit normals, ``eps`` the unit roundoff of the target precision) of
+    the boundary, and both laws are within the Lipschitz constant of the continuous law there."""
+    return 2.0 * law_lipschitz(part) * (SLIVER + 4.0 * eps * (1.0 + phi_norm))
 
 
 def acceptable_laws(part: Partition, tolerance: float = LAW_TOLERANCE) -> np.ndarray:
@@ -508,6 +523,11 @@ def acceptable_laws(part: Partition, tolerance: float = LAW_TOLERANCE) -> np.nda
         out[i] |= ok
     del r
     return out
+
+
+def _split_score(imp_l, imp_r, nleft, nright, both):  # type: ignore[no-untyped-def]
+    """Lower is better: the worse side's items left unserved by one law, then balance, then cuts."""
+    return np.maximum(imp_l, imp_r) * 1e6 + np.maximum(nleft, nright) * 1e2 + both
 
 
 def build_tree(part: Partition) -> Tree:
@@ -581,9 +601,7 @@ def build_tree(part: Partition) -> Tree:
         if not useful.any():
             raise RuntimeError("explicit law: no hyperplane separates the laws of a cell")
         both = (left & right).sum(axis=0)
-        score = np.where(
-            useful, np.maximum(imp_l, imp_r) * 1e6 + np.maximum(nleft, nright) * 1e2 + both, np.inf
-        )
+        score = np.where(useful, _split_score(imp_l, imp_r, nleft, nright, both), np.inf)
         best = int(np.argmin(score))
         plane = hc[best]
         parts: list[list] = [[], []]
