@@ -39,11 +39,13 @@ firmware: $(STAMP)
 	@$(PY) firmware_sim/run.py --sweep --benchmarks BENCHMARKS.md
 
 ## bench: closed-loop speed (x real time), controller call times, and the generated solvers beside
-## DAQP, OSQP and qpOASES on the same QPs (the peers are the `bench` extra), into BENCHMARKS.md
+## DAQP, OSQP and qpOASES on the same QPs, and the explicit law beside DAQP and PPOPT (the peers
+## are the `bench` extra), into BENCHMARKS.md
 bench: $(STAMP)
 	$(PY) -m pip install --quiet -e '.[bench]'
 	$(PY) tests/bench/run_bench.py --benchmarks BENCHMARKS.md
 	$(PY) tests/bench/solvers.py --benchmarks BENCHMARKS.md > /dev/null
+	$(PY) tests/bench/explicit.py --benchmarks BENCHMARKS.md > /dev/null
 
 ## paper: rerun the paper's studies; writes docs/paper-reproduction.md and docs/figures/
 paper: $(STAMP)

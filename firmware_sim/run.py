@@ -59,6 +59,18 @@ def instance_inputs(cfg: fjgen.Config) -> tuple[np.ndarray, str]:
     des = fjgen.design(cfg)
     parts = [instances.random_inputs(des, 400, 11)]
     text = "400 random"
+    if len(cfg.joints) == 1 and des.joints[0].solver.method == "explicit":
+        # the explicit law's deepest leaf: the costliest step there is (the certificate's path)
+        deep = np.zeros((1, len(instances.FIELDS), 1))
+        theta = des.joints[0].solver.explicit.deepest_theta
+        if des.joints[0].tables.natural:
+            deep[0, 0, 0], deep[0, 1, 0], deep[0, 4, 0] = theta
+        else:
+            deep[0, :2, 0], deep[0, 2, 0], deep[0, 4, 0] = theta[:2], theta[2], theta[-1]
+            if len(theta) == 5:
+                deep[0, 3, 0] = theta[3]
+        parts.insert(0, deep)
+        text = "the deepest leaf + " + text
     if len(cfg.joints) == 1:
         loop = instances.closed_loop_inputs(des)
         loop = loop[instances.first_move_errors(des, 0, loop).constrained]
@@ -92,6 +104,7 @@ def main() -> int:
         nargs="+",
         default=[
             "testbed",
+            "testbed_explicit",
             "arm7",
             "paper_sim",
             "paper_sim@float",
@@ -176,7 +189,9 @@ def main() -> int:
             "",
             "Cold-started steps on instance sets (`instances=`: the workspace initialised before every "
             "step, so nothing leans on a warm start; tau_m equal to the host twin's bit for bit), against "
-            "the generator's estimate for the costliest tick it analysed (report.md; the estimate models "
+            "the generator's estimate for the costliest tick it analysed (for the explicit law: its "
+            "certified worst case, the deepest path of the tree, which no count may exceed; report.md; "
+            "the estimate models "
             "single-precision arithmetic on the FPU, while a double config such as paper_sim runs in "
             "software floating point on the M4F, which paper_sim@float shows):",
             "",
@@ -190,6 +205,10 @@ def main() -> int:
             solver = ", ".join(sorted({f"{j.solver.method} ({j.tables.iterations})" for j in jd}))
             est = sum(j.solver.worst_tick_estimate for j in jd)
             top = inst.get("instr_max", 0)
+            if all(j.solver.method == "explicit" for j in jd) and top > est:
+                print(f"firmware {cfg.name}: {top} instructions exceed the certificate {est}",
+                      file=sys.stderr)
+                ok = False
             lines.append(
                 f"| {cfg.name} | {solver} | {text} | {inst.get('instr_min')} / {inst.get('instr_median')} / "
                 f"{inst.get('instr_p99')} / {top} | {r.micros(top):.1f} | {est} | {inst.get('max_dev')} |"

@@ -33,6 +33,8 @@ typedef struct {
     const FJ_REAL *xp_planes; /**< explicit law: planes x (d + 1), plane k: a . theta <= b */
     const short *xp_nodes;  /**< explicit law: nodes x 3: plane, next if true, next if false (< 0: leaf -(law + 1)) */
     const FJ_REAL *xp_laws; /**< explicit law: laws x (d + 1), v_0 = k . theta + k_0 */
+    const FJ_REAL *xp_half; /**< explicit law, symmetric limits: d reals; theta with half . theta > 0 is
+                                 mirrored to -theta and v_0 negated (the tree covers one half); or NULL */
 } FJ_NAME(fj_joint);
 
 /** Result of one control tick of one joint. */
@@ -84,7 +86,7 @@ int FJ_NAME(fj_mpc_solve_cold)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2],
  * @param[in]     jt        joint descriptor
  * @param[in,out] u_warm    n_moves reals of warm-start state (zero after fj_mpc_reset)
  * @param[in,out] dob       FJ_DOB_STATE_LEN reals of observer state; NULL (or dob_gain 0): no observer
- * @param[out]    scratch   FJ_SCRATCH_LEN(n_moves) reals
+ * @param[out]    scratch   FJ_SCRATCH_LEN(n_moves) reals (FJ_SCRATCH_LEN_AS for the active set)
  * @param[in]     x         measured (tau, tau')
  * @param[in]     x_d       desired (tau_d, tau_d'); tau_d' ignored when !uses_tau_d_dot
  * @param[in]     a_q_hat   disturbance estimate of the pre-compensation, tau_m = u - a

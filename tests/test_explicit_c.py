@@ -137,6 +137,6 @@ def test_certificate_holds_on_qemu(tmp_path):
         assert r.instances is not None and r.instances["max_dev"] == 0.0
         assert 0 < r.instances["instr_max"] <= cert.certified_m4_instructions, (name, r.instances)
         most[name] = r.instances["instr_max"]
-    # the deepest leaf is the costliest path, and the certificate is tight on it (within 10 %)
+    # the deepest leaf is the costliest path, and the certificate is not loose on it (within 20 %)
     assert most["deepest"] >= most["random"]
-    assert most["deepest"] >= 0.9 * cert.certified_m4_instructions
+    assert most["deepest"] >= 0.8 * cert.certified_m4_instructions

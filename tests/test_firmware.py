@@ -165,3 +165,24 @@ def test_measure_target_adds_figures_to_report(tmp_path, arm_tools):
     assert 0 < fig["stack_bytes_step"] < 1024 and fig["flash_bytes"] > 0
     assert fig["max_tau_m_deviation_from_host"] == 0.0
     assert "Measured on an emulated Cortex-M4F" in (out / "report.md").read_text()
+
+
+@pytest.mark.parametrize("name", ["testbed", "paper_sim", "arm7"])
+def test_descriptor_bytes_match_the_target_object(tmp_path, arm_tools, name):
+    """report.json's const_descriptor_bytes_ilp32 is the size of the descriptor array in the
+    object the ARM compiler builds (arm-none-eabi-nm -S), float and double layouts alike."""
+    from fjgen.target import CFLAGS, CPU_FLAGS
+
+    cfg = fjgen.load_config(EXAMPLES / f"{name}.yaml")
+    out = tmp_path / name
+    fjgen.generate(cfg, out)
+    obj = tmp_path / f"{name}.o"
+    subprocess.run(
+        ["arm-none-eabi-gcc", *CPU_FLAGS, *CFLAGS, "-c", str(out / f"{name}.c"), "-I", str(out), "-o", str(obj)],
+        check=True,
+    )
+    nm = subprocess.run(["arm-none-eabi-nm", "-S", str(obj)], capture_output=True, text=True, check=True).stdout
+    (line,) = [ln for ln in nm.splitlines() if ln.endswith(f" {name}_joints")]
+    size = int(line.split()[1], 16)
+    report = __import__("json").loads((out / "report.json").read_text())
+    assert report["const_descriptor_bytes_ilp32"] == size, (size, report["const_descriptor_bytes_ilp32"])

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.integrate
-from conftest import example_dict
+from conftest import EXAMPLES, example_dict
 
 import fjgen
 from fjgen import qp
@@ -196,3 +196,16 @@ def test_fgm_converges_to_exact():
         z = twin.fgm(p.iteration_matrix, g / p.lipschitz, lo, hi, p.momentum, 3000, np.zeros(jd.moves))
         exact = reference.solve_box_qp(jd.H, g, np.full(jd.moves, lo), np.full(jd.moves, hi))
         np.testing.assert_allclose(z, exact, atol=1e-6)
+
+
+def test_cached_design_is_read_only():
+    """A cached design is shared: its gains and arrays refuse writes (they would change what every
+    later design() of the same config returns, the simulation's default FBL gains included)."""
+    des = fjgen.design(fjgen.load_config(EXAMPLES / "testbed.yaml"))
+    jd = des.joints[0]
+    with pytest.raises(TypeError):
+        jd.gains["K_tau_equivalent"] = 0.0  # type: ignore[index]
+    with pytest.raises(ValueError):
+        jd.H[0, 0] = 0.0
+    with pytest.raises(ValueError):
+        jd.tables.ux[0, 0] = 0.0

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import functools
+from collections.abc import Mapping
+from types import MappingProxyType
 import time
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 from typing import Any
@@ -36,7 +38,7 @@ class JointDesign:
     U_r: np.ndarray
     K_x: np.ndarray  #: eq. (23): u = -K_x x + K_c x_d
     K_c: np.ndarray
-    gains: dict[str, float]
+    gains: Mapping[str, float]  #: read-only (a cached design is shared by every caller)
     fgm: tab.FgmParameters
     shift: np.ndarray
     tables: tab.SolverTables  #: the C tables, in the target precision
@@ -164,12 +166,9 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
             float(np.sqrt(joint.stiffness / joint.motor_inertia)),
         )
         try:
-            part = explicit.partition(
-                par, max_regions=analysis.AUTO_MAX_REGIONS if auto else explicit.MAX_REGIONS
-            )
             t0 = time.perf_counter()
-            tree = explicit.build_tree(part)
-            tree_s = time.perf_counter() - t0
+            part, tree = explicit.law_of(par, analysis.AUTO_MAX_REGIONS if auto else explicit.MAX_REGIONS)
+            tree_s = time.perf_counter() - t0 - part.seconds
         except explicit.ExplicitTooLarge as exc:
             more = " (auto stops there; solver.method: explicit goes on)" if auto else ""
             raise analysis.ExplicitNotUsed(f"{exc}{more}") from exc
@@ -186,8 +185,11 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
             tree_depth_max=tree.depth_max,
             table_bytes=cost.explicit_table_bytes(
                 len(xt.xp_planes), len(xt.xp_nodes), len(xt.xp_laws), par.dim, dtype.itemsize
+            )
+            + (0 if tree.half is None else par.dim * dtype.itemsize),
+            certified_m4_instructions=cost.explicit_tick_cost(
+                tree.depth_max + (0 if tree.half is None else 1), par.dim
             ),
-            certified_m4_instructions=cost.explicit_tick_cost(tree.depth_max, par.dim),
             facets_checked=part.facets_checked,
             partition_seconds=part.seconds,
             tree_seconds=tree_s,
@@ -221,7 +223,7 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
         U_r=u_r,
         K_x=k_x,
         K_c=k_c,
-        gains=gains,
+        gains=MappingProxyType(dict(gains)),
         fgm=fgm,
         shift=shift,
         tables=tables,

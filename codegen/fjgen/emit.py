@@ -122,6 +122,11 @@ def _tables(prefix: str, jd: JointDesign) -> dict[str, _Table]:
         out["xp_laws"] = table(
             "xp_laws", t.xp_laws, f"explicit law: {len(t.xp_laws)} first-move laws v_0 = k . theta + k_0"
         )
+        if t.xp_half is not None:
+            out["xp_half"] = table(
+                "xp_half", t.xp_half[None, :], "explicit law: the mirror plane (theta with half . theta > 0 "
+                "is mirrored, the law is odd)"
+            )
     if t.method in ("active_set", "explicit"):
         assert t.hinv is not None
         out["gx"] = table("gx", t.gx, f"G_x, {m} x 2 (eq. 19)")
@@ -153,7 +158,7 @@ def _scratch_len(design: Design) -> int:
 
 
 #: Fields of fj_joint (runtime_c/fj_mpc_decl.inc) in order: i int, r real, p pointer.
-_DESCRIPTOR = "iiiiirrrpppppprrripripiiiiippp"
+_DESCRIPTOR = "iiiii" "rrr" "pppppp" "rrr" "i" "p" "r" "i" "p" "i" "iiii" "pppp"
 
 
 def _descriptor_bytes(real: int) -> int:

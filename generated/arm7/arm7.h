@@ -28,7 +28,9 @@
  *    and tau_m = u - a_q_hat, clamped into the limits;
  *  - denormal inputs are ordinary numbers (no flush-to-zero is assumed or needed);
  *  - the run time is bounded: at most ARM7_<JOINT>_BUDGET solver iterations (fast
- *    gradient) or active-set changes per joint, ARM7_ITERATIONS the largest of them.
+ *    gradient) or active-set changes per joint, ARM7_ITERATIONS the largest of them; a
+ *    joint with the explicit law walks at most ARM7_<JOINT>_TREE_DEPTH nodes of its search
+ *    tree and never iterates (its BUDGET is that of solve_qp's active set).
  * Compile in an ISO C mode (-std=c99) without -ffast-math.
  */
 #ifndef ARM7_H
@@ -63,6 +65,7 @@ extern "C" {
 #define ARM7_FOREARM_MOVES 5
 #define ARM7_FOREARM_USES_TAU_D_DOT 1
 #define ARM7_FOREARM_BUDGET 7
+#define ARM7_FOREARM_TREE_DEPTH 9
 #define ARM7_JOINT_WRIST_1 5
 #define ARM7_WRIST_1_MOVES 5
 #define ARM7_WRIST_1_USES_TAU_D_DOT 0
@@ -117,7 +120,10 @@ void arm7_step(arm7_workspace *ws, const arm7_input *in, arm7_output *out);
  * move bounded by [u_min, u_max]. Writes the whole move vector to u_out (ARM7_MAX_MOVES
  * entries, those past the joint's moves set to 0) and the iterations used to *iterations.
  * Returns a ARM7_STATUS_* code (ARM7_STATUS_BAD_ARGUMENT for a bad joint index,
- * non-finite bounds or u_min > u_max).
+ * non-finite bounds or u_min > u_max). For a joint with the explicit law the move vector comes
+ * from the dual active set (at most BUDGET changes); when u_max - u_min is the configured width
+ * tau_m_max - tau_m_min (exactly, in float), the first move is replaced by the law's, the
+ * other moves stay the active set's.
  */
 int arm7_solve_qp(arm7_workspace *ws, int joint, const arm7_real x[2],
     const arm7_real x_d[2], arm7_real u_min, arm7_real u_max,

@@ -35,7 +35,8 @@ static void FJ_NAME(fj_affine)(const FJ_NAME(fj_joint) *jt, const FJ_REAL *a, co
 }
 
 /* The explicit law (SPEC section 10): theta = (tau - tau_d, tau' - tau_d', c) for MNR, or
- * (tau, tau', tau_d[, tau_d'], c) for MCR, c the shift of the bounds; walk the tree (at most
+ * (tau, tau', tau_d[, tau_d'], c) for MCR, c the shift of the bounds; with symmetric limits
+ * mirror theta into the half-space the tree covers (the law is odd); walk the tree (at most
  * xp_depth nodes, each one dot product and a compare), evaluate the leaf's law. Writes v_0 before
  * the clamp and returns the law's index. */
 static int FJ_NAME(fj_xp_eval)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const FJ_REAL x_d[2],
@@ -47,6 +48,7 @@ static int FJ_NAME(fj_xp_eval)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], 
     FJ_REAL acc;
     int next = jt->xp_root;
     int law = 0;
+    int flip = 0;
     int n;
     int i;
     int step;
@@ -66,6 +68,18 @@ static int FJ_NAME(fj_xp_eval)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], 
         }
     }
     th[n] = c;
+    if (jt->xp_half != NULL) { /* symmetric limits: the law is odd, the tree covers one half */
+        acc = jt->xp_half[0] * th[0];
+        for (i = 1; i < d; ++i) {
+            acc += jt->xp_half[i] * th[i];
+        }
+        if (acc > (FJ_REAL)0) {
+            flip = 1;
+            for (i = 0; i < d; ++i) {
+                th[i] = -th[i];
+            }
+        }
+    }
     for (step = 0; (step < jt->xp_depth) && (next >= 0); ++step) {
         const short *node = &jt->xp_nodes[3 * next];
         const FJ_REAL *p = &jt->xp_planes[(int)node[0] * (d + 1)];
@@ -83,7 +97,8 @@ static int FJ_NAME(fj_xp_eval)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], 
     for (i = 1; i < d; ++i) {
         acc += k[i] * th[i];
     }
-    *v = acc + k[d];
+    acc += k[d];
+    *v = (flip != 0) ? -acc : acc;
     return law;
 }
 

@@ -203,6 +203,7 @@ static const fj_joint_f64 paper_sim_joints[PAPER_SIM_NUM_JOINTS] = {
         .xp_planes = NULL,
         .xp_nodes = NULL,
         .xp_laws = NULL,
+        .xp_half = NULL,
     },
 };
 

@@ -28,7 +28,9 @@
  *    and tau_m = u - a_q_hat, clamped into the limits;
  *  - denormal inputs are ordinary numbers (no flush-to-zero is assumed or needed);
  *  - the run time is bounded: at most PAPER_SIM_<JOINT>_BUDGET solver iterations (fast
- *    gradient) or active-set changes per joint, PAPER_SIM_ITERATIONS the largest of them.
+ *    gradient) or active-set changes per joint, PAPER_SIM_ITERATIONS the largest of them; a
+ *    joint with the explicit law walks at most PAPER_SIM_<JOINT>_TREE_DEPTH nodes of its search
+ *    tree and never iterates (its BUDGET is that of solve_qp's active set).
  * Compile in an ISO C mode (-std=c99) without -ffast-math.
  */
 #ifndef PAPER_SIM_H
@@ -90,7 +92,10 @@ void paper_sim_step(paper_sim_workspace *ws, const paper_sim_input *in, paper_si
  * move bounded by [u_min, u_max]. Writes the whole move vector to u_out (PAPER_SIM_MAX_MOVES
  * entries, those past the joint's moves set to 0) and the iterations used to *iterations.
  * Returns a PAPER_SIM_STATUS_* code (PAPER_SIM_STATUS_BAD_ARGUMENT for a bad joint index,
- * non-finite bounds or u_min > u_max).
+ * non-finite bounds or u_min > u_max). For a joint with the explicit law the move vector comes
+ * from the dual active set (at most BUDGET changes); when u_max - u_min is the configured width
+ * tau_m_max - tau_m_min (exactly, in double), the first move is replaced by the law's, the
+ * other moves stay the active set's.
  */
 int paper_sim_solve_qp(paper_sim_workspace *ws, int joint, const paper_sim_real x[2],
     const paper_sim_real x_d[2], paper_sim_real u_min, paper_sim_real u_max,

@@ -28,7 +28,9 @@
  *    and tau_m = u - a_q_hat, clamped into the limits;
  *  - denormal inputs are ordinary numbers (no flush-to-zero is assumed or needed);
  *  - the run time is bounded: at most TESTBED_EXPLICIT_<JOINT>_BUDGET solver iterations (fast
- *    gradient) or active-set changes per joint, TESTBED_EXPLICIT_ITERATIONS the largest of them.
+ *    gradient) or active-set changes per joint, TESTBED_EXPLICIT_ITERATIONS the largest of them; a
+ *    joint with the explicit law walks at most TESTBED_EXPLICIT_<JOINT>_TREE_DEPTH nodes of its search
+ *    tree and never iterates (its BUDGET is that of solve_qp's active set).
  * Compile in an ISO C mode (-std=c99) without -ffast-math.
  */
 #ifndef TESTBED_EXPLICIT_H
@@ -47,6 +49,7 @@ extern "C" {
 #define TESTBED_EXPLICIT_J1_MOVES 5
 #define TESTBED_EXPLICIT_J1_USES_TAU_D_DOT 1
 #define TESTBED_EXPLICIT_J1_BUDGET 9
+#define TESTBED_EXPLICIT_J1_TREE_DEPTH 10
 #define TESTBED_EXPLICIT_STATUS_UNCONSTRAINED 0
 #define TESTBED_EXPLICIT_STATUS_CONSTRAINED 1
 #define TESTBED_EXPLICIT_STATUS_BAD_INPUT 2
@@ -90,7 +93,10 @@ void testbed_explicit_step(testbed_explicit_workspace *ws, const testbed_explici
  * move bounded by [u_min, u_max]. Writes the whole move vector to u_out (TESTBED_EXPLICIT_MAX_MOVES
  * entries, those past the joint's moves set to 0) and the iterations used to *iterations.
  * Returns a TESTBED_EXPLICIT_STATUS_* code (TESTBED_EXPLICIT_STATUS_BAD_ARGUMENT for a bad joint index,
- * non-finite bounds or u_min > u_max).
+ * non-finite bounds or u_min > u_max). For a joint with the explicit law the move vector comes
+ * from the dual active set (at most BUDGET changes); when u_max - u_min is the configured width
+ * tau_m_max - tau_m_min (exactly, in float), the first move is replaced by the law's, the
+ * other moves stay the active set's.
  */
 int testbed_explicit_solve_qp(testbed_explicit_workspace *ws, int joint, const testbed_explicit_real x[2],
     const testbed_explicit_real x_d[2], testbed_explicit_real u_min, testbed_explicit_real u_max,

@@ -252,7 +252,7 @@ def main() -> int:
                         jd.config.tau_m_min, jd.config.tau_m_max, jd.natural_frequency))
                     inbox = regions_in_box(part, theta_box(jd))
                     pp = None if args.no_ppopt else ppopt_regions(jd, theta_box(jd))
-                    pp_txt = f"{pp[0]} in {pp[1]:.1f} s" if pp else "not run (PPOPT not installed or --no-ppopt)"
+                    pp_txt = f"{pp[0]} in {pp[1]:.1f} s" if pp else "not run (PPOPT missing or --no-ppopt)"
                     speed = f"{pp[1] / part.seconds:.0f}x" if pp else "-"
                     box_rows.append(
                         f"| {name} | {inbox} of {len(part.regions)} (whole space in {part.seconds:.1f} s) | "
@@ -273,9 +273,9 @@ def main() -> int:
         "|---|---|---|---|---|",
         *time_rows,
         "",
-        "Regions in the bounded box |e_tau| <= 3 tau_max, |e_tau'| <= 3 tau_max sqrt(K/B), |c| <= 0.3 tau_max "
-        "(full-dimensional intersections), fjgen (which partitions all of R^3) beside PPOPT's combinatorial "
-        "mp-QP solver on the box:",
+        "Regions in the bounded box |e_tau| <= 3 tau_max, |e_tau'| <= 3 tau_max sqrt(K/B), "
+        "|c| <= 0.3 tau_max (full-dimensional intersections), fjgen (which partitions all of R^3) beside "
+        "PPOPT's combinatorial mp-QP solver on the box:",
         "",
         "| config | fjgen: regions meeting the box | PPOPT: regions, time | PPOPT time / fjgen time |",
         "|---|---|---|---|",

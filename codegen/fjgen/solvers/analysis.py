@@ -326,7 +326,7 @@ class ExplicitNotUsed(RuntimeError):
 
 
 #: ``auto`` tries the explicit law's tree only up to this many critical regions.
-AUTO_MAX_REGIONS = 400
+AUTO_MAX_REGIONS = 1000
 
 
 def fgm_budget(

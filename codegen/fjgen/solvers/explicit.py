@@ -456,6 +456,9 @@ class Tree:
     depth_max: int  #: most comparisons on any path
     deepest_point: np.ndarray  #: theta inside the cell of a deepest leaf
     leaves: int
+    #: symmetric limits: theta with half . theta > 0 is mirrored (-theta, and v_0 negated), the
+    #: tree covers only half . theta <= 0; None: the tree covers all of R^d
+    half: np.ndarray | None = None
 
 
 #: Pieces of a region thinner than this (scaled coordinates) are left out of a cell: a point in
@@ -530,9 +533,34 @@ def _split_score(imp_l, imp_r, nleft, nright, both):  # type: ignore[no-untyped-
     return np.maximum(imp_l, imp_r) * 1e6 + np.maximum(nleft, nright) * 1e2 + both
 
 
-def build_tree(part: Partition) -> Tree:
-    """Greedy tree over the facet hyperplanes of the partition (module docstring, step 4)."""
+def _half_plane(part: Partition, tries: int = 64, seed: int = 0) -> np.ndarray:
+    """A plane through the origin (normal in phi) that cuts few regions: the coordinate axes and
+    random directions tried, the one straddled by the fewest regions kept."""
     r = part.basis.shape[1]
+    rng = np.random.default_rng(seed)
+    cands = np.vstack([np.eye(r), rng.normal(size=(tries, r))])
+    cands /= np.linalg.norm(cands, axis=1)[:, None]
+    cut = np.zeros(len(cands), int)
+    for reg in part.regions:
+        vals = np.vstack([reg.verts @ cands.T, np.sign(reg.rays @ cands.T) * np.inf if len(reg.rays) else
+                          np.zeros((0, len(cands)))])
+        cut += (vals.min(axis=0) < -1e-9) & (vals.max(axis=0) > 1e-9)
+    return cands[int(np.argmin(cut))]
+
+
+def symmetric(part: Partition) -> bool:
+    """Whether the law is odd, v_0*(-theta) = -v_0*(theta): the box of V is symmetric."""
+    return bool(part.parameter.lo == -part.parameter.hi)
+
+
+def build_tree(part: Partition, mirror: bool | None = None) -> Tree:
+    """Greedy tree over the facet hyperplanes of the partition (module docstring, step 4). With
+    ``mirror`` (default: when the limits are symmetric) the tree covers only one half-space of a
+    plane through the origin, and the step mirrors theta into it."""
+    r = part.basis.shape[1]
+    if mirror is None:
+        mirror = symmetric(part)
+    half = _half_plane(part) if mirror else None
     # candidate hyperplanes: every facet, with a canonical sign, deduplicated
     cands: list[np.ndarray] = []
     index: dict[tuple[float, ...], int] = {}
@@ -558,10 +586,15 @@ def build_tree(part: Partition) -> Tree:
     zero_ray = np.zeros((1, r))
 
     # an item: (law, region, rows a, b, vertices, rays) of a region clipped to the cell
-    items0 = [
-        (int(part.region_law[i]), i, reg.a[reg.facets], reg.b[reg.facets], reg.verts, reg.rays)
-        for i, reg in enumerate(part.regions)
-    ]
+    items0 = []
+    for idx, reg in enumerate(part.regions):
+        item = (reg.a[reg.facets], reg.b[reg.facets], reg.verts, reg.rays)
+        if half is not None:  # only the half-space half . phi <= 0
+            clipped = _clip(*item, np.append(half, 0.0), len(item[1]))
+            if clipped is None or _width(*clipped) <= SLIVER:
+                continue
+            item = clipped
+        items0.append((int(part.region_law[idx]), idx, *item))
 
     def make(items: list, depth: int, banned: frozenset[int] = frozenset()) -> int:
         nonlocal leaves
@@ -633,7 +666,10 @@ def build_tree(part: Partition) -> Tree:
         -1, par.dim + 1
     )
     point = (part.basis @ deepest[0][1]) * par.scale
-    return Tree(th_nodes, np.array(children, int).reshape(-1, 2), root, deepest[0][0], point, leaves)
+    half_theta = None if half is None else (part.basis @ half) / par.scale
+    return Tree(
+        th_nodes, np.array(children, int).reshape(-1, 2), root, deepest[0][0], point, leaves, half_theta
+    )
 
 
 @dataclass(frozen=True)
@@ -665,3 +701,29 @@ class Certificate:
             "parameter": list(self.parameter),
             "deepest_theta": [float(f"{v:.9g}") for v in self.deepest_theta],
         }
+
+
+_CACHE: dict[str, tuple[Partition, Tree] | Exception] = {}
+
+
+def law_of(par: Parameter, max_regions: int = MAX_REGIONS) -> tuple[Partition, Tree]:
+    """The partition and its tree, computed once per QP (H, gradient map, box, region cap) in a
+    process: configs that differ only in name, precision or simulation settings share them."""
+    import hashlib
+
+    key = hashlib.sha256(
+        b"".join(np.ascontiguousarray(v, float).tobytes() for v in (par.h, par.gmap, par.scale))
+        + repr((par.lo, par.hi, max_regions)).encode()
+    ).hexdigest()
+    if key not in _CACHE:
+        if len(_CACHE) > 64:
+            _CACHE.clear()
+        try:
+            part = partition(par, max_regions=max_regions)
+            _CACHE[key] = (part, build_tree(part))
+        except (ExplicitTooLarge, RuntimeError) as exc:
+            _CACHE[key] = exc
+    out = _CACHE[key]
+    if isinstance(out, Exception):
+        raise out
+    return out

@@ -104,6 +104,7 @@ class SolverTables:
     xp_depth: int = 0  #: most comparisons on any path (the loop bound of the C walk)
     xp_free_law: int = -1  #: the law of the unconstrained region (status UNCONSTRAINED), -1: none
     xp_limits: tuple[Any, Any] | None = None  #: (tau_m_min, tau_m_max) in the target precision
+    xp_half: np.ndarray | None = None  #: (d,): theta with xp_half . theta > 0 is mirrored first
 
     @property
     def scratch_len(self) -> int:
@@ -225,4 +226,5 @@ def explicit_tables(
         xp_depth=int(tree.depth_max),
         xp_free_law=law_index.get(free_law, -1),
         xp_limits=(dt.type(tau_m_min), dt.type(tau_m_max)),
+        xp_half=None if tree.half is None else np.asarray(tree.half, dtype=dt),
     )

@@ -90,6 +90,14 @@ def explicit_law(t: SolverTables, theta: list[Any]) -> tuple[Any, int]:
     assert t.xp_planes is not None and t.xp_nodes is not None and t.xp_laws is not None
     d = t.xp_dim
     nxt = t.xp_root
+    flip = False
+    if t.xp_half is not None:  # symmetric limits: mirror theta into the half the tree covers
+        acc = t.xp_half[0] * theta[0]
+        for i in range(1, d):
+            acc = acc + t.xp_half[i] * theta[i]
+        if acc > 0:
+            flip = True
+            theta = [-v for v in theta]
     for _ in range(t.xp_depth):
         if nxt < 0:
             break
@@ -104,7 +112,8 @@ def explicit_law(t: SolverTables, theta: list[Any]) -> tuple[Any, int]:
     acc = k[0] * theta[0]
     for i in range(1, d):
         acc = acc + k[i] * theta[i]
-    return acc + k[d], int(law)
+    v = acc + k[d]
+    return (-v if flip else v), int(law)
 
 
 def solve(
