@@ -69,8 +69,8 @@ def instance_inputs(cfg: fjgen.Config) -> tuple[np.ndarray, str]:
             deep[0, :2, 0], deep[0, 2, 0], deep[0, 4, 0] = theta[:2], theta[2], theta[-1]
             if len(theta) == 5:
                 deep[0, 3, 0] = theta[3]
-        parts.insert(0, deep)
-        text = "the deepest leaf + " + text
+        parts.insert(0, np.concatenate([deep, -deep]))  # and its mirror image
+        text = "the deepest leaf (and its mirror) + " + text
     if len(cfg.joints) == 1:
         loop = instances.closed_loop_inputs(des)
         loop = loop[instances.first_move_errors(des, 0, loop).constrained]

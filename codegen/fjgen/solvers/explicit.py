@@ -316,11 +316,17 @@ class _Explorer:
             if nb.signs not in found:
                 found.append(nb.signs)
             mag = 1.0 + (np.abs(verts).max() if len(verts) else 0.0)
+            # rows of the neighbour that the piece violates; its own side of the shared facet (the
+            # same plane, computed from the other active set) is not one of them
+            same = np.all(np.abs(nb.a + normal) <= 1e-6, axis=1) & (np.abs(nb.b + eq[1]) <= 1e-6 * (1 + abs(eq[1])))
             bad = [
                 j
                 for j in range(len(nb.b))
-                if (len(verts) and np.any(verts @ nb.a[j] > nb.b[j] + 1e-7 * mag))
-                or (len(rays) and np.any(rays @ nb.a[j] > 1e-7))
+                if not same[j]
+                and (
+                    (len(verts) and np.any(verts @ nb.a[j] > nb.b[j] + 1e-7 * mag))
+                    or (len(rays) and np.any(rays @ nb.a[j] > 1e-7))
+                )
             ]
             # the piece minus the neighbour: disjoint parts, row j violated, rows before it kept
             for n, j in enumerate(bad):
