@@ -206,8 +206,9 @@ def main() -> int:
             est = sum(j.solver.worst_tick_estimate for j in jd)
             top = inst.get("instr_max", 0)
             if all(j.solver.method == "explicit" for j in jd) and top > est:
-                print(f"firmware {cfg.name}: {top} instructions exceed the certificate {est}",
-                      file=sys.stderr)
+                print(
+                    f"firmware {cfg.name}: {top} instructions exceed the certificate {est}", file=sys.stderr
+                )
                 ok = False
             lines.append(
                 f"| {cfg.name} | {solver} | {text} | {inst.get('instr_min')} / {inst.get('instr_median')} / "

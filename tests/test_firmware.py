@@ -178,10 +178,22 @@ def test_descriptor_bytes_match_the_target_object(tmp_path, arm_tools, name):
     fjgen.generate(cfg, out)
     obj = tmp_path / f"{name}.o"
     subprocess.run(
-        ["arm-none-eabi-gcc", *CPU_FLAGS, *CFLAGS, "-c", str(out / f"{name}.c"), "-I", str(out), "-o", str(obj)],
+        [
+            "arm-none-eabi-gcc",
+            *CPU_FLAGS,
+            *CFLAGS,
+            "-c",
+            str(out / f"{name}.c"),
+            "-I",
+            str(out),
+            "-o",
+            str(obj),
+        ],
         check=True,
     )
-    nm = subprocess.run(["arm-none-eabi-nm", "-S", str(obj)], capture_output=True, text=True, check=True).stdout
+    nm = subprocess.run(
+        ["arm-none-eabi-nm", "-S", str(obj)], capture_output=True, text=True, check=True
+    ).stdout
     (line,) = [ln for ln in nm.splitlines() if ln.endswith(f" {name}_joints")]
     size = int(line.split()[1], 16)
     report = __import__("json").loads((out / "report.json").read_text())

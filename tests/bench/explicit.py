@@ -91,17 +91,32 @@ def step_ns(cfg: fjgen.Config, inputs: np.ndarray, work: Path, reps: int = 2000)
     runtime = "fj_mpc_f32.c" if cfg.precision == "float" else "fj_mpc_f64.c"
     exe = gen / "bench_step"
     subprocess.run(
-        ["gcc", "-std=c99", "-O2", "-I", str(gen), str(gen / "bench_step.c"), str(gen / f"{cfg.name}.c"),
-         str(gen / runtime), "-o", str(exe)],
-        check=True, capture_output=True,
+        [
+            "gcc",
+            "-std=c99",
+            "-O2",
+            "-I",
+            str(gen),
+            str(gen / "bench_step.c"),
+            str(gen / f"{cfg.name}.c"),
+            str(gen / runtime),
+            "-o",
+            str(exe),
+        ],
+        check=True,
+        capture_output=True,
     )
     binf = gen / "inst.bin"
     with open(binf, "wb") as fh:
         fh.write(np.int64(len(inputs)).tobytes())
         fh.write(np.ascontiguousarray(inputs[:, :5, 0], dtype=np.float64).tobytes())
     runs = [
-        np.array(subprocess.run([str(exe), str(binf), str(reps)], capture_output=True, text=True,
-                                check=True).stdout.split(), float)
+        np.array(
+            subprocess.run(
+                [str(exe), str(binf), str(reps)], capture_output=True, text=True, check=True
+            ).stdout.split(),
+            float,
+        )
         for _ in range(3)
     ]
     return np.median(np.stack(runs), axis=0)
@@ -117,8 +132,14 @@ def daqp_seconds(jd, inputs: np.ndarray) -> np.ndarray | None:
     m = jd.moves
     out = []
     for k in range(len(x)):
-        _, _, _, info = daqp.solve(2 * jd.H, g[k], np.zeros((0, m)), np.full(m, hi[k]), np.full(m, lo[k]),
-                                   np.zeros(m, dtype=np.int32))
+        _, _, _, info = daqp.solve(
+            2 * jd.H,
+            g[k],
+            np.zeros((0, m)),
+            np.full(m, hi[k]),
+            np.full(m, lo[k]),
+            np.zeros(m, dtype=np.int32),
+        )
         out.append(info["solve_time"])
     return np.array(out)
 
@@ -159,8 +180,16 @@ def ppopt_regions(jd, box: np.ndarray) -> tuple[int, float] | None:
     except ImportError:
         return None
     c = jd.config
-    par = explicit.parameter(jd.H, jd.G_x, jd.G_r, c.mpc.reference == "mnr", jd.uses_tau_d_dot,
-                             c.tau_m_min, c.tau_m_max, jd.natural_frequency)
+    par = explicit.parameter(
+        jd.H,
+        jd.G_x,
+        jd.G_r,
+        c.mpc.reference == "mnr",
+        jd.uses_tau_d_dot,
+        c.tau_m_min,
+        c.tau_m_max,
+        jd.natural_frequency,
+    )
     m = jd.moves
     a = np.vstack([np.eye(m), -np.eye(m)])
     b = np.concatenate([np.full(m, c.tau_m_max), np.full(m, -c.tau_m_min)]).reshape(-1, 1)
@@ -190,12 +219,20 @@ def figure(jd, path: Path) -> None:
         for k, a in enumerate(e0):
             law[i, k] = twin.explicit_law(t, [f(a), f(b), f(0.0)])[1]
     fig, ax = plt.subplots(figsize=(7, 5))
-    ax.imshow(law, origin="lower", aspect="auto", cmap="tab20",
-              extent=(-box[0], box[0], -box[1], box[1]), interpolation="nearest")
+    ax.imshow(
+        law,
+        origin="lower",
+        aspect="auto",
+        cmap="tab20",
+        extent=(-box[0], box[0], -box[1], box[1]),
+        interpolation="nearest",
+    )
     ax.set_xlabel("tau - tau_d [Nm]")
     ax.set_ylabel("tau' - tau_d' [Nm/s]")
-    ax.set_title(f"{jd.config.name}: explicit law at c = 0, {len(np.unique(law))} of {len(t.xp_laws)} laws "
-                 "in view (colour = leaf law)")
+    ax.set_title(
+        f"{jd.config.name}: explicit law at c = 0, {len(np.unique(law))} of {len(t.xp_laws)} laws "
+        "in view (colour = leaf law)"
+    )
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -239,7 +276,8 @@ def main() -> int:
                     unc = instances.first_move_errors(des, 0, base).constrained
                     ratio = (
                         f"{np.median(dq[unc]) * 1e9 / np.median(ns[unc]):.1f}x"
-                        if dq is not None else "DAQP not installed"
+                        if dq is not None
+                        else "DAQP not installed"
                     )
                     dq_txt = f"{np.median(dq[unc]) * 1e9:.0f}" if dq is not None else "-"
                     time_rows.append(
@@ -247,9 +285,18 @@ def main() -> int:
                     )
                     if not override:
                         figure(jd, args.figures / "explicit-partition.png")
-                    part = explicit.partition(explicit.parameter(
-                        jd.H, jd.G_x, jd.G_r, jd.config.mpc.reference == "mnr", jd.uses_tau_d_dot,
-                        jd.config.tau_m_min, jd.config.tau_m_max, jd.natural_frequency))
+                    part = explicit.partition(
+                        explicit.parameter(
+                            jd.H,
+                            jd.G_x,
+                            jd.G_r,
+                            jd.config.mpc.reference == "mnr",
+                            jd.uses_tau_d_dot,
+                            jd.config.tau_m_min,
+                            jd.config.tau_m_max,
+                            jd.natural_frequency,
+                        )
+                    )
                     inbox = regions_in_box(part, theta_box(jd))
                     pp = None if args.no_ppopt else ppopt_regions(jd, theta_box(jd))
                     pp_txt = f"{pp[0]} in {pp[1]:.1f} s" if pp else "not run (PPOPT missing or --no-ppopt)"

@@ -318,7 +318,9 @@ class _Explorer:
             mag = 1.0 + (np.abs(verts).max() if len(verts) else 0.0)
             # rows of the neighbour that the piece violates; its own side of the shared facet (the
             # same plane, computed from the other active set) is not one of them
-            same = np.all(np.abs(nb.a + normal) <= 1e-6, axis=1) & (np.abs(nb.b + eq[1]) <= 1e-6 * (1 + abs(eq[1])))
+            same = np.all(np.abs(nb.a + normal) <= 1e-6, axis=1) & (
+                np.abs(nb.b + eq[1]) <= 1e-6 * (1 + abs(eq[1]))
+            )
             bad = [
                 j
                 for j in range(len(nb.b))
@@ -548,8 +550,12 @@ def _half_plane(part: Partition, tries: int = 64, seed: int = 0) -> np.ndarray:
     cands /= np.linalg.norm(cands, axis=1)[:, None]
     cut = np.zeros(len(cands), int)
     for reg in part.regions:
-        vals = np.vstack([reg.verts @ cands.T, np.sign(reg.rays @ cands.T) * np.inf if len(reg.rays) else
-                          np.zeros((0, len(cands)))])
+        vals = np.vstack(
+            [
+                reg.verts @ cands.T,
+                np.sign(reg.rays @ cands.T) * np.inf if len(reg.rays) else np.zeros((0, len(cands))),
+            ]
+        )
         cut += (vals.min(axis=0) < -1e-9) & (vals.max(axis=0) > 1e-9)
     return cands[int(np.argmin(cut))]
 
