@@ -33,13 +33,15 @@ def closed_loop(name: str) -> np.ndarray:
 
 
 def check_set(build, name: str, precision: str, inputs: np.ndarray) -> instances.Errors:
-    cfg = fjgen.load_config(with_precision(example_dict(name), precision))
+    """The active set (testbed's auto now takes the explicit law: tests/test_explicit_c.py)."""
+    data = with_precision(example_dict(name), precision, method="active_set")
+    cfg = fjgen.load_config(data)
     des = fjgen.design(cfg)
     jd = des.joints[0]
-    assert jd.solver.method == "active_set"  # what the offline analysis picks for the examples
+    assert jd.solver.method == "active_set"
     twin_err = instances.first_move_errors(des, 0, inputs)
     # the generated C on the same instances, cold (solve_qp), bit for bit the twin
-    ctl = build(with_precision(example_dict(name), precision))
+    ctl = build(data)
     x, xd, lo, hi = instances.qp_data(jd, inputs, 0)
     dt = des.dtype
     lo_t = dt.type(jd.config.tau_m_min) + inputs[:, 4, 0].astype(dt)
@@ -82,12 +84,12 @@ def test_budget_covers_every_instance_of_the_search(name):
     """The chosen budget is never the limit on the analysis set: with a budget FAR times larger
     no instance needs more changes than the chosen budget allows, none reaches even the larger
     cap, and the costliest tick is the same (so the accuracy figure is that of a finished solve)."""
-    des = fjgen.design(fjgen.load_config(example_dict(name)))
+    data = example_dict(name)
+    data["solver"] = {"method": "active_set"}  # auto may take the explicit law, which has no budget
+    des = fjgen.design(fjgen.load_config(data))
     for jd in des.joints:
         c = jd.config
-        assert jd.solver.method in ("active_set", "explicit"), jd.config.name
-        if jd.solver.method == "explicit":  # no budget in its step (tests/test_explicit_c.py)
-            continue
+        assert jd.solver.method == "active_set", jd.config.name
         budget = jd.tables.iterations
         args = (c.tau_m_min, c.tau_m_max, c.stiffness / c.motor_inertia)
         most, cost, hits = das_survey(jd.tables, *args, budget)
@@ -115,10 +117,18 @@ def test_fast_gradient_without_budget_gets_one_that_meets_the_target():
     assert 100 < jd.tables.iterations <= 4096
 
 
-def test_auto_weighs_both_kinds_and_reports_them():
+def test_auto_weighs_every_kind_and_reports_them():
+    """testbed: auto weighs both selection rules of the active set, the fast gradient method and
+    the explicit law, and takes the law (its certified worst case is far below the active set's
+    bound at its budget, and its tables fit the cap); the certificate is in report.json."""
     des = fjgen.design(fjgen.load_config(example_dict("testbed")))
     data = report_data(des)["joints"][0]["solver"]
-    assert data["method"] == "active_set" and data["chosen_by"] == "analysis"
-    assert data["budget"] >= data["most_changes_found"] > 0
+    assert data["method"] == "explicit" and data["chosen_by"] == "analysis"
     text = " ".join(data["options"])
     assert "largest violation" in text and "largest dual gain" in text and "fast gradient" in text
+    assert "explicit law:" in text and "so the explicit law is used" in text
+    cert = data["explicit"]
+    assert cert["table_bytes"] <= des.config.solver.max_table_bytes
+    assert cert["certified_m4_instructions"] < des.joints[0].solver.bound_estimate * 10
+    assert set(cert) >= {"regions", "laws", "tree_nodes", "tree_depth_max", "table_bytes",
+                         "certified_m4_instructions"}

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import functools
-import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, is_dataclass, replace
 from types import MappingProxyType
@@ -166,9 +165,15 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
             float(np.sqrt(joint.stiffness / joint.motor_inertia)),
         )
         try:
-            t0 = time.perf_counter()
-            part, tree = explicit.law_of(par, analysis.AUTO_MAX_REGIONS if auto else explicit.MAX_REGIONS)
-            tree_s = time.perf_counter() - t0 - part.seconds
+            if auto and mpc.moves > analysis.AUTO_MAX_MOVES:
+                raise explicit.ExplicitTooLarge(
+                    f"{mpc.moves} moves, above the {analysis.AUTO_MAX_MOVES} that auto partitions"
+                )
+            part, tree = explicit.law_of(
+                par,
+                analysis.AUTO_MAX_REGIONS if auto else explicit.MAX_REGIONS,
+                analysis.AUTO_SECONDS if auto else 120.0,
+            )
         except explicit.ExplicitTooLarge as exc:
             more = " (auto stops there; solver.method: explicit goes on)" if auto else ""
             raise analysis.ExplicitNotUsed(f"{exc}{more}") from exc
@@ -192,7 +197,7 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
             ),
             facets_checked=part.facets_checked,
             partition_seconds=part.seconds,
-            tree_seconds=tree_s,
+            tree_seconds=tree.seconds,
             deepest_theta=tuple(float(v) for v in tree.deepest_point),
             parameter=par.names,
         )

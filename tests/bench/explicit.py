@@ -25,11 +25,12 @@ import fjgen  # noqa: E402
 from fjgen.benchmarks import machine, update_section  # noqa: E402
 from fjgen.solvers import explicit, instances, twin  # noqa: E402
 
-#: Configs of the comparison: the example that uses the law, and the paper's M = N = 10 joints
-#: with the law forced (their tables exceed the default cap, so it is raised here to report them).
+#: Configs of the comparison: the example made for the law, and the paper's M = N = 10 joints with
+#: the law forced and the cap lifted (so the sizes are reported whatever auto would decide).
 CONFIGS = (
     ("testbed_explicit", {}),
     ("testbed", {"solver": {"method": "explicit", "max_table_bytes": 1 << 20}}),
+    ("paper_sim", {"solver": {"method": "explicit", "max_table_bytes": 1 << 20}}),
 )
 
 HARNESS = r"""

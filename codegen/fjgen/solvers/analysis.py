@@ -325,8 +325,12 @@ class ExplicitNotUsed(RuntimeError):
     """The explicit law cannot be used for a joint (too many regions, too large)."""
 
 
-#: ``auto`` tries the explicit law's tree only up to this many critical regions.
+#: ``auto`` tries the explicit law only up to this many critical regions, this many moves and this
+#: many seconds of exploration per joint (the generation time stays bounded; ``method: explicit``
+#: goes on to :data:`fjgen.solvers.explicit.MAX_REGIONS`).
 AUTO_MAX_REGIONS = 1000
+AUTO_MAX_MOVES = 12
+AUTO_SECONDS = 20.0
 
 
 def fgm_budget(

@@ -278,6 +278,14 @@ class _Explorer:
         return tuple(int(1 if vi >= par.hi - tol else (-1 if vi <= par.lo + tol else 0)) for vi in v)
 
     @staticmethod
+    def covers(reg: Region | None, verts: np.ndarray, rays: np.ndarray, slack: float) -> bool:
+        """Whether every vertex and ray of a piece lies in ``reg`` (to ``slack``)."""
+        if reg is None:
+            return False
+        ok = not len(verts) or bool(np.all(verts @ reg.a.T <= reg.b + slack))
+        return ok and (not len(rays) or bool(np.all(rays @ reg.a.T <= slack)))
+
+    @staticmethod
     def contains(reg: Region, phi: np.ndarray, slack: float = 1e-9) -> bool:
         return bool(np.all(reg.a @ phi <= reg.b + slack * (1.0 + np.abs(phi).max())))
 
@@ -286,7 +294,7 @@ class _Explorer:
         move, sign = reg.flips[row]
         cand = list(reg.signs)
         cand[move] = sign
-        for step in (1e-6, 1e-5, 1e-4, 1e-7, 1e-3):
+        for step in (1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3):
             p = point + step * (1.0 + np.abs(point).max()) * normal
             first = self.region(tuple(cand))
             if first is not None and first.signs != reg.signs and self.contains(first, p, 1e-12):
@@ -312,6 +320,9 @@ class _Explorer:
             verts, rays = _vrep(pa, pb, eq)
             if _face_dim(verts, rays) < reg.a.shape[1] - 1 or _width(pa, pb, verts, rays) <= SLIVER:
                 continue  # nothing left, or a sliver along the boundary of a neighbour found
+            mag = 1.0 + (np.abs(verts).max() if len(verts) else 0.0)
+            if any(self.covers(self.regions[k], verts, rays, 1e-6 * mag) for k in found):
+                continue  # a neighbour found already covers the piece, to COVER_SLACK
             nb = self.neighbour(reg, row, _relint(verts, rays), normal)
             if nb.signs not in found:
                 found.append(nb.signs)
@@ -467,6 +478,7 @@ class Tree:
     #: symmetric limits: theta with half . theta > 0 is mirrored (-theta, and v_0 negated), the
     #: tree covers only half . theta <= 0; None: the tree covers all of R^d
     half: np.ndarray | None = None
+    seconds: float = 0.0  #: time to build the tree
 
 
 #: Pieces of a region thinner than this (scaled coordinates) are left out of a cell: a point in
@@ -572,6 +584,7 @@ def build_tree(part: Partition, mirror: bool | None = None) -> Tree:
     r = part.basis.shape[1]
     if mirror is None:
         mirror = symmetric(part)
+    start = time.perf_counter()
     half = _half_plane(part) if mirror else None
     # candidate hyperplanes: every facet, with a canonical sign, deduplicated
     cands: list[np.ndarray] = []
@@ -680,7 +693,14 @@ def build_tree(part: Partition, mirror: bool | None = None) -> Tree:
     point = (part.basis @ deepest[0][1]) * par.scale
     half_theta = None if half is None else (part.basis @ half) / par.scale
     return Tree(
-        th_nodes, np.array(children, int).reshape(-1, 2), root, deepest[0][0], point, leaves, half_theta
+        th_nodes,
+        np.array(children, int).reshape(-1, 2),
+        root,
+        deepest[0][0],
+        point,
+        leaves,
+        half_theta,
+        time.perf_counter() - start,
     )
 
 
@@ -718,20 +738,22 @@ class Certificate:
 _CACHE: dict[str, tuple[Partition, Tree] | Exception] = {}
 
 
-def law_of(par: Parameter, max_regions: int = MAX_REGIONS) -> tuple[Partition, Tree]:
+def law_of(
+    par: Parameter, max_regions: int = MAX_REGIONS, time_limit: float = 120.0
+) -> tuple[Partition, Tree]:
     """The partition and its tree, computed once per QP (H, gradient map, box, region cap) in a
     process: configs that differ only in name, precision or simulation settings share them."""
     import hashlib
 
     key = hashlib.sha256(
         b"".join(np.ascontiguousarray(v, float).tobytes() for v in (par.h, par.gmap, par.scale))
-        + repr((par.lo, par.hi, max_regions)).encode()
+        + repr((par.lo, par.hi, max_regions, time_limit)).encode()
     ).hexdigest()
     if key not in _CACHE:
         if len(_CACHE) > 64:
             _CACHE.clear()
         try:
-            part = partition(par, max_regions=max_regions)
+            part = partition(par, max_regions=max_regions, time_limit=time_limit)
             _CACHE[key] = (part, build_tree(part))
         except (ExplicitTooLarge, RuntimeError) as exc:
             _CACHE[key] = exc
