@@ -96,7 +96,7 @@ def test_unknown_key_suggests(tmp_path):
         ),
         (lambda d: d["solver"].update(iterations=0), "solver.iterations", "integer in"),
         (lambda d: d["solver"].update(iterations=25), "solver.iterations", "needs solver.method"),
-        (lambda d: d["solver"].update(method="newton"), "solver.method", "'auto', 'fast_gradient' or"),
+        (lambda d: d["solver"].update(method="newton"), "solver.method", "'active_set' or 'explicit'"),
         (lambda d: d.pop("joints"), "joints", "required"),
     ],
 )

@@ -187,8 +187,27 @@ def qpoases_first(par: explicit.Parameter, thetas: np.ndarray) -> np.ndarray:
     )
 
 
+def mirrored(tree: explicit.Tree, theta: np.ndarray) -> tuple[np.ndarray, float]:
+    """With symmetric limits the tree covers only half . theta <= 0: (theta mirrored into it,
+    the sign its first move gets back)."""
+    if tree.half is not None and float(tree.half @ theta) > 0:
+        return -np.asarray(theta), -1.0
+    return np.asarray(theta), 1.0
+
+
+def tree_value(part: explicit.Partition, tree: explicit.Tree, thetas: np.ndarray) -> np.ndarray:
+    """The clamped first move the tree gives at each theta (mirroring included)."""
+    par = part.parameter
+    out = np.zeros(len(thetas))
+    for i, th in enumerate(thetas):
+        t2, sign = mirrored(tree, th)
+        law, _ = walk(tree, t2)
+        out[i] = sign * np.clip(part.laws[law, :-1] @ t2 + part.laws[law, -1], par.lo, par.hi)
+    return out
+
+
 def walk(tree: explicit.Tree, theta: np.ndarray) -> tuple[int, int]:
-    """(law, comparisons) of the leaf that theta reaches."""
+    """(law, comparisons) of the leaf that theta reaches (theta already in the tree's half)."""
     d = tree.nodes.shape[1] - 1
     node, steps = tree.root, 0
     while node >= 0:
@@ -222,8 +241,8 @@ def longest_path(tree: explicit.Tree) -> int:
 def check_tree(part: explicit.Partition, tree: explicit.Tree, thetas: np.ndarray) -> dict:
     """3: the tree's clamped leaf law against the clamped exact first move."""
     par = part.parameter
-    laws = np.array([walk(tree, th)[0] for th in thetas])
-    v = np.clip(law_value(part.laws, laws, thetas), par.lo, par.hi)
+    laws = np.array([walk(tree, mirrored(tree, th)[0])[0] for th in thetas])
+    v = tree_value(part, tree, thetas)
     ex = np.clip(exact_first(par, thetas), par.lo, par.hi)
     err = np.abs(v - ex)
     return {"worst": float(err.max()), "over": int(np.sum(err > TOL_EXACT)), "laws_reached": len(set(laws))}
@@ -428,8 +447,7 @@ def test_tree_on_region_points(testbed: Case, tree: explicit.Tree):
         [np.vstack([r.verts, rng.dirichlet(np.full(len(r.verts), 0.3), 3) @ r.verts]) for r in part.regions]
     )
     th = to_theta(part, phi)
-    laws = np.array([walk(tree, x)[0] for x in th])
-    v = np.clip(law_value(part.laws, laws, th), par.lo, par.hi)
+    v = tree_value(part, tree, th)
     ex = np.clip(exact_first(par, th), par.lo, par.hi)
     phi_norm = float(np.abs(phi).max())
     bound = explicit.boundary_error_bound(part, float(np.finfo(np.float64).eps), phi_norm)

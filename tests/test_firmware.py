@@ -45,9 +45,17 @@ def test_qemu_replay_matches_host(tmp_path, arm_tools, name):
     for s in r.sets:
         assert s["max_dev"] <= s["tol"] and s["over"] == 0 and s["status_mismatch"] == 0
         assert 0 < s["instr_min"] <= s["instr_median"] <= s["instr_max"]
-    # the fast path (track set) is far cheaper than a constrained tick with the full budget
+    # the fast path (track set) is far cheaper than a constrained tick of an iterative solver; the
+    # explicit law costs about the same on every input (a walk of the tree)
     track, step = r.sets[0], r.sets[1]
-    assert track["instr_max"] * 5 < step["instr_max"]
+    if all(j.solver.method == "explicit" for j in fjgen.design(cfg).joints):
+        assert step["instr_max"] <= sum(
+            j.solver.explicit.certified_m4_instructions for j in fjgen.design(cfg).joints
+        )
+    elif not any(j.solver.method == "explicit" for j in fjgen.design(cfg).joints):
+        assert track["instr_max"] * 5 < step["instr_max"]
+    else:  # mixed (arm7): the iterative joints still make constrained ticks the costlier
+        assert track["instr_max"] * 2 < step["instr_max"]
     assert 0 < r.stack < 1024 and r.flash > 0
 
 

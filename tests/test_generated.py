@@ -66,7 +66,8 @@ def test_constants_round_trip_bit_exact(precision):
     checked = 0
     for jd in des.joints:
         t = jd.tables
-        own = ("hinv",) if t.method == "active_set" else ("shift",)
+        kinds = {"active_set": ("hinv",), "explicit": ("hinv", "xp_planes", "xp_laws")}
+        own = kinds.get(t.method, ("shift",))
         for key in ("gx", "ux", "hs") + own + (() if t.natural else ("gr", "ur")):
             emitted = found[f"{des.config.name}_{jd.config.name}_{key}"]
             expect = getattr(t, key).reshape(-1)

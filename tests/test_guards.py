@@ -94,13 +94,17 @@ def test_denormal_inputs(build, precision):
 
 @pytest.mark.parametrize("precision", PRECISIONS)
 def test_huge_a_q_hat_pins_u(build, precision):
-    """|a_q_hat| so large that both u bounds round to one value: u pinned there, tau_m clamped."""
-    ctl = build(with_precision(example_dict("testbed"), precision))
-    for a in (1e30, -1e30):
-        res = ctl.step(10.0, 0.0, 20.0, 0.0, a)
-        _check(ctl, res)
-        assert res.u[0] == ctl.dtype.type(a) and res.tau_m[0] == 0.0
-        assert res.status[0] == twin.STATUS_CONSTRAINED
+    """|a_q_hat| so large that both u bounds round to one value: the iterative kinds pin u there
+    (tau_m = u - a_q_hat = 0); the explicit law works in the shifted moves, where the box never
+    moves, and gives the exact answer: every move at the bound on the side of the shift."""
+    for method in ("active_set", "explicit"):
+        ctl = build(with_precision(example_dict("testbed"), precision, method=method))
+        for a in (1e30, -1e30):
+            res = ctl.step(10.0, 0.0, 20.0, 0.0, a)
+            _check(ctl, res)
+            exact = (-100.0 if a > 0 else 100.0) if method == "explicit" else 0.0
+            assert res.u[0] == ctl.dtype.type(a) and res.tau_m[0] == exact, (method, a, res.tau_m[0])
+            assert res.status[0] == twin.STATUS_CONSTRAINED
 
 
 # ---- property test over random configs ------------------------------------------------------

@@ -551,6 +551,31 @@ void FJ_NAME(fj_mpc_reset)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm)
     }
 }
 
+/* The explicit law's step after the input check: the law (SPEC section 10), the output guard and
+ * the clamp. No warm start, no iteration. */
+static void FJ_NAME(fj_mpc_step_explicit)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const FJ_REAL x_d[2],
+                                          FJ_REAL a_q_hat, FJ_NAME(fj_result) *res)
+{
+    const FJ_REAL zero = (FJ_REAL)0;
+    FJ_REAL v;
+    const int law = FJ_NAME(fj_xp_eval)(jt, x, x_d, a_q_hat, &v);
+    res->iterations = 0;
+    if (FJ_NAME(fj_finite)(v) == 0) {
+        res->tau_m = FJ_NAME(fj_clip)(zero, jt->tau_m_min, jt->tau_m_max);
+        res->u = zero;
+        res->status = FJ_STATUS_NUMERIC;
+    } else {
+        const FJ_REAL tau_m = FJ_NAME(fj_clip)(v, jt->tau_m_min, jt->tau_m_max);
+        res->tau_m = tau_m;
+        res->u = tau_m + a_q_hat;
+        if ((law == jt->xp_free_law) && (tau_m == v)) {
+            res->status = FJ_STATUS_UNCONSTRAINED;
+        } else {
+            res->status = FJ_STATUS_CONSTRAINED;
+        }
+    }
+}
+
 /* The step after the input check: bounds, warm start, solve, output guard. */
 static void FJ_NAME(fj_mpc_step_valid)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL *scratch,
                                        const FJ_REAL x[2], const FJ_REAL x_d[2], FJ_REAL a_q_hat,
@@ -570,23 +595,6 @@ static void FJ_NAME(fj_mpc_step_valid)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_w
     int iterations = 0;
     int status;
 
-    if (jt->method == FJ_METHOD_EXPLICIT) {
-        FJ_REAL v;
-        const int law = FJ_NAME(fj_xp_eval)(jt, x, x_d, a_q_hat, &v);
-        res->iterations = 0;
-        if (FJ_NAME(fj_finite)(v) == 0) {
-            res->tau_m = FJ_NAME(fj_clip)(zero, jt->tau_m_min, jt->tau_m_max);
-            res->u = zero;
-            res->status = FJ_STATUS_NUMERIC;
-        } else {
-            tau_m = FJ_NAME(fj_clip)(v, jt->tau_m_min, jt->tau_m_max);
-            res->tau_m = tau_m;
-            res->u = tau_m + a_q_hat;
-            res->status = ((law == jt->xp_free_law) && (tau_m == v)) ? FJ_STATUS_UNCONSTRAINED
-                                                                       : FJ_STATUS_CONSTRAINED;
-        }
-        return;
-    }
     /* Start point: the previous solution advanced by one control period, or zero. */
     for (i = 0; (i < m) && (jt->method == FJ_METHOD_FAST_GRADIENT); ++i) {
         FJ_REAL acc = zero;
@@ -679,7 +687,11 @@ void FJ_NAME(fj_mpc_step)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL 
         if (observer != 0) {
             tau_f_hat = FJ_NAME(fj_dob_update)(jt, dob, theta_dot);
         }
-        FJ_NAME(fj_mpc_step_valid)(jt, u_warm, scratch, x, xd, a_q_hat + tau_f_hat, res);
+        if (jt->method == FJ_METHOD_EXPLICIT) {
+            FJ_NAME(fj_mpc_step_explicit)(jt, x, xd, a_q_hat + tau_f_hat, res);
+        } else {
+            FJ_NAME(fj_mpc_step_valid)(jt, u_warm, scratch, x, xd, a_q_hat + tau_f_hat, res);
+        }
     }
     if (observer != 0) {
         if ((res->status >= FJ_STATUS_BAD_INPUT) || (FJ_NAME(fj_finite)(tau_f_hat) == 0)) {
