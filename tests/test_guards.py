@@ -97,8 +97,9 @@ def test_huge_a_q_hat_pins_u(build, precision):
     """|a_q_hat| so large that both u bounds round to one value: the iterative kinds pin u there
     (tau_m = u - a_q_hat = 0); the explicit law works in the shifted moves, where the box never
     moves, and gives the exact answer: every move at the bound on the side of the shift."""
-    for method in ("active_set", "explicit"):
-        ctl = build(with_precision(example_dict("testbed"), precision, method=method))
+    for method in ("active_set", "explicit"):  # (in double the law's tables exceed the default cap)
+        solver = {"method": method} | ({"max_table_bytes": 1 << 16} if method == "explicit" else {})
+        ctl = build(with_precision(example_dict("testbed"), precision, **solver))
         for a in (1e30, -1e30):
             res = ctl.step(10.0, 0.0, 20.0, 0.0, a)
             _check(ctl, res)
