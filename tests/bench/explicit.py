@@ -334,7 +334,7 @@ def main() -> int:
     text = "\n".join(lines)
     print(text)
     if args.benchmarks:
-        update_section(args.benchmarks, "explicit", text)
+        update_section(args.benchmarks, "explicit", ["## The explicit law (`make bench`)", "", *lines])
     return 0
 
 
