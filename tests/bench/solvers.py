@@ -160,6 +160,9 @@ def generated_variants(data: dict) -> list[tuple[str, dict]]:
     cfg = fjgen.load_config(data)
     jd = fjgen.design(cfg).joints[0]
     label = f"generated, {jd.solver.method} ({jd.tables.iterations}, chosen offline)"
+    if jd.solver.method == "explicit":  # what solve_qp runs for it; the step is in the explicit section
+        n = jd.tables.iterations
+        label = f"generated, explicit: solve_qp = active set <= {n}, then the law (chosen offline)"
     fgm = dict(data, solver={"method": "fast_gradient", "iterations": 30}, name=f"{cfg.name}_fgm30")
     return [(label, data), ("generated, fast_gradient (30)", fgm)]
 
