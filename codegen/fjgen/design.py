@@ -200,6 +200,9 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
             tree_seconds=tree.seconds,
             deepest_theta=tuple(float(v) for v in tree.deepest_point),
             parameter=par.names,
+            boundary_error=explicit.boundary_error_bound(
+                part, float(np.finfo(dtype).eps) / 2, 10.0 * float(np.sqrt(par.dim))
+            ),
         )
         return xt, cert
 

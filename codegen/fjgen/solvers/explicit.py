@@ -720,6 +720,9 @@ class Certificate:
     tree_seconds: float
     deepest_theta: tuple[float, ...]  #: a parameter reaching a deepest leaf
     parameter: tuple[str, ...]  #: what theta holds
+    #: first-move error bound at points the tree sends to a neighbouring cell, for every theta
+    #: within ten times its natural scale (:func:`boundary_error_bound`) [Nm]
+    boundary_error: float = 0.0
 
     def as_dict(self) -> dict[str, object]:
         return {
@@ -732,6 +735,7 @@ class Certificate:
             "facets_checked": self.facets_checked,
             "parameter": list(self.parameter),
             "deepest_theta": [float(f"{v:.9g}") for v in self.deepest_theta],
+            "boundary_error_bound_nm": float(f"{self.boundary_error:.3g}"),
         }
 
 
