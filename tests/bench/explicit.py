@@ -155,7 +155,6 @@ def theta_box(jd) -> np.ndarray:
 def regions_in_box(part: explicit.Partition, box: np.ndarray) -> int:
     """Regions whose intersection with |theta_i| <= box_i is full-dimensional (and not a sliver)."""
     par = part.parameter
-    r = part.basis.shape[1]
     # theta_i = scale_i (basis phi)_i
     rows = np.vstack([par.scale[:, None] * part.basis, -par.scale[:, None] * part.basis])
     bounds = np.concatenate([box, box])
@@ -169,7 +168,6 @@ def regions_in_box(part: explicit.Partition, box: np.ndarray) -> int:
                 break
         if item is not None and explicit._width(*item) > explicit.SLIVER:  # noqa: SLF001
             count += 1
-    del r
     return count
 
 

@@ -425,24 +425,6 @@ def partition(
     )
 
 
-def _facet_rows(a: np.ndarray, b: np.ndarray, verts: np.ndarray, rays: np.ndarray, start: int) -> list[int]:
-    """Rows from ``start`` on that are facets (and not repeats of an earlier facet)."""
-    r = a.shape[1]
-    mag = 1.0 + np.abs(verts).max(axis=1)
-    on_v = np.abs(verts @ a.T - b) <= 1e-7 * mag[:, None] * (1.0 + np.abs(b))
-    on_r = np.abs(rays @ a.T) <= 1e-7
-    keep: list[int] = []
-    for i in range(start, len(b)):
-        nv, nr = int(on_v[:, i].sum()), int(on_r[:, i].sum())
-        if nv == 0 or nv + nr < r:
-            continue
-        if _face_dim(verts[on_v[:, i]], rays[on_r[:, i]]) >= r - 1 and not any(
-            np.max(np.abs(a[i] - a[j])) <= 1e-10 and abs(b[i] - b[j]) < 1e-9 for j in keep
-        ):
-            keep.append(i)
-    return keep
-
-
 def _clip(a: np.ndarray, b: np.ndarray, verts: np.ndarray, rays: np.ndarray, plane: np.ndarray, fixed: int):
     """The polyhedron (rows a, b; vertices, rays) intersected with ``plane[:r] phi <= plane[r]``:
     the old vertices and rays on that side, and the new ones on the plane. The first ``fixed`` rows
@@ -521,7 +503,6 @@ def acceptable_laws(part: Partition, tolerance: float = LAW_TOLERANCE) -> np.nda
     sits at the upper (lower) bound so is every law at or above (below) it on the whole region
     (checked on its vertices and rays), since the step clamps (MPT's clipping)."""
     par = part.parameter
-    r = part.basis.shape[1]
     # laws in phi coordinates: v0 = kphi . phi + k0, kphi = basis' (k / scale)
     kphi = (part.laws[:, :-1] * par.scale) @ part.basis
     k0 = part.laws[:, -1]
@@ -544,7 +525,6 @@ def acceptable_laws(part: Partition, tolerance: float = LAW_TOLERANCE) -> np.nda
         else:
             ok = np.all(vals <= par.lo + tol, axis=0) & np.all(rv <= 1e-12, axis=0)
         out[i] |= ok
-    del r
     return out
 
 
