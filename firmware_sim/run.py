@@ -82,15 +82,16 @@ def instance_inputs(cfg: fjgen.Config) -> tuple[np.ndarray, str]:
 
 def _table(results: list[TargetResult], period_us: float) -> list[str]:
     rows = [
-        "| config | precision | flash B | RAM B (static) | workspace B | stack of step B | "
+        "| config | precision | flash B (objects) | flash B (a firmware that steps it) | RAM B (static) | "
+        "workspace B | stack of step B | "
         "instructions per step min / median / max | est. us (max) | share of period | max tau_m deviation |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         dev = max(s["max_dev"] for s in r.sets)
         us = r.micros(r.instr_max)
         rows.append(
-            f"| {r.name} | {r.precision} | {r.flash} | {r.ram} | {r.workspace} | {r.stack} | "
+            f"| {r.name} | {r.precision} | {r.flash} | {r.flash_step} | {r.ram} | {r.workspace} | {r.stack} | "
             f"{r.instr_min} / {r.instr_median} / {r.instr_max} | {us:.1f} | {100 * us / period_us:.1f} % | "
             f"{dev:.2g} Nm |"
         )

@@ -126,3 +126,67 @@ def test_cmake_firmware_style_build_matches_cffi(tmp_path, build):
         res = ctl.step(0.5 * k, 100 - k, 90 if k < 100 else -20, 0.0, k % 7)
         tau_m, status = lines[k].split()
         assert np.float32(tau_m) == res.tau_m[0] and int(status) == res.status[0], k
+
+
+def _kinds_build(tmp_path: Path, kinds: dict[str, int]) -> tuple[subprocess.CompletedProcess, int]:
+    """Compile generated/testbed (explicit law) with its fj_mpc_kinds.h replaced by ``kinds``:
+    the result of compiling the controller's source, and the text size of the runtime object."""
+    import shutil
+
+    src = tmp_path / "src"
+    shutil.copytree(Path(__file__).resolve().parent.parent / "generated" / "testbed", src)
+    (src / "fj_mpc_kinds.h").write_text(
+        "#ifndef FJ_MPC_KINDS_H\n#define FJ_MPC_KINDS_H\n"
+        + "".join(f"#define {k} {v}\n" for k, v in kinds.items())
+        + "#endif\n"
+    )
+    ctl = subprocess.run(
+        ["gcc", "-std=c99", "-O2", "-c", str(src / "testbed.c"), "-o", str(tmp_path / "t.o")],
+        capture_output=True,
+        text=True,
+    )
+    subprocess.run(
+        [
+            "gcc",
+            "-std=c99",
+            "-O2",
+            "-Wall",
+            "-Wextra",
+            "-Werror",
+            "-c",
+            str(src / "fj_mpc_f32.c"),
+            "-o",
+            str(tmp_path / "r.o"),
+        ],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
+    size = subprocess.run(["size", str(tmp_path / "r.o")], check=True, capture_output=True, text=True).stdout
+    return ctl, int(size.splitlines()[1].split()[0])
+
+
+def test_build_compiles_only_the_kinds_its_joints_use(tmp_path):
+    """The testbed's joint uses the explicit law: its fj_mpc_kinds.h leaves the fast gradient and
+    the active-set step out, which makes the runtime object smaller than one with every kind; a
+    kinds header without the explicit law stops the controller's build with the #error."""
+    require_tool("gcc")
+    kinds = (Path(__file__).resolve().parent.parent / "generated" / "testbed" / "fj_mpc_kinds.h").read_text()
+    assert "#define FJ_WITH_FAST_GRADIENT 0" in kinds and "#define FJ_WITH_ACTIVE_SET 0" in kinds
+    assert "#define FJ_WITH_EXPLICIT 1" in kinds
+    own, own_size = _kinds_build(
+        tmp_path / "own", {"FJ_WITH_FAST_GRADIENT": 0, "FJ_WITH_ACTIVE_SET": 0, "FJ_WITH_EXPLICIT": 1}
+    )
+    assert own.returncode == 0, own.stderr
+    full, full_size = _kinds_build(
+        tmp_path / "all", {"FJ_WITH_FAST_GRADIENT": 1, "FJ_WITH_ACTIVE_SET": 1, "FJ_WITH_EXPLICIT": 1}
+    )
+    assert full.returncode == 0, full.stderr
+    assert own_size < full_size - 500, (own_size, full_size)
+    none, _ = _kinds_build(
+        tmp_path / "none", {"FJ_WITH_FAST_GRADIENT": 1, "FJ_WITH_ACTIVE_SET": 1, "FJ_WITH_EXPLICIT": 0}
+    )
+    assert (
+        none.returncode != 0
+        and "leaves out a solver kind this controller uses (FJ_WITH_EXPLICIT)" in none.stderr
+    )

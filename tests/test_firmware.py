@@ -15,7 +15,7 @@ import pytest
 from conftest import EXAMPLES, ROOT, example_dict, missing_system_tool, require_tool
 
 import fjgen
-from fjgen.emit import render
+from fjgen.emit import render, report_data
 
 spec = importlib.util.spec_from_file_location("fw_run", ROOT / "firmware_sim" / "run.py")
 fw = importlib.util.module_from_spec(spec)
@@ -57,6 +57,30 @@ def test_qemu_replay_matches_host(tmp_path, arm_tools, name):
     else:  # mixed (arm7): the iterative joints still make constrained ticks the costlier
         assert track["instr_max"] * 2 < step["instr_max"]
     assert 0 < r.stack < 1024 and r.flash > 0
+    # a firmware that only steps keeps the tables and the step, never more than the objects hold
+    assert report_data(fjgen.design(cfg))["const_table_bytes"] < r.flash_step <= r.flash
+
+
+def test_testbed_flash_target(tmp_path, arm_tools):
+    """Issue 10's flash target: the testbed controller (explicit law, float) in a drive firmware
+    that steps it, code and tables, at most 12 kB; its objects (with solve_qp's active set, which
+    such a firmware drops) stated beside it. The kinds no joint uses are not compiled at all."""
+    from fjgen.target import build_and_run_target
+
+    cfg = fjgen.load_config(EXAMPLES / "testbed.yaml")
+    assert [j.solver.method for j in fjgen.design(cfg).joints] == ["explicit"]
+    r = build_and_run_target(cfg, tmp_path, gen=ROOT / "generated" / "testbed")
+    assert r.passed, r.output
+    assert r.flash_step <= 12 * 1024, (r.flash_step, r.flash)
+    kinds = (ROOT / "generated" / "testbed" / "fj_mpc_kinds.h").read_text()
+    assert "#define FJ_WITH_FAST_GRADIENT 0" in kinds and "#define FJ_WITH_EXPLICIT 1" in kinds
+    nm = subprocess.run(
+        ["arm-none-eabi-nm", str(tmp_path / "obj" / "fj_mpc_f32.o")],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    assert "fj_xp_eval_f32" in nm
 
 
 def test_qemu_instance_replay_is_bit_exact(tmp_path, arm_tools):

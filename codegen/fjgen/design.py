@@ -172,16 +172,19 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
             part, tree = explicit.law_of(
                 par,
                 analysis.AUTO_MAX_REGIONS if auto else explicit.MAX_REGIONS,
-                analysis.AUTO_SECONDS if auto else 120.0,
+                float("inf") if auto else 120.0,
             )
         except explicit.ExplicitTooLarge as exc:
             more = " (auto stops there; solver.method: explicit goes on)" if auto else ""
             raise analysis.ExplicitNotUsed(f"{exc}{more}") from exc
         except RuntimeError as exc:
             raise analysis.ExplicitNotUsed(f"the exploration did not close: {exc}") from exc
-        xt = tab.explicit_tables(
-            replace(das, hinv1=None), tree, part.laws, part.free_law, joint.tau_m_min, joint.tau_m_max
-        )
+        try:
+            xt = tab.explicit_tables(
+                replace(das, hinv1=None), tree, part.laws, part.free_law, joint.tau_m_min, joint.tau_m_max
+            )
+        except ValueError as exc:
+            raise analysis.ExplicitNotUsed(str(exc)) from exc
         assert xt.xp_planes is not None and xt.xp_nodes is not None and xt.xp_laws is not None
         cert = explicit.Certificate(
             regions=len(part.regions),

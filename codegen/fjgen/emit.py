@@ -82,14 +82,14 @@ class _Table:
     cols: int
     values: tuple[float, ...]
     comment: str
-    integer: bool = False  #: a table of shorts (the explicit law's tree), else of reals
+    integer: bool = False  #: a table of 32-bit words (the explicit law's tree), else of reals
 
     @property
     def size(self) -> int:
         return self.rows * self.cols
 
     def nbytes(self, real_bytes: int) -> int:
-        return self.size * (2 if self.integer else real_bytes)
+        return self.size * (4 if self.integer else real_bytes)
 
 
 def _tables(prefix: str, jd: JointDesign) -> dict[str, _Table]:
@@ -109,14 +109,18 @@ def _tables(prefix: str, jd: JointDesign) -> dict[str, _Table]:
         assert t.xp_planes is not None and t.xp_nodes is not None and t.xp_laws is not None
         d = t.xp_dim
         out["xp_planes"] = table(
-            "xp_planes", t.xp_planes, f"explicit law: {len(t.xp_planes)} planes a . theta <= b, {d} + 1 each"
+            "xp_planes",
+            t.xp_planes,
+            f"explicit law: {len(t.xp_planes)} planes p . theta <= 0 (the first {t.xp_zero_planes}) or <= 1, "
+            f"{d} each",
         )
         if len(t.xp_nodes):
+            b = t.xp_child_bits
             out["xp_nodes"] = table(
                 "xp_nodes",
-                t.xp_nodes,
-                f"explicit law: {len(t.xp_nodes)} tree nodes: plane, next if true, "
-                "next if false (< 0: leaf -(law + 1))",
+                t.xp_nodes[:, None],
+                f"explicit law: {len(t.xp_nodes)} tree nodes, one word each: plane << {2 * b} | code if true "
+                f"<< {b} | code if false (a code >= {len(t.xp_nodes)} is a leaf)",
                 integer=True,
             )
         out["xp_laws"] = table(
@@ -158,7 +162,7 @@ def _scratch_len(design: Design) -> int:
 
 
 #: Fields of fj_joint (runtime_c/fj_mpc_decl.inc) in order: i int, r real, p pointer.
-_DESCRIPTOR = "iiiii" "rrr" "pppppp" "rrr" "i" "p" "r" "i" "p" "i" "iiii" "pppp"
+_DESCRIPTOR = "iiiii" "rrr" "pppppp" "rrr" "i" "p" "r" "i" "p" "i" "iiiiiii" "pppp"
 
 
 def _descriptor_bytes(real: int) -> int:
@@ -311,10 +315,10 @@ def _template_context(design: Design) -> dict[str, Any]:
                         "size": t.size,
                         "cols": t.cols,
                         "comment": t.comment,
-                        "ctype": "short" if t.integer else f"{prefix}_real",
+                        "ctype": "uint32_t" if t.integer else f"{prefix}_real",
                         "rows": [
                             [
-                                str(int(v)) if t.integer else c_real(v, cfg.precision)
+                                f"0x{int(v):08x}u" if t.integer else c_real(v, cfg.precision)
                                 for v in t.values[r * t.cols : (r + 1) * t.cols]
                             ]
                             for r in range(t.rows)
@@ -348,6 +352,7 @@ def _template_context(design: Design) -> dict[str, Any]:
         return [hexes(sub) for sub in a]
 
     return {
+        "kinds": _kinds(design),
         "cfg": cfg,
         "prefix": prefix,
         "PREFIX": prefix.upper(),
@@ -365,7 +370,7 @@ def _template_context(design: Design) -> dict[str, Any]:
         "dt": c_real(cfg.control_period, cfg.precision),
         "status_codes": STATUS_CODES,
         "sources": [f"{prefix}.c", RUNTIME_SOURCE[cfg.precision], f"{prefix}_selftest.c"],
-        "headers": [f"{prefix}.h", f"{prefix}_vectors.h"] + list(RUNTIME_COMMON),
+        "headers": [f"{prefix}.h", f"{prefix}_vectors.h", "fj_mpc_kinds.h"] + list(RUNTIME_COMMON),
         "vectors": vec,
         "vec_in": hexes(vec.inputs),
         "vec_tau_m": hexes(vec.tau_m),
@@ -377,6 +382,31 @@ def _template_context(design: Design) -> dict[str, Any]:
     }
 
 
+#: Solver kind -> the macro of fj_mpc_kinds.h that compiles it.
+KIND_MACROS = {
+    "fast_gradient": "FJ_WITH_FAST_GRADIENT",
+    "active_set": "FJ_WITH_ACTIVE_SET",
+    "explicit": "FJ_WITH_EXPLICIT",
+}
+
+
+def _kinds(design: Design) -> list[dict[str, Any]]:
+    """fj_mpc_kinds.h: a kind's step is compiled (1) when a joint steps with it. The active-set
+    code is also compiled with the explicit law, for its solve_qp; a firmware that never calls
+    solve_qp drops it at link time (--gc-sections)."""
+    users = {k: [jd.config.name for jd in design.joints if jd.tables.method == k] for k in KIND_MACROS}
+    out = []
+    for kind, macro in KIND_MACROS.items():
+        if users[kind]:
+            why = "joints " + ", ".join(users[kind])
+        elif kind == "active_set" and users["explicit"]:
+            why = "no joint steps with it; its solver is compiled for solve_qp of the explicit law"
+        else:
+            why = "no joint uses it"
+        out.append({"macro": macro, "value": int(bool(users[kind])), "why": why})
+    return out
+
+
 #: template -> output file name (``{prefix}`` is replaced by the config name).
 TEMPLATES = (
     ("header.h.j2", "{prefix}.h"),
@@ -385,6 +415,7 @@ TEMPLATES = (
     ("selftest.c.j2", "{prefix}_selftest.c"),
     ("CMakeLists.txt.j2", "CMakeLists.txt"),
     ("sources.txt.j2", "sources.txt"),
+    ("kinds.h.j2", "fj_mpc_kinds.h"),
     ("report.md.j2", "report.md"),
 )
 

@@ -48,13 +48,15 @@ class TargetResult:
     sets: list[dict[str, Any]]
     selftest: int
     passed: bool
-    flash: int
+    flash: int  #: code and tables of the controller's objects (text + data), self-test excluded
     ram: int
     stack: int
     workspace: int
     output: str
     #: the instance replay (``instances=``): n, max_dev, instr_min/median/p99/max, argmax
     instances: dict[str, Any] | None = None
+    #: what a firmware that only inits and steps keeps of the controller (--gc-sections), or -1
+    flash_step: int = -1
 
     @property
     def instr_max(self) -> int:
@@ -255,6 +257,7 @@ def build_and_run_target(
             str(elf),
         ]
     )
+    flash_step = _step_only_flash(prefix, gen, objdir, [objdir / (s.stem + ".o") for s in controller])
     size_out = _run([ARM_SIZE, *[str(objdir / (s.stem + ".o")) for s in controller]]).stdout
     text = data = bss = 0
     for line in size_out.splitlines()[1:]:
@@ -296,12 +299,40 @@ def build_and_run_target(
         and len(sets) == 3
         and (instances is None or (inst is not None and inst["max_dev"] == 0.0)),
         flash=text + data,
+        flash_step=flash_step,
         ram=data + bss,
         stack=stack_of(objdir, f"{prefix}_step"),
         workspace=report_data(des)["workspace_bytes"],
         output=proc.stdout + proc.stderr,
         instances=inst,
     )
+
+
+def _step_only_flash(prefix: str, gen: Path, objdir: Path, controller: list[Path]) -> int:
+    """Bytes of flash (code, read-only data, initialised data) that ``firmware_sim/drive.c``, a
+    firmware calling only ``<prefix>_init`` and ``<prefix>_step``, keeps of the controller's
+    objects when linked with --gc-sections: read off the linker map, input section by section."""
+    drive = objdir / "drive.o"
+    _run(
+        [ARM_CC, *CPU_FLAGS, *CFLAGS, f'-DFW_HEADER="{prefix}.h"', f"-DFW_PREFIX={prefix}", "-I", str(gen),
+         "-c", str(_fw() / "drive.c"), "-o", str(drive)]
+    )
+    start = objdir / "startup.o"
+    mapfile = objdir / "drive.map"
+    _run(
+        [ARM_CC, *CPU_FLAGS, "--specs=rdimon.specs", "-nostartfiles", "-T", str(_fw() / "mps2_an386.ld"),
+         "-Wl,--gc-sections", f"-Wl,-Map={mapfile}", str(drive), str(start), *map(str, controller),
+         "-o", str(objdir / "drive.elf")]
+    )
+    text = mapfile.read_text(encoding="utf-8", errors="replace")
+    kept = text[text.index("Linker script and memory map") :]
+    names = {p.name for p in controller}
+    total = 0
+    pattern = r"^ (\.(?:text|rodata|data)[^\s]*)\s+0x[0-9a-f]+\s+0x([0-9a-f]+)\s+(\S+)$"
+    for m in re.finditer(pattern, kept, re.MULTILINE):
+        if Path(m.group(3)).name in names:
+            total += int(m.group(2), 16)
+    return total
 
 
 def build_and_run_host(cfg: Config, workdir: Path, compiler: str) -> tuple[bool, str]:

@@ -27,11 +27,14 @@ typedef struct {
     const FJ_REAL *hinv1;   /**< active set: M blocks of M x M, (2H)^-1 with move k at its bound; or NULL */
     int refine;             /**< active set: 1 to refine the free moves once from the gradient */
     int xp_dim;             /**< explicit law: length d of theta (3 MNR, 4 or 5 MCR); 0 without the law */
-    int xp_root;            /**< explicit law: first node of the tree, or -(law + 1) */
+    int xp_root;            /**< explicit law: code of the first node (a code >= xp_node_count is a leaf) */
     int xp_depth;           /**< explicit law: most comparisons on any path */
     int xp_free_law;        /**< explicit law: the law of the unconstrained region, -1: none */
-    const FJ_REAL *xp_planes; /**< explicit law: planes x (d + 1), plane k: a . theta <= b */
-    const short *xp_nodes;  /**< explicit law: nodes x 3: plane, next if true, next if false (< 0: leaf -(law + 1)) */
+    int xp_node_count;      /**< explicit law: nodes; code c >= xp_node_count is the leaf of law c - xp_node_count */
+    int xp_zero_planes;     /**< explicit law: planes [0, xp_zero_planes) compare with 0, the others with 1 */
+    int xp_child_bits;      /**< explicit law: width b of a child code in a node word */
+    const FJ_REAL *xp_planes; /**< explicit law: planes x d, plane k: p . theta <= 0 or 1 (see xp_zero_planes) */
+    const uint32_t *xp_nodes; /**< explicit law: one word per node: plane << 2b | code if true << b | code if false */
     const FJ_REAL *xp_laws; /**< explicit law: laws x (d + 1), v_0 = k . theta + k_0 */
     const FJ_REAL *xp_half; /**< explicit law, symmetric limits: d reals; theta with half . theta > 0 is
                                  mirrored to -theta and v_0 negated (the tree covers one half); or NULL */

@@ -9,6 +9,10 @@
 #include "paper_sim.h"
 #include "fj_mpc.h"
 
+#if !FJ_WITH_ACTIVE_SET
+#error "fj_mpc_kinds.h leaves out a solver kind this controller uses (FJ_WITH_ACTIVE_SET): use the fj_mpc_kinds.h generated with this file"
+#endif
+
 /* ---- joint 0: j1 (MNR, T = 0.005 s, N = 10, M = 10) ---- */
 
 /* unconstrained moves U_x, 10 x 2 (eq. 22) */
@@ -200,6 +204,9 @@ static const fj_joint_f64 paper_sim_joints[PAPER_SIM_NUM_JOINTS] = {
         .xp_root = 0,
         .xp_depth = 0,
         .xp_free_law = -1,
+        .xp_node_count = 0,
+        .xp_zero_planes = 0,
+        .xp_child_bits = 1,
         .xp_planes = NULL,
         .xp_nodes = NULL,
         .xp_laws = NULL,

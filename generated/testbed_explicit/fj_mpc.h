@@ -23,6 +23,10 @@
 #define FJ_MPC_H
 
 #include <stddef.h>
+#include <stdint.h>
+/* FJ_WITH_FAST_GRADIENT, FJ_WITH_ACTIVE_SET, FJ_WITH_EXPLICIT (0 or 1): the solver kinds this
+ * build compiles, written by fjgen next to this file for the joints of its config. */
+#include "fj_mpc_kinds.h"
 
 /** Largest number of free moves the runtime handles (matches fjgen's MAX_MOVES). */
 #define FJ_MAX_MOVES 50
@@ -49,7 +53,8 @@
 #define FJ_STATUS_BAD_INPUT 2
 /** An intermediate result overflowed: fallback torque, warm start cleared. */
 #define FJ_STATUS_NUMERIC 3
-/** fj_mpc_solve_cold only: bounds not finite or u_min > u_max; nothing solved. */
+/** fj_mpc_solve_cold: bounds not finite or u_min > u_max; nothing solved. Also a joint whose solver
+ *  kind this build leaves out (fj_mpc_kinds.h): nothing solved, fallback torque. */
 #define FJ_STATUS_BAD_ARGUMENT 4
 
 #ifdef __cplusplus

@@ -34,6 +34,7 @@ static void FJ_NAME(fj_affine)(const FJ_NAME(fj_joint) *jt, const FJ_REAL *a, co
     }
 }
 
+#if FJ_WITH_EXPLICIT
 /* The explicit law (SPEC section 10): theta = (tau - tau_d, tau' - tau_d', c) for MNR, or
  * (tau, tau', tau_d[, tau_d'], c) for MCR, c the shift of the bounds; with symmetric limits
  * mirror theta into the half-space the tree covers (the law is odd); walk the tree (at most
@@ -46,7 +47,11 @@ static int FJ_NAME(fj_xp_eval)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], 
     const int d = jt->xp_dim;
     const FJ_REAL *k;
     FJ_REAL acc;
-    int next = jt->xp_root;
+    const uint32_t count = (uint32_t)jt->xp_node_count;
+    const uint32_t zeros = (uint32_t)jt->xp_zero_planes;
+    const uint32_t bits = (uint32_t)jt->xp_child_bits;
+    const uint32_t mask = (((uint32_t)1) << bits) - 1U;
+    uint32_t code = (uint32_t)jt->xp_root;
     int law = 0;
     int flip = 0;
     int n;
@@ -80,17 +85,18 @@ static int FJ_NAME(fj_xp_eval)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], 
             }
         }
     }
-    for (step = 0; (step < jt->xp_depth) && (next >= 0); ++step) {
-        const short *node = &jt->xp_nodes[3 * next];
-        const FJ_REAL *p = &jt->xp_planes[(int)node[0] * (d + 1)];
+    for (step = 0; (step < jt->xp_depth) && (code < count); ++step) {
+        const uint32_t word = jt->xp_nodes[code];
+        const uint32_t plane = word >> (2U * bits);
+        const FJ_REAL *p = &jt->xp_planes[plane * (uint32_t)d];
         acc = p[0] * th[0];
         for (i = 1; i < d; ++i) {
             acc += p[i] * th[i];
         }
-        next = (acc <= p[d]) ? (int)node[1] : (int)node[2];
+        code = (acc <= ((plane < zeros) ? (FJ_REAL)0 : (FJ_REAL)1)) ? ((word >> bits) & mask) : (word & mask);
     }
-    if (next < 0) {
-        law = -next - 1;
+    if (code >= count) {
+        law = (int)(code - count);
     }
     k = &jt->xp_laws[law * (d + 1)];
     acc = k[0] * th[0];
@@ -102,6 +108,9 @@ static int FJ_NAME(fj_xp_eval)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], 
     return law;
 }
 
+#endif /* FJ_WITH_EXPLICIT */
+
+#if FJ_WITH_ACTIVE_SET || FJ_WITH_EXPLICIT /* the explicit law's solve_qp runs the active set */
 /* The active-set method keeps minv = (A_FF)^-1, symmetric, as its lower triangle only: entry
  * (a, b) with b <= a at minv[a * m + b]. */
 
@@ -453,14 +462,13 @@ static int FJ_NAME(fj_box_das)(const FJ_NAME(fj_joint) *jt, FJ_REAL lo, FJ_REAL 
     return changes;
 }
 
+#endif
+
 int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const FJ_REAL x_d[2],
                           FJ_REAL lo, FJ_REAL hi, FJ_REAL *u, FJ_REAL *scratch, int *iterations)
 {
     const int m = jt->n_moves;
-    const FJ_REAL beta = jt->beta;
-    FJ_REAL *c = &scratch[0];
     FJ_REAL *y = &scratch[m];
-    FJ_REAL *zp = &scratch[2 * m];
     int i;
     int inside = 1;
     int status;
@@ -478,7 +486,9 @@ int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const
         }
         *iterations = 0;
         status = FJ_STATUS_UNCONSTRAINED;
-    } else if (jt->method != FJ_METHOD_FAST_GRADIENT) { /* active set (also solve_qp of the explicit law) */
+    }
+#if FJ_WITH_ACTIVE_SET || FJ_WITH_EXPLICIT
+    else if (jt->method != FJ_METHOD_FAST_GRADIENT) { /* active set (also solve_qp of the explicit law) */
         for (i = 0; i < m; ++i) {
             u[i] = y[i];
         }
@@ -487,9 +497,15 @@ int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const
         }
         *iterations = FJ_NAME(fj_box_das)(jt, lo, hi, u, y, scratch);
         status = FJ_STATUS_CONSTRAINED;
-    } else {
+    }
+#endif
+#if FJ_WITH_FAST_GRADIENT
+    else if (jt->method == FJ_METHOD_FAST_GRADIENT) {
         /* Projected fast gradient, constant momentum, fixed budget:
          * y = z + beta (z - z_prev);  z = clip((I - 2H/L) y - G/L). */
+        const FJ_REAL beta = jt->beta;
+        FJ_REAL *c = &scratch[0];
+        FJ_REAL *zp = &scratch[2 * m];
         int j;
         int k;
         FJ_NAME(fj_affine)(jt, jt->gx, jt->gr, x, x_d, c);
@@ -514,6 +530,14 @@ int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const
         *iterations = jt->iterations;
         status = FJ_STATUS_CONSTRAINED;
     }
+#endif
+    else { /* a kind this build leaves out (fj_mpc_kinds.h): nothing solved */
+        for (i = 0; i < m; ++i) {
+            u[i] = (FJ_REAL)0;
+        }
+        *iterations = 0;
+        status = FJ_STATUS_BAD_ARGUMENT;
+    }
     return status;
 }
 
@@ -529,7 +553,8 @@ int FJ_NAME(fj_mpc_solve_cold)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2],
     *iterations = 0;
     if ((FJ_NAME(fj_finite)(lo) != 0) && (FJ_NAME(fj_finite)(hi) != 0) && (lo <= hi)) {
         status = FJ_NAME(fj_mpc_solve)(jt, x, x_d, lo, hi, u, scratch, iterations);
-        if (jt->method == FJ_METHOD_EXPLICIT) {
+#if FJ_WITH_EXPLICIT
+        if ((jt->method == FJ_METHOD_EXPLICIT) && (status != FJ_STATUS_BAD_ARGUMENT)) {
             /* bounds of the configured width: the first move from the law, the others stay the
              * active set's */
             const FJ_REAL c = lo - jt->tau_m_min;
@@ -539,6 +564,7 @@ int FJ_NAME(fj_mpc_solve_cold)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2],
                 u[0] = FJ_NAME(fj_clip)(v, jt->tau_m_min, jt->tau_m_max) + c;
             }
         }
+#endif
     }
     return status;
 }
@@ -551,6 +577,7 @@ void FJ_NAME(fj_mpc_reset)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm)
     }
 }
 
+#if FJ_WITH_EXPLICIT
 /* The explicit law's step after the input check: the law (SPEC section 10), the output guard and
  * the clamp. No warm start, no iteration. */
 static void FJ_NAME(fj_mpc_step_explicit)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const FJ_REAL x_d[2],
@@ -576,6 +603,9 @@ static void FJ_NAME(fj_mpc_step_explicit)(const FJ_NAME(fj_joint) *jt, const FJ_
     }
 }
 
+#endif
+
+#if FJ_WITH_FAST_GRADIENT || FJ_WITH_ACTIVE_SET
 /* The step after the input check: bounds, warm start, solve, output guard. */
 static void FJ_NAME(fj_mpc_step_valid)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL *scratch,
                                        const FJ_REAL x[2], const FJ_REAL x_d[2], FJ_REAL a_q_hat,
@@ -632,6 +662,8 @@ static void FJ_NAME(fj_mpc_step_valid)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_w
     }
 }
 
+#endif
+
 void FJ_NAME(fj_dob_reset)(FJ_REAL *dob)
 {
     int i;
@@ -656,6 +688,19 @@ static FJ_REAL FJ_NAME(fj_dob_update)(const FJ_NAME(fj_joint) *jt, FJ_REAL *dob,
     }
     return dob[3];
 }
+
+#if !FJ_WITH_EXPLICIT || !(FJ_WITH_FAST_GRADIENT || FJ_WITH_ACTIVE_SET)
+/* A joint of a kind this build leaves out (fj_mpc_kinds.h; the generated source refuses to
+ * compile such a mix): the fallback torque, status BAD_ARGUMENT. */
+static void FJ_NAME(fj_mpc_step_absent)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_NAME(fj_result) *res)
+{
+    FJ_NAME(fj_mpc_reset)(jt, u_warm);
+    res->tau_m = FJ_NAME(fj_clip)((FJ_REAL)0, jt->tau_m_min, jt->tau_m_max);
+    res->u = (FJ_REAL)0;
+    res->iterations = 0;
+    res->status = FJ_STATUS_BAD_ARGUMENT;
+}
+#endif
 
 void FJ_NAME(fj_mpc_step)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL *dob, FJ_REAL *scratch,
                           const FJ_REAL x[2], const FJ_REAL x_d[2], FJ_REAL a_q_hat,
@@ -688,9 +733,19 @@ void FJ_NAME(fj_mpc_step)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL 
             tau_f_hat = FJ_NAME(fj_dob_update)(jt, dob, theta_dot);
         }
         if (jt->method == FJ_METHOD_EXPLICIT) {
+#if FJ_WITH_EXPLICIT
             FJ_NAME(fj_mpc_step_explicit)(jt, x, xd, a_q_hat + tau_f_hat, res);
+#else
+            (void)scratch; /* only the iterative kinds use it */
+            FJ_NAME(fj_mpc_step_absent)(jt, u_warm, res);
+#endif
         } else {
+#if FJ_WITH_FAST_GRADIENT || FJ_WITH_ACTIVE_SET
             FJ_NAME(fj_mpc_step_valid)(jt, u_warm, scratch, x, xd, a_q_hat + tau_f_hat, res);
+#else
+            (void)scratch; /* only the iterative kinds use it */
+            FJ_NAME(fj_mpc_step_absent)(jt, u_warm, res);
+#endif
         }
     }
     if (observer != 0) {

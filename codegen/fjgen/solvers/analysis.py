@@ -325,12 +325,12 @@ class ExplicitNotUsed(RuntimeError):
     """The explicit law cannot be used for a joint (too many regions, too large)."""
 
 
-#: ``auto`` tries the explicit law only up to this many critical regions, this many moves and this
-#: many seconds of exploration per joint (the generation time stays bounded; ``method: explicit``
-#: goes on to :data:`fjgen.solvers.explicit.MAX_REGIONS`).
-AUTO_MAX_REGIONS = 1000
+#: ``auto`` tries the explicit law only up to this many critical regions and this many moves per
+#: joint, so the generation time stays bounded (paper_sim, 1161 regions, takes about 25 s with its
+#: tree); ``method: explicit`` goes on to :data:`fjgen.solvers.explicit.MAX_REGIONS`. Both limits
+#: count work, not seconds, so what auto chooses never depends on how busy the machine is.
+AUTO_MAX_REGIONS = 2000
 AUTO_MAX_MOVES = 12
-AUTO_SECONDS = 20.0
 
 
 def fgm_budget(

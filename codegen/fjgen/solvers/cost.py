@@ -92,14 +92,16 @@ def fgm_tick_cost(moves: int, iterations: int) -> int:
     return _M4_STEP + iterations * (_M4_FGM_ITER[0] * moves * moves + _M4_FGM_ITER[1] * moves)
 
 
-# The explicit law's step of one joint (fj_xp_eval inside fj_mpc_step_valid): a fixed part
-# (input checks, theta, the law and the clamp) and a part per node of the walk, each linear in the
-# parameter length d. Calibrated on QEMU -icount counts of testbed_explicit (d = 3, arm-none-eabi-gcc
-# 12 -O2): 567 instructions at the deepest leaf (11 nodes), 421 to 498 at depths 7 to 9, so a node
-# costs 34 to 39 depending on the branch; the model takes 40 per node and 150 fixed, at or above
-# every count seen (tests/test_explicit_c.py replays the deepest leaf and random instances on QEMU
-# and fails if a count exceeds the certificate).
-_M4_XP = {"base": 132, "base_dim": 6, "node": 25, "node_dim": 5}
+# The explicit law's step of one joint (fj_xp_eval inside fj_mpc_step_explicit): a fixed part
+# (input checks, theta, the mirror test, the law and the clamp) and a part per node of the walk,
+# each linear in the parameter length d. A node is 18 + 6 d instructions in the code
+# arm-none-eabi-gcc 12 -O2 emits (read off its disassembly: the word's load and shifts, the first
+# product, 6 per further product, the threshold select, compare and child select; both children
+# cost the same, the selects are IT blocks); the mirror test is counted as one more node. The
+# fixed part is set from the QEMU -icount count of testbed_explicit's deepest leaf (d = 3, depth
+# 12: 703 instructions with the mirror, 235 + 13 x 36) plus 8; tests/test_explicit_c.py replays
+# the deepest leaf and random instances on QEMU and fails if a count exceeds the certificate.
+_M4_XP = {"base": 225, "base_dim": 6, "node": 18, "node_dim": 6}
 
 
 def explicit_tick_cost(depth: int, dim: int) -> int:
@@ -109,5 +111,5 @@ def explicit_tick_cost(depth: int, dim: int) -> int:
 
 
 def explicit_table_bytes(planes: int, nodes: int, laws: int, dim: int, real_bytes: int) -> int:
-    """Flash of the explicit law's tables: planes and laws of d + 1 reals, nodes of three shorts."""
-    return (planes + laws) * (dim + 1) * real_bytes + nodes * 3 * 2
+    """Flash of the explicit law's tables: planes of d reals, laws of d + 1, nodes of one 32-bit word."""
+    return (planes * dim + laws * (dim + 1)) * real_bytes + nodes * 4

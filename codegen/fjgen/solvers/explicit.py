@@ -466,6 +466,9 @@ class Tree:
 #: Pieces of a region thinner than this (scaled coordinates) are left out of a cell: a point in
 #: one lies this close to a boundary, where the continuous law differs little from its neighbour.
 SLIVER = 1e-7
+#: A tree plane whose offset (scaled coordinates, unit normal) is within this of zero passes
+#: through the origin: it is stored against the threshold 0, not divided by its offset.
+SNAP = 1e-9
 
 
 def _width(a: np.ndarray, b: np.ndarray, verts: np.ndarray, rays: np.ndarray) -> float:
@@ -490,11 +493,16 @@ def law_lipschitz(part: Partition) -> float:
 
 
 def boundary_error_bound(part: Partition, eps: float, phi_norm: float) -> float:
-    """Largest first-move error of a point the tree sends to a neighbouring cell [Nm]: such a point
-    lies within ``SLIVER`` (a piece left out of a cell) plus the rounding of a node's dot product
-    (``4 eps (1 + |phi|)`` for unit normals, ``eps`` the unit roundoff of the target precision) of
-    the boundary, and both laws are within the Lipschitz constant of the continuous law there."""
-    return 2.0 * law_lipschitz(part) * (SLIVER + 4.0 * eps * (1.0 + phi_norm))
+    """Largest first-move error of a point the tree sends to a neighbouring cell [Nm], for every
+    theta with |theta / scale| <= ``phi_norm``. Such a point lies within ``SLIVER`` (a piece left
+    out of a cell), plus ``SNAP`` (an offset stored as zero), plus the rounding of a node's test
+    of the boundary: a node stores its plane a . theta <= b as q = a / b against 1 (or a / max|a|
+    against 0), each q_i rounded once, and sums d products, so the test is off by at most
+    (d + 1) eps sum |q_i theta_i|, which in the scaled coordinates of the plane (unit normal) is
+    (d + 1) eps |theta / scale|; one eps more covers the quotient's own rounding. Both laws are
+    within the Lipschitz constant of the continuous law of each other there."""
+    d = part.parameter.dim
+    return 2.0 * law_lipschitz(part) * (SLIVER + SNAP + (d + 2) * eps * (1.0 + phi_norm))
 
 
 def acceptable_laws(part: Partition, tolerance: float = LAW_TOLERANCE) -> np.ndarray:
@@ -529,8 +537,11 @@ def acceptable_laws(part: Partition, tolerance: float = LAW_TOLERANCE) -> np.nda
 
 
 def _split_score(imp_l, imp_r, nleft, nright, both):  # type: ignore[no-untyped-def]
-    """Lower is better: the worse side's items left unserved by one law, then balance, then cuts."""
-    return np.maximum(imp_l, imp_r) * 1e6 + np.maximum(nleft, nright) * 1e2 + both
+    """Lower is better: the worse side's items left unserved by one law (depth), then the items
+    the cut splits plus those left unserved on both sides (flash), then balance. On the testbed
+    this gives 559 nodes over 337 planes at depth 12, against 590 over 376 at depth 15 with
+    balance before splits."""
+    return np.maximum(imp_l, imp_r) * 1e6 + (both + imp_l + imp_r) * 1e2 + np.maximum(nleft, nright)
 
 
 def _half_plane(part: Partition, tries: int = 64, seed: int = 0) -> np.ndarray:
@@ -588,6 +599,7 @@ def build_tree(part: Partition, mirror: bool | None = None) -> Tree:
     children: list[list[int]] = []
     deepest: list[tuple[int, np.ndarray]] = [(-1, np.zeros(r))]
     leaves = 0
+    chosen: set[int] = set()
     zero_ray = np.zeros((1, r))
 
     # an item: (law, region, rows a, b, vertices, rays) of a region clipped to the cell
@@ -609,8 +621,11 @@ def build_tree(part: Partition, mirror: bool | None = None) -> Tree:
             leaves += 1
             if depth > deepest[0][0]:
                 deepest[0] = (depth, _relint(items[0][4], items[0][5]))
-            own = [c for c in common if c in {it[0] for it in items}]
-            return -(int(own[0] if own else common[0]) + 1)
+            # prefer a law the tree already uses, then the items' own: fewer laws in flash
+            own = {it[0] for it in items}
+            pick = [c for c in common if c in chosen] or [c for c in common if c in own] or [common[0]]
+            chosen.add(int(pick[0]))
+            return -(int(pick[0]) + 1)
         cand = np.unique(np.concatenate([region_planes[it[1]] for it in items]))
         cand = np.array([c for c in cand if c not in banned], int)
         if not cand.size:
@@ -667,9 +682,10 @@ def build_tree(part: Partition, mirror: bool | None = None) -> Tree:
     root = make(items0, 0)
     # hyperplanes in theta coordinates: c' phi = (basis c / scale)' theta
     par = part.parameter
-    th_nodes = np.array([np.append((part.basis @ n[:r]) / par.scale, n[r]) for n in nodes]).reshape(
-        -1, par.dim + 1
-    )
+    # an offset within SNAP of zero is zero: such a plane is stored against the threshold 0
+    th_nodes = np.array(
+        [np.append((part.basis @ n[:r]) / par.scale, 0.0 if abs(n[r]) <= SNAP else n[r]) for n in nodes]
+    ).reshape(-1, par.dim + 1)
     point = (part.basis @ deepest[0][1]) * par.scale
     half_theta = None if half is None else (part.basis @ half) / par.scale
     return Tree(

@@ -97,10 +97,16 @@ class SolverTables:
     hinv1: np.ndarray | None = None  #: active set: (M, M, M), block k the inverse with move k bound
     refine: bool = True  #: active set: refine the free moves once from the gradient at the end
     # the explicit law (method "explicit"); the active-set fields above then serve only solve_qp
-    xp_planes: np.ndarray | None = None  #: (planes, d + 1): plane k is xp_planes[k, :d] . theta <= [k, d]
-    xp_nodes: np.ndarray | None = None  #: (nodes, 3) int: plane, child if true, child if false
+    #: (planes, d): plane k is xp_planes[k] . theta <= 0 (k < xp_zero_planes) or <= 1
+    xp_planes: np.ndarray | None = None
+    #: (nodes,) uint32: plane << 2 b | child if true << b | child if false, b = xp_child_bits
+    xp_nodes: np.ndarray | None = None
     xp_laws: np.ndarray | None = None  #: (laws, d + 1): v_0 = xp_laws[l, :d] . theta + xp_laws[l, d]
-    xp_root: int = 0  #: first node, or -(law + 1) when one law covers everything
+    #: code of the first node; a code c >= len(xp_nodes) is the leaf of law c - len(xp_nodes)
+    xp_root: int = 0
+    #: planes [0, xp_zero_planes) pass through the origin (threshold 0), the others have threshold 1
+    xp_zero_planes: int = 0
+    xp_child_bits: int = 1  #: width b of a child code in a node word
     xp_depth: int = 0  #: most comparisons on any path (the loop bound of the C walk)
     xp_free_law: int = -1  #: the law of the unconstrained region (status UNCONSTRAINED), -1: none
     xp_limits: tuple[Any, Any] | None = None  #: (tau_m_min, tau_m_max) in the target precision
@@ -115,7 +121,7 @@ class SolverTables:
     @property
     def xp_dim(self) -> int:
         """Length d of the explicit law's parameter theta (0 without the law)."""
-        return 0 if self.xp_planes is None else int(self.xp_planes.shape[1] - 1)
+        return 0 if self.xp_planes is None else int(self.xp_planes.shape[1])
 
     @property
     def dtype(self) -> np.dtype:
@@ -195,34 +201,57 @@ def explicit_tables(
     das: SolverTables, tree: Any, laws: np.ndarray, free_law: int, tau_m_min: float, tau_m_max: float
 ) -> SolverTables:
     """The active-set tables ``das`` (for solve_qp's other bounds) with the explicit law added:
-    only the planes and laws the tree uses, renumbered, in the target precision."""
+    only the planes and laws the tree uses, renumbered, in the target precision.
+
+    Each plane a . theta <= b is stored as d reals: a / b against the threshold 1 (the children
+    swapped where b < 0, since dividing by b flips the comparison), or, where b = 0, a / max|a|
+    against 0; planes of threshold 0 come first. A node is one 32-bit word: its plane above two
+    child codes of ``b`` bits each; a code below the node count is a node, the others leaves."""
     dt = das.dtype
     used_laws = sorted(
         {int(-c - 1) for c in tree.children.reshape(-1) if c < 0}
         | ({int(-tree.root - 1)} if tree.root < 0 else set())
     )
     law_index = {old: new for new, old in enumerate(used_laws)}
-    planes: list[tuple[float, ...]] = []
-    plane_index: dict[tuple[float, ...], int] = {}
-    nodes = np.zeros((len(tree.nodes), 3), dtype=np.int64)
+    n_nodes = len(tree.nodes)
 
     def child(c: int) -> int:
-        return int(c) if c >= 0 else -(law_index[int(-c - 1)] + 1)
+        return int(c) if c >= 0 else n_nodes + law_index[int(-c - 1)]
 
+    keyed: list[tuple[int, tuple[float, ...]]] = []  # per node: (threshold, stored plane)
+    swap = np.zeros(n_nodes, bool)
     for k, row in enumerate(tree.nodes):
-        key = tuple(float(v) for v in row.astype(dt))
-        if key not in plane_index:
-            plane_index[key] = len(planes)
-            planes.append(key)
-        nodes[k] = (plane_index[key], child(tree.children[k, 0]), child(tree.children[k, 1]))
+        a, b = row[:-1], float(row[-1])
+        if b == 0.0:
+            q, thr = a / np.abs(a).max(), 0
+        else:
+            q, thr, swap[k] = a / b, 1, b < 0.0
+        keyed.append((thr, tuple(float(v) for v in q.astype(dt))))
+    order = sorted(set(keyed))  # threshold 0 first, then 1; deterministic
+    plane_index = {key: i for i, key in enumerate(order)}
+    bits = max(1, int(n_nodes + len(used_laws) - 1).bit_length())
+    pbits = max(1, int(len(order) - 1).bit_length())
+    if pbits + 2 * bits > 32:
+        raise ValueError(
+            f"explicit law: {len(order)} planes and {n_nodes + len(used_laws)} node codes "
+            "do not fit a 32-bit node"
+        )
+    words = np.zeros(n_nodes, dtype=np.uint32)
+    for k in range(n_nodes):
+        t, f = child(tree.children[k, 0]), child(tree.children[k, 1])
+        if swap[k]:
+            t, f = f, t
+        words[k] = (plane_index[keyed[k]] << (2 * bits)) | (t << bits) | f
     d = laws.shape[1] - 1
     return replace(
         das,
         method="explicit",
-        xp_planes=np.array(planes, dtype=dt).reshape(-1, d + 1),
-        xp_nodes=nodes,
+        xp_planes=np.array([key[1] for key in order], dtype=dt).reshape(-1, d),
+        xp_nodes=words,
         xp_laws=laws[used_laws].astype(dt),
         xp_root=child(tree.root),
+        xp_zero_planes=sum(1 for key in order if key[0] == 0),
+        xp_child_bits=bits,
         xp_depth=int(tree.depth_max),
         xp_free_law=law_index.get(free_law, -1),
         xp_limits=(dt.type(tau_m_min), dt.type(tau_m_max)),

@@ -98,16 +98,22 @@ def explicit_law(t: SolverTables, theta: list[Any]) -> tuple[Any, int]:
         if acc > 0:
             flip = True
             theta = [-v for v in theta]
+    n_nodes = len(t.xp_nodes)
+    bits = t.xp_child_bits
+    mask = (1 << bits) - 1
+    one, zero = t.dtype.type(1), t.dtype.type(0)
     for _ in range(t.xp_depth):
-        if nxt < 0:
+        if nxt >= n_nodes:
             break
-        plane_no, if_true, if_false = (int(v) for v in t.xp_nodes[nxt])
+        word = int(t.xp_nodes[nxt])
+        plane_no = word >> (2 * bits)
         p = t.xp_planes[plane_no]
         acc = p[0] * theta[0]
         for i in range(1, d):
             acc = acc + p[i] * theta[i]
-        nxt = if_true if acc <= p[d] else if_false
-    law = -nxt - 1 if nxt < 0 else 0
+        thr = zero if plane_no < t.xp_zero_planes else one
+        nxt = (word >> bits) & mask if acc <= thr else word & mask
+    law = nxt - n_nodes if nxt >= n_nodes else 0
     k = t.xp_laws[law]
     acc = k[0] * theta[0]
     for i in range(1, d):
