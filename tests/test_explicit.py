@@ -85,8 +85,8 @@ def wide_thetas(par: explicit.Parameter, n: int, seed: int) -> np.ndarray:
 
 
 def to_theta(part: explicit.Partition, phi: np.ndarray) -> np.ndarray:
-    """A theta whose phi is ``phi`` (rows); the basis has orthonormal columns."""
-    return (np.atleast_2d(phi) @ part.basis.T) * part.parameter.scale
+    """A theta whose phi is ``phi`` (rows): theta / scale = lift phi."""
+    return (np.atleast_2d(phi) @ part.lift.T) * part.parameter.scale
 
 
 def exact_first(par: explicit.Parameter, theta: np.ndarray) -> np.ndarray:

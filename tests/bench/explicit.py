@@ -155,8 +155,8 @@ def theta_box(jd) -> np.ndarray:
 def regions_in_box(part: explicit.Partition, box: np.ndarray) -> int:
     """Regions whose intersection with |theta_i| <= box_i is full-dimensional (and not a sliver)."""
     par = part.parameter
-    # theta_i = scale_i (basis phi)_i
-    rows = np.vstack([par.scale[:, None] * part.basis, -par.scale[:, None] * part.basis])
+    # theta_i = scale_i (lift phi)_i
+    rows = np.vstack([par.scale[:, None] * part.lift, -par.scale[:, None] * part.lift])
     bounds = np.concatenate([box, box])
     count = 0
     for reg in part.regions:

@@ -196,14 +196,20 @@ def _relint(verts: np.ndarray, rays: np.ndarray) -> np.ndarray:
 
 
 class _Explorer:
-    def __init__(self, par: Parameter, max_regions: int = MAX_REGIONS):
+    def __init__(self, par: Parameter, max_regions: int = MAX_REGIONS, whiten: bool = False):
         self.par = par
         self.max_regions = max_regions
         gs = par.gmap * par.scale
         _, s, vt = np.linalg.svd(gs, full_matrices=False)
         r = int(np.sum(s > 1e-12 * s[0]))
-        self.basis = vt[:r].T  # (d, r): phi = basis' (theta / scale)
-        self.gphi = gs @ self.basis  # (M, r)
+        # phi = basis' (theta / scale); theta / scale = lift phi on the row space of the gradient
+        # map. Orthonormal by default; whitened (each direction scaled by its singular value over
+        # the largest), the gradient is an isometry of phi, which keeps the regions of a nearly
+        # degenerate map (MCR, smallest singular value 1e-7 of the largest) from being slivers.
+        w = s[:r] / s[0] if whiten else np.ones(r)
+        self.basis = vt[:r].T * w  # (d, r)
+        self.lift = vt[:r].T / w  # (d, r)
+        self.gphi = gs @ self.lift  # (M, r): the gradient is gphi phi
         self.w = 2.0 * par.h
         self.m = par.h.shape[0]
         self.regions: dict[tuple[int, ...], Region | None] = {}
@@ -355,6 +361,7 @@ class Partition:
 
     parameter: Parameter
     basis: np.ndarray  #: (d, r): phi = basis' (theta / scale)
+    lift: np.ndarray  #: (d, r): theta / scale = lift phi for theta in the row space of the gradient map
     regions: tuple[Region, ...]
     region_law: np.ndarray  #: law index per region
     laws: np.ndarray  #: (n_laws, d + 1): v_0 = laws[:, :d] @ theta + laws[:, d]
@@ -369,9 +376,24 @@ class Partition:
 def partition(
     par: Parameter, seed: int = 0, time_limit: float = 120.0, max_regions: int = MAX_REGIONS
 ) -> Partition:
-    """Explore every critical region of the shifted box QP (module docstring, steps 1-3)."""
+    """Explore every critical region of the shifted box QP (module docstring, steps 1-3); where
+    the exploration does not close in orthonormal coordinates, once more in whitened ones."""
+    try:
+        return _partition(par, seed, time_limit, max_regions, whiten=False)
+    except ExplicitTooLarge:
+        raise
+    except RuntimeError as first:
+        try:
+            return _partition(par, seed, time_limit, max_regions, whiten=True)
+        except ExplicitTooLarge:
+            raise
+        except RuntimeError as second:
+            raise RuntimeError(f"{first}; in whitened coordinates: {second}") from second
+
+
+def _partition(par: Parameter, seed: int, time_limit: float, max_regions: int, whiten: bool) -> Partition:
     start = time.perf_counter()
-    ex = _Explorer(par, max_regions)
+    ex = _Explorer(par, max_regions, whiten)
     rng = np.random.default_rng(seed)
     r = ex.gphi.shape[1]
     first = ex.region(ex.signs_at(rng.normal(size=r) * 1e-3))
@@ -416,6 +438,7 @@ def partition(
     return Partition(
         par,
         ex.basis,
+        ex.lift,
         regions,
         index,
         np.array(laws).reshape(-1, d + 1),
@@ -488,7 +511,7 @@ LAW_TOLERANCE = 1e-12
 def law_lipschitz(part: Partition) -> float:
     """Largest gradient norm of the first-move laws in the scaled coordinates phi [Nm per unit]:
     the Lipschitz constant of the continuous law v_0*(phi)."""
-    kphi = (part.laws[:, :-1] * part.parameter.scale) @ part.basis
+    kphi = (part.laws[:, :-1] * part.parameter.scale) @ part.lift
     return float(np.linalg.norm(kphi, axis=1).max())
 
 
@@ -512,7 +535,7 @@ def acceptable_laws(part: Partition, tolerance: float = LAW_TOLERANCE) -> np.nda
     (checked on its vertices and rays), since the step clamps (MPT's clipping)."""
     par = part.parameter
     # laws in phi coordinates: v0 = kphi . phi + k0, kphi = basis' (k / scale)
-    kphi = (part.laws[:, :-1] * par.scale) @ part.basis
+    kphi = (part.laws[:, :-1] * par.scale) @ part.lift
     k0 = part.laws[:, -1]
     span = max(abs(par.lo), abs(par.hi))
     out = np.zeros((len(part.regions), len(part.laws)), bool)
@@ -686,7 +709,7 @@ def build_tree(part: Partition, mirror: bool | None = None) -> Tree:
     th_nodes = np.array(
         [np.append((part.basis @ n[:r]) / par.scale, 0.0 if abs(n[r]) <= SNAP else n[r]) for n in nodes]
     ).reshape(-1, par.dim + 1)
-    point = (part.basis @ deepest[0][1]) * par.scale
+    point = (part.lift @ deepest[0][1]) * par.scale
     half_theta = None if half is None else (part.basis @ half) / par.scale
     return Tree(
         th_nodes,
