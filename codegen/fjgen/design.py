@@ -109,8 +109,34 @@ class Design:
         return base + (("theta_dot",) if self.has_observer else ())
 
 
-def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDesign:
-    """Run stages 2-4 for one joint."""
+@dataclass(frozen=True)
+class UnconstrainedLaw:
+    """Stages 2-3 of one joint: model, condensed QP and the unconstrained law (eqs. 7-23)."""
+
+    A_c: np.ndarray
+    B_c: np.ndarray
+    A_d: np.ndarray
+    B_d: np.ndarray
+    F_x: np.ndarray
+    F_u: np.ndarray
+    P: np.ndarray
+    Qbar: np.ndarray
+    H: np.ndarray
+    G_x: np.ndarray
+    G_r: np.ndarray
+    U_x: np.ndarray
+    U_r: np.ndarray
+    K_x: np.ndarray
+    K_c: np.ndarray
+    gains: dict[str, float]  #: :func:`fjgen.qp.equivalent_fbl_gains` of ``K_x``
+
+
+def unconstrained_law(joint: JointConfig) -> UnconstrainedLaw:
+    """The discrete model, condensed QP and unconstrained law of one joint, as the generator uses them.
+
+    This is the part of :func:`design_joint` that needs no solver analysis; ``fjgen tune`` inverts
+    its ``gains`` (eq. 23) through this very function.
+    """
     mpc = joint.mpc
     a_c, b_c = model.torque_dynamics(joint.motor_inertia, joint.stiffness)
     a_d, b_d = model.discretize_zoh(a_c, b_c, mpc.prediction_dt)
@@ -122,6 +148,17 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
     u_x, u_r = qp.unconstrained_maps(h, g_x, g_r)
     k_x, k_c = qp.feedback_gains(u_x, u_r)
     gains = qp.equivalent_fbl_gains(k_x, joint.motor_inertia, joint.stiffness)
+    return UnconstrainedLaw(a_c, b_c, a_d, b_d, f_x, f_u, p, qbar, h, g_x, g_r, u_x, u_r, k_x, k_c, gains)
+
+
+def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDesign:
+    """Run stages 2-4 for one joint."""
+    mpc = joint.mpc
+    law = unconstrained_law(joint)
+    a_c, b_c, a_d, b_d = law.A_c, law.B_c, law.A_d, law.B_d
+    f_x, f_u, p, qbar, h = law.F_x, law.F_u, law.P, law.Qbar, law.H
+    g_x, g_r, u_x, u_r, k_x, k_c = law.G_x, law.G_r, law.U_x, law.U_r, law.K_x, law.K_c
+    gains = law.gains
     fgm = tab.fgm_parameters(h)
     shift = tab.shift_matrix(mpc.blocking, mpc.prediction_dt, config.control_period)
 

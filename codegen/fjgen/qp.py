@@ -21,10 +21,11 @@ def prediction_matrices(a_d: np.ndarray, b_d: np.ndarray, horizon: int) -> tuple
     for _ in range(horizon):
         powers.append(a_d @ powers[-1])
     f_x = np.vstack(powers[1:])
+    # column i holds A_d^(j-i) B_d in block row j >= i: the blocks of column 0, shifted down
+    first = np.concatenate([(powers[k] @ b_d)[:, 0] for k in range(horizon)])
     f_u = np.zeros((n * horizon, horizon))
-    for j in range(horizon):
-        for i in range(j + 1):
-            f_u[n * j : n * (j + 1), i] = (powers[j - i] @ b_d)[:, 0]
+    for i in range(horizon):
+        f_u[n * i :, i] = first[: n * (horizon - i)]
     return f_x, f_u
 
 
