@@ -2,17 +2,21 @@
 
     fjgen [generate] --config joint.yaml [-o DIR] [--force] [--strict] [--measure-target]
     fjgen simulate --config joint.yaml [--scenario S] [--controller C] [--csv FILE] [--plot PNG]
+    fjgen tune --config joint.yaml (--gains K_tau=V,D_tau=V | --bandwidth-hz F --damping Z) -o tuned.yaml
 
 Exit status 0 on success, 2 for a bad config or an output folder it will not touch (one line on
-stderr, never a traceback), 1 for an unexpected internal error.
+stderr, never a traceback), 3 when ``fjgen tune`` cannot reach the requested gains, 1 for an
+unexpected internal error.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any, NoReturn
 
 from . import __version__
 from .config import ConfigError, load_config
@@ -29,13 +33,15 @@ CONDITION_LIMIT = {"float": 1e6, "double": 1e12}
 SUBCOMMANDS = {
     "generate": "write the C controller, its tests and reports for a config (the default)",
     "simulate": "run the generated controller (or FBL) in closed loop; see fjgen simulate --help",
+    "tune": "MPC weights and prediction step from FBL gains or a bandwidth; see fjgen tune --help",
 }
 
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="fjgen",
-        usage="fjgen [generate] --config FILE [options]\n       fjgen simulate --config FILE [options]",
+        usage="fjgen [generate] --config FILE [options]\n       fjgen simulate --config FILE [options]"
+        "\n       fjgen tune --config FILE (--gains ... | --bandwidth-hz F) -o FILE",
         description="Generate a dependency-free C MPC joint-torque controller from a joint config.",
         epilog="subcommands:\n" + "\n".join(f"  {name:<10} {text}" for name, text in SUBCOMMANDS.items()),
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -156,10 +162,241 @@ def simulate_main(argv: list[str]) -> int:
     return 0
 
 
+class _OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line (``fjgen: error: ...``), exit status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"fjgen: error: {self.prog}: {message}; see {self.prog} --help\n")
+
+
+TUNE_HELP = """\
+Find the weights q_tau, q_tau_dot and the prediction step T (prediction_dt), and the horizon N
+where the config's cannot reach the request, whose unconstrained MPC law (eq. 23) has the given
+equivalent FBL gains (SPEC section 5), and write the whole config with them to -o (the other keys,
+the layout and the comments are kept; where that is not possible the data are written out whole
+and fjgen says so). r keeps its value: the gains depend only on q_tau/r and q_tau_dot/r. At fixed T
+and N the weights reach only a curve of (K_tau, D_tau), so T is always part of the search; a
+weight that is 0 in the config stays 0 when that suffices. The horizon is changed only when the
+config's N cannot reach the request (--keep-horizon: never); then nearer horizons are tried first,
+with the blocking's block length or move count kept.
+
+Conventions (SPEC section 5, with k = [k_tau, k_tau_dot] the first row of the law and K/B the
+stiffness over the motor inertia): table2 (default, the paper's Table 2): K_tau = (K/B) k_tau;
+equivalent: K_tau = (K/B) (k_tau + 1), the gains whose FBL law (eq. 4) gives the same torque-error
+dynamics. D_tau = (K/B) k_tau_dot in both.
+
+--bandwidth-hz F --damping Z: the torque-error dynamics e'' + D_tau e' + K_tau e = 0 of eq. (4)
+with natural frequency w = 2 pi F [rad/s] and damping ratio Z, i.e. K_tau = w^2 and
+D_tau = 2 Z w, in the equivalent convention (the one those dynamics hold in).
+
+Joints: a request without a joint name applies to the joints named by --joint (repeatable), or
+to every joint of the config when no --joint is given. Per-joint gains: one --gains group per
+joint, prefixed with the joint's name: --gains elbow:K_tau=9000,D_tau=150 --gains
+wrist_1:K_tau=4000,D_tau=100 (joints not named keep their settings).
+
+Exit status: 0 written; 2 bad input (one line); 3 some joint cannot reach its request within
+--tolerance: one line per such joint with the nearest gains found and their errors, and no file
+is written.
+"""
+
+
+def _tune_parser() -> argparse.ArgumentParser:
+    from .tune import CONVENTIONS, DEFAULT_TOLERANCE
+
+    p = _OneLineParser(
+        prog="fjgen tune",
+        description="Inverse design from FBL-style gains: weights, prediction step, where needed horizon.",
+        epilog=TUNE_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--config", required=True, metavar="FILE", help="joint configuration (YAML)")
+    p.add_argument(
+        "--gains",
+        action="append",
+        metavar="[JOINT:]K_tau=V,D_tau=V",
+        help="requested equivalent FBL gains K_tau [1/s^2] and D_tau [1/s], both > 0; repeat with a JOINT: "
+        "prefix for per-joint gains",
+    )
+    p.add_argument(
+        "--convention",
+        choices=CONVENTIONS,
+        help="convention of --gains (default table2; see below)",
+    )
+    p.add_argument(
+        "--bandwidth-hz", type=float, metavar="F", help="natural frequency of the torque-error dynamics"
+    )
+    p.add_argument("--damping", type=float, metavar="Z", help="damping ratio of the torque-error dynamics")
+    p.add_argument("--joint", action="append", metavar="NAME", help="tune only this joint (repeatable)")
+    p.add_argument(
+        "--keep-horizon", action="store_true", help="search only the config's horizon and blocking"
+    )
+    p.add_argument(
+        "--tolerance",
+        type=float,
+        default=DEFAULT_TOLERANCE,
+        metavar="REL",
+        help=f"largest relative error of each gain that counts as reached (default {DEFAULT_TOLERANCE:g})",
+    )
+    p.add_argument("-o", "--output", required=True, metavar="FILE", help="tuned config to write (atomically)")
+    p.add_argument("-q", "--quiet", action="store_true", help="print only warnings and errors")
+    return p
+
+
+def _tune_requests(args: argparse.Namespace, cfg: Any) -> dict[str, Any]:
+    """The target of every joint to tune, from the command line; ConfigError for bad input."""
+    from . import tune
+
+    names = [j.name for j in cfg.joints]
+    for name in args.joint or ():
+        if name not in names:
+            raise ConfigError("--joint", f"unknown joint {name!r}; joints: {', '.join(names)}")
+    if args.joint and len(set(args.joint)) != len(args.joint):
+        raise ConfigError("--joint", "a joint is named twice")
+    if args.gains and args.bandwidth_hz is not None:
+        raise ConfigError("--gains", "give either --gains or --bandwidth-hz with --damping, not both")
+    if args.gains:
+        if args.damping is not None:
+            raise ConfigError("--damping", "goes with --bandwidth-hz, not with --gains")
+        groups = tune.parse_gains(args.gains, args.convention or "table2", names)
+        if None not in groups:
+            if args.joint:
+                raise ConfigError("--joint", "per-joint --gains (JOINT:...) name their joints; drop --joint")
+            return {name: target for name, target in groups.items() if name is not None}
+        target = groups[None]
+    elif args.bandwidth_hz is not None:
+        if args.convention is not None:
+            raise ConfigError(
+                "--convention",
+                "applies to --gains; a bandwidth and damping define equivalent-convention gains",
+            )
+        if args.damping is None:
+            raise ConfigError("--damping", "required with --bandwidth-hz (1 for critical damping)")
+        for key, value in (("--bandwidth-hz", args.bandwidth_hz), ("--damping", args.damping)):
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(key, f"must be a finite number > 0, got {value:g}")
+        target = tune.target_from_bandwidth(args.bandwidth_hz, args.damping)
+    else:
+        if args.damping is not None:
+            raise ConfigError("--damping", "goes with --bandwidth-hz")
+        raise ConfigError(
+            "--gains", "give the gains to reach (--gains K_tau=V,D_tau=V) or --bandwidth-hz with --damping"
+        )
+    return {name: target for name in (args.joint or names)}
+
+
+def tune_main(argv: list[str]) -> int:
+    """``fjgen tune``: see :data:`TUNE_HELP`."""
+    import os
+
+    from . import tune
+
+    args = _tune_parser().parse_args(argv)
+    out = Path(args.output)
+    try:
+        if not (math.isfinite(args.tolerance) and 0 < args.tolerance < 1):
+            raise ConfigError("--tolerance", f"must be a relative error in (0, 1), got {args.tolerance:g}")
+        cfg = load_config(args.config)
+        requests = _tune_requests(args, cfg)
+        if out.is_dir():
+            raise ConfigError("-o", f"{out} is a directory; give the file to write")
+        if not out.parent.is_dir():
+            raise ConfigError("-o", f"{out.parent}: no such folder")
+        if not os.access(out.parent, os.W_OK):
+            raise ConfigError("-o", f"{out.parent}: not writable")
+    except ConfigError as exc:
+        print(f"fjgen: error: {exc}", file=sys.stderr)
+        return 2
+
+    def note(text: str) -> None:
+        if not args.quiet and sys.stderr.isatty():
+            print(f"fjgen tune: {text}", file=sys.stderr)
+
+    results = []
+    for joint in cfg.joints:
+        if joint.name in requests:
+            results.append(
+                tune.tune_joint(
+                    joint, requests[joint.name], cfg.control_period, args.tolerance, args.keep_horizon, note
+                )
+            )
+    failed = [r for r in results if not r.reached]
+    for r in failed:
+        print(f"fjgen: error: {_tune_unreached(r)}", file=sys.stderr)
+    if failed:
+        return 3
+    text = Path(args.config).read_text(encoding="utf-8")
+    new_text, kept, tuned = tune.tuned_text(text, cfg, results)
+    limit = CONDITION_LIMIT[cfg.precision]
+    for r in results:
+        if not args.quiet:
+            print(_tune_line(r))
+        if r.condition_number > limit:
+            print(
+                f"fjgen: warning: {r.joint.name}: the tuned H has condition number {r.condition_number:.3g} "
+                f"(limit {limit:g} in {cfg.precision}); the solver may lose accuracy",
+                file=sys.stderr,
+            )
+        if r.joint.mpc.reference == "mcr" and r.original.mpc.q_tau_dot == 0 < r.joint.mpc.q_tau_dot:
+            print(
+                f"fjgen: warning: {r.joint.name}: q_tau_dot is now > 0, so this MCR joint reads tau_d_dot",
+                file=sys.stderr,
+            )
+    if not kept:
+        print(
+            f"fjgen: warning: could not edit {args.config} in place; {out} has its data, not its comments",
+            file=sys.stderr,
+        )
+    try:
+        tune.write_atomically(out, new_text)
+    except OSError as exc:
+        print(f"fjgen: error: -o: cannot write {out} ({exc.strerror})", file=sys.stderr)
+        return 2
+    if not args.quiet:
+        print(f"fjgen: wrote {out} ({len(tuned.joints)} joints, {len(results)} tuned)")
+    return 0
+
+
+def _tune_settings(r: Any) -> str:
+    old, new = r.original.mpc, r.joint.mpc
+    parts = []
+    for key in ("prediction_dt", "q_tau", "q_tau_dot", "r", "horizon", "moves"):
+        a, b = getattr(old, key), getattr(new, key)
+        parts.append(f"{key} {b:.10g}" + ("" if a == b else f" (was {a:.10g})"))
+    if new.blocking != old.blocking and len(set(new.blocking)) > 1:
+        parts.append(f"blocking {list(new.blocking)}")
+    return ", ".join(parts)
+
+
+def _tune_line(r: Any) -> str:
+    t = r.target
+    e_k, e_d = r.rel_errors
+    return (
+        f"{r.joint.name}: K_tau = {r.gains[0]:.10g} (requested {t.k_tau:.10g}, relative error {e_k:.1e}), "
+        f"D_tau = {r.gains[1]:.10g} (requested {t.d_tau:.10g}, relative error {e_d:.1e}), {t.convention} "
+        f"convention; {_tune_settings(r)}"
+    )
+
+
+def _tune_unreached(r: Any) -> str:
+    t = r.target
+    e_k, e_d = r.rel_errors
+    mpc = r.original.mpc
+    horizons = ", ".join(f"{n}/{m}" for n, m in r.horizons_tried)
+    return (
+        f"{r.joint.name}: nothing reaches K_tau = {t.k_tau:.10g}, D_tau = {t.d_tau:.10g} ({t.convention} "
+        f"convention) within a relative error of {r.tolerance:g} (searched: prediction_dt from the control "
+        f"period to 1 s, q_tau/r and q_tau_dot/r in [1e-9, 1e15], r = {mpc.r:g}, horizon/moves {horizons}); "
+        f"the nearest: K_tau = {r.gains[0]:.6g}, D_tau = {r.gains[1]:.6g} (relative errors {e_k:+.2e}, "
+        f"{e_d:+.2e}) at {_tune_settings(r)}"
+    )
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args_list = list(sys.argv[1:] if argv is None else argv)
     if args_list[:1] == ["simulate"]:
         return simulate_main(args_list[1:])
+    if args_list[:1] == ["tune"]:
+        return tune_main(args_list[1:])
     if args_list[:1] == ["generate"]:
         args_list = args_list[1:]
     parser = _parser()
