@@ -178,7 +178,8 @@ and fjgen says so). r keeps its value: the gains depend only on q_tau/r and q_ta
 and N the weights reach only a curve of (K_tau, D_tau), so T is always part of the search; a
 weight that is 0 in the config stays 0 when that suffices. The horizon is changed only when the
 config's N cannot reach the request (--keep-horizon: never); then nearer horizons are tried first,
-with the blocking's block length or move count kept.
+with the blocking's block length or move count kept (unequal blocks: the pattern scaled by 2, 3,
+...). Searched: T from 1/control_rate_hz to 1 s, q_tau/r and q_tau_dot/r from 1e-9 to 1e15.
 
 Conventions (SPEC section 5, with k = [k_tau, k_tau_dot] the first row of the law and K/B the
 stiffness over the motor inertia): table2 (default, the paper's Table 2): K_tau = (K/B) k_tau;
