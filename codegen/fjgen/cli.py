@@ -353,7 +353,7 @@ def tune_main(argv: list[str]) -> int:
         print(f"fjgen: error: -o: cannot write {out} ({exc.strerror})", file=sys.stderr)
         return 2
     if not args.quiet:
-        print(f"fjgen: wrote {out} ({len(tuned.joints)} joints, {len(results)} tuned)")
+        print(f"fjgen: wrote {out} ({len(results)} of {len(tuned.joints)} joints tuned)")
     return 0
 
 
