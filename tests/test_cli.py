@@ -300,7 +300,7 @@ def test_help_lists_every_subcommand():
     """``fjgen --help`` names each subcommand main() dispatches on; each answers its own --help."""
     from fjgen.cli import SUBCOMMANDS
 
-    assert set(SUBCOMMANDS) == {"generate", "simulate"}  # the words main() dispatches on
+    assert set(SUBCOMMANDS) == {"generate", "simulate", "tune"}  # the words main() dispatches on
     top = run("--help")
     assert top.returncode == 0, top.stderr
     assert "fjgen simulate" in top.stdout  # in the usage line
@@ -308,6 +308,8 @@ def test_help_lists_every_subcommand():
     assert listed == list(SUBCOMMANDS)
     sim = run("simulate", "--help")
     assert sim.returncode == 0 and sim.stdout.startswith("usage: fjgen simulate")
+    tune = run("tune", "--help")
+    assert tune.returncode == 0 and tune.stdout.startswith("usage: fjgen tune")
     assert "{mpc,mcr,mnr,fbl,fbl-sat}" in sim.stdout and "mpc (default)" in sim.stdout
     gen = run("generate", "--help")
     assert gen.returncode == 0 and "--measure-target" in gen.stdout

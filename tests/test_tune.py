@@ -264,6 +264,13 @@ joints:
     stiffness: 100.0
     link_inertia: 1.0
     tau_m_max: 10.0
+  - name: d
+    motor_inertia: 1.0
+    stiffness: 100.0
+    link_inertia: 1.0
+    tau_m_max: 10.0
+    plant:                # a block mapping last
+      motor_inertia: 1.1
 # a comment at the end
 """
 
@@ -277,10 +284,18 @@ def test_edit_keeps_layout_and_comments():
         (("joints", 1, "mpc", "blocking"), [2, 6]),
         (("joints", 1, "mpc", "horizon"), 8),
         (("joints", 2, "mpc", "q_tau"), 7.0),
+        (("joints", 3, "mpc", "q_tau"), 9.0),
+        (("joints", 3, "mpc", "r"), 0.5),
     ]
     out, kept = tune.edit_config_text(YAML_TEXT, edits)
     assert kept
-    for line in ("# a comment at the top", "# a comment at the end", "# block style", "# T"):
+    for line in (
+        "# a comment at the top",
+        "# a comment at the end",
+        "# block style",
+        "# T",
+        "# a block mapping",
+    ):
         assert line in out
     data = yaml.safe_load(out)
     want = yaml.safe_load(YAML_TEXT)
@@ -288,7 +303,9 @@ def test_edit_keeps_layout_and_comments():
     want["joints"][0]["mpc"] = {"q_tau": 3.5, "horizon": 8}
     want["joints"][1]["mpc"] = {"blocking": [2, 6], "horizon": 8}
     want["joints"][2]["mpc"] = {"q_tau": 7.0}
+    want["joints"][3]["mpc"] = {"q_tau": 9.0, "r": 0.5}
     assert data == want  # a plain YAML 1.1 reader gets the same numbers (1.0e-05, not "1e-05")
+    assert "      blocking: [2, 6]\n" in out
     load_config(want)
 
 

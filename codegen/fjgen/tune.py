@@ -468,24 +468,28 @@ def _value_span(node: yaml.Node, text: str) -> tuple[int, int]:
 def _set_in_text(text: str, path: Path_, value: Any) -> str:
     """``text`` with the value at ``path`` set to ``value`` (keys and mappings created as needed)."""
     node = _compose(text)
+    key_node: yaml.Node | None = None
     depth = 0
     while depth < len(path):
         key = path[depth]
         if isinstance(node, yaml.SequenceNode) and isinstance(key, int):
             node = node.value[key]
         elif isinstance(node, yaml.MappingNode) and isinstance(key, str):
-            child = next(
-                (v for k, v in node.value if isinstance(k, yaml.ScalarNode) and k.value == key), None
+            pair = next(
+                ((k, v) for k, v in node.value if isinstance(k, yaml.ScalarNode) and k.value == key), None
             )
-            if child is None:
+            if pair is None:
                 break
-            node = child
+            key_node, node = pair
         else:
             raise ValueError(f"cannot follow {path[: depth + 1]}")
         depth += 1
     if depth == len(path):
         start, end = _value_span(node, text)
         new = format_value(value)
+        if not (isinstance(node, yaml.ScalarNode) or getattr(node, "flow_style", False)) and key_node:
+            # a block collection becomes a flow one on the key's line
+            start, new = int(key_node.end_mark.index), ": " + new
         # keep a comment after the value in its column where the padding allows
         pad = len(text[end:]) - len(text[end:].lstrip(" "))
         if pad and text[end + pad : end + pad + 1] == "#":
