@@ -49,7 +49,9 @@ class Case:
 @functools.cache
 def _case(name: str) -> Case:
     """One design and partition per example, shared by the fixtures."""
-    jd = fjgen.design(fjgen.load_config(EXAMPLES / f"{name}.yaml")).joints[0]
+    example, _, joint = name.partition(":")  # "arm7:wrist_1": that joint of the example
+    joints = fjgen.design(fjgen.load_config(EXAMPLES / f"{example}.yaml")).joints
+    jd = next(j for j in joints if j.config.name == joint) if joint else joints[0]
     c = jd.config
     par = explicit.parameter(
         jd.H, jd.G_x, jd.G_r, c.mpc.reference == "mnr", jd.uses_tau_d_dot, c.tau_m_min, c.tau_m_max,
@@ -58,7 +60,8 @@ def _case(name: str) -> Case:
     return Case(name, jd, par, explicit.partition(par))
 
 
-@pytest.fixture(scope="module", params=["testbed", "paper_sim"])
+#: arm7:wrist_1 is MCR with a nearly degenerate gradient map: its partition is the whitened one
+@pytest.fixture(scope="module", params=["testbed", "paper_sim", "arm7:wrist_1"])
 def case(request) -> Case:
     return _case(request.param)
 
@@ -290,7 +293,11 @@ def check_regions(part: explicit.Partition) -> dict:
         radii.append(rad)
         th = to_theta(part, centre)
         v = solve_box_qp(par.h, par.gmap @ th[0], np.full(m, par.lo), np.full(m, par.hi))
-        law_err = max(law_err, abs(law_value(part.laws, part.region_law[i : i + 1], th)[0] - v[0]))
+        # relative to the size of the law's terms: a centre far out (the wrist's whitened
+        # coordinates reach 1e6 natural scales) loses digits to cancellation in double
+        lw = part.laws[part.region_law[i]]
+        terms = 1.0 + float(np.abs(lw[:-1] * th[0]).sum()) / max(abs(par.lo), abs(par.hi))
+        law_err = max(law_err, abs(law_value(part.laws, part.region_law[i : i + 1], th)[0] - v[0]) / terms)
         tol = 1e-9 * max(abs(par.lo), abs(par.hi))
         act = tuple(int(1 if x >= par.hi - tol else (-1 if x <= par.lo + tol else 0)) for x in v)
         wrong_set += act != reg.signs
@@ -315,9 +322,11 @@ def check_hrep_vrep(part: explicit.Partition, box: float = 1e3) -> dict:
     region has rays, every row on which qhull finds a facet wider than SMALL in every direction is
     flagged (or repeats a flagged row), and every flagged row touches the region. (Thinner facets
     do occur: needles 1e-7 wide; they are counted as "thin", not asserted.)"""
-    unmatched = missing = dropped = spurious = thin = 0
+    unmatched = missing = dropped = spurious = thin = merged = 0
     for reg in part.regions:
         r = reg.a.shape[1]
+        # every vertex inside the box (whitened coordinates put some far out)
+        box = max(box, 10.0 * float(np.abs(reg.verts).max(initial=0.0)))
         ba = np.vstack([reg.a, np.eye(r), -np.eye(r)])
         bb = np.concatenate([reg.b, np.full(2 * r, box)])
         centre, _ = chebyshev(ba, bb)
@@ -329,7 +338,16 @@ def check_hrep_vrep(part: explicit.Partition, box: float = 1e3) -> dict:
             unmatched += gap > SMALL * (1 + np.abs(p).max())
         for q in reg.verts:
             gap = np.min(np.abs(inner - q).max(axis=1), initial=np.inf)
-            missing += gap > SMALL * (1 + np.abs(q).max())
+            if gap > SMALL * (1 + np.abs(q).max()):
+                # qhull merges vertices of nearly degenerate regions (the wrist's, whose qhull
+                # points then violate the region's rows by 1e-7): such a vertex still counts when
+                # it satisfies every row and r independent rows are tight at it
+                res = reg.a @ q - reg.b
+                tight = reg.a[np.abs(res) <= 1e-9 * (1 + np.abs(q).max())]
+                exact = res.max() <= 1e-12 * (1 + np.abs(q).max()) and len(tight) >= r
+                exact = exact and np.linalg.svd(tight, compute_uv=False)[r - 1] > 1e-6
+                missing += not exact
+                merged += bool(exact)
         missing += (len(reg.rays) > 0) != (len(inner) < len(pts))
         if len(reg.rays):
             missing += int(np.sum(np.max(reg.rays @ reg.a.T, axis=1) > 1e-9))
@@ -351,6 +369,7 @@ def check_hrep_vrep(part: explicit.Partition, box: float = 1e3) -> dict:
                 thin += 1e-10 < width <= SMALL
     return {
         "unmatched": unmatched, "missing": missing, "dropped": dropped, "spurious": spurious, "thin": thin,
+        "merged_by_qhull": merged,
     }
 
 
@@ -452,6 +471,15 @@ def test_tree_on_region_points(testbed: Case, tree: explicit.Tree):
     phi_norm = float(np.abs(phi).max())
     bound = explicit.boundary_error_bound(part, float(np.finfo(np.float64).eps), phi_norm)
     assert np.max(np.abs(v - ex)) <= bound, (np.max(np.abs(v - ex)), bound)
+
+
+def test_whitened_coordinates_where_orthonormal_ones_do_not_close(case: Case):
+    """The wrist's exploration closes only in whitened coordinates (the lift is then not the
+    basis); the other two stay orthonormal. Either way phi = basis' (theta / scale) inverts lift."""
+    part = case.part
+    assert np.allclose(part.basis.T @ part.lift, np.eye(part.basis.shape[1]), atol=1e-9)
+    orthonormal = np.allclose(part.basis, part.lift, atol=1e-12)
+    assert orthonormal == (case.name != "arm7:wrist_1")
 
 
 def test_regions_distinct_and_full_dimensional(case: Case):
