@@ -44,8 +44,7 @@ def check_set(build, name: str, precision: str, inputs: np.ndarray) -> instances
     ctl = build(data)
     x, xd, lo, hi = instances.qp_data(jd, inputs, 0)
     dt = des.dtype
-    lo_t = dt.type(jd.config.tau_m_min) + inputs[:, 4, 0].astype(dt)
-    hi_t = dt.type(jd.config.tau_m_max) + inputs[:, 4, 0].astype(dt)
+    lo_t, hi_t = twin.input_bounds(dt, jd.config.tau_m_min, jd.config.tau_m_max, inputs[:, 4, 0])
     c_first = np.array(
         [ctl.solve_qp(x[k], xd[k], float(lo_t[k]), float(hi_t[k]))[0] for k in range(len(x))], float
     )
@@ -88,12 +87,10 @@ def test_budget_covers_every_instance_of_the_search(name):
     data["solver"] = {"method": "active_set"}  # auto may take the explicit law, which has no budget
     des = fjgen.design(fjgen.load_config(data))
     for jd in des.joints:
-        c = jd.config
         assert jd.solver.method == "active_set", jd.config.name
         budget = jd.tables.iterations
-        args = (c.tau_m_min, c.tau_m_max, c.stiffness / c.motor_inertia)
-        most, cost, hits = das_survey(jd.tables, *args, budget)
-        most_far, cost_far, hits_far = das_survey(jd.tables, *args, FAR * budget)
+        most, cost, hits = das_survey(jd.tables, jd.config, budget)
+        most_far, cost_far, hits_far = das_survey(jd.tables, jd.config, FAR * budget)
         assert hits_far == 0, jd.config.name  # every instance finishes below the larger cap
         assert most_far < budget, (jd.config.name, most_far, budget)  # ... and below the budget
         assert (most, cost, hits) == (most_far, cost_far, 0), jd.config.name

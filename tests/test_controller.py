@@ -8,29 +8,15 @@ import pytest
 from conftest import example_dict, with_precision
 
 import fjgen
-from fjgen.solvers import twin
+from fjgen.solvers import instances, twin
 
 PRECISIONS = ("float", "double")
 
 
-def _random_inputs(rng, jd, n):
-    lim = max(abs(jd.config.tau_m_min), abs(jd.config.tau_m_max))
-    w = jd.natural_frequency
-    out = np.column_stack(
-        [
-            rng.uniform(-1.5, 1.5, n) * lim,
-            rng.uniform(-1.5, 1.5, n) * lim * w,
-            rng.uniform(-1.5, 1.5, n) * lim,
-            rng.uniform(-1.5, 1.5, n) * lim * w,
-            rng.uniform(-0.3, 0.3, n) * lim,
-        ]
-    )
-    # every third instance close to its reference, where the bounds are inactive
-    near = slice(0, n, 3)
-    out[near, 2:4] = out[near, 0:2] + rng.normal(size=(len(out[near]), 2)) * [1e-3 * lim, 1e-3 * lim * w]
-    out[near, 0] *= 0.5
-    out[near, 2] = out[near, 0] + rng.normal(size=len(out[near])) * 1e-3 * lim
-    return out
+def _random_inputs(des, n, seed):
+    """(n, joints, 5) ticks from the generator's instance draw, every third close to its
+    reference (where the bounds are inactive)."""
+    return instances.random_inputs(des, n, seed, near_every=3)[:, :5].transpose(0, 2, 1)
 
 
 @pytest.mark.parametrize("method", ["fast_gradient", "active_set"])
@@ -44,7 +30,7 @@ def test_step_matches_twin(build, name, precision, method):
     des = ctl.design
     twins = [des.step_twin(j) for j in range(len(des.joints))]
     rng = np.random.default_rng(11)
-    inputs = np.stack([_random_inputs(rng, jd, 60) for jd in des.joints], axis=1)  # (60, J, 5)
+    inputs = _random_inputs(des, 60, 11)  # (60, J, 5)
     # slow drift between ticks as well as jumps, so the warm start matters
     inputs[20:40] = inputs[20] + np.cumsum(rng.normal(scale=0.01, size=inputs[20:40].shape), axis=0)
     statuses = set()
@@ -69,10 +55,9 @@ def test_solve_qp_matches_exact_with_enough_budget(build, precision):
     data = with_precision(example_dict("testbed"), precision, iterations=1500)
     ctl = build(data)
     jd = ctl.design.joints[0]
-    rng = np.random.default_rng(5)
     tol = 1e-3 if precision == "float" else 1e-7
     constrained = 0
-    for row in _random_inputs(rng, jd, 40):
+    for row in _random_inputs(ctl.design, 40, 5)[:, 0]:
         x, xd, a = row[:2], row[2:4], row[4]
         lo, hi = -100.0 + a, 100.0 + a
         u, iters, status = ctl.solve_qp_full(x, xd, lo, hi)
@@ -203,10 +188,9 @@ def test_active_set_solves_exactly(build, name, precision, tol):
     start within its change budget; tolerance: float data and arithmetic, or double rounding."""
     ctl = build(with_precision(example_dict(name), precision, method="active_set", iterations=60))
     jd = ctl.design.joints[0]
-    rng = np.random.default_rng(8)
     lim = jd.config.tau_m_max
     constrained = 0
-    for row in _random_inputs(rng, jd, 60):
+    for row in _random_inputs(ctl.design, 60, 8)[:, 0]:
         x, xd = row[:2].astype(ctl.dtype), row[2:4].astype(ctl.dtype)
         lo, hi = float(ctl.dtype.type(-lim + row[4])), float(ctl.dtype.type(lim + row[4]))
         u, changes, status = ctl.solve_qp_full(x, xd, lo, hi)
@@ -227,3 +211,63 @@ def test_active_set_meets_first_move_targets(name, precision, target):
     acc = fjgen.design(fjgen.load_config(data)).joints[0].accuracy
     assert acc.constrained_samples > 100
     assert acc.worst_first_move_error <= target
+
+
+def _edge_disturbances(dtype, tau_m_min: float, tau_m_max: float) -> np.ndarray:
+    """a_q_hat values where the rounding of the bound matters: signed zeros, the smallest
+    subnormal, values that cancel a limit exactly or nearly, inexact decimals, huge values."""
+    tiny = float(np.finfo(dtype).smallest_subnormal)
+    eps = float(np.finfo(dtype).eps)
+    vals = [0.0, -0.0, tiny, -tiny, 0.1, -0.1, 1.0 / 3.0, -2.0 / 3.0, 1e-7, -1e-7, 1e6 + 0.3, -7.7e6]
+    for lim in (tau_m_min, tau_m_max):
+        vals += [-lim, -lim * (1 + eps), -lim * (1 - eps), -lim + 1e-5, lim, 0.5 * lim + 1e-3]
+    return np.array(vals)
+
+
+@pytest.mark.parametrize(
+    "name,precision", [("testbed", "float"), ("testbed", "double"), ("arm7", "float"), ("paper_sim", "double")]
+)
+def test_input_bounds_match_the_c_step_bit_for_bit(build, name, precision):
+    """twin.input_bounds, the one Python form of the QP's box (lo = f(tau_m_min) + (f(a_q_hat) +
+    f(tau_f_hat)), hi alike), equals the box the C step forms, bit for bit: a deeply saturated tick
+    puts every move on one bound, so the step's u is that bound exactly (active set, fast
+    gradient and explicit joints alike). Random and edge a_q_hat; with arm7's observer, tau_f_hat
+    is nonzero from the second tick on and enters the bound too."""
+    ctl = build(with_precision(example_dict(name), precision, method="auto"))
+    des = ctl.design
+    dt = des.dtype
+    nj = len(des.joints)
+    rng = np.random.default_rng(20261214)
+    rand = instances.random_inputs(des, 120, 77)[:, 4, :]  # (120, J) a_q_hat as the analysis draws it
+    logs = 10.0 ** rng.uniform(-8, 6, (120, nj)) * rng.choice([-1.0, 1.0], (120, nj))
+    edges = [_edge_disturbances(dt, jd.config.tau_m_min, jd.config.tau_m_max) for jd in des.joints]
+    n_edge = min(len(e) for e in edges)
+    a_all = np.vstack([np.column_stack([e[:n_edge] for e in edges]), rand, logs])
+    big = 1e12 if precision == "float" else 1e15  # far beyond every bound: all moves saturate
+    differs = 0
+    for k, a in enumerate(a_all):
+        theta_dot = rng.normal(scale=5.0, size=nj)
+        sides = {}
+        for sign in (1.0, -1.0):
+            res = ctl.step(np.zeros(nj), np.zeros(nj), sign * big * np.ones(nj), np.zeros(nj), a, theta_dot)
+            assert np.all(res.status == twin.STATUS_CONSTRAINED), (k, res.status)
+            sides[sign] = res
+        for j, jd in enumerate(des.joints):
+            c = jd.config
+            u = {float(sides[s].u[j]) for s in sides}
+            lo_hi = set()
+            for s in sides:  # the observer's estimate of that tick (0 without one)
+                lo, hi = twin.input_bounds(dt, c.tau_m_min, c.tau_m_max, a[j], sides[s].tau_f_hat[j])
+                lo_hi |= {float(lo), float(hi)}
+                assert dt.type(sides[s].u[j]) in (lo, hi), (k, j, sides[s].u[j], lo, hi)
+            assert u <= lo_hi and len(u) == 2, (k, j, u, lo_hi)
+            # other data paths are not what the C computes: without the observer's term, or (in
+            # float) the bound rounded once, f(tau_m_min + a)
+            if des.has_observer:
+                wrong = twin.input_bounds(dt, c.tau_m_min, c.tau_m_max, a[j])
+                differs += not {float(wrong[0]), float(wrong[1])} >= u
+            elif precision == "float":
+                differs += float(dt.type(c.tau_m_min + float(a[j]))) not in u
+        ctl.reset()
+    if des.has_observer or precision == "float":  # in double the two sums are one and the same
+        assert differs > 0  # the check tells the data paths apart (testbed float: 13 of 264 differ)

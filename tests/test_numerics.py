@@ -9,7 +9,7 @@ from conftest import EXAMPLES, example_dict
 
 import fjgen
 from fjgen import qp
-from fjgen.solvers import reference, tables, twin
+from fjgen.solvers import instances, reference, tables, twin
 
 
 def _joint(name: str, **mpc):
@@ -147,14 +147,10 @@ def test_exact_box_qp_against_qpoases(name):
         {"h": hsym.sparsity(), "a": ca.Sparsity(0, m)},
         {"printLevel": "none", "terminationTolerance": 1e-14},
     )
-    rng = np.random.default_rng(7)
     lim = jd.config.tau_m_max
-    scale = np.array([lim, lim * jd.natural_frequency])
     active = 0
-    for k in range(300):
-        x = rng.uniform(-1.5, 1.5, 2) * scale
-        xd = rng.uniform(-1.5, 1.5, 2) * scale if k % 4 else x + rng.normal(size=2) * 0.2 * scale
-        a = rng.uniform(-0.3, 0.3) * lim
+    for row in instances.random_inputs([jd.config], 300, 7, near_every=4)[:, :, 0]:
+        x, xd, a = row[0:2], row[2:4], row[4]
         g = jd.G_x @ x + jd.G_r @ xd
         lo, hi = -lim + a, lim + a
         ours = reference.solve_box_qp(jd.H, g, np.full(m, lo), np.full(m, hi))

@@ -147,9 +147,7 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
         )
 
     def accuracy_of(tables: tab.SolverTables) -> analysis.AccuracyReport:
-        return analysis.first_move_accuracy(
-            h, g_x, g_r, tables, joint.tau_m_min, joint.tau_m_max, joint.stiffness / joint.motor_inertia
-        )
+        return analysis.first_move_accuracy(h, g_x, g_r, tables, joint)
 
     uses_tau_d_dot = bool(np.any(g_r[:, 1] != 0.0))
 

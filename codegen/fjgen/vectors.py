@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .design import Design
+from .solvers.instances import random_inputs
 
 #: Ticks per vector set; sets are replayed from a fresh workspace each.
 TICKS = 24
@@ -30,7 +31,7 @@ class Vectors:
     tolerance: np.ndarray  #: (joints,) absolute tau_m tolerance [Nm]
 
 
-def _inputs(design: Design, rng: np.random.Generator) -> np.ndarray:
+def _inputs(design: Design, rng: np.random.Generator, seed: int) -> np.ndarray:
     joints = design.joints
     n = len(joints)
     span = np.array([max(abs(j.config.tau_m_min), abs(j.config.tau_m_max)) for j in joints])
@@ -50,12 +51,8 @@ def _inputs(design: Design, rng: np.random.Generator) -> np.ndarray:
     out[1, :, 1] = 3.0 * span * w * np.exp(-np.arange(TICKS) / 8.0)[:, None]
     out[1, :, 2] = np.where(np.arange(TICKS) < TICKS // 2, 1.2, -0.8)[:, None] * span
     out[1, :, 4] = 0.1 * span
-    # random: anything in 1.5x the ranges
-    out[2, :, 0] = rng.uniform(-1.5, 1.5, (TICKS, n)) * span
-    out[2, :, 1] = rng.uniform(-1.5, 1.5, (TICKS, n)) * span * w
-    out[2, :, 2] = rng.uniform(-1.5, 1.5, (TICKS, n)) * span
-    out[2, :, 3] = rng.uniform(-1.5, 1.5, (TICKS, n)) * span * w
-    out[2, :, 4] = rng.uniform(-0.3, 0.3, (TICKS, n)) * span
+    # random: anything in 1.5x the ranges, as the analysis draws it
+    out[2, :, :5] = random_inputs(design, TICKS, seed)[:, :5]
     if design.has_observer:  # motor velocity: a slow drift plus noise, in every set
         out[:, :, 5] = np.cumsum(rng.normal(scale=0.05, size=(len(SET_NAMES), TICKS, n)), axis=1)
     return out.astype(design.dtype)
@@ -64,7 +61,7 @@ def _inputs(design: Design, rng: np.random.Generator) -> np.ndarray:
 def make_vectors(design: Design, seed: int = 2024) -> Vectors:
     """Replay the vector inputs through the twin and record tau_m and status per tick."""
     rng = np.random.default_rng(seed)
-    inputs = _inputs(design, rng)
+    inputs = _inputs(design, rng, seed)
     sets, ticks, _, n = inputs.shape
     tau_m = np.zeros((sets, ticks, n), design.dtype)
     status = np.zeros((sets, ticks, n), np.int32)

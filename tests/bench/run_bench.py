@@ -15,8 +15,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 
@@ -24,6 +22,7 @@ ROOT = HERE.parents[1]
 import fjgen  # noqa: E402
 from fjgen.benchmarks import machine, update_section  # noqa: E402
 from fjgen.sim import simulate  # noqa: E402
+from fjgen.solvers import instances  # noqa: E402
 
 
 def closed_loop(cfg, scenario, controller, repeats, workdir, backend="c"):
@@ -34,11 +33,8 @@ def closed_loop(cfg, scenario, controller, repeats, workdir, backend="c"):
 
 def call_times(cfg, workdir, n=20000):
     ctl = fjgen.build(cfg, workdir)
-    jd = ctl.design.joints[0]
     tw = ctl.design.step_twin(0)
-    _ = jd
-    rng = np.random.default_rng(0)
-    inputs = rng.uniform(-1, 1, (n, 5)) * [150, 3000, 150, 3000, 30]
+    inputs = instances.random_inputs(ctl.design, n, 0)[:, :5, 0]  # joint 0's ticks (the testbed has one)
     out = {}
     for label, fn in (("cffi step", ctl.step), ("numpy twin step", tw.step)):
         samples = []

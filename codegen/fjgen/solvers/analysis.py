@@ -14,6 +14,7 @@ from ..config import MAX_ITERATIONS, Config, JointConfig
 from . import cost as m4
 from . import twin
 from .cost import das_tick_cost
+from .instances import random_inputs
 from .reference import solve_box_qp
 from .tables import SolverTables
 
@@ -32,29 +33,12 @@ class AccuracyReport:
     method: str
 
 
-def random_qps(
-    tau_m_min: float, tau_m_max: float, natural_w2: float, samples: int, seed: int, spread: float = 1.5
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Random QP data ``(x, x_d, a_q_hat)``, shapes (k, 2), (k, 2), (k,): ``tau, tau_d`` uniform
-    in ``spread`` times the motor range, ``tau', tau_d'`` the same times ``sqrt(K/B)``,
-    ``a_q_hat`` in 0.3 times the range. Interior (fast path) and saturated instances both occur."""
-    rng = np.random.default_rng(seed)
-    span = max(abs(tau_m_min), abs(tau_m_max))
-    scale = np.array([spread * span, spread * span * np.sqrt(natural_w2)])
-    x = rng.uniform(-1.0, 1.0, (samples, 2)) * scale
-    xd = rng.uniform(-1.0, 1.0, (samples, 2)) * scale
-    a = rng.uniform(-0.3, 0.3, samples) * span
-    return x, xd, a
-
-
 def first_move_accuracy(
     h: np.ndarray,
     g_x: np.ndarray,
     g_r: np.ndarray,
     tables: SolverTables,
-    tau_m_min: float,
-    tau_m_max: float,
-    natural_w2: float,
+    joint: JointConfig,
     samples: int = 400,
     seed: int = 1,
 ) -> AccuracyReport:
@@ -64,14 +48,15 @@ def first_move_accuracy(
     range times the natural frequency ``sqrt(K/B)``, and ``a_q_hat`` in 0.3x the range, so both
     interior (fast path, exact) and saturated instances occur. The solver is the twin of the C
     code in the target precision, data path included; the reference is :func:`solve_box_qp` on
-    the double-precision QP.
-
+    the double-precision QP (bounds ``tau_m_min + a``, ``tau_m_max + a`` in double).
+    Instances from :func:`fjgen.solvers.instances.random_inputs`.
     """
-    x, xd, a = random_qps(tau_m_min, tau_m_max, natural_w2, samples, seed)
-    lo = tau_m_min + a
-    hi = tau_m_max + a
+    x, xd, a = _draw([joint], samples, seed)
+    lo = joint.tau_m_min + a
+    hi = joint.tau_m_max + a
+    lo_t, hi_t = twin.input_bounds(tables.dtype, joint.tau_m_min, joint.tau_m_max, a)
     m = h.shape[0]
-    approx, used = twin.solve(tables, x.T, xd.T, lo, hi, np.zeros((m, samples)))
+    approx, used = twin.solve(tables, x.T, xd.T, lo_t, hi_t, np.zeros((m, samples)))
     g = x @ g_x.T + xd @ g_r.T
     errors = np.zeros(samples)
     constrained = np.flatnonzero(used > 0)
@@ -108,12 +93,19 @@ class SolverChoice:
     explicit: Any = None  #: the explicit law's certificate (:class:`fjgen.solvers.explicit.Certificate`)
 
 
-def _analysis_set(tau_m_min: float, tau_m_max: float, w2: float) -> tuple[np.ndarray, ...]:
-    """The generator's instances: 400 as :func:`first_move_accuracy` draws them, 200 with four
-    times the spread (deep saturation, huge unconstrained moves)."""
-    x1, xd1, a1 = random_qps(tau_m_min, tau_m_max, w2, 400, 1)
-    x2, xd2, a2 = random_qps(tau_m_min, tau_m_max, w2, 200, 2, spread=6.0)
-    return np.vstack([x1, x2]), np.vstack([xd1, xd2]), np.concatenate([a1, a2])
+def _draw(joints: list[JointConfig], samples: int, seed: int, spread: float = 1.5) -> tuple[np.ndarray, ...]:
+    """``x, x_d, a_q_hat`` of joint 0 of :func:`fjgen.solvers.instances.random_inputs`, shapes
+    (k, 2), (k, 2), (k,)."""
+    inputs = random_inputs(joints, samples, seed, spread)[:, :, 0]
+    return inputs[:, 0:2], inputs[:, 2:4], inputs[:, 4]
+
+
+def analysis_inputs(joint: JointConfig) -> np.ndarray:
+    """The generator's instances of one joint, shape (600, 6, 1) as
+    :func:`fjgen.solvers.instances.random_inputs` lays them out: 400 as
+    :func:`first_move_accuracy` draws them, 200 with four times the spread (deep saturation, huge
+    unconstrained moves)."""
+    return np.concatenate([random_inputs([joint], 400, 1), random_inputs([joint], 200, 2, spread=6.0)])
 
 
 ANALYSIS_SET = (
@@ -122,30 +114,34 @@ ANALYSIS_SET = (
 )
 
 
-def das_survey(
-    tables: SolverTables, tau_m_min: float, tau_m_max: float, w2: float, cap: int
-) -> tuple[int, int, int]:
-    """Run the active-set twin with budget ``cap`` on the analysis set: (most changes, costliest
-    tick estimate, instances that hit the cap)."""
-    x, xd, a = _analysis_set(tau_m_min, tau_m_max, w2)
+def das_estimates(
+    tables: SolverTables, joint: JointConfig, inputs: np.ndarray, cap: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The active-set twin (budget ``cap``, default the tables') on ``inputs`` (k, 6) of one
+    joint, cold started: the changes and the estimated M4 instructions
+    (:func:`fjgen.solvers.cost.das_tick_cost`) of each instance, 0 for both on the fast path."""
     dt = tables.dtype
-    xt, xdt = x.astype(dt), xd.astype(dt)
-    lo = dt.type(tau_m_min) + a.astype(dt)
-    hi = dt.type(tau_m_max) + a.astype(dt)
+    xt, xdt = inputs[:, 0:2].astype(dt), inputs[:, 2:4].astype(dt)
+    lo, hi = twin.input_bounds(dt, joint.tau_m_min, joint.tau_m_max, inputs[:, 4])
     unc = twin.affine(tables.ux, tables.ur, xt.T, xdt.T, tables.natural)
     g = twin.affine(tables.gx, tables.gr, xt.T, xdt.T, tables.natural)
     inside = np.all((unc >= lo) & (unc <= hi), axis=0)
-    capped = replace(tables, iterations=cap)
-    most = worst = hits = 0
+    capped = replace(tables, iterations=cap if cap is not None else tables.iterations)
+    changes = np.zeros(len(inputs), dtype=int)
+    costs = np.zeros(len(inputs), dtype=int)
     m = tables.hs.shape[0]
     for k in np.flatnonzero(~inside):
         trace: list[tuple[str, int, int]] = []
-        _, changes = twin.box_das(capped, lo[k], hi[k], unc[:, k], g[:, k], trace)
-        most = max(most, changes)
-        hits += changes >= cap
-        cost = das_tick_cost(trace, m, tables.selection, tables.hinv1 is not None, tables.refine)
-        worst = max(worst, cost)
-    return most, worst, hits
+        _, changes[k] = twin.box_das(capped, lo[k], hi[k], unc[:, k], g[:, k], trace)
+        costs[k] = das_tick_cost(trace, m, tables.selection, tables.hinv1 is not None, tables.refine)
+    return changes, costs
+
+
+def das_survey(tables: SolverTables, joint: JointConfig, cap: int) -> tuple[int, int, int]:
+    """Run the active-set twin with budget ``cap`` on the analysis set: (most changes, costliest
+    tick estimate, instances that hit the cap)."""
+    changes, costs = das_estimates(tables, joint, analysis_inputs(joint)[:, :, 0], cap)
+    return int(changes.max()), int(costs.max()), int(np.sum(changes >= cap))
 
 
 #: Largest fast gradient budget the generator tries when it chooses one.
@@ -181,7 +177,6 @@ def choose_solver(
     fixed = config.solver.iterations
     target = ACCURACY_TARGET[config.precision]
     m = joint.mpc.moves
-    w2 = joint.stiffness / joint.motor_inertia
     notes: list[str] = []
     options: list[tuple[int, SolverChoice, SolverTables, Any]] = []
     if want in ("auto", "active_set", "explicit"):
@@ -194,7 +189,7 @@ def choose_solver(
         survey = {}
         for selection in (0, 1):
             t = tables_for("active_set", cap, selection, first)
-            survey[selection] = das_survey(t, joint.tau_m_min, joint.tau_m_max, w2, cap)
+            survey[selection] = das_survey(t, joint, cap)
             most, worst, hits = survey[selection]
             notes.append(
                 f"active set, {'largest dual gain' if selection else 'largest violation'} first: at most "

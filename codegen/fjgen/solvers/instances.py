@@ -8,30 +8,60 @@ An instance is one cold-started control tick: the inputs ``tau, tau', tau_d, tau
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import twin
-from .analysis import random_qps
 from .tables import SolverTables
 
 if TYPE_CHECKING:
+    from ..config import JointConfig
     from ..design import Design, JointDesign
 
 FIELDS = ("tau", "tau_dot", "tau_d", "tau_d_dot", "a_q_hat", "theta_dot")
 
 
-def random_inputs(des: Design, samples: int, seed: int, spread: float = 1.5) -> np.ndarray:
-    """``samples`` random ticks, each joint drawn as :func:`random_qps` does."""
-    out = np.zeros((samples, len(FIELDS), len(des.joints)))
-    for j, jd in enumerate(des.joints):
-        c = jd.config
-        x, xd, a = random_qps(
-            c.tau_m_min, c.tau_m_max, c.stiffness / c.motor_inertia, samples, seed + j, spread
-        )
-        out[:, 0:2, j], out[:, 2:4, j], out[:, 4, j] = x, xd, a
+def random_inputs(
+    joints: Design | Sequence[JointConfig],
+    samples: int,
+    seed: int,
+    spread: float = 1.5,
+    near_every: int = 0,
+) -> np.ndarray:
+    """``samples`` random cold ticks, shape (samples, 6, joints): the one random-instance generator
+    of fjgen (the analysis, the test vectors, the tests and the benchmarks all draw here).
+
+    Joint ``j`` draws from its own generator, seeded ``seed + j``: ``tau, tau_d`` uniform in
+    ``spread`` times the motor range ``max |tau_m|``, ``tau', tau_d'`` the same times the natural
+    frequency ``sqrt(K/B)``, ``a_q_hat`` uniform in 0.3 times the range, ``theta'`` zero. Interior
+    (fast path) and saturated instances both occur.
+
+    ``near_every = n > 0``: every n-th instance (from the first) instead has ``tau`` halved and
+    ``tau_d, tau_d'`` within 1e-3 of the range of ``tau, tau'`` (noise drawn after the rest, so the
+    other instances do not change), where the bounds are inactive.
+    """
+    if spread <= 0.0 or not np.isfinite(spread):
+        raise ValueError(f"spread = {spread!r}: must be a finite number > 0")
+    if near_every < 0:
+        raise ValueError(f"near_every = {near_every!r}: must be 0 (none) or a positive integer")
+    configs = [jd.config for jd in joints.joints] if hasattr(joints, "joints") else list(joints)
+    out = np.zeros((samples, len(FIELDS), len(configs)))
+    for j, c in enumerate(configs):
+        rng = np.random.default_rng(seed + j)
+        span = max(abs(c.tau_m_min), abs(c.tau_m_max))
+        w = float(np.sqrt(c.stiffness / c.motor_inertia))
+        scale = np.array([spread * span, spread * span * w])
+        out[:, 0:2, j] = rng.uniform(-1.0, 1.0, (samples, 2)) * scale
+        out[:, 2:4, j] = rng.uniform(-1.0, 1.0, (samples, 2)) * scale
+        out[:, 4, j] = rng.uniform(-0.3, 0.3, samples) * span
+        if near_every:
+            near = out[::near_every, :, j]
+            near[:, 0] *= 0.5
+            near[:, 2:4] = near[:, 0:2] + rng.normal(size=(len(near), 2)) * [1e-3 * span, 1e-3 * span * w]
+            out[::near_every, :, j] = near
     return out
 
 
@@ -79,8 +109,7 @@ def first_move_errors(
     t = tables if tables is not None else jd.tables
     x, xd, lo, hi = qp_data(jd, inputs, j)
     dt = t.dtype
-    lo_t = dt.type(jd.config.tau_m_min) + inputs[:, 4, j].astype(dt)
-    hi_t = dt.type(jd.config.tau_m_max) + inputs[:, 4, j].astype(dt)
+    lo_t, hi_t = twin.input_bounds(dt, jd.config.tau_m_min, jd.config.tau_m_max, inputs[:, 4, j])
     m = jd.moves
     approx, used = twin.solve(t, x.T.astype(dt), xd.T.astype(dt), lo_t, hi_t, np.zeros((m, len(x)), dt))
     unc = x @ jd.U_x.T + xd @ jd.U_r.T

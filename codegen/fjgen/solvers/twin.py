@@ -74,6 +74,27 @@ def affine(ax: np.ndarray, ar: np.ndarray, x: np.ndarray, xd: np.ndarray, natura
     return col(ax[:, 0]) * x[0] + col(ax[:, 1]) * x[1] + col(ar[:, 0]) * xd[0] + col(ar[:, 1]) * xd[1]
 
 
+def input_bounds(
+    dtype: np.dtype | type,
+    tau_m_min: float,
+    tau_m_max: float,
+    a_q_hat: Any,
+    tau_f_hat: Any = 0.0,
+) -> tuple[Any, Any]:
+    """The box of the QP for U as ``fj_mpc_step`` forms it in the target precision (SPEC eq. (5):
+    tau_m = u - a): ``a = f(a_q_hat) + f(tau_f_hat)``, ``lo = f(tau_m_min) + a``,
+    ``hi = f(tau_m_max) + a``, with ``f`` the cast to ``dtype`` and each sum rounded there.
+
+    The only place the Python side forms these bounds; ``tau_f_hat`` is the observer's estimate
+    (0 without an observer, still added as the C adds it). Scalars or arrays of any shape.
+    """
+    dt = np.dtype(dtype)
+    f = dt.type
+    with np.errstate(all="ignore"):
+        a = np.asarray(a_q_hat).astype(dt) + np.asarray(tau_f_hat).astype(dt)
+        return f(tau_m_min) + a, f(tau_m_max) + a
+
+
 def explicit_theta(t: SolverTables, x: np.ndarray, xd: np.ndarray, c: Any) -> list[Any]:
     """The parameter of the explicit law as the C code forms it (SPEC section 10)."""
     if t.natural:
@@ -434,7 +455,7 @@ class StepTwin:
             else:
                 if self.observer is not None:
                     tau_f_hat = self.observer.update(theta_dot)
-                result = self._valid(x, xd, a + tau_f_hat)
+                result = self._valid(x, xd, a, tau_f_hat)
             if self.observer is not None:
                 if result[3] >= STATUS_BAD_INPUT or not np.isfinite(tau_f_hat):
                     self.observer.reset()
@@ -447,8 +468,11 @@ class StepTwin:
     def _fallback(self) -> Any:
         return clip(np.array(self.t.dtype.type(0)), self.lo_m, self.hi_m)[()]
 
-    def _valid(self, x: np.ndarray, xd: np.ndarray, a: Any) -> tuple[Any, Any, int, int]:
+    def _valid(
+        self, x: np.ndarray, xd: np.ndarray, a_q_hat: Any, tau_f_hat: Any
+    ) -> tuple[Any, Any, int, int]:
         """``fj_mpc_step_valid``: bounds, warm start, solve, output guard."""
+        a = a_q_hat + tau_f_hat
         if self.t.method == "explicit":
             v, law = explicit_law(self.t, explicit_theta(self.t, x, xd, a))
             if not np.isfinite(v):
@@ -456,8 +480,7 @@ class StepTwin:
             tau_m = clip(np.array(v), self.lo_m, self.hi_m)[()]
             free = law == self.t.xp_free_law and tau_m == v
             return tau_m, tau_m + a, 0, STATUS_UNCONSTRAINED if free else STATUS_CONSTRAINED
-        lo = self.lo_m + a
-        hi = self.hi_m + a
+        lo, hi = input_bounds(self.t.dtype, self.lo_m, self.hi_m, a_q_hat, tau_f_hat)
         u0 = matvec(self.t.shift, self.u_warm) if self.warm_start else np.zeros_like(self.u_warm)
         u, used = solve(self.t, x, xd, lo, hi, u0)
         tau_m = u[0] - a
