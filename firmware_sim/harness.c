@@ -8,8 +8,8 @@
  * Build with -DFW_HEADER='"x.h"' -DFW_VECTORS='"x_vectors.h"' -DFW_PREFIX=x -DFW_UPPER=X, and on
  * the target -DFW_TARGET -DFW_ICOUNT_SHIFT=10. With -DFW_INSTANCES='"x_instances.h"' it also
  * runs every instance of that file as one cold-started step (workspace freshly initialised, so
- * nothing leans on a warm start) and prints the instruction counts and the largest deviation
- * from the tau_m the host twin computed.
+ * nothing leans on a warm start) and prints the instruction count of each instance, their
+ * summary and the largest deviation from the tau_m the host twin computed.
  */
 #include <stdio.h>
 #include <stdlib.h>
@@ -141,6 +141,7 @@ int main(void)
             FW_P(_step)(&ws, &in, &out);
             t1 = fw_now();
             inst_instr[k] = fw_instructions(t1 - t0 - overhead);
+            printf("instance %d instr %lu\n", k, inst_instr[k]);
             if (inst_instr[k] > top) {
                 top = inst_instr[k];
                 argmax = k;

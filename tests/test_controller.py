@@ -225,7 +225,8 @@ def _edge_disturbances(dtype, tau_m_min: float, tau_m_max: float) -> np.ndarray:
 
 
 @pytest.mark.parametrize(
-    "name,precision", [("testbed", "float"), ("testbed", "double"), ("arm7", "float"), ("paper_sim", "double")]
+    "name,precision",
+    [("testbed", "float"), ("testbed", "double"), ("arm7", "float"), ("paper_sim", "double")],
 )
 def test_input_bounds_match_the_c_step_bit_for_bit(build, name, precision):
     """twin.input_bounds, the one Python form of the QP's box (lo = f(tau_m_min) + (f(a_q_hat) +

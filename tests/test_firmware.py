@@ -11,11 +11,13 @@ import shutil
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 from conftest import EXAMPLES, ROOT, example_dict, missing_system_tool, require_tool
 
 import fjgen
 from fjgen.emit import render
+from fjgen.solvers import twin
 
 spec = importlib.util.spec_from_file_location("fw_run", ROOT / "firmware_sim" / "run.py")
 fw = importlib.util.module_from_spec(spec)
@@ -206,3 +208,85 @@ def test_descriptor_bytes_match_the_target_object(tmp_path, arm_tools, name):
     size = int(line.split()[1], 16)
     report = __import__("json").loads((out / "report.json").read_text())
     assert report["const_descriptor_bytes_ilp32"] == size, (size, report["const_descriptor_bytes_ilp32"])
+
+
+def _model_rows(des, top: int) -> tuple[np.ndarray, np.ndarray]:
+    """The costliest cold ticks the analysis finds for each joint, and the cost model's estimate
+    of each (M4 instructions, before the margin).
+
+    Per joint: the active set's analysis instances (:func:`analysis.analysis_inputs`) ranked by
+    the estimate of their trace; the fast gradient method's constrained ones (all cost the same);
+    the explicit law's deepest path (and its mirror) first, then the analysis instances, each
+    estimated at the deepest path. Row i holds every joint's i-th costliest instance, so a
+    multi-joint step is estimated by the sum of its joints' estimates.
+    """
+    from fjgen.solvers import analysis
+    from fjgen.solvers import cost as m4
+
+    cols, ests = [], []
+    for jd in des.joints:
+        t = jd.tables
+        inputs = analysis.analysis_inputs(jd.config)[:, :, 0]
+        if t.method == "explicit":
+            deep = np.zeros((2, inputs.shape[1]))
+            deep[0, 0], deep[0, 1], deep[0, 4] = jd.solver.explicit.deepest_theta
+            deep[1] = -deep[0]
+            inputs = np.vstack([deep, inputs])
+            est = np.full(len(inputs), m4.explicit_tick_cost(t.xp_depth + (t.xp_half is not None), t.xp_dim))
+        elif t.method == "active_set":
+            _, est = analysis.das_estimates(t, jd.config, inputs)
+            order = np.argsort(-est, kind="stable")
+            inputs, est = inputs[order], est[order]
+        else:
+            lo, hi = twin.input_bounds(t.dtype, jd.config.tau_m_min, jd.config.tau_m_max, inputs[:, 4])
+            x, xd = inputs[:, 0:2].T.astype(t.dtype), inputs[:, 2:4].T.astype(t.dtype)
+            unc = twin.affine(t.ux, t.ur, x, xd, t.natural)
+            inputs = inputs[~np.all((unc >= lo) & (unc <= hi), axis=0)]
+            est = np.full(len(inputs), m4.fgm_tick_cost(jd.moves, t.iterations))
+        assert np.all(est[:top] > 0), jd.config.name  # constrained ticks only
+        cols.append(inputs[:top])
+        ests.append(est[:top])
+    return np.stack(cols, axis=2), np.sum(ests, axis=0)
+
+
+#: The float configs whose costliest ticks are replayed: every float example, paper_sim in float
+#: (the double example runs in software floating point on the M4F, outside the model), and the
+#: active set and fast gradient method on the testbed (auto takes the explicit law there).
+COST_CONFIGS = {
+    "testbed": {},
+    "testbed_explicit": {},
+    "arm7": {},
+    "paper_sim": {"precision": "float"},
+    "testbed_active_set": {"solver": {"method": "active_set"}},
+    "testbed_fast_gradient": {"solver": {"method": "fast_gradient", "iterations": 30}},
+}
+
+
+@pytest.mark.parametrize("name", list(COST_CONFIGS))
+def test_cost_model_against_qemu(tmp_path, arm_tools, name):
+    """The Cortex-M4F cost model (fjgen.solvers.cost) against QEMU -icount counts on the costliest
+    ticks the analysis finds: every count is at most the estimate with the model's margin
+    (cost.certified, MODEL_MARGIN_PERCENT), so the bounds built on the model (the active set's
+    bound, the fast gradient tick, the explicit law's certificate) hold on them; and the model is
+    not loose either (the costliest count within 25 % of its estimate)."""
+    from fjgen.solvers import cost as m4
+
+    base = name.removesuffix("_active_set").removesuffix("_fast_gradient")
+    data = example_dict(base)
+    data.update(COST_CONFIGS[name])
+    cfg = fjgen.load_config(data)
+    assert cfg.precision == "float"
+    des = fjgen.design(cfg)
+    rows, est = _model_rows(des, top=40)
+    r = fw.build_and_run_target(cfg, tmp_path / name, instances=rows)
+    assert r.passed, r.output
+    counts = np.array(r.instances["counts"])
+    ratio = counts / est
+    worst = int(np.argmax(ratio))
+    print(
+        f"{name}: measured / estimated max {ratio.max():.4f} (row {worst}: {counts[worst]} vs "
+        f"{est[worst]}), costliest measured {counts.max()} vs estimate {est[np.argmax(counts)]}"
+    )
+    bound = np.array([m4.certified(int(e)) for e in est])
+    assert np.all(counts <= bound), (name, counts[counts > bound], est[counts > bound])
+    assert counts.max() >= 0.75 * est[np.argmax(counts)], (counts.max(), est[np.argmax(counts)])

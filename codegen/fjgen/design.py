@@ -190,8 +190,8 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
                 len(xt.xp_planes), len(xt.xp_nodes), len(xt.xp_laws), par.dim, dtype.itemsize
             )
             + (0 if tree.half is None else par.dim * dtype.itemsize),
-            certified_m4_instructions=cost.explicit_tick_cost(
-                tree.depth_max + (0 if tree.half is None else 1), par.dim
+            certified_m4_instructions=cost.certified(
+                cost.explicit_tick_cost(tree.depth_max + (0 if tree.half is None else 1), par.dim)
             ),
             facets_checked=part.facets_checked,
             partition_seconds=part.seconds,

@@ -22,7 +22,7 @@ from . import __version__
 from .design import Design, JointDesign
 from .resources import resource_dir
 from .solvers.analysis import ACCURACY_TARGET
-from .solvers.cost import multiply_adds
+from .solvers.cost import MODEL_MARGIN_PERCENT, multiply_adds
 from .vectors import c_hex, make_vectors
 
 #: Runtime files copied next to the generated code, per precision.
@@ -238,6 +238,7 @@ def report_data(design: Design) -> dict[str, Any]:
                     "most_changes_found": jd.solver.worst_changes,
                     "m4_instructions_costliest_tick_estimate": jd.solver.worst_tick_estimate,
                     "m4_instructions_bound_estimate": jd.solver.bound_estimate,
+                    "m4_cost_model_margin_percent": MODEL_MARGIN_PERCENT,
                     "searched": jd.solver.searched,
                     "options": list(jd.solver.notes),
                     "explicit": jd.solver.explicit.as_dict() if jd.solver.explicit is not None else None,

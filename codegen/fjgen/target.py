@@ -53,7 +53,8 @@ class TargetResult:
     stack: int
     workspace: int
     output: str
-    #: the instance replay (``instances=``): n, max_dev, instr_min/median/p99/max, argmax
+    #: the instance replay (``instances=``): n, max_dev, instr_min/median/p99/max, argmax, and
+    #: ``counts``, the instructions of each instance in input order
     instances: dict[str, Any] | None = None
 
     @property
@@ -119,7 +120,12 @@ def parse_instances(text: str) -> dict[str, Any] | None:
     if m is None:
         return None
     keys = ("n", "max_dev", "instr_min", "instr_median", "instr_p99", "instr_max", "argmax")
-    return {k: (float(v) if k == "max_dev" else int(v)) for k, v in zip(keys, m.groups(), strict=True)}
+    out: dict[str, Any] = {
+        k: (float(v) if k == "max_dev" else int(v)) for k, v in zip(keys, m.groups(), strict=True)
+    }
+    counts = {int(k): int(v) for k, v in re.findall(r"^instance (\d+) instr (\d+)$", text, re.M)}
+    out["counts"] = [counts[k] for k in range(out["n"])] if len(counts) == out["n"] else None
+    return out
 
 
 def write_instances(cfg: Config, inputs: np.ndarray, path: Path) -> None:

@@ -87,7 +87,7 @@ class SolverChoice:
     chosen_by: str  #: "config" (given) or "analysis"
     worst_changes: int  #: active set: most changes any analysed instance needed (0 for FGM)
     worst_tick_estimate: int  #: estimated M4 instructions of the costliest analysed tick
-    bound_estimate: int  #: estimated M4 instructions no tick exceeds at the budget
+    bound_estimate: int  #: M4 instructions no tick exceeds at the budget (with the margin: cost.certified)
     searched: str  #: how the instances were drawn
     notes: tuple[str, ...] = ()  #: the options weighed, one line each
     explicit: Any = None  #: the explicit law's certificate (:class:`fjgen.solvers.explicit.Certificate`)
@@ -222,7 +222,7 @@ def choose_solver(
             "config" if want == "active_set" and fixed is not None else "analysis",
             most,
             worst,
-            m4.das_bound(m, budget, selection),  # the table and refinement only lower it
+            m4.certified(m4.das_bound(m, budget, selection)),  # the table and refinement only lower it
             ANALYSIS_SET,
         )
         options.append((worst, ch, t, acc))
@@ -250,7 +250,7 @@ def choose_solver(
             "config" if fixed is not None else "analysis",
             0,
             cost,
-            cost,
+            m4.certified(cost),
             ANALYSIS_SET,
         )
         entry = (cost, ch, t, acc)

@@ -3,6 +3,24 @@ of the generated code) and the multiply-adds of a tick."""
 
 from __future__ import annotations
 
+#: The model's margin [%]: a bound that rests on the model (the active set's bound at its budget,
+#: the fast gradient method's tick, the explicit law's certified worst case) is the model's
+#: estimate times (1 + MODEL_MARGIN_PERCENT / 100), rounded up (:func:`certified`).
+#: tests/test_firmware.py (test_cost_model_against_qemu) replays the costliest instances the
+#: analysis finds for every float example on QEMU with -icount and fails if a measured count
+#: exceeds an estimate times this factor. Measured (arm-none-eabi-gcc 12 -O2): counts up to 1.44 %
+#: above the estimate (paper_sim in float, active set), 1.09 % (arm7, the costliest row, where
+#: the observer's update is not in the model), at or below it for the explicit law and the fast
+#: gradient method. The model covers single-precision arithmetic on the FPU; a double config
+#: runs in software floating point on the M4F and is outside it.
+MODEL_MARGIN_PERCENT = 5
+
+
+def certified(estimate: int) -> int:
+    """A bound on the measured Cortex-M4F instructions from a model ``estimate``: the estimate
+    with the margin :data:`MODEL_MARGIN_PERCENT` the QEMU test proves, rounded up."""
+    return -(-estimate * (100 + MODEL_MARGIN_PERCENT) // 100)
+
 
 def multiply_adds(
     moves: int,
