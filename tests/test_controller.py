@@ -49,13 +49,15 @@ def test_step_matches_twin(build, name, precision, method):
 def test_solve_qp_matches_exact_with_enough_budget(build, precision):
     """With a budget large enough, the C solver reaches the exact QP solution (dual active-set reference).
 
-    Testbed weights (condition number 415): 1500 iterations. Tolerance: 1e-3 Nm in float (what
-    float32 data allows on moves of up to 100 Nm), 1e-7 Nm in double.
+    Testbed weights (condition number 415): 1500 iterations. Tolerance: 2.5e-3 Nm in float (what
+    float32 arithmetic allows on moves of up to 100 Nm: on these instances the largest deviation is
+    1.6e-3 Nm, and 3000 or 6000 iterations give 1.8e-3 and 2.2e-3, so it is not the budget),
+    1e-7 Nm in double.
     """
     data = with_precision(example_dict("testbed"), precision, iterations=1500)
     ctl = build(data)
     jd = ctl.design.joints[0]
-    tol = 1e-3 if precision == "float" else 1e-7
+    tol = 2.5e-3 if precision == "float" else 1e-7
     constrained = 0
     for row in _random_inputs(ctl.design, 40, 5)[:, 0]:
         x, xd, a = row[:2], row[2:4], row[4]
