@@ -184,9 +184,7 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
         )
 
     def accuracy_of(tables: tab.SolverTables) -> analysis.AccuracyReport:
-        return analysis.first_move_accuracy(
-            h, g_x, g_r, tables, joint.tau_m_min, joint.tau_m_max, joint.stiffness / joint.motor_inertia
-        )
+        return analysis.first_move_accuracy(h, g_x, g_r, tables, joint)
 
     uses_tau_d_dot = bool(np.any(g_r[:, 1] != 0.0))
 
@@ -232,8 +230,8 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
                 len(xt.xp_planes), len(xt.xp_nodes), len(xt.xp_laws), par.dim, dtype.itemsize
             )
             + (0 if tree.half is None else par.dim * dtype.itemsize),
-            certified_m4_instructions=cost.explicit_tick_cost(
-                tree.depth_max + (0 if tree.half is None else 1), par.dim
+            certified_m4_instructions=cost.certified(
+                cost.explicit_tick_cost(tree.depth_max + (0 if tree.half is None else 1), par.dim)
             ),
             facets_checked=part.facets_checked,
             partition_seconds=part.seconds,
