@@ -13,7 +13,7 @@ all: test
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[test,dev,plot]'
+	$(PY) -m pip install --quiet -e '.[test,dev,plot,sweep]'
 	touch $(STAMP)
 
 ## run: generate the example controllers into generated/ and show what each costs

@@ -7,6 +7,7 @@ the controller's own precision.
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import importlib.util
 import re
@@ -162,20 +163,57 @@ def cdef_of(header_text: str) -> str:
 
 
 def build_controller(config: Config, workdir: Path, compiler_args: tuple[str, ...] = ()) -> Controller:
-    """Generate ``config`` into ``workdir/src``, compile it with cffi and load it."""
-    import cffi
+    """Generate ``config`` into ``workdir/src``, compile it with cffi and load it.
 
+    Content-addressed: the module name carries a hash of the generated sources and compiler
+    arguments, and a build already in ``workdir`` (by this or another process) is loaded, not
+    compiled again.
+    """
     des = design(config)
     files = render(des)
     prefix = config.name
     tag = hashlib.sha256(
-        "\0".join(f"{k}\0{v}" for k, v in sorted(files.items())).encode() + repr(compiler_args).encode()
+        "\0".join(f"{k}\0{v}" for k, v in sorted(files.items())).encode()
+        + repr(HOST_CFLAGS + compiler_args).encode()
     ).hexdigest()[:12]
     modname = f"_fjgen_{prefix}_{tag}"
     workdir = Path(workdir).resolve()
     srcdir = workdir / f"src_{prefix}_{tag}"
     if modname in sys.modules:
         return Controller(sys.modules[modname], des)
+    # Built once per folder: processes sharing ``workdir`` (the workers of a sweep) load the first
+    # one's build; the lock keeps two of them from compiling into the same folder at once.
+    ready = workdir / f"{modname}.{sys.implementation.cache_tag}.ready"
+    workdir.mkdir(parents=True, exist_ok=True)
+    with open(workdir / f"{modname}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        built = ready.read_text() if ready.exists() else None
+        if built is None or not Path(built).exists():
+            built = _compile(config, files, modname, srcdir, workdir / f"build_{prefix}_{tag}", compiler_args)
+            tmp = ready.with_suffix(".tmp")
+            tmp.write_text(built)
+            tmp.replace(ready)
+    spec = importlib.util.spec_from_file_location(modname, built)
+    if spec is None or spec.loader is None:
+        raise ImportError(f"cannot load the compiled controller {built}")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    sys.modules[modname] = module
+    return Controller(module, des)
+
+
+def _compile(
+    config: Config,
+    files: dict[str, str],
+    modname: str,
+    srcdir: Path,
+    builddir: Path,
+    compiler_args: tuple[str, ...],
+) -> str:
+    """Write the sources into ``srcdir`` and compile the extension module; its path."""
+    import cffi
+
+    prefix = config.name
     write_files(files, srcdir, force=True)
 
     ffi = cffi.FFI()
@@ -191,11 +229,4 @@ def build_controller(config: Config, workdir: Path, compiler_args: tuple[str, ..
         include_dirs=[str(srcdir)],
         extra_compile_args=list(HOST_CFLAGS) + list(compiler_args),
     )
-    built = ffi.compile(tmpdir=str(workdir / f"build_{prefix}_{tag}"), verbose=False)
-    spec = importlib.util.spec_from_file_location(modname, built)
-    if spec is None or spec.loader is None:
-        raise ImportError(f"cannot load the compiled controller {built}")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    sys.modules[modname] = module
-    return Controller(module, des)
+    return str(ffi.compile(tmpdir=str(builddir), verbose=False))

@@ -2,6 +2,7 @@
 
     fjgen [generate] --config joint.yaml [-o DIR] [--force] [--strict] [--measure-target]
     fjgen simulate --config joint.yaml [--scenario S] [--controller C] [--csv FILE] [--plot PNG]
+    fjgen sweep --config joint.yaml --vary KEY=SPEC ... --out DIR (see fjgen/sweep.py)
 
 Exit status 0 on success, 2 for a bad config or an output folder it will not touch (one line on
 stderr, never a traceback), 1 for an unexpected internal error.
@@ -29,13 +30,16 @@ CONDITION_LIMIT = {"float": 1e6, "double": 1e12}
 SUBCOMMANDS = {
     "generate": "write the C controller, its tests and reports for a config (the default)",
     "simulate": "run the generated controller (or FBL) in closed loop; see fjgen simulate --help",
+    "sweep": "closed-loop runs over varied config keys, scenarios and controllers on Dask; "
+    "see fjgen sweep --help",
 }
 
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="fjgen",
-        usage="fjgen [generate] --config FILE [options]\n       fjgen simulate --config FILE [options]",
+        usage="fjgen [generate] --config FILE [options]\n       fjgen simulate --config FILE [options]"
+        "\n       fjgen sweep --config FILE --vary KEY=SPEC --out DIR [options]",
         description="Generate a dependency-free C MPC joint-torque controller from a joint config.",
         epilog="subcommands:\n" + "\n".join(f"  {name:<10} {text}" for name, text in SUBCOMMANDS.items()),
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -156,10 +160,26 @@ def simulate_main(argv: list[str]) -> int:
     return 0
 
 
+def sweep_main(argv: list[str]) -> int:
+    from . import sweep
+
+    p = argparse.ArgumentParser(
+        prog="fjgen sweep",
+        description="Run every combination of varied config keys, scenarios and controllers in closed "
+        "loop with the generated C, on Dask; a table (Parquet, CSV), plots and DIR/index.html.",
+        epilog=sweep.VARY_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sweep.add_arguments(p)
+    return sweep.main(p.parse_args(argv))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args_list = list(sys.argv[1:] if argv is None else argv)
     if args_list[:1] == ["simulate"]:
         return simulate_main(args_list[1:])
+    if args_list[:1] == ["sweep"]:
+        return sweep_main(args_list[1:])
     if args_list[:1] == ["generate"]:
         args_list = args_list[1:]
     parser = _parser()

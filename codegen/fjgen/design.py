@@ -241,14 +241,24 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
     )
 
 
-@functools.lru_cache(maxsize=64)
 def design(config: Config) -> Design:
     """Compute the numerics of every joint of a validated config.
 
     The offline solver analysis takes a second or more per joint, so designs are cached per
-    config (a frozen, hashable value); their arrays are read-only, so a cached design cannot be
-    changed under another caller.
+    controller (the config without its simulation and plant settings, which do not change the
+    generated code: a sweep over plant mismatch designs each controller once); their arrays are
+    read-only, so a cached design cannot be changed under another caller. ``design(c).config``
+    is ``c`` itself.
     """
+    core = replace(
+        config, simulation=None, joints=tuple(replace(j, plant=None) for j in config.joints)
+    )
+    out = _design(core)
+    return out if core == config else replace(out, config=config)
+
+
+@functools.lru_cache(maxsize=64)
+def _design(config: Config) -> Design:
     dtype = np.dtype(np.float32 if config.precision == "float" else np.float64)
     out = Design(config, tuple(design_joint(j, config, dtype) for j in config.joints))
     _freeze(out)
