@@ -82,8 +82,10 @@ from .config import (
 )
 
 #: The --vary grammar and the plant/model rule, for ``fjgen sweep --help``.
-VARY_HELP = __doc__.split("The --vary grammar", 1)[1].split("Runs are content-addressed", 1)[0].join(
-    ("the --vary grammar", "")
+VARY_HELP = (
+    __doc__.split("The --vary grammar", 1)[1]
+    .split("Runs are content-addressed", 1)[0]
+    .join(("the --vary grammar", ""))
 )
 #: What to install when the sweep's engine is missing.
 INSTALL_HINT = "pip install 'fjgen[sweep]' (dask, distributed, pyarrow)"
@@ -91,6 +93,8 @@ INSTALL_HINT = "pip install 'fjgen[sweep]' (dask, distributed, pyarrow)"
 MAX_LEVELS = 1000
 MAX_RUNS = 1_000_000
 PART_FILE = "runs.part.jsonl"
+#: How long to try to reach a --scheduler before giving up.
+CONNECT_TIMEOUT = "15s"
 #: Metrics columns of every row (fjgen.sim.metrics, joint 0), in table order.
 METRICS = (
     "rise_time",
@@ -454,8 +458,13 @@ def run_id(data: Mapping[str, Any], scenario: str, controller: str, duration: fl
     except ConfigError:
         content = {"invalid": data}
     text = _canonical(
-        {"config": content, "scenario": scenario, "controller": controller, "duration": duration,
-         "fjgen": __version__}
+        {
+            "config": content,
+            "scenario": scenario,
+            "controller": controller,
+            "duration": duration,
+            "fjgen": __version__,
+        }
     )
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
@@ -556,8 +565,9 @@ def run_task(spec: RunSpec, cache: str | None, _built: Any = None) -> dict[str, 
             row["m4_instructions"] = m4_cost(cc)
         with warnings.catch_warnings(), np.errstate(all="ignore"):
             warnings.simplefilter("ignore", RuntimeWarning)
-            tr = simulate(cfg, spec.scenario, spec.controller, spec.duration,
-                          Path(cache) if cache else default_cache())
+            tr = simulate(
+                cfg, spec.scenario, spec.controller, spec.duration, Path(cache) if cache else default_cache()
+            )
             m = metrics(tr)
         row.update({k: (bool(m[k]) if k == "bounded" else float(m[k])) for k in METRICS})
         finite = bool(np.all(np.isfinite(tr.tau)) and np.all(np.isfinite(tr.q)))
@@ -654,7 +664,9 @@ class Progress:
         self.failed += int(failed)
         decile = int(10 * self.done / max(1, self.total))
         if self.tty:
-            print("\r" + self.line(), end="\n" if self.done == self.total else "", file=self.stream, flush=True)
+            print(
+                "\r" + self.line(), end="\n" if self.done == self.total else "", file=self.stream, flush=True
+            )
         elif decile != self._last_decile or self.done == self.total:
             self._last_decile = decile
             print(self.line(), file=self.stream, flush=True)
@@ -732,7 +744,7 @@ def run_dask(
         client = Client(cluster)
     else:
         try:
-            client = Client(scheduler, timeout="20s")
+            client = Client(scheduler, timeout=CONNECT_TIMEOUT)
         except (OSError, TimeoutError) as exc:
             raise SweepError(f"--scheduler {scheduler}: cannot connect ({_one_line(exc)})") from exc
     try:
@@ -884,7 +896,9 @@ def _raw_config(path: str | Path) -> dict[str, Any]:
     return data
 
 
-def _meta(config_path: Any, axes: Sequence[Vary], scenarios: Sequence[str], controllers: Sequence[str]) -> dict:
+def _meta(
+    config_path: Any, axes: Sequence[Vary], scenarios: Sequence[str], controllers: Sequence[str]
+) -> dict:
     return {
         "config": str(config_path),
         "vary": [f"{a.key} ({len(a.levels)} levels)" for a in axes],
@@ -928,7 +942,11 @@ def _csv_cell(v: Any) -> Any:
 
 
 def write_outputs(
-    rows: Sequence[Mapping[str, Any]], axes: Sequence[Vary], out: Path, plots: bool = True, meta: dict | None = None
+    rows: Sequence[Mapping[str, Any]],
+    axes: Sequence[Vary],
+    out: Path,
+    plots: bool = True,
+    meta: dict | None = None,
 ) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     paths = write_table(rows, axes, out)
@@ -962,9 +980,11 @@ def write_index(
         "<style>body{font-family:sans-serif;max-width:70em;margin:2em auto}table{border-collapse:collapse}"
         "td,th{border:1px solid #ccc;padding:2px 6px;font-size:90%}img{max-width:100%}</style></head><body>",
         f"<h1>fjgen sweep: {esc(str(meta.get('config', '')))}</h1>",
-        "<p>" + "<br>".join(
+        "<p>"
+        + "<br>".join(
             esc(f"{k}: {', '.join(map(str, v)) if isinstance(v, list) else v}") for k, v in meta.items()
-        ) + "</p>",
+        )
+        + "</p>",
         f"<p>{len(rows)} runs: " + ", ".join(f"{n} {s}" for s, n in counts.items()) + ". "
         "Table: <a href='runs.parquet'>runs.parquet</a>, <a href='runs.csv'>runs.csv</a> "
         "(metrics of joint 0; m4_instructions: Cortex-M4F instructions of the costliest tick, "
@@ -976,15 +996,20 @@ def write_index(
         parts.append(f"<h2>{esc(caption)}</h2><img src='{esc(name)}' alt='{esc(caption)}'>")
     failed = [r for r in rows if r["status"] != "ok"]
     if failed:
-        parts.append(f"<h2>Runs that failed ({len(failed)})</h2><table><tr><th>status</th>"
-                     "<th>scenario</th><th>controller</th>"
-                     + "".join(f"<th>{esc(a.column)}</th>" for a in axes) + "<th>reason</th></tr>")
+        parts.append(
+            f"<h2>Runs that failed ({len(failed)})</h2><table><tr><th>status</th>"
+            "<th>scenario</th><th>controller</th>"
+            + "".join(f"<th>{esc(a.column)}</th>" for a in axes)
+            + "<th>reason</th></tr>"
+        )
         for r in failed[:500]:
             parts.append(
-                "<tr>" + "".join(
+                "<tr>"
+                + "".join(
                     f"<td>{esc(str(r.get(c)))}</td>"
                     for c in ("status", "scenario", "controller", *(a.column for a in axes), "reason")
-                ) + "</tr>"
+                )
+                + "</tr>"
             )
         parts.append("</table>")
     parts.append("</body></html>\n")
@@ -1047,8 +1072,9 @@ def main(args: argparse.Namespace) -> int:
         if args.duration is not None and not args.duration > 0:
             raise SweepError(f"--duration: must be > 0, got {args.duration}")
         if args.workers is not None and (args.workers < 1 or args.scheduler or args.serial):
-            raise SweepError("--workers: a positive count, for the LocalCluster only (not with --scheduler "
-                             "or --serial)")
+            raise SweepError(
+                "--workers: a positive count, for the LocalCluster only (not with --scheduler or --serial)"
+            )
         res = sweep(
             args.config,
             axes,
@@ -1067,8 +1093,11 @@ def main(args: argparse.Namespace) -> int:
         print(f"fjgen: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"\nfjgen: sweep interrupted; the finished runs are in {Path(args.out) / PART_FILE}, "
-              "the same command resumes", file=sys.stderr)
+        print(
+            f"\nfjgen: sweep interrupted; the finished runs are in {Path(args.out) / PART_FILE}, "
+            "the same command resumes",
+            file=sys.stderr,
+        )
         return 130
     counts = {s: sum(r["status"] == s for r in res.rows) for s in STATUSES}
     if not args.quiet:

@@ -95,7 +95,7 @@ def heatmaps(rows: Sequence[Mapping[str, Any]], a: Vary, b: Vary, out: Path) -> 
     ncol = min(3, len(groups))
     nrow = math.ceil(len(groups) / ncol)
     fig, axs = plt.subplots(nrow, ncol, figsize=(4.6 * ncol, 3.8 * nrow), squeeze=False)
-    for ax in axs.flat[len(groups):]:
+    for ax in axs.flat[len(groups) :]:
         ax.axis("off")
     for ax, (scen, ctl) in zip(axs.flat, groups, strict=False):
         grid = [[math.nan] * len(xs) for _ in ys]
@@ -104,16 +104,24 @@ def heatmaps(rows: Sequence[Mapping[str, Any]], a: Vary, b: Vary, out: Path) -> 
                 vals = [
                     r["torque_error_rms"]
                     for r in rows
-                    if r["scenario"] == scen and r["controller"] == ctl and r[a.column] == yv
-                    and r[b.column] == xv and r["status"] == "ok"
+                    if r["scenario"] == scen
+                    and r["controller"] == ctl
+                    and r[a.column] == yv
+                    and r[b.column] == xv
+                    and r["status"] == "ok"
                 ]
                 if vals:
                     grid[i][j] = sum(vals) / len(vals)
         im = ax.imshow(grid, origin="lower", aspect="auto", cmap="magma_r")
-        ax.set_xticks(range(len(xs)), [f"{v:.3g}" if isinstance(v, float) else str(v) for v in xs],
-                      rotation=45, fontsize=7)
-        ax.set_yticks(range(len(ys)), [f"{v:.3g}" if isinstance(v, float) else str(v) for v in ys],
-                      fontsize=7)
+        ax.set_xticks(
+            range(len(xs)),
+            [f"{v:.3g}" if isinstance(v, float) else str(v) for v in xs],
+            rotation=45,
+            fontsize=7,
+        )
+        ax.set_yticks(
+            range(len(ys)), [f"{v:.3g}" if isinstance(v, float) else str(v) for v in ys], fontsize=7
+        )
         ax.set_xlabel(b.column, fontsize=8)
         ax.set_ylabel(a.column, fontsize=8)
         ax.set_title(f"{scen}, {ctl}", fontsize=9)
@@ -135,7 +143,9 @@ def stability(rows: Sequence[Mapping[str, Any]], ax_key: Vary, out: Path) -> str
     for scen, ctl in groups:
         share, med = [], []
         for lv in levels:
-            sub = [r for r in rows if r["scenario"] == scen and r["controller"] == ctl and r[ax_key.column] == lv]
+            sub = [
+                r for r in rows if r["scenario"] == scen and r["controller"] == ctl and r[ax_key.column] == lv
+            ]
             ran = [r for r in sub if r["status"] in ("ok", "unstable")]
             share.append(sum(r["status"] == "ok" for r in ran) / len(ran) if ran else math.nan)
             errs = sorted(r["torque_error_rms"] for r in ran if r["status"] == "ok")
@@ -174,8 +184,13 @@ def plot_all(
         notes.append("no Pareto front: no run finished")
     if len(axes) >= 2:
         a, b = axes[0], axes[1]
-        figs.append((heatmaps(rows, a, b, out), f"RMS torque error over {a.key} and {b.key}"
-                     + (" (mean over the other keys)" if len(axes) > 2 else "")))
+        figs.append(
+            (
+                heatmaps(rows, a, b, out),
+                f"RMS torque error over {a.key} and {b.key}"
+                + (" (mean over the other keys)" if len(axes) > 2 else ""),
+            )
+        )
     else:
         notes.append("no heat map: it needs two varied keys")
     plant = [a for a in axes if a.is_plant]

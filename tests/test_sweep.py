@@ -1,0 +1,485 @@
+"""fjgen sweep: the --vary grammar, the grid against runs made by hand, the same sweep serially,
+on a LocalCluster of two worker processes and on a scheduler and worker started by the `dask`
+command line, resume, failed runs as rows, the missing-extra message."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+from fjgen import cli
+from fjgen import sweep as sw
+from fjgen.config import config_from_mapping
+from fjgen.sim import simulate
+from fjgen.sim.metrics import metrics
+
+pytest.importorskip("distributed")
+pytest.importorskip("pyarrow")
+
+BASE: dict[str, Any] = {
+    "name": "sw",
+    "precision": "double",
+    "control_rate_hz": 1000,
+    "mpc": {"reference": "mnr", "prediction_dt": 0.005, "horizon": 10, "moves": 5, "q_tau": 500.0, "r": 1e-3},
+    "solver": {"method": "fast_gradient", "iterations": 30},
+    "joints": [
+        {"name": "j1", "motor_inertia": 1.6, "stiffness": 600.0, "link_inertia": 2.0, "tau_m_max": 200.0}
+    ],
+    "simulation": {"duration": 0.3, "derivatives": "model", "q_d": 1.0, "k_d": 200.0},
+}
+#: 3 x 2 levels (q_tau = 0 with q_tau_dot = 0 is a config error: 4 failed rows), 1 scenario,
+#: 2 controllers: 12 runs, 2 distinct generated controllers.
+VARY = ("mpc.q_tau=0,250,500", "joints.*.plant.stiffness=-20%,+20%")
+SCENARIOS = ("step",)
+CONTROLLERS = ("mnr", "fbl-sat")
+
+
+@pytest.fixture(scope="module")
+def config_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("sweepcfg") / "sw.yaml"
+    path.write_text(yaml.safe_dump(BASE))
+    return path
+
+
+def _axes() -> list[sw.Vary]:
+    return [sw.parse_vary(v) for v in VARY]
+
+
+def _run(config_file: Path, out: Path, cache: Path, **kw: Any) -> sw.SweepResult:
+    kw.setdefault("progress", False)
+    kw.setdefault("plots", False)
+    return sw.sweep(config_file, _axes(), SCENARIOS, CONTROLLERS, out, cache=str(cache), **kw)
+
+
+@pytest.fixture(scope="module")
+def serial(config_file: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[sw.SweepResult, Path]:
+    out = tmp_path_factory.mktemp("serial")
+    return _run(config_file, out, tmp_path_factory.mktemp("cache_serial"), engine="serial", plots=True), out
+
+
+def _nan_safe(d: dict[str, Any]) -> dict[str, Any]:
+    return {k: "nan" if isinstance(v, float) and math.isnan(v) else v for k, v in d.items()}
+
+
+def _key(rows: list[dict[str, Any]]) -> list[tuple[Any, ...]]:
+    """Everything of a row but its wall time, comparable with == (NaN as a string)."""
+    cols = [c for c in sw.columns(_axes()) if c != "seconds"]
+    return [
+        tuple("nan" if isinstance(r[c], float) and math.isnan(r[c]) else r[c] for c in cols) for r in rows
+    ]
+
+
+# -- grammar ---------------------------------------------------------------------------------
+
+
+def test_vary_grammar() -> None:
+    log = sw.parse_vary("mpc.q_tau=100:1000:log:5")
+    assert [lv.value for lv in log.levels] == pytest.approx(100 * 10 ** (np.arange(5) / 4), rel=1e-12)
+    assert log.levels[0].value == 100 and log.levels[-1].value == 1000 and not log.relative
+    lin = sw.parse_vary("simulation.k_d=100:200:3")
+    assert [lv.value for lv in lin.levels] == [100, 150, 200]
+    pct = sw.parse_vary("joints.*.plant.stiffness=-20%:+20%:5")
+    assert pct.relative and pct.column == "joints.*.plant.stiffness [%]"
+    assert [lv.label for lv in pct.levels] == [-20, -10, 0, 10, 20]
+    assert [lv.value for lv in pct.levels] == pytest.approx([0.8, 0.9, 1.0, 1.1, 1.2], rel=1e-15)
+    assert pct.is_plant
+    words = sw.parse_vary("joints.j1.mpc.reference=mcr,mnr")
+    assert [lv.value for lv in words.levels] == ["mcr", "mnr"]
+    ints = sw.parse_vary("mpc.horizon=10,20")
+    assert [type(lv.value) for lv in ints.levels] == [int, int]
+    one = sw.parse_vary("simulation.sensors.torque_noise=0.5")
+    assert [lv.value for lv in one.levels] == [0.5]
+
+
+@pytest.mark.parametrize(
+    ("spec", "message"),
+    [
+        ("mpc.q_tau", "must be KEY=SPEC"),
+        ("mpc.q_tua=1,2", "unknown key 'q_tua' in mpc; did you mean 'q_tau'?"),
+        ("mpcc.q_tau=1,2", "no config section 'mpcc'"),
+        (
+            "joints.*.plant.stifness=1,2",
+            "unknown key 'stifness' in joints.SEL.plant; did you mean 'stiffness'",
+        ),
+        ("joints.stiffness=1,2", "a joint key is joints.SEL.KEY"),
+        ("joints.J-1.stiffness=1,2", "joint selector must be *, an index or a joint name"),
+        ("mpc.q_tau=", "no levels after '='"),
+        ("mpc.q_tau=1:10", "a range is A:B:COUNT or A:B:lin|log:COUNT, got '1:10'"),
+        ("mpc.q_tau=1:10:1", "the point count must be an integer >= 2"),
+        ("mpc.q_tau=1:10:2.5", "the point count must be an integer >= 2"),
+        ("mpc.q_tau=1:10:cubic:4", "range scale must be lin or log, got 'cubic'"),
+        ("mpc.q_tau=0:10:log:4", "a log range needs ends > 0"),
+        ("joints.*.stiffness=-100%:10%:log:3", "a log range needs percentages above -100%"),
+        ("mpc.q_tau=1:10%:3", "both range ends must be percentages or both numbers"),
+        ("mpc.q_tau=a:10:3", "range ends must be numbers or percentages, got 'a'"),
+        ("mpc.q_tau=1:2:3:4:5", "a range is A:B:COUNT or A:B:lin|log:COUNT"),
+        ("mpc.q_tau=1,,2", "empty item in the list"),
+        ("mpc.q_tau=1,5%", "a list is all percentages or all absolute levels"),
+        ("mpc.q_tau=1,1", "a level is given twice"),
+        ("mpc.q_tau=1,(2)", "list items are numbers, percentages or words, got '(2)'"),
+        ("mpc.q_tau=1:2:5000", "at most 1000 levels"),
+        ("mpc.blocking=1,2", "unknown key 'blocking' in mpc"),
+    ],
+)
+def test_bad_vary_specs(spec: str, message: str) -> None:
+    with pytest.raises(sw.SweepError) as err:
+        sw.parse_vary(spec)
+    assert message in str(err.value) and "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize(
+    ("specs", "message"),
+    [
+        (["joints.3.plant.stiffness=1,2"], "joint index 3 out of range, the config has 1 joints"),
+        (["joints.j9.plant.stiffness=1,2"], "no joint named 'j9'; joints: j1"),
+        (["joints.*.plant.stiffness=1,2", "joints.j1.plant.stiffness=3"], "sets the same key as --vary"),
+        (
+            ["simulation.fbl.k_tau=-10%,10%"],
+            "a percentage needs a number in the config to scale, it has nothing",
+        ),
+    ],
+)
+def test_axes_checked_against_the_config(config_file: Path, specs: list[str], message: str) -> None:
+    axes = [sw.parse_vary(s) for s in specs]
+    with pytest.raises(sw.SweepError, match="^--vary ") as err:
+        sw.sweep(config_file, axes, SCENARIOS, CONTROLLERS, config_file.parent / "never", engine="serial")
+    assert message in str(err.value)
+    assert not (config_file.parent / "never").exists()
+
+
+def test_joint_override_of_a_top_level_mpc_key(tmp_path: Path) -> None:
+    data = json.loads(json.dumps(BASE))
+    data["joints"][0]["mpc"] = {"q_tau": 100.0}
+    path = tmp_path / "c.yaml"
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(
+        sw.SweepError, match=r"joints\[0\]\.mpc\.q_tau overrides it there; vary joints\.\*\.mpc"
+    ):
+        sw.sweep(
+            path, [sw.parse_vary("mpc.q_tau=1,2")], SCENARIOS, CONTROLLERS, tmp_path / "o", engine="serial"
+        )
+
+
+def test_cli_bad_spec_is_one_line(
+    config_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["sweep", "--config", str(config_file), "--vary", "mpc.q_tau=1:10:cubic:4", "--out", str(tmp_path)]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert (
+        err == "fjgen: error: --vary 'mpc.q_tau=1:10:cubic:4': range scale must be lin or log, got 'cubic'\n"
+    )
+    assert (
+        cli.main(["sweep", "--config", str(config_file), "--controller", "mnr,pid", "--out", str(tmp_path)])
+        == 2
+    )
+    assert "--controller: 'pid' is not one of mpc, mcr, mnr, fbl, fbl-sat" in capsys.readouterr().err
+
+
+def test_help_lists_sweep(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        cli.main(["--help"])
+    assert "  sweep " in capsys.readouterr().out
+
+
+def test_missing_extra(
+    config_file: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed now raises ImportError
+    argv = ["sweep", "--config", str(config_file), "--vary", VARY[0], "--out", str(tmp_path / "o")]
+    assert cli.main(argv) == 2
+    assert capsys.readouterr().err == (
+        "fjgen: error: fjgen sweep needs distributed, which is not installed: "
+        "pip install 'fjgen[sweep]' (dask, distributed, pyarrow)\n"
+    )
+
+
+# -- the serial sweep against runs made by hand ------------------------------------------------
+
+
+def test_grid_matches_runs_by_hand(serial: tuple[sw.SweepResult, Path]) -> None:
+    res, out = serial
+    rows = res.rows
+    assert len(rows) == 12 and res.ran == 12
+    # plan order: axes outermost (q_tau, then stiffness), then controller
+    assert [(r["mpc.q_tau"], r["joints.*.plant.stiffness [%]"], r["controller"]) for r in rows[:4]] == [
+        (0, -20, "mnr"),
+        (0, -20, "fbl-sat"),
+        (0, 20, "mnr"),
+        (0, 20, "fbl-sat"),
+    ]
+    bad = [r for r in rows if r["mpc.q_tau"] == 0]
+    assert {r["status"] for r in bad} == {"config_error"}
+    assert {r["reason"] for r in bad} == {"mpc.q_tau: q_tau and q_tau_dot must not both be 0"}
+    assert all(r["status"] == "ok" for r in rows if r["mpc.q_tau"] != 0)
+    # one combination by hand: q_tau = 250, plant stiffness 600 * 1.2, the controller nominal
+    data = json.loads(json.dumps(BASE))
+    data["mpc"]["q_tau"] = 250
+    data["joints"][0]["plant"] = {"stiffness": 720.0}
+    cfg = config_from_mapping(data)
+    for ctl in CONTROLLERS:
+        row = next(
+            r
+            for r in rows
+            if r["mpc.q_tau"] == 250 and r["joints.*.plant.stiffness [%]"] == 20 and r["controller"] == ctl
+        )
+        m = metrics(simulate(cfg, "step", ctl, None, out / "hand"))
+        assert _nan_safe({k: row[k] for k in sw.METRICS}) == _nan_safe(m)  # the same code: bit-equal
+    # the mismatch axis keeps the controller: one hash per q_tau level, that of the nominal model
+    mnr = [r for r in rows if r["controller"] == "mnr" and r["status"] == "ok"]
+    hashes = {r["mpc.q_tau"]: set() for r in mnr}
+    for r in mnr:
+        hashes[r["mpc.q_tau"]].add(r["controller_hash"])
+    assert all(len(h) == 1 for h in hashes.values()) and len({*hashes[250], *hashes[500]}) == 2
+    nominal = sw.controller_config(config_from_mapping({**data, "joints": BASE["joints"]}), "mnr")
+    assert hashes[250] == {nominal.digest()}
+    # plant stiffness changes the run: -20 % and +20 % differ
+    r250 = [r["torque_error_rms"] for r in mnr if r["mpc.q_tau"] == 250]
+    assert r250[0] != r250[1]
+    assert all(r["m4_instructions"] > 0 for r in mnr)
+    assert all(math.isnan(r["m4_instructions"]) for r in rows if r["controller"] == "fbl-sat")
+
+
+def test_outputs(serial: tuple[sw.SweepResult, Path]) -> None:
+    import pyarrow.parquet as pq
+
+    res, out = serial
+    table = pq.read_table(out / "runs.parquet").to_pylist()
+    assert _key(table) == _key(res.rows)
+    lines = (out / "runs.csv").read_text().splitlines()
+    assert lines[0].split(",")[:7] == [
+        "run_id",
+        "status",
+        "reason",
+        "scenario",
+        "controller",
+        "mpc.q_tau",
+        "joints.*.plant.stiffness [%]",
+    ]
+    assert len(lines) == 13
+    page = (out / "index.html").read_text()
+    for name in ("pareto.png", "heatmap.png", "stability_joints_all_plant_stiffness.png"):
+        assert (out / name).stat().st_size > 5000 and f"src='{name}'" in page
+    assert "12 runs: 8 ok, 0 unstable, 4 config_error, 0 error" in page
+
+
+def test_pareto_front() -> None:
+    from fjgen.sweep_plots import pareto_front
+
+    pts = [(1.0, 5.0), (2.0, 3.0), (2.5, 4.0), (3.0, 1.0), (0.5, 9.0), (4.0, 1.0)]
+    brute = sorted(p for p in pts if not any(q != p and q[0] <= p[0] and q[1] <= p[1] for q in pts))
+    assert pareto_front(pts) == brute == [(0.5, 9.0), (1.0, 5.0), (2.0, 3.0), (3.0, 1.0)]
+
+
+# -- failures are rows ------------------------------------------------------------------------
+
+
+def test_unstable_and_error_rows(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    cfg_path = tmp_path / "u.yaml"
+    data = json.loads(json.dumps(BASE))
+    data["simulation"]["duration"] = 1.0
+    cfg_path.write_text(yaml.safe_dump(data))
+    axes = [
+        sw.parse_vary("joints.*.plant.stiffness=+1000%"),
+        sw.parse_vary("joints.*.plant.motor_inertia=0%,+1000%"),
+    ]
+    res = sw.sweep(
+        cfg_path, axes, ["step"], ["fbl"], tmp_path / "o", engine="serial", progress=False, plots=False
+    )
+    assert [r["status"] for r in res.rows] == ["ok", "unstable"]
+    assert res.rows[1]["reason"].startswith("unstable: |q| reached ") and not res.rows[1]["bounded"]
+
+    def boom(*args: Any, **kw: Any) -> None:
+        raise RuntimeError("plant exploded\nsecond line")
+
+    monkeypatch.setattr("fjgen.sim.simulate", boom)
+    res = sw.sweep(
+        cfg_path, axes[:1], ["step"], ["fbl"], tmp_path / "o2", engine="serial", progress=False, plots=False
+    )
+    assert [(r["status"], r["reason"]) for r in res.rows] == [("error", "RuntimeError: plant exploded")]
+
+
+# -- resume ------------------------------------------------------------------------------------
+
+
+def test_resume_redoes_nothing_finished(
+    config_file: Path, serial: tuple[sw.SweepResult, Path], tmp_path: Path
+) -> None:
+    res, out = serial
+    lines = (out / sw.PART_FILE).read_text().splitlines()
+    assert len(lines) == 12
+    # an interrupted sweep: 7 finished rows, then a line cut short by the kill
+    (tmp_path / sw.PART_FILE).write_text("\n".join(lines[:7]) + "\n" + lines[7][:40])
+    asked: list[str] = []
+
+    def runner(todo: list[sw.RunSpec]) -> Any:
+        asked.extend(s.run_id for s in todo)
+        return sw.run_serial(todo, str(tmp_path / "cache"))
+
+    again = _run(config_file, tmp_path, tmp_path / "cache", runner=runner)
+    finished = {json.loads(line)["run_id"] for line in lines[:7]}
+    assert sorted(asked) == sorted({r["run_id"] for r in res.rows} - finished) and len(asked) == 5
+    assert again.ran == 5
+    assert _key(again.rows) == _key(res.rows)
+    assert len(sw.read_part(tmp_path / sw.PART_FILE)) == 12
+    # a third sweep finds everything done
+    asked.clear()
+    third = _run(config_file, tmp_path, tmp_path / "cache", runner=runner)
+    assert asked == [] and third.ran == 0 and _key(third.rows) == _key(res.rows)
+
+
+# -- Dask ---------------------------------------------------------------------------------------
+
+
+def test_local_cluster_equals_serial(
+    config_file: Path, serial: tuple[sw.SweepResult, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cache = tmp_path / "cache"
+    started = time.perf_counter()
+    res = _run(config_file, tmp_path / "out", cache, engine="dask", workers=2, progress=True)
+    elapsed = time.perf_counter() - started
+    assert _key(res.rows) == _key(serial[0].rows)  # deterministic runs: bit-equal metrics
+    # two distinct generated controllers, each compiled once for 4 runs on 2 processes
+    assert len(list(cache.glob("build_*"))) == 2 and len(list(cache.glob("*.ready"))) == 2
+    err = capsys.readouterr().err
+    assert "sweep: 12/12 runs (100 %), 4 failed" in err and "ETA" in err
+    print(
+        f"LocalCluster of 2 workers: {res.ran} runs in {elapsed:.1f} s with start-up, "
+        f"{res.ran / res.seconds:.2f} runs/s",
+        file=sys.stderr,
+    )
+
+
+@pytest.fixture()
+def dask_cli_cluster(tmp_path: Path) -> Any:
+    """A scheduler and one worker started by the `dask` command line; torn down afterwards."""
+    dask = Path(sys.executable).parent / "dask"
+    sched_file = tmp_path / "scheduler.json"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    procs: list[subprocess.Popen[bytes]] = []
+    log = open(tmp_path / "dask.log", "wb")  # noqa: SIM115
+    try:
+        procs.append(
+            subprocess.Popen(
+                [
+                    str(dask),
+                    "scheduler",
+                    "--host",
+                    "127.0.0.1",
+                    "--port",
+                    "0",
+                    "--no-dashboard",
+                    "--scheduler-file",
+                    str(sched_file),
+                ],
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                env=env,
+                start_new_session=True,
+            )
+        )
+        deadline = time.monotonic() + 60
+        while not sched_file.exists() or not sched_file.read_text().strip():
+            if time.monotonic() > deadline or procs[0].poll() is not None:
+                raise RuntimeError("dask scheduler did not start: " + (tmp_path / "dask.log").read_text())
+            time.sleep(0.2)
+        address = json.loads(sched_file.read_text())["address"]
+        procs.append(
+            subprocess.Popen(
+                [
+                    str(dask),
+                    "worker",
+                    address,
+                    "--nthreads",
+                    "1",
+                    "--nworkers",
+                    "1",
+                    "--no-dashboard",
+                    "--local-directory",
+                    str(tmp_path / "worker"),
+                ],
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                env=env,
+                start_new_session=True,
+            )
+        )
+        from distributed import Client
+
+        with Client(address, timeout="30s") as client:
+            client.wait_for_workers(1, timeout=60)
+        yield address
+    finally:
+        for p in reversed(procs):
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGTERM)
+        for p in reversed(procs):
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait(timeout=10)
+        log.close()
+
+
+def test_dask_cli_cluster_equals_serial(
+    config_file: Path, serial: tuple[sw.SweepResult, Path], tmp_path: Path, dask_cli_cluster: str
+) -> None:
+    argv = [
+        "sweep",
+        "--config",
+        str(config_file),
+        *(a for v in VARY for a in ("--vary", v)),
+        "--scenario",
+        ",".join(SCENARIOS),
+        "--controller",
+        ",".join(CONTROLLERS),
+        "--out",
+        str(tmp_path / "out"),
+        "--scheduler",
+        dask_cli_cluster,
+        "--cache",
+        str(tmp_path / "cache"),
+        "--no-plots",
+        "-q",
+    ]
+    assert cli.main(argv) == 0
+    import pyarrow.parquet as pq
+
+    rows = pq.read_table(tmp_path / "out" / "runs.parquet").to_pylist()
+    assert _key(rows) == _key(serial[0].rows)
+    assert len(list((tmp_path / "cache").glob("build_*"))) == 2
+
+
+def test_unreachable_scheduler(
+    config_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(sw, "CONNECT_TIMEOUT", "2s")
+    argv = [
+        "sweep",
+        "--config",
+        str(config_file),
+        "--vary",
+        VARY[1],
+        "--out",
+        str(tmp_path / "o"),
+        "--scheduler",
+        "tcp://127.0.0.1:9",
+        "-q",
+    ]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert (
+        err.startswith("fjgen: error: --scheduler tcp://127.0.0.1:9: cannot connect") and err.count("\n") == 1
+    )
