@@ -19,11 +19,15 @@ from typing import Any
 import numpy as np
 
 from .config import Config
-from .design import Design, design
+from .design import Design, controller_part, design
 from .emit import RUNTIME_SOURCE, render, write_files
 
 #: Flags for the host build: ISO C (no FMA contraction, so the numpy twin matches bit for bit).
 HOST_CFLAGS = ("-std=c99", "-O2", "-ffp-contract=off")
+
+#: Module loaded in this process for each controller (config less its simulation settings) and
+#: compiler arguments: a sweep's runs of one controller render and hash its sources once.
+_LOADED: dict[tuple[Config, tuple[str, ...]], str] = {}
 
 _CDEF = re.compile(r"/\* fjgen:cdef-begin \*/\n(.*)/\* fjgen:cdef-end \*/", re.S)
 
@@ -170,6 +174,9 @@ def build_controller(config: Config, workdir: Path, compiler_args: tuple[str, ..
     compiled again.
     """
     des = design(config)
+    loaded = _LOADED.get((controller_part(config), compiler_args))
+    if loaded is not None and loaded in sys.modules:  # neither render nor hash again
+        return Controller(sys.modules[loaded], des)
     files = render(des)
     prefix = config.name
     tag = hashlib.sha256(
@@ -179,6 +186,7 @@ def build_controller(config: Config, workdir: Path, compiler_args: tuple[str, ..
     modname = f"_fjgen_{prefix}_{tag}"
     workdir = Path(workdir).resolve()
     srcdir = workdir / f"src_{prefix}_{tag}"
+    _LOADED[(controller_part(config), compiler_args)] = modname
     if modname in sys.modules:
         return Controller(sys.modules[modname], des)
     # Built once per folder: processes sharing ``workdir`` (the workers of a sweep) load the first

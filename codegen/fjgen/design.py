@@ -250,11 +250,14 @@ def design(config: Config) -> Design:
     read-only, so a cached design cannot be changed under another caller. ``design(c).config``
     is ``c`` itself.
     """
-    core = replace(
-        config, simulation=None, joints=tuple(replace(j, plant=None) for j in config.joints)
-    )
+    core = controller_part(config)
     out = _design(core)
     return out if core == config else replace(out, config=config)
+
+
+def controller_part(config: Config) -> Config:
+    """``config`` without what only the simulation reads (``simulation``, ``joints[i].plant``)."""
+    return replace(config, simulation=None, joints=tuple(replace(j, plant=None) for j in config.joints))
 
 
 @functools.lru_cache(maxsize=64)
