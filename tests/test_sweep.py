@@ -483,3 +483,32 @@ def test_unreachable_scheduler(
     assert (
         err.startswith("fjgen: error: --scheduler tcp://127.0.0.1:9: cannot connect") and err.count("\n") == 1
     )
+
+
+def test_interrupted_cli_sweep_resumes(config_file: Path, tmp_path: Path) -> None:
+    """SIGINT to a running `fjgen sweep` midway: exit 130 and a one-line hint; the same command
+    again runs only the runs that were not finished."""
+    out = tmp_path / "out"
+    argv = [str(Path(sys.executable).parent / "fjgen"), "sweep", "--config", str(config_file),
+            "--vary", "simulation.k_d=100:300:30", "--controller", "fbl", "--duration", "0.5",
+            "--serial", "--no-plots", "--out", str(out)]  # fmt: skip
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    part = out / sw.PART_FILE
+    deadline = time.monotonic() + 120
+    while not (part.exists() and len(part.read_text().splitlines()) >= 3):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    assert err.splitlines()[-1] == (
+        f"fjgen: sweep interrupted; the finished runs are in {part}, the same command resumes"
+    )
+    finished = sw.read_part(part)
+    assert 3 <= len(finished) < 30
+    again = subprocess.run(argv, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr
+    assert f"sweep: resuming, {len(finished)} of 30 runs already in" in again.stderr
+    assert f"; {30 - len(finished)} ran now" in again.stdout
+    rows = sw.read_part(part)
+    assert len(rows) == 30 and all(rows[k] == v for k, v in finished.items())
