@@ -272,6 +272,14 @@ def test_outputs(serial: tuple[sw.SweepResult, Path]) -> None:
     for name in ("pareto.png", "heatmap.png", "stability_joints_all_plant_stiffness.png"):
         assert (out / name).stat().st_size > 5000 and f"src='{name}'" in page
     assert "12 runs: 8 ok, 0 unstable, 4 config_error, 0 error" in page
+    for ctl in CONTROLLERS:  # the best run of each controller, found here by hand
+        ok = [r for r in res.rows if r["controller"] == ctl and r["status"] == "ok"]
+        best = min(ok, key=lambda r: r["torque_error_rms"])
+        cells = ["step", ctl, str(best["mpc.q_tau"]), str(best["joints.*.plant.stiffness [%]"])]
+        assert (
+            "<tr>" + "".join(f"<td>{c}</td>" for c in cells) + f"<td>{best['torque_error_rms']:.4g}</td>"
+            in page
+        )
 
 
 def test_pareto_front() -> None:

@@ -964,6 +964,18 @@ def write_outputs(
     return paths + [out / name for name, _ in figures]
 
 
+def _best_runs(rows: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
+    """The finished run of least RMS torque error of each (scenario, controller), in order."""
+    best: dict[tuple[str, str], Mapping[str, Any]] = {}
+    for r in rows:
+        if r["status"] != "ok" or not math.isfinite(r["torque_error_rms"]):
+            continue
+        key = (r["scenario"], r["controller"])
+        if key not in best or r["torque_error_rms"] < best[key]["torque_error_rms"]:
+            best[key] = r
+    return list(best.values())
+
+
 def write_index(
     rows: Sequence[Mapping[str, Any]],
     axes: Sequence[Vary],
@@ -992,6 +1004,19 @@ def write_index(
     ]
     for note in notes:
         parts.append(f"<p><em>{esc(note)}</em></p>")
+    best = _best_runs(rows)
+    if best:
+        shown = ("scenario", "controller", *(a.column for a in axes), "torque_error_rms", "tau_m_noise_rms",
+                 "m4_instructions")  # fmt: skip
+        parts.append(
+            "<h2>Lowest RMS torque error per scenario and controller</h2><table><tr>"
+            + "".join(f"<th>{esc(c)}</th>" for c in shown)
+            + "</tr>"
+        )
+        for r in best:
+            cells = [f"{r[c]:.4g}" if isinstance(r[c], float) else str(r[c]) for c in shown]
+            parts.append("<tr>" + "".join(f"<td>{esc(c)}</td>" for c in cells) + "</tr>")
+        parts.append("</table>")
     for name, caption in figures:
         parts.append(f"<h2>{esc(caption)}</h2><img src='{esc(name)}' alt='{esc(caption)}'>")
     failed = [r for r in rows if r["status"] != "ok"]
