@@ -520,3 +520,14 @@ def test_interrupted_cli_sweep_resumes(config_file: Path, tmp_path: Path) -> Non
     assert f"; {30 - len(finished)} ran now" in again.stdout
     rows = sw.read_part(part)
     assert len(rows) == 30 and all(rows[k] == v for k, v in finished.items())
+
+
+def test_a_build_that_fails_is_a_row(config_file: Path, tmp_path: Path) -> None:
+    """The build task never raises (on Dask its runs would be lost to the engine); the run meets
+    the same failure and stores it as its row."""
+    blocker = tmp_path / "not_a_folder"
+    blocker.write_text("")
+    spec = sw.plan(yaml.safe_load(config_file.read_text()), [], ["step"], ["mnr"], None)[0]
+    assert sw.build_task(spec.data, "mnr", str(blocker)).startswith("not built: FileExistsError")
+    row = sw.run_task(spec, str(blocker))
+    assert row["status"] == "error" and row["reason"].startswith("FileExistsError: ")

@@ -509,13 +509,18 @@ def default_cache() -> Path:
 
 
 def build_task(data: dict[str, Any], controller: str, cache: str | None) -> str:
-    """Compile the controller of a run into the cache (a no-op when it is there); its hash."""
+    """Compile the controller of a run into the cache (a no-op when it is there); its hash, or
+    the reason it could not be built. Never raises: the runs that wait for it then meet the same
+    failure themselves and become rows with that reason."""
     from .cffi_build import build_controller
 
-    cc = controller_config(config_from_mapping(data), controller)
-    assert cc is not None
-    build_controller(cc, Path(cache) if cache else default_cache())
-    return cc.digest()
+    try:
+        cc = controller_config(config_from_mapping(data), controller)
+        assert cc is not None
+        build_controller(cc, Path(cache) if cache else default_cache())
+        return cc.digest()
+    except Exception as exc:
+        return f"not built: {_one_line(exc)}"
 
 
 def m4_cost(cc: Config) -> float:
