@@ -300,7 +300,7 @@ def test_help_lists_every_subcommand():
     """``fjgen --help`` names each subcommand main() dispatches on; each answers its own --help."""
     from fjgen.cli import SUBCOMMANDS
 
-    assert set(SUBCOMMANDS) == {"generate", "simulate"}  # the words main() dispatches on
+    assert set(SUBCOMMANDS) == {"generate", "simulate", "sweep"}  # the words main() dispatches on
     top = run("--help")
     assert top.returncode == 0, top.stderr
     assert "fjgen simulate" in top.stdout  # in the usage line
@@ -311,3 +311,6 @@ def test_help_lists_every_subcommand():
     assert "{mpc,mcr,mnr,fbl,fbl-sat}" in sim.stdout and "mpc (default)" in sim.stdout
     gen = run("generate", "--help")
     assert gen.returncode == 0 and "--measure-target" in gen.stdout
+    swp = run("sweep", "--help")
+    assert swp.returncode == 0 and swp.stdout.startswith("usage: fjgen sweep")
+    assert "the --vary grammar" in swp.stdout and "--scheduler ADDR" in swp.stdout
