@@ -752,6 +752,8 @@ def run_dask(
             client = Client(scheduler, timeout=CONNECT_TIMEOUT)
         except (OSError, TimeoutError) as exc:
             raise SweepError(f"--scheduler {scheduler}: cannot connect ({_one_line(exc)})") from exc
+        if not client.scheduler_info().get("workers"):
+            print(f"sweep: the scheduler at {scheduler} has no workers yet; waiting", file=sys.stderr)
     try:
         builds = {
             key: client.submit(build_task, data, ctl, cache, key=f"build-{key}", pure=False)
@@ -839,13 +841,13 @@ def sweep(
     writer = PartWriter(part)
     fresh: dict[str, dict[str, Any]] = {}
     started = time.perf_counter()
+    if runner is not None:
+        results: Iterable[dict[str, Any]] = runner(unique_todo)
+    elif engine == "serial":
+        results = run_serial(unique_todo, cache)
+    else:
+        results = run_dask(unique_todo, cache, scheduler, workers)  # a generator: starts in the loop
     try:
-        if runner is not None:
-            results: Iterable[dict[str, Any]] = runner(unique_todo)
-        elif engine == "serial":
-            results = run_serial(unique_todo, cache)
-        else:
-            results = run_dask(unique_todo, cache, scheduler, workers)
         for row in results:
             transient = row.pop("_transient", False)
             if not transient:
@@ -855,6 +857,9 @@ def sweep(
                 prog.update(row["status"] != "ok")
     finally:
         writer.close()
+        close = getattr(results, "close", None)
+        if close is not None:  # an interrupted generator: shut its cluster down now
+            close()
     seconds = time.perf_counter() - started
     allrows = {**done, **fresh}
     rows = [_with_labels(allrows[s.run_id], s) for s in specs]
