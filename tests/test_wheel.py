@@ -75,3 +75,24 @@ def test_wheel_in_clean_venv(tmp_path):
     committed = ROOT / "generated" / "testbed"
     for f in committed.iterdir():
         assert (work / "out" / f.name).read_bytes() == f.read_bytes(), f.name
+    # without the sweep extra (this venv has only the core dependencies), fjgen sweep says in one
+    # line what to install
+    swp = subprocess.run(
+        [
+            str(env_dir / "bin" / "fjgen"),
+            "sweep",
+            "--config",
+            str(cfg),
+            "--vary",
+            "mpc.q_tau=100,200",
+            "--out",
+            "r",
+        ],
+        cwd=work,
+        capture_output=True,
+        text=True,
+    )
+    assert swp.returncode == 2 and swp.stderr == (
+        "fjgen: error: fjgen sweep needs dask, which is not installed: "
+        "pip install 'fjgen[sweep]' (dask, distributed, pyarrow)\n"
+    ), swp.stderr
