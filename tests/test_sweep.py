@@ -527,7 +527,9 @@ def test_a_build_that_fails_is_a_row(config_file: Path, tmp_path: Path) -> None:
     the same failure and stores it as its row."""
     blocker = tmp_path / "not_a_folder"
     blocker.write_text("")
-    spec = sw.plan(yaml.safe_load(config_file.read_text()), [], ["step"], ["mnr"], None)[0]
+    # a controller no other test loads into this process (a loaded one needs no build folder)
+    axes = [sw.parse_vary("mpc.r=0.00123")]
+    spec = sw.plan(yaml.safe_load(config_file.read_text()), axes, ["step"], ["mnr"], None)[0]
     assert sw.build_task(spec.data, "mnr", str(blocker)).startswith("not built: FileExistsError")
     row = sw.run_task(spec, str(blocker))
     assert row["status"] == "error" and row["reason"].startswith("FileExistsError: ")
