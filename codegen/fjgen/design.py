@@ -260,12 +260,16 @@ def controller_part(config: Config) -> Config:
     return replace(config, simulation=None, joints=tuple(replace(j, plant=None) for j in config.joints))
 
 
-@functools.lru_cache(maxsize=64)
-def _design(config: Config) -> Design:
+def _compute(config: Config) -> Design:
+    """The design of ``config`` computed afresh (``design.__wrapped__``: the cache bypassed)."""
     dtype = np.dtype(np.float32 if config.precision == "float" else np.float64)
     out = Design(config, tuple(design_joint(j, config, dtype) for j in config.joints))
     _freeze(out)
     return out
+
+
+_design = functools.lru_cache(maxsize=64)(_compute)
+functools.update_wrapper(design, _compute, assigned=(), updated=())
 
 
 def _freeze(obj: Any) -> None:
