@@ -3,6 +3,7 @@
     fjgen [generate] --config joint.yaml [-o DIR] [--force] [--strict] [--measure-target]
     fjgen simulate --config joint.yaml [--scenario S] [--controller C] [--csv FILE] [--plot PNG]
     fjgen tune --config joint.yaml (--gains K_tau=V,D_tau=V | --bandwidth-hz F --damping Z) -o tuned.yaml
+    fjgen sweep --config joint.yaml --vary KEY=SPEC ... --out DIR (see fjgen/sweep.py)
 
 Exit status 0 on success, 2 for a bad config or an output folder it will not touch (one line on
 stderr, never a traceback), 3 when ``fjgen tune`` cannot reach the requested gains, 1 for an
@@ -34,6 +35,8 @@ SUBCOMMANDS = {
     "generate": "write the C controller, its tests and reports for a config (the default)",
     "simulate": "run the generated controller (or FBL) in closed loop; see fjgen simulate --help",
     "tune": "MPC weights and prediction step from FBL gains or a bandwidth; see fjgen tune --help",
+    "sweep": "closed-loop runs over varied config keys, scenarios and controllers on Dask; "
+    "see fjgen sweep --help",
 }
 
 
@@ -41,7 +44,8 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="fjgen",
         usage="fjgen [generate] --config FILE [options]\n       fjgen simulate --config FILE [options]"
-        "\n       fjgen tune --config FILE (--gains ... | --bandwidth-hz F) -o FILE",
+        "\n       fjgen tune --config FILE (--gains ... | --bandwidth-hz F) -o FILE"
+        "\n       fjgen sweep --config FILE --vary KEY=SPEC --out DIR [options]",
         description="Generate a dependency-free C MPC joint-torque controller from a joint config.",
         epilog="subcommands:\n" + "\n".join(f"  {name:<10} {text}" for name, text in SUBCOMMANDS.items()),
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -390,6 +394,18 @@ def _tune_unreached(r: Any) -> str:
         f"the nearest: K_tau = {r.gains[0]:.6g}, D_tau = {r.gains[1]:.6g} (relative errors {e_k:+.2e}, "
         f"{e_d:+.2e}) at {_tune_settings(r)}"
     )
+def sweep_main(argv: list[str]) -> int:
+    from . import sweep
+
+    p = argparse.ArgumentParser(
+        prog="fjgen sweep",
+        description="Run every combination of varied config keys, scenarios and controllers in closed "
+        "loop with the generated C, on Dask; a table (Parquet, CSV), plots and DIR/index.html.",
+        epilog=sweep.VARY_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sweep.add_arguments(p)
+    return sweep.main(p.parse_args(argv))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -398,6 +414,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return simulate_main(args_list[1:])
     if args_list[:1] == ["tune"]:
         return tune_main(args_list[1:])
+    if args_list[:1] == ["sweep"]:
+        return sweep_main(args_list[1:])
     if args_list[:1] == ["generate"]:
         args_list = args_list[1:]
     parser = _parser()

@@ -279,18 +279,35 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
     )
 
 
-@functools.lru_cache(maxsize=64)
 def design(config: Config) -> Design:
     """Compute the numerics of every joint of a validated config.
 
     The offline solver analysis takes a second or more per joint, so designs are cached per
-    config (a frozen, hashable value); their arrays are read-only, so a cached design cannot be
-    changed under another caller.
+    controller (the config without its simulation and plant settings, which do not change the
+    generated code: a sweep over plant mismatch designs each controller once); their arrays are
+    read-only, so a cached design cannot be changed under another caller. ``design(c).config``
+    is ``c`` itself.
     """
+    core = controller_part(config)
+    out = _design(core)
+    return out if core == config else replace(out, config=config)
+
+
+def controller_part(config: Config) -> Config:
+    """``config`` without what only the simulation reads (``simulation``, ``joints[i].plant``)."""
+    return replace(config, simulation=None, joints=tuple(replace(j, plant=None) for j in config.joints))
+
+
+def _compute(config: Config) -> Design:
+    """The design of ``config`` computed afresh (``design.__wrapped__``: the cache bypassed)."""
     dtype = np.dtype(np.float32 if config.precision == "float" else np.float64)
     out = Design(config, tuple(design_joint(j, config, dtype) for j in config.joints))
     _freeze(out)
     return out
+
+
+_design = functools.lru_cache(maxsize=64)(_compute)
+functools.update_wrapper(design, _compute, assigned=(), updated=())
 
 
 def _freeze(obj: Any) -> None:
