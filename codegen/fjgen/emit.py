@@ -23,7 +23,7 @@ from .design import Design, JointDesign
 from .resources import resource_dir
 from .solvers.analysis import ACCURACY_TARGET
 from .solvers.cost import multiply_adds
-from .vectors import c_hex, make_vectors
+from .vectors import TOLERANCE, c_bits, c_hex, make_vectors
 
 #: Runtime files copied next to the generated code, per precision.
 RUNTIME_COMMON = ("fj_mpc.h", "fj_mpc_decl.inc", "fj_mpc_impl.inc")
@@ -371,6 +371,13 @@ def _template_context(design: Design) -> dict[str, Any]:
         "vec_tau_m": hexes(vec.tau_m),
         "vec_status": vec.status.tolist(),
         "vec_tol": hexes(vec.tolerance.astype(design.dtype)),
+        "vec_tol_nm": [float(v) for v in vec.tolerance],
+        "vec_tol_rel": TOLERANCE[cfg.precision],
+        "vec_hostile_bits": [[[c_bits(v, cfg.precision) for v in f] for f in t] for t in vec.hostile],
+        "vec_hostile_tau_m": hexes(vec.hostile_tau_m),
+        "vec_hostile_status": vec.hostile_status.tolist(),
+        "bits_type": "uint32_t" if cfg.precision == "float" else "uint64_t",
+        "exp_mask": "0x7F800000u" if cfg.precision == "float" else "0x7FF0000000000000u",
         "runtime": runtime,
         "report": report_data(design),
         "sizes": _sizes(design),

@@ -28,6 +28,9 @@ class Vectors:
     tau_m: np.ndarray  #: (sets, ticks, joints)
     status: np.ndarray  #: (sets, ticks, joints)
     tolerance: np.ndarray  #: (joints,) absolute tau_m tolerance [Nm]
+    hostile: np.ndarray  #: (ticks, fields, joints): normal values mixed with hostile ones
+    hostile_tau_m: np.ndarray  #: (ticks, joints)
+    hostile_status: np.ndarray  #: (ticks, joints)
 
 
 def _inputs(design: Design, rng: np.random.Generator) -> np.ndarray:
@@ -61,6 +64,68 @@ def _inputs(design: Design, rng: np.random.Generator) -> np.ndarray:
     return out.astype(design.dtype)
 
 
+def hostile_values(dtype: np.dtype) -> np.ndarray:
+    """Values no sensor should deliver: NaNs (quiet, negative, signalling), the infinities, 1e30
+    and -1e30, the largest finite value and denormals of both signs."""
+    dt = np.dtype(dtype)
+    bits = np.uint32 if dt == np.float32 else np.uint64
+    if dt == np.float32:
+        nans = np.array([0x7FC00000, 0xFFC00000, 0x7F800001], bits).view(dt)
+    else:
+        nans = np.array([0x7FF8000000000000, 0xFFF8000000000000, 0x7FF0000000000001], bits).view(dt)
+    fi = np.finfo(dt)
+    tiny = fi.smallest_subnormal
+    finite = np.array([np.inf, -np.inf, 1e30, -1e30, fi.max, 3 * tiny, -(2**10) * tiny], dt)
+    return np.concatenate([nans, finite])
+
+
+def hostile_inputs(design: Design, rng: np.random.Generator, every_joint: bool = False) -> np.ndarray:
+    """Ticks (ticks, fields, joints) of normal inputs (as the "random" set) with one signal of each
+    joint replaced by a hostile value, so that every pair (signal, value) occurs: spread over the
+    joints, one tick per n pairs (the self-test), or (``every_joint``, the flag tests) for each
+    joint on its own, each such tick followed by a normal one (recovery of the warm start and the
+    observer). The last two ticks put a hostile value into every signal of every joint at once,
+    then none."""
+    hv = hostile_values(design.dtype)
+    fields = len(design.input_fields)
+    n = len(design.joints)
+    pairs = [(f, v) for f in range(fields) for v in range(len(hv))]
+    if every_joint:
+        ticks = 2 * len(pairs) * n + 2
+        hits = [[(g % n, pairs[g // n])] for g in range(len(pairs) * n)]
+        stride = 2
+    else:
+        groups = -(-len(pairs) // n)
+        ticks = groups + 2
+        hits = [[(j, pairs[(g * n + j) % len(pairs)]) for j in range(n)] for g in range(groups)]
+        stride = 1
+    span = np.array([max(abs(j.config.tau_m_min), abs(j.config.tau_m_max)) for j in design.joints])
+    w = np.array([j.natural_frequency for j in design.joints])
+    scale = np.array([span, span * w, span, span * w, 0.3 * span, 0.5 * np.ones(n)])[:fields]
+    out = (rng.uniform(-1.5, 1.5, (ticks, fields, n)) * scale[None]).astype(design.dtype)
+    for g, tick_hits in enumerate(hits):
+        for j, (f, v) in tick_hits:
+            out[stride * g, f, j] = hv[v]
+    out[ticks - 2] = hv[np.arange(fields * n).reshape(fields, n) % len(hv)]
+    return out
+
+
+def replay(design: Design, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """tau_m and status (ticks, joints) of the twin over ticks (ticks, fields, joints) from a fresh
+    workspace."""
+    ticks, _, n = inputs.shape
+    tau_m = np.zeros((ticks, n), design.dtype)
+    status = np.zeros((ticks, n), np.int32)
+    for j in range(n):
+        tw = design.step_twin(j)
+        tw.reset()
+        for k in range(ticks):
+            res = tw.step(*inputs[k, :, j])
+            tau_m[k, j] = res[0]
+            status[k, j] = res[3]
+    return tau_m, status
+
+
 def make_vectors(design: Design, seed: int = 2024) -> Vectors:
     """Replay the vector inputs through the twin and record tau_m and status per tick."""
     rng = np.random.default_rng(seed)
@@ -68,17 +133,20 @@ def make_vectors(design: Design, seed: int = 2024) -> Vectors:
     sets, ticks, _, n = inputs.shape
     tau_m = np.zeros((sets, ticks, n), design.dtype)
     status = np.zeros((sets, ticks, n), np.int32)
-    for j in range(n):
-        tw = design.step_twin(j)
-        for s in range(sets):
-            tw.reset()
-            for k in range(ticks):
-                res = tw.step(*inputs[s, k, :, j])
-                tau_m[s, k, j] = res[0]
-                status[s, k, j] = res[3]
+    for s in range(sets):
+        tau_m[s], status[s] = replay(design, inputs[s])
     rel = TOLERANCE[design.config.precision]
     tol = np.array([rel * (jd.config.tau_m_max - jd.config.tau_m_min) for jd in design.joints])
-    return Vectors(SET_NAMES, inputs, tau_m, status, tol)
+    hostile = hostile_inputs(design, rng)
+    h_tau_m, h_status = replay(design, hostile)
+    return Vectors(SET_NAMES, inputs, tau_m, status, tol, hostile, h_tau_m, h_status)
+
+
+def c_bits(value: float, precision: str) -> str:
+    """The bit pattern of a real as a C unsigned literal (any value, NaN and infinities too)."""
+    if precision == "float":
+        return f"0x{int(np.array(value, np.float32).view(np.uint32)):08X}u"
+    return f"0x{int(np.array(value, np.float64).view(np.uint64)):016X}u"
 
 
 def c_hex(value: float, precision: str) -> str:
