@@ -10,3 +10,14 @@ add_library(paper_sim STATIC
 )
 target_include_directories(paper_sim PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 set_target_properties(paper_sim PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON C_EXTENSIONS OFF)
+# The floating-point contract of fj_mpc.h for these files only, whatever the enclosing project
+# sets in CMAKE_C_FLAGS (these options come later on the command line, so they win): IEEE
+# arithmetic (fj_mpc.h stops the build under -ffast-math, -Ofast or -ffinite-math-only), no
+# contraction into fused multiply-adds (clang's -ffp-contract=fast ignores the pragmas), and gcc's
+# -fsingle-precision-constant off (it would round double constants to float).
+if(CMAKE_C_COMPILER_ID MATCHES "GNU|Clang")
+    target_compile_options(paper_sim PRIVATE -fno-fast-math -ffp-contract=off)
+endif()
+if(CMAKE_C_COMPILER_ID STREQUAL "GNU")
+    target_compile_options(paper_sim PRIVATE -fno-single-precision-constant)
+endif()

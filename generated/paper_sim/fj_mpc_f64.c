@@ -1,6 +1,17 @@
 /* fjgen runtime, double precision (hosts, Cortex-M7 with double FPU). */
+#include <stdint.h>
+#include <string.h>
 #include "fj_mpc.h"
 
 #define FJ_REAL double
+/* IEEE binary64: the finiteness checks read the exponent field of the bit pattern */
+#define FJ_BITS uint64_t
+#define FJ_EXP_MASK UINT64_C(0x7FF0000000000000)
+#define FJ_FRAC_MASK UINT64_C(0x000FFFFFFFFFFFFF)
 #define FJ_NAME(name) name##_f64
+#ifndef FJ_MPC_ALLOW_UNSAFE_MATH
+/* gcc -fsingle-precision-constant rounds every unsuffixed constant to float, the tables too, and
+ * no macro tells: 2^24 + 1 is a double but no float, so the array size is -1 exactly then. */
+typedef char fj_mpc_error_fsingle_precision_constant_rounds_double_constants[((long)16777217.0 == 16777217L) ? 1 : -1];
+#endif
 #include "fj_mpc_impl.inc"

@@ -16,11 +16,45 @@
  *           product and a compare), each leaf an affine first-move law v_0 = k . theta + k_0,
  *           the step clamps v_0 to the motor limits (SPEC section 10).
  *
- * Compile with an ISO C mode (-std=c99 or later) and without -ffast-math: the finiteness checks
- * rely on IEEE arithmetic, and contracting a*b+c into fma would break bit-equality with the host.
+ * Floating-point contract: IEEE single or double arithmetic, each product and sum rounded on its
+ * own (no fused multiply-add), in the order of the numpy twin; the results are then bit for bit
+ * those fjgen computed (report.md, the self-test vectors). What each build mode gets:
+ *  - -O0..-O3, -Os, -std=c99/c11 or gnu99/gnu11 (gcc and clang), -fsingle-precision-constant
+ *    for float: the contract holds. The runtime turns contraction into fma off for its own code
+ *    (GNU C modes contract by default): gcc by its optimize pragma, clang by the STDC pragma.
+ *  - clang -ffp-contract=fast: clang ignores every pragma and defines no macro for it, so it can
+ *    be neither refused nor undone here; the guarantees below hold (they are checked on bit
+ *    patterns), the numbers move by rounding (report.md states the tolerance). Build these
+ *    files with -ffp-contract=on or off (the generated CMakeLists.txt does).
+ *  - -ffast-math, -Ofast, -ffinite-math-only, and gcc's -fassociative-math, -freciprocal-math,
+ *    -fno-signed-zeros: the build stops with an #error naming the flag. These modes reorder
+ *    sums, replace divisions, flush denormals or assume that no NaN or infinity occurs, so the
+ *    results are not the twin's and the overflow guard loses its meaning. Compile the generated
+ *    files with their own flags (per-file or per-target options; the generated CMakeLists.txt
+ *    sets them for its target) and keep -ffast-math for the rest of the firmware.
+ *  - -fsingle-precision-constant with double: stops the build (fj_mpc_f64.c and the generated
+ *    double source), since gcc would round every double table entry to float.
+ * Defining FJ_MPC_ALLOW_UNSAFE_MATH skips the #error: only for tests of what breaks. Even then
+ * the input and output checks hold, since they read bit patterns; the self-test tells whether
+ * the numbers still do.
+ * Guarantees of fj_mpc_step whatever it is fed: see the generated header.
  */
 #ifndef FJ_MPC_H
 #define FJ_MPC_H
+
+#ifndef FJ_MPC_ALLOW_UNSAFE_MATH
+#if defined(__FAST_MATH__)
+#error "fjgen: -ffast-math (or -Ofast) breaks this controller's floating-point contract: compile the generated files without it (per-file flags; the generated CMakeLists.txt sets them), see fj_mpc.h"
+#elif defined(__FINITE_MATH_ONLY__) && (__FINITE_MATH_ONLY__ != 0)
+#error "fjgen: -ffinite-math-only breaks this controller's floating-point contract: compile the generated files with -fno-finite-math-only (per-file flags; the generated CMakeLists.txt sets them), see fj_mpc.h"
+#elif defined(__ASSOCIATIVE_MATH__)
+#error "fjgen: -fassociative-math breaks this controller's floating-point contract: compile the generated files with -fno-associative-math (per-file flags), see fj_mpc.h"
+#elif defined(__RECIPROCAL_MATH__)
+#error "fjgen: -freciprocal-math breaks this controller's floating-point contract: compile the generated files with -fno-reciprocal-math (per-file flags), see fj_mpc.h"
+#elif defined(__NO_SIGNED_ZEROS__)
+#error "fjgen: -fno-signed-zeros breaks this controller's floating-point contract: compile the generated files with -fsigned-zeros (per-file flags), see fj_mpc.h"
+#endif
+#endif
 
 #include <stddef.h>
 

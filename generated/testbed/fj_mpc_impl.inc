@@ -2,16 +2,52 @@
  * fj_mpc_f64.c with FJ_REAL and FJ_NAME(name) defined. The numpy twin of this code is
  * fjgen.solvers.twin (solve, box_das, StepTwin): keep the two in the same operation order. */
 
-/* 1 when v is neither NaN nor infinite (v - v is NaN exactly for those). */
+/* Floating-point contract (fj_mpc.h): IEEE arithmetic, every a * b + c rounded twice, as the
+ * numpy twin computes it. fj_mpc.h stops the build under the modes that cannot keep it; here the
+ * contraction into fused multiply-adds is turned off for this code whatever the command line says
+ * (GNU C modes contract by default): gcc ignores the STDC pragma but honours its optimize pragma;
+ * clang honours the STDC pragma, except under -ffp-contract=fast (see fj_mpc.h). */
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC optimize("fp-contract=off")
+#else
+#pragma STDC FP_CONTRACT OFF
+#endif
+
+/* 1 when v is neither NaN nor infinite. Read from the bit pattern (exponent field not all ones),
+ * so no compiler mode that assumes finite arithmetic can fold the test away. */
 static int FJ_NAME(fj_finite)(FJ_REAL v)
 {
-    const FJ_REAL d = v - v;
-    return (d == d) ? 1 : 0;
+    FJ_BITS b;
+    (void)memcpy(&b, &v, sizeof b);
+    return ((b & FJ_EXP_MASK) != FJ_EXP_MASK) ? 1 : 0;
 }
 
+/* 1 when v is a NaN (exponent field all ones, fraction not zero), from the bit pattern. */
+static int FJ_NAME(fj_isnan)(FJ_REAL v)
+{
+    FJ_BITS b;
+    (void)memcpy(&b, &v, sizeof b);
+    return (((b & FJ_EXP_MASK) == FJ_EXP_MASK) && ((b & FJ_FRAC_MASK) != 0u)) ? 1 : 0;
+}
+
+/* Projection onto [lo, hi]. A NaN passes through unchanged, decided on its bit pattern: a
+ * compiler that rewrites the compares into min/max instructions (which turn a NaN into one of
+ * the limits) cannot launder it into a finite move, so the output guard sees it in every build. */
 static FJ_REAL FJ_NAME(fj_clip)(FJ_REAL v, FJ_REAL lo, FJ_REAL hi)
 {
-    return (v < lo) ? lo : ((v > hi) ? hi : v);
+    FJ_REAL r = v;
+    if (FJ_NAME(fj_isnan)(v) == 0) {
+        r = (v < lo) ? lo : ((v > hi) ? hi : v);
+    }
+    return r;
+}
+
+/* The motor torque written to a result: v clamped to the motor limits when finite; otherwise
+ * (never reached after the guards, kept so no path can emit a NaN) the fallback 0 clamped. */
+static FJ_REAL FJ_NAME(fj_torque)(const FJ_NAME(fj_joint) *jt, FJ_REAL v)
+{
+    const FJ_REAL t = (FJ_NAME(fj_finite)(v) != 0) ? v : (FJ_REAL)0;
+    return FJ_NAME(fj_clip)(t, jt->tau_m_min, jt->tau_m_max);
 }
 
 /* out = a x + r x_d, or a (x - x_d) for the natural reference; a, r are m x 2. */
@@ -561,11 +597,11 @@ static void FJ_NAME(fj_mpc_step_explicit)(const FJ_NAME(fj_joint) *jt, const FJ_
     const int law = FJ_NAME(fj_xp_eval)(jt, x, x_d, a_q_hat, &v);
     res->iterations = 0;
     if (FJ_NAME(fj_finite)(v) == 0) {
-        res->tau_m = FJ_NAME(fj_clip)(zero, jt->tau_m_min, jt->tau_m_max);
+        res->tau_m = FJ_NAME(fj_torque)(jt, zero);
         res->u = zero;
         res->status = FJ_STATUS_NUMERIC;
     } else {
-        const FJ_REAL tau_m = FJ_NAME(fj_clip)(v, jt->tau_m_min, jt->tau_m_max);
+        const FJ_REAL tau_m = FJ_NAME(fj_torque)(jt, v);
         res->tau_m = tau_m;
         res->u = tau_m + a_q_hat;
         if ((law == jt->xp_free_law) && (tau_m == v)) {
@@ -588,7 +624,6 @@ static void FJ_NAME(fj_mpc_step_valid)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_w
     const FJ_REAL lo = jt->tau_m_min + a_q_hat;
     const FJ_REAL hi = jt->tau_m_max + a_q_hat;
     FJ_REAL tau_m;
-    FJ_REAL nan_if_not_finite = zero;
     int finite;
     int i;
     int j;
@@ -610,14 +645,14 @@ static void FJ_NAME(fj_mpc_step_valid)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_w
 
     status = FJ_NAME(fj_mpc_solve)(jt, x, x_d, lo, hi, u, scratch, &iterations);
 
-    for (i = 0; i < m; ++i) {
-        nan_if_not_finite += u[i] - u[i]; /* 0 for every finite move, NaN once one is not */
-    }
     tau_m = u[0] - a_q_hat;
-    finite = FJ_NAME(fj_finite)(tau_m) & ((nan_if_not_finite == zero) ? 1 : 0);
+    finite = FJ_NAME(fj_finite)(tau_m);
+    for (i = 0; i < m; ++i) {
+        finite &= FJ_NAME(fj_finite)(u[i]);
+    }
     if (finite == 0) {
         FJ_NAME(fj_mpc_reset)(jt, u_warm);
-        res->tau_m = FJ_NAME(fj_clip)(zero, jt->tau_m_min, jt->tau_m_max);
+        res->tau_m = FJ_NAME(fj_torque)(jt, zero);
         res->u = zero;
         res->iterations = iterations;
         res->status = FJ_STATUS_NUMERIC;
@@ -625,7 +660,7 @@ static void FJ_NAME(fj_mpc_step_valid)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_w
         for (i = 0; (i < m) && (jt->warm_start != 0); ++i) { /* kept only where it is read */
             u_warm[i] = u[i];
         }
-        res->tau_m = FJ_NAME(fj_clip)(tau_m, jt->tau_m_min, jt->tau_m_max);
+        res->tau_m = FJ_NAME(fj_torque)(jt, tau_m);
         res->u = u[0];
         res->iterations = iterations;
         res->status = status;
@@ -671,15 +706,15 @@ void FJ_NAME(fj_mpc_step)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL 
     }
     xd[0] = x_d[0];
     xd[1] = (jt->uses_tau_d_dot != 0) ? x_d[1] : (FJ_REAL)0;
-    /* v - v is 0 for a finite v and NaN otherwise; one NaN makes the sum NaN */
-    finite = FJ_NAME(fj_finite)((((x[0] - x[0]) + (x[1] - x[1])) + ((xd[0] - xd[0]) + (xd[1] - xd[1]))) +
-                                (a_q_hat - a_q_hat));
+    /* every used input checked on its bit pattern */
+    finite = ((FJ_NAME(fj_finite)(x[0]) & FJ_NAME(fj_finite)(x[1])) & (FJ_NAME(fj_finite)(xd[0]) & FJ_NAME(fj_finite)(xd[1]))) &
+             FJ_NAME(fj_finite)(a_q_hat);
     if (observer != 0) {
         finite &= FJ_NAME(fj_finite)(theta_dot);
     }
     if (finite == 0) {
         FJ_NAME(fj_mpc_reset)(jt, u_warm);
-        res->tau_m = FJ_NAME(fj_clip)((FJ_REAL)0, jt->tau_m_min, jt->tau_m_max);
+        res->tau_m = FJ_NAME(fj_torque)(jt, (FJ_REAL)0);
         res->u = (FJ_REAL)0;
         res->iterations = 0;
         res->status = FJ_STATUS_BAD_INPUT;

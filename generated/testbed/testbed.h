@@ -26,12 +26,19 @@
  *  - the bounds of u, [tau_m_min + a_q_hat, tau_m_max + a_q_hat], never cross (rounding is
  *    monotonic); when |a_q_hat| is so large that both round to the same value, u is pinned to it
  *    and tau_m = u - a_q_hat, clamped into the limits;
- *  - denormal inputs are ordinary numbers (no flush-to-zero is assumed or needed);
+ *  - denormal inputs are ordinary numbers (no flush-to-zero is assumed or needed); the finiteness
+ *    checks read bit patterns, so they hold whatever the compiler assumes about NaN;
  *  - the run time is bounded: at most TESTBED_<JOINT>_BUDGET solver iterations (fast
  *    gradient) or active-set changes per joint, TESTBED_ITERATIONS the largest of them; a
  *    joint with the explicit law walks at most TESTBED_<JOINT>_TREE_DEPTH nodes of its search
  *    tree and never iterates (its BUDGET is that of solve_qp's active set).
- * Compile in an ISO C mode (-std=c99) without -ffast-math.
+ * Floating-point contract (details in fj_mpc.h): the results are bit for bit those fjgen computed
+ * (report.md, the self-test vectors) under gcc and clang at any -O level, in ISO and GNU C modes
+ * (the runtime turns contraction into fused multiply-adds off for its own code) and with
+ * -fsingle-precision-constant;
+ * clang's -ffp-contract=fast, which ignores the pragmas, keeps the guarantees above but moves the
+ * numbers by rounding (report.md). -ffast-math, -Ofast and -ffinite-math-only stop the build with
+ * an #error: compile these files with their own flags (the generated CMakeLists.txt does).
  */
 #ifndef TESTBED_H
 #define TESTBED_H
