@@ -1,6 +1,5 @@
 /* fjgen runtime, double precision (hosts, Cortex-M7 with double FPU). */
 #include <stdint.h>
-#include <string.h>
 #include "fj_mpc.h"
 
 #define FJ_REAL double

@@ -6,10 +6,21 @@
  * then the hostile inputs. Outputs are checked on their bit pattern first (a torque that is not
  * finite is a mismatch whatever the compiler assumes), then against the expected values.
  */
+#include <stddef.h>
 #include <stdint.h>
-#include <string.h>
 #include "arm7.h"
 #include "arm7_vectors.h"
+
+/* Copy n bytes (memcpy without <string.h>): bit patterns in and out of reals. */
+static void arm7_selftest_copy(void *dst, const void *src, size_t n)
+{
+    unsigned char *d = (unsigned char *)dst;
+    const unsigned char *s = (const unsigned char *)src;
+    size_t i;
+    for (i = 0u; i < n; ++i) {
+        d[i] = s[i];
+    }
+}
 
 /* 1 when the output of joint i matches: finite (exponent field of the bit pattern not all ones),
  * within the tolerance of the expected torque, and the expected status. */
@@ -19,7 +30,7 @@ static int arm7_selftest_ok(const arm7_output *out, int i, arm7_real tau_m, int 
     const arm7_real d = out->tau_m[i] - tau_m;
     const arm7_real tol = arm7_vector_tolerance[i];
     int ok = 0;
-    (void)memcpy(&b, &out->tau_m[i], sizeof b);
+    arm7_selftest_copy(&b, &out->tau_m[i], sizeof b);
     if (((b & 0x7F800000u) != 0x7F800000u) && (d <= tol) && (d >= -tol) &&
         (out->status[i] == status)) {
         ok = 1;
@@ -59,12 +70,12 @@ int arm7_selftest(arm7_workspace *ws)
     for (k = 0; k < ARM7_HOSTILE_TICKS; ++k) {
         const uint32_t (*h)[ARM7_NUM_JOINTS] = arm7_hostile_in[k];
         for (i = 0; i < ARM7_NUM_JOINTS; ++i) {
-            (void)memcpy(&in.tau[i], &h[0][i], sizeof in.tau[i]);
-            (void)memcpy(&in.tau_dot[i], &h[1][i], sizeof in.tau_dot[i]);
-            (void)memcpy(&in.tau_d[i], &h[2][i], sizeof in.tau_d[i]);
-            (void)memcpy(&in.tau_d_dot[i], &h[3][i], sizeof in.tau_d_dot[i]);
-            (void)memcpy(&in.a_q_hat[i], &h[4][i], sizeof in.a_q_hat[i]);
-            (void)memcpy(&in.theta_dot[i], &h[5][i], sizeof in.theta_dot[i]);
+            arm7_selftest_copy(&in.tau[i], &h[0][i], sizeof in.tau[i]);
+            arm7_selftest_copy(&in.tau_dot[i], &h[1][i], sizeof in.tau_dot[i]);
+            arm7_selftest_copy(&in.tau_d[i], &h[2][i], sizeof in.tau_d[i]);
+            arm7_selftest_copy(&in.tau_d_dot[i], &h[3][i], sizeof in.tau_d_dot[i]);
+            arm7_selftest_copy(&in.a_q_hat[i], &h[4][i], sizeof in.a_q_hat[i]);
+            arm7_selftest_copy(&in.theta_dot[i], &h[5][i], sizeof in.theta_dot[i]);
         }
         arm7_step(ws, &in, &out);
         for (i = 0; i < ARM7_NUM_JOINTS; ++i) {

@@ -1,6 +1,5 @@
 /* fjgen runtime, single precision (Cortex-M4F and other FPUs without double). */
 #include <stdint.h>
-#include <string.h>
 #include "fj_mpc.h"
 
 #define FJ_REAL float

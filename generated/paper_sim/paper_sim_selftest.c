@@ -6,10 +6,21 @@
  * then the hostile inputs. Outputs are checked on their bit pattern first (a torque that is not
  * finite is a mismatch whatever the compiler assumes), then against the expected values.
  */
+#include <stddef.h>
 #include <stdint.h>
-#include <string.h>
 #include "paper_sim.h"
 #include "paper_sim_vectors.h"
+
+/* Copy n bytes (memcpy without <string.h>): bit patterns in and out of reals. */
+static void paper_sim_selftest_copy(void *dst, const void *src, size_t n)
+{
+    unsigned char *d = (unsigned char *)dst;
+    const unsigned char *s = (const unsigned char *)src;
+    size_t i;
+    for (i = 0u; i < n; ++i) {
+        d[i] = s[i];
+    }
+}
 
 /* 1 when the output of joint i matches: finite (exponent field of the bit pattern not all ones),
  * within the tolerance of the expected torque, and the expected status. */
@@ -19,7 +30,7 @@ static int paper_sim_selftest_ok(const paper_sim_output *out, int i, paper_sim_r
     const paper_sim_real d = out->tau_m[i] - tau_m;
     const paper_sim_real tol = paper_sim_vector_tolerance[i];
     int ok = 0;
-    (void)memcpy(&b, &out->tau_m[i], sizeof b);
+    paper_sim_selftest_copy(&b, &out->tau_m[i], sizeof b);
     if (((b & 0x7FF0000000000000u) != 0x7FF0000000000000u) && (d <= tol) && (d >= -tol) &&
         (out->status[i] == status)) {
         ok = 1;
@@ -58,11 +69,11 @@ int paper_sim_selftest(paper_sim_workspace *ws)
     for (k = 0; k < PAPER_SIM_HOSTILE_TICKS; ++k) {
         const uint64_t (*h)[PAPER_SIM_NUM_JOINTS] = paper_sim_hostile_in[k];
         for (i = 0; i < PAPER_SIM_NUM_JOINTS; ++i) {
-            (void)memcpy(&in.tau[i], &h[0][i], sizeof in.tau[i]);
-            (void)memcpy(&in.tau_dot[i], &h[1][i], sizeof in.tau_dot[i]);
-            (void)memcpy(&in.tau_d[i], &h[2][i], sizeof in.tau_d[i]);
-            (void)memcpy(&in.tau_d_dot[i], &h[3][i], sizeof in.tau_d_dot[i]);
-            (void)memcpy(&in.a_q_hat[i], &h[4][i], sizeof in.a_q_hat[i]);
+            paper_sim_selftest_copy(&in.tau[i], &h[0][i], sizeof in.tau[i]);
+            paper_sim_selftest_copy(&in.tau_dot[i], &h[1][i], sizeof in.tau_dot[i]);
+            paper_sim_selftest_copy(&in.tau_d[i], &h[2][i], sizeof in.tau_d[i]);
+            paper_sim_selftest_copy(&in.tau_d_dot[i], &h[3][i], sizeof in.tau_d_dot[i]);
+            paper_sim_selftest_copy(&in.a_q_hat[i], &h[4][i], sizeof in.a_q_hat[i]);
         }
         paper_sim_step(ws, &in, &out);
         for (i = 0; i < PAPER_SIM_NUM_JOINTS; ++i) {

@@ -13,20 +13,31 @@
 #pragma STDC FP_CONTRACT OFF
 #endif
 
+/* The bit pattern of v, copied byte by byte (what memcpy does, without <string.h>; compilers
+ * turn it into one register move). */
+static FJ_BITS FJ_NAME(fj_bits)(FJ_REAL v)
+{
+    FJ_BITS b = 0u;
+    const unsigned char *src = (const unsigned char *)&v;
+    unsigned char *dst = (unsigned char *)&b;
+    size_t i;
+    for (i = 0u; i < sizeof b; ++i) {
+        dst[i] = src[i];
+    }
+    return b;
+}
+
 /* 1 when v is neither NaN nor infinite. Read from the bit pattern (exponent field not all ones),
  * so no compiler mode that assumes finite arithmetic can fold the test away. */
 static int FJ_NAME(fj_finite)(FJ_REAL v)
 {
-    FJ_BITS b;
-    (void)memcpy(&b, &v, sizeof b);
-    return ((b & FJ_EXP_MASK) != FJ_EXP_MASK) ? 1 : 0;
+    return ((FJ_NAME(fj_bits)(v) & FJ_EXP_MASK) != FJ_EXP_MASK) ? 1 : 0;
 }
 
 /* 1 when v is a NaN (exponent field all ones, fraction not zero), from the bit pattern. */
 static int FJ_NAME(fj_isnan)(FJ_REAL v)
 {
-    FJ_BITS b;
-    (void)memcpy(&b, &v, sizeof b);
+    const FJ_BITS b = FJ_NAME(fj_bits)(v);
     return (((b & FJ_EXP_MASK) == FJ_EXP_MASK) && ((b & FJ_FRAC_MASK) != 0u)) ? 1 : 0;
 }
 

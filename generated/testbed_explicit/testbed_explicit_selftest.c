@@ -6,10 +6,21 @@
  * then the hostile inputs. Outputs are checked on their bit pattern first (a torque that is not
  * finite is a mismatch whatever the compiler assumes), then against the expected values.
  */
+#include <stddef.h>
 #include <stdint.h>
-#include <string.h>
 #include "testbed_explicit.h"
 #include "testbed_explicit_vectors.h"
+
+/* Copy n bytes (memcpy without <string.h>): bit patterns in and out of reals. */
+static void testbed_explicit_selftest_copy(void *dst, const void *src, size_t n)
+{
+    unsigned char *d = (unsigned char *)dst;
+    const unsigned char *s = (const unsigned char *)src;
+    size_t i;
+    for (i = 0u; i < n; ++i) {
+        d[i] = s[i];
+    }
+}
 
 /* 1 when the output of joint i matches: finite (exponent field of the bit pattern not all ones),
  * within the tolerance of the expected torque, and the expected status. */
@@ -19,7 +30,7 @@ static int testbed_explicit_selftest_ok(const testbed_explicit_output *out, int 
     const testbed_explicit_real d = out->tau_m[i] - tau_m;
     const testbed_explicit_real tol = testbed_explicit_vector_tolerance[i];
     int ok = 0;
-    (void)memcpy(&b, &out->tau_m[i], sizeof b);
+    testbed_explicit_selftest_copy(&b, &out->tau_m[i], sizeof b);
     if (((b & 0x7F800000u) != 0x7F800000u) && (d <= tol) && (d >= -tol) &&
         (out->status[i] == status)) {
         ok = 1;
@@ -58,11 +69,11 @@ int testbed_explicit_selftest(testbed_explicit_workspace *ws)
     for (k = 0; k < TESTBED_EXPLICIT_HOSTILE_TICKS; ++k) {
         const uint32_t (*h)[TESTBED_EXPLICIT_NUM_JOINTS] = testbed_explicit_hostile_in[k];
         for (i = 0; i < TESTBED_EXPLICIT_NUM_JOINTS; ++i) {
-            (void)memcpy(&in.tau[i], &h[0][i], sizeof in.tau[i]);
-            (void)memcpy(&in.tau_dot[i], &h[1][i], sizeof in.tau_dot[i]);
-            (void)memcpy(&in.tau_d[i], &h[2][i], sizeof in.tau_d[i]);
-            (void)memcpy(&in.tau_d_dot[i], &h[3][i], sizeof in.tau_d_dot[i]);
-            (void)memcpy(&in.a_q_hat[i], &h[4][i], sizeof in.a_q_hat[i]);
+            testbed_explicit_selftest_copy(&in.tau[i], &h[0][i], sizeof in.tau[i]);
+            testbed_explicit_selftest_copy(&in.tau_dot[i], &h[1][i], sizeof in.tau_dot[i]);
+            testbed_explicit_selftest_copy(&in.tau_d[i], &h[2][i], sizeof in.tau_d[i]);
+            testbed_explicit_selftest_copy(&in.tau_d_dot[i], &h[3][i], sizeof in.tau_d_dot[i]);
+            testbed_explicit_selftest_copy(&in.a_q_hat[i], &h[4][i], sizeof in.a_q_hat[i]);
         }
         testbed_explicit_step(ws, &in, &out);
         for (i = 0; i < TESTBED_EXPLICIT_NUM_JOINTS; ++i) {
