@@ -350,6 +350,10 @@ def _with_arithmetic_checks(src: Path, dst: Path) -> None:
     pattern = re.compile(r"(static int FJ_NAME\(fj_isnan\)\(FJ_REAL v\)\n\{\n).*?(\n\})", re.S)
     text, count = pattern.subn(r"\1    return (v != v) ? 1 : 0;\2", text)
     assert count == 1
+    text, count = re.subn(
+        r"static FJ_BITS FJ_NAME\(fj_bits\)\(FJ_REAL v\)\n\{\n.*?\n\}\n", "", text, flags=re.S
+    )
+    assert count == 1  # the byte copy, unused now
     impl.write_text(text)
 
 
