@@ -11,26 +11,40 @@
 #include "arm7.h"
 #include "arm7_vectors.h"
 
-/* Copy n bytes (memcpy without <string.h>): bit patterns in and out of reals. */
-static void arm7_selftest_copy(void *dst, const void *src, size_t n)
+/* The real with bit pattern b, and the bit pattern of v: byte copies (memcpy without
+ * <string.h>), so no compiler mode can fold the hostile values or the finiteness check. */
+static arm7_real arm7_selftest_real(uint32_t b)
 {
-    unsigned char *d = (unsigned char *)dst;
-    const unsigned char *s = (const unsigned char *)src;
+    arm7_real r = (arm7_real)0;
+    const unsigned char *src = (const unsigned char *)&b;
+    unsigned char *dst = (unsigned char *)&r;
     size_t i;
-    for (i = 0u; i < n; ++i) {
-        d[i] = s[i];
+    for (i = 0u; i < sizeof r; ++i) {
+        dst[i] = src[i];
     }
+    return r;
+}
+
+static uint32_t arm7_selftest_bits(arm7_real v)
+{
+    uint32_t b = 0u;
+    const unsigned char *src = (const unsigned char *)&v;
+    unsigned char *dst = (unsigned char *)&b;
+    size_t i;
+    for (i = 0u; i < sizeof b; ++i) {
+        dst[i] = src[i];
+    }
+    return b;
 }
 
 /* 1 when the output of joint i matches: finite (exponent field of the bit pattern not all ones),
  * within the tolerance of the expected torque, and the expected status. */
 static int arm7_selftest_ok(const arm7_output *out, int i, arm7_real tau_m, int status)
 {
-    uint32_t b;
+    const uint32_t b = arm7_selftest_bits(out->tau_m[i]);
     const arm7_real d = out->tau_m[i] - tau_m;
     const arm7_real tol = arm7_vector_tolerance[i];
     int ok = 0;
-    arm7_selftest_copy(&b, &out->tau_m[i], sizeof b);
     if (((b & 0x7F800000u) != 0x7F800000u) && (d <= tol) && (d >= -tol) &&
         (out->status[i] == status)) {
         ok = 1;
@@ -70,12 +84,12 @@ int arm7_selftest(arm7_workspace *ws)
     for (k = 0; k < ARM7_HOSTILE_TICKS; ++k) {
         const uint32_t (*h)[ARM7_NUM_JOINTS] = arm7_hostile_in[k];
         for (i = 0; i < ARM7_NUM_JOINTS; ++i) {
-            arm7_selftest_copy(&in.tau[i], &h[0][i], sizeof in.tau[i]);
-            arm7_selftest_copy(&in.tau_dot[i], &h[1][i], sizeof in.tau_dot[i]);
-            arm7_selftest_copy(&in.tau_d[i], &h[2][i], sizeof in.tau_d[i]);
-            arm7_selftest_copy(&in.tau_d_dot[i], &h[3][i], sizeof in.tau_d_dot[i]);
-            arm7_selftest_copy(&in.a_q_hat[i], &h[4][i], sizeof in.a_q_hat[i]);
-            arm7_selftest_copy(&in.theta_dot[i], &h[5][i], sizeof in.theta_dot[i]);
+            in.tau[i] = arm7_selftest_real(h[0][i]);
+            in.tau_dot[i] = arm7_selftest_real(h[1][i]);
+            in.tau_d[i] = arm7_selftest_real(h[2][i]);
+            in.tau_d_dot[i] = arm7_selftest_real(h[3][i]);
+            in.a_q_hat[i] = arm7_selftest_real(h[4][i]);
+            in.theta_dot[i] = arm7_selftest_real(h[5][i]);
         }
         arm7_step(ws, &in, &out);
         for (i = 0; i < ARM7_NUM_JOINTS; ++i) {

@@ -11,26 +11,40 @@
 #include "paper_sim.h"
 #include "paper_sim_vectors.h"
 
-/* Copy n bytes (memcpy without <string.h>): bit patterns in and out of reals. */
-static void paper_sim_selftest_copy(void *dst, const void *src, size_t n)
+/* The real with bit pattern b, and the bit pattern of v: byte copies (memcpy without
+ * <string.h>), so no compiler mode can fold the hostile values or the finiteness check. */
+static paper_sim_real paper_sim_selftest_real(uint64_t b)
 {
-    unsigned char *d = (unsigned char *)dst;
-    const unsigned char *s = (const unsigned char *)src;
+    paper_sim_real r = (paper_sim_real)0;
+    const unsigned char *src = (const unsigned char *)&b;
+    unsigned char *dst = (unsigned char *)&r;
     size_t i;
-    for (i = 0u; i < n; ++i) {
-        d[i] = s[i];
+    for (i = 0u; i < sizeof r; ++i) {
+        dst[i] = src[i];
     }
+    return r;
+}
+
+static uint64_t paper_sim_selftest_bits(paper_sim_real v)
+{
+    uint64_t b = 0u;
+    const unsigned char *src = (const unsigned char *)&v;
+    unsigned char *dst = (unsigned char *)&b;
+    size_t i;
+    for (i = 0u; i < sizeof b; ++i) {
+        dst[i] = src[i];
+    }
+    return b;
 }
 
 /* 1 when the output of joint i matches: finite (exponent field of the bit pattern not all ones),
  * within the tolerance of the expected torque, and the expected status. */
 static int paper_sim_selftest_ok(const paper_sim_output *out, int i, paper_sim_real tau_m, int status)
 {
-    uint64_t b;
+    const uint64_t b = paper_sim_selftest_bits(out->tau_m[i]);
     const paper_sim_real d = out->tau_m[i] - tau_m;
     const paper_sim_real tol = paper_sim_vector_tolerance[i];
     int ok = 0;
-    paper_sim_selftest_copy(&b, &out->tau_m[i], sizeof b);
     if (((b & 0x7FF0000000000000u) != 0x7FF0000000000000u) && (d <= tol) && (d >= -tol) &&
         (out->status[i] == status)) {
         ok = 1;
@@ -69,11 +83,11 @@ int paper_sim_selftest(paper_sim_workspace *ws)
     for (k = 0; k < PAPER_SIM_HOSTILE_TICKS; ++k) {
         const uint64_t (*h)[PAPER_SIM_NUM_JOINTS] = paper_sim_hostile_in[k];
         for (i = 0; i < PAPER_SIM_NUM_JOINTS; ++i) {
-            paper_sim_selftest_copy(&in.tau[i], &h[0][i], sizeof in.tau[i]);
-            paper_sim_selftest_copy(&in.tau_dot[i], &h[1][i], sizeof in.tau_dot[i]);
-            paper_sim_selftest_copy(&in.tau_d[i], &h[2][i], sizeof in.tau_d[i]);
-            paper_sim_selftest_copy(&in.tau_d_dot[i], &h[3][i], sizeof in.tau_d_dot[i]);
-            paper_sim_selftest_copy(&in.a_q_hat[i], &h[4][i], sizeof in.a_q_hat[i]);
+            in.tau[i] = paper_sim_selftest_real(h[0][i]);
+            in.tau_dot[i] = paper_sim_selftest_real(h[1][i]);
+            in.tau_d[i] = paper_sim_selftest_real(h[2][i]);
+            in.tau_d_dot[i] = paper_sim_selftest_real(h[3][i]);
+            in.a_q_hat[i] = paper_sim_selftest_real(h[4][i]);
         }
         paper_sim_step(ws, &in, &out);
         for (i = 0; i < PAPER_SIM_NUM_JOINTS; ++i) {

@@ -11,26 +11,40 @@
 #include "testbed.h"
 #include "testbed_vectors.h"
 
-/* Copy n bytes (memcpy without <string.h>): bit patterns in and out of reals. */
-static void testbed_selftest_copy(void *dst, const void *src, size_t n)
+/* The real with bit pattern b, and the bit pattern of v: byte copies (memcpy without
+ * <string.h>), so no compiler mode can fold the hostile values or the finiteness check. */
+static testbed_real testbed_selftest_real(uint32_t b)
 {
-    unsigned char *d = (unsigned char *)dst;
-    const unsigned char *s = (const unsigned char *)src;
+    testbed_real r = (testbed_real)0;
+    const unsigned char *src = (const unsigned char *)&b;
+    unsigned char *dst = (unsigned char *)&r;
     size_t i;
-    for (i = 0u; i < n; ++i) {
-        d[i] = s[i];
+    for (i = 0u; i < sizeof r; ++i) {
+        dst[i] = src[i];
     }
+    return r;
+}
+
+static uint32_t testbed_selftest_bits(testbed_real v)
+{
+    uint32_t b = 0u;
+    const unsigned char *src = (const unsigned char *)&v;
+    unsigned char *dst = (unsigned char *)&b;
+    size_t i;
+    for (i = 0u; i < sizeof b; ++i) {
+        dst[i] = src[i];
+    }
+    return b;
 }
 
 /* 1 when the output of joint i matches: finite (exponent field of the bit pattern not all ones),
  * within the tolerance of the expected torque, and the expected status. */
 static int testbed_selftest_ok(const testbed_output *out, int i, testbed_real tau_m, int status)
 {
-    uint32_t b;
+    const uint32_t b = testbed_selftest_bits(out->tau_m[i]);
     const testbed_real d = out->tau_m[i] - tau_m;
     const testbed_real tol = testbed_vector_tolerance[i];
     int ok = 0;
-    testbed_selftest_copy(&b, &out->tau_m[i], sizeof b);
     if (((b & 0x7F800000u) != 0x7F800000u) && (d <= tol) && (d >= -tol) &&
         (out->status[i] == status)) {
         ok = 1;
@@ -69,11 +83,11 @@ int testbed_selftest(testbed_workspace *ws)
     for (k = 0; k < TESTBED_HOSTILE_TICKS; ++k) {
         const uint32_t (*h)[TESTBED_NUM_JOINTS] = testbed_hostile_in[k];
         for (i = 0; i < TESTBED_NUM_JOINTS; ++i) {
-            testbed_selftest_copy(&in.tau[i], &h[0][i], sizeof in.tau[i]);
-            testbed_selftest_copy(&in.tau_dot[i], &h[1][i], sizeof in.tau_dot[i]);
-            testbed_selftest_copy(&in.tau_d[i], &h[2][i], sizeof in.tau_d[i]);
-            testbed_selftest_copy(&in.tau_d_dot[i], &h[3][i], sizeof in.tau_d_dot[i]);
-            testbed_selftest_copy(&in.a_q_hat[i], &h[4][i], sizeof in.a_q_hat[i]);
+            in.tau[i] = testbed_selftest_real(h[0][i]);
+            in.tau_dot[i] = testbed_selftest_real(h[1][i]);
+            in.tau_d[i] = testbed_selftest_real(h[2][i]);
+            in.tau_d_dot[i] = testbed_selftest_real(h[3][i]);
+            in.a_q_hat[i] = testbed_selftest_real(h[4][i]);
         }
         testbed_step(ws, &in, &out);
         for (i = 0; i < TESTBED_NUM_JOINTS; ++i) {

@@ -11,26 +11,40 @@
 #include "testbed_explicit.h"
 #include "testbed_explicit_vectors.h"
 
-/* Copy n bytes (memcpy without <string.h>): bit patterns in and out of reals. */
-static void testbed_explicit_selftest_copy(void *dst, const void *src, size_t n)
+/* The real with bit pattern b, and the bit pattern of v: byte copies (memcpy without
+ * <string.h>), so no compiler mode can fold the hostile values or the finiteness check. */
+static testbed_explicit_real testbed_explicit_selftest_real(uint32_t b)
 {
-    unsigned char *d = (unsigned char *)dst;
-    const unsigned char *s = (const unsigned char *)src;
+    testbed_explicit_real r = (testbed_explicit_real)0;
+    const unsigned char *src = (const unsigned char *)&b;
+    unsigned char *dst = (unsigned char *)&r;
     size_t i;
-    for (i = 0u; i < n; ++i) {
-        d[i] = s[i];
+    for (i = 0u; i < sizeof r; ++i) {
+        dst[i] = src[i];
     }
+    return r;
+}
+
+static uint32_t testbed_explicit_selftest_bits(testbed_explicit_real v)
+{
+    uint32_t b = 0u;
+    const unsigned char *src = (const unsigned char *)&v;
+    unsigned char *dst = (unsigned char *)&b;
+    size_t i;
+    for (i = 0u; i < sizeof b; ++i) {
+        dst[i] = src[i];
+    }
+    return b;
 }
 
 /* 1 when the output of joint i matches: finite (exponent field of the bit pattern not all ones),
  * within the tolerance of the expected torque, and the expected status. */
 static int testbed_explicit_selftest_ok(const testbed_explicit_output *out, int i, testbed_explicit_real tau_m, int status)
 {
-    uint32_t b;
+    const uint32_t b = testbed_explicit_selftest_bits(out->tau_m[i]);
     const testbed_explicit_real d = out->tau_m[i] - tau_m;
     const testbed_explicit_real tol = testbed_explicit_vector_tolerance[i];
     int ok = 0;
-    testbed_explicit_selftest_copy(&b, &out->tau_m[i], sizeof b);
     if (((b & 0x7F800000u) != 0x7F800000u) && (d <= tol) && (d >= -tol) &&
         (out->status[i] == status)) {
         ok = 1;
@@ -69,11 +83,11 @@ int testbed_explicit_selftest(testbed_explicit_workspace *ws)
     for (k = 0; k < TESTBED_EXPLICIT_HOSTILE_TICKS; ++k) {
         const uint32_t (*h)[TESTBED_EXPLICIT_NUM_JOINTS] = testbed_explicit_hostile_in[k];
         for (i = 0; i < TESTBED_EXPLICIT_NUM_JOINTS; ++i) {
-            testbed_explicit_selftest_copy(&in.tau[i], &h[0][i], sizeof in.tau[i]);
-            testbed_explicit_selftest_copy(&in.tau_dot[i], &h[1][i], sizeof in.tau_dot[i]);
-            testbed_explicit_selftest_copy(&in.tau_d[i], &h[2][i], sizeof in.tau_d[i]);
-            testbed_explicit_selftest_copy(&in.tau_d_dot[i], &h[3][i], sizeof in.tau_d_dot[i]);
-            testbed_explicit_selftest_copy(&in.a_q_hat[i], &h[4][i], sizeof in.a_q_hat[i]);
+            in.tau[i] = testbed_explicit_selftest_real(h[0][i]);
+            in.tau_dot[i] = testbed_explicit_selftest_real(h[1][i]);
+            in.tau_d[i] = testbed_explicit_selftest_real(h[2][i]);
+            in.tau_d_dot[i] = testbed_explicit_selftest_real(h[3][i]);
+            in.a_q_hat[i] = testbed_explicit_selftest_real(h[4][i]);
         }
         testbed_explicit_step(ws, &in, &out);
         for (i = 0; i < TESTBED_EXPLICIT_NUM_JOINTS; ++i) {
