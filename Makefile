@@ -7,6 +7,7 @@ EXAMPLES := paper_sim testbed arm7 testbed_explicit
 
 .PHONY: all run test generate fuzz firmware paper bench lint clean
 FUZZ_SECONDS ?= 60
+FUZZ_MIN_STEPS ?= 10000000
 
 all: test
 
@@ -28,10 +29,11 @@ generate: $(STAMP)
 test: lint
 	$(PY) -m pytest -q
 
-## fuzz: libFuzzer + ASan + UBSan on the generated step of each example, FUZZ_SECONDS each;
-## results into BENCHMARKS.md
+## fuzz: libFuzzer + ASan + UBSan on the generated step of each example and a fast gradient
+## variant, FUZZ_SECONDS each, at least FUZZ_MIN_STEPS controller steps in all; then the line
+## coverage of the runtime copies and the generated sources (llvm-cov); into BENCHMARKS.md
 fuzz: $(STAMP)
-	$(PY) tests/fuzz/run_fuzz.py --seconds $(FUZZ_SECONDS) --benchmarks BENCHMARKS.md
+	$(PY) tests/fuzz/run_fuzz.py --seconds $(FUZZ_SECONDS) --min-steps $(FUZZ_MIN_STEPS) --benchmarks BENCHMARKS.md
 
 ## firmware: build every example for a Cortex-M4F, run it on QEMU (instruction counts, sizes,
 ## stack), the same harness on the host under ASan+UBSan, and the N/M/budget sweep; into BENCHMARKS.md

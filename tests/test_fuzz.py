@@ -1,8 +1,10 @@
-"""A short libFuzzer run of the generated step under ASan and UBSan (the long one is `make fuzz`)."""
+"""A short libFuzzer run of the generated step under ASan and UBSan, and the coverage measurement
+of `make fuzz` checked against llvm-cov's own summary (the long run is `make fuzz`)."""
 
 from __future__ import annotations
 
 import importlib.util
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -36,15 +38,46 @@ def fuzz_ok(tmp_path):
         missing_system_tool("libFuzzer runtime missing: apt-get install libclang-rt-dev (.ci/run does)")
 
 
-@pytest.mark.parametrize("name", ["testbed", "paper_sim", "paper_sim:fast_gradient:30"])
+@pytest.mark.parametrize("name", ["testbed", "testbed_explicit", "paper_sim:fast_gradient:30"])
 def test_fuzz_step_briefly(tmp_path, fuzz_ok, name):
-    exe = run_fuzz.build_target(name, tmp_path)
-    rc, execs, log = run_fuzz.run_target(exe, 4)
-    assert rc == 0, log[-2000:]
-    assert execs > 1000
+    """Active set, explicit law, fast gradient: a few seconds each, every tick checked."""
+    target = run_fuzz.build_target(name, tmp_path)
+    run = run_fuzz.run_target(target, 3)
+    assert run.returncode == 0, run.log[-2000:]
+    assert run.execs > 1000
+    assert run.steps > 10 * run.execs  # -len_control=0: long inputs from the start
 
 
 def test_fuzz_oracle_can_fail(tmp_path, fuzz_ok):
-    exe = run_fuzz.build_target("testbed", tmp_path, tamper=True)
-    rc, _, log = run_fuzz.run_target(exe, 20)
-    assert rc != 0 and "deadly signal" in log
+    target = run_fuzz.build_target("testbed", tmp_path, tamper=True)
+    run = run_fuzz.run_target(target, 20)
+    assert run.returncode != 0 and "deadly signal" in run.log and "fuzz_step: tick" in run.log
+
+
+def test_coverage_agrees_with_llvm_cov_summary(tmp_path, fuzz_ok):
+    """The per-line counts parsed from `llvm-cov show` give, file by file, the covered and total
+    lines that `llvm-cov export -summary-only` reports (exactly)."""
+    for tool in ("llvm-profdata", "llvm-cov"):
+        if shutil.which(tool) is None:
+            missing_system_tool(f"{tool} missing: apt-get install llvm (.ci/run does)")
+    target = run_fuzz.build_target("testbed", tmp_path)
+    assert run_fuzz.run_target(target, 2).returncode == 0
+    counts = run_fuzz.line_counts(target, tmp_path)
+    exe = target.exe.parent / "fuzz_step_cov"
+    sources = sorted(str(p) for p in target.src.iterdir() if p.suffix in run_fuzz.SOURCE_SUFFIXES)
+    summary = run_fuzz.line_summary(exe, target.exe.parent / "cov.profdata", sources)
+    assert set(counts) == {"fj_mpc_impl.inc", "testbed.c", "testbed_selftest.c"}
+    for fname, lines in counts.items():
+        assert (sum(1 for c in lines.values() if c > 0), len(lines)) == summary[fname], fname
+    # the fuzzer reaches most of the runtime within seconds; the solve_qp entry is driven too
+    covered, total = summary["fj_mpc_impl.inc"]
+    assert covered > 0.5 * total
+    assert summary["testbed.c"][0] == summary["testbed.c"][1]
+
+
+def test_parse_show_counts():
+    text = (
+        "/a/x.c:\n    1|       |#include <y.h>\n    2|  1.20k|int f(void)\n    3|      0|{\n\n"
+        "/b/z.inc:\n   7|      3|  return 0;\n"
+    )
+    assert run_fuzz.parse_show(text) == {"x.c": {2: 1200, 3: 0}, "z.inc": {7: 3}}
