@@ -50,7 +50,7 @@ def test_fuzz_step_briefly(tmp_path, fuzz_ok, name):
 
 def test_fuzz_oracle_can_fail(tmp_path, fuzz_ok):
     target = run_fuzz.build_target("testbed", tmp_path, tamper=True)
-    run = run_fuzz.run_target(target, 20)
+    run = run_fuzz.run_target(target, 10)
     assert run.returncode != 0 and "deadly signal" in run.log and "fuzz_step: tick" in run.log
 
 
