@@ -612,6 +612,18 @@ int FJ_NAME(fj_mpc_solve_cold)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2],
             }
         }
 #endif
+        if (status != FJ_STATUS_BAD_ARGUMENT) { /* an overflow (huge finite inputs): no moves */
+            int finite = 1;
+            for (i = 0; i < jt->n_moves; ++i) {
+                finite &= FJ_NAME(fj_finite)(u[i]);
+            }
+            if (finite == 0) {
+                for (i = 0; i < jt->n_moves; ++i) {
+                    u[i] = (FJ_REAL)0;
+                }
+                status = FJ_STATUS_NUMERIC;
+            }
+        }
     }
     return status;
 }

@@ -274,3 +274,26 @@ def test_input_bounds_match_the_c_step_bit_for_bit(build, name, precision):
         ctl.reset()
     if des.has_observer or precision == "float":  # in double the two sums are one and the same
         assert differs > 0  # the check tells the data paths apart (testbed float: 13 of 264 differ)
+
+
+def test_solve_qp_overflow_is_numeric_with_zero_moves(build):
+    """``make fuzz`` found huge finite inputs for which solve_qp returned CONSTRAINED with NaN
+    moves (arm7, joint 0): now NUMERIC with every move 0, as the step answers."""
+    ctl = build(example_dict("arm7"))
+    cases = [
+        ((-(2.0**125), 0.0), (float.fromhex("0x1.4d38p-136"), float.fromhex("-0x1.4f4f4ep-48")), -200.0, 200.0),
+        (
+            (float.fromhex("0x1.fcc0cp-72"), float.fromhex("0x1.565656p-41")),
+            (float.fromhex("0x1.565656p-41"), float.fromhex("0x1.565656p-41")),
+            float.fromhex("-0x1.565656p+127"),
+            float.fromhex("-0x1.565656p+127"),
+        ),
+    ]
+    numeric = 0
+    for x, xd, lo, hi in cases:
+        u, _, status = ctl.solve_qp_full(x, xd, lo, hi, 0)
+        assert np.all(np.isfinite(u)), (x, xd, u)
+        if status == twin.STATUS_NUMERIC:
+            numeric += 1
+            assert np.all(u == 0.0)
+    assert numeric >= 1  # the first case overflows in the active set on every build

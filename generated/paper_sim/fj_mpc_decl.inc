@@ -66,7 +66,8 @@ int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const
 /**
  * @brief Cold-started solve with argument checks (for tests and diagnostics).
  * @param[out] u  n_moves reals; zero on FJ_STATUS_BAD_ARGUMENT
- * @return FJ_STATUS_BAD_ARGUMENT when a bound is not finite or lo > hi, else as fj_mpc_solve
+ * @return FJ_STATUS_BAD_ARGUMENT when a bound is not finite or lo > hi, FJ_STATUS_NUMERIC (all
+ *         moves 0) when a move overflowed, else as fj_mpc_solve
  */
 int FJ_NAME(fj_mpc_solve_cold)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2],
                                const FJ_REAL x_d[2], FJ_REAL lo, FJ_REAL hi, FJ_REAL *u,

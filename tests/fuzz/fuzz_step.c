@@ -10,10 +10,9 @@
  * behaviour. Every FZ_QP_EVERY-th tick also cold-solves the raw QP of one joint
  * (<prefix>_solve_qp, joints in turn) with x = (tau, tau'), x_d = (tau_d, tau_d') and the move bounds the step would use,
  * [tau_m_min + a_q_hat, tau_m_max + a_q_hat]: its status must be a defined code, BAD_ARGUMENT
- * exactly when a bound is not finite, and with x, x_d and the bounds at most 1e6 in magnitude
- * every move of a solved QP must be finite and the first (the one applied) within the bounds
- * (that entry point checks only its bounds: a NaN state, or one so large that the solver
- * overflows, gives NaN moves). Before the first input the start-up self-test runs once
+ * exactly when a bound is not finite, every move finite (NUMERIC: all zero, for a NaN state or
+ * an overflow), and with x, x_d and the bounds at most 1e6 in magnitude the first move of a
+ * solved QP (the one applied) within the bounds. Before the first input the start-up self-test runs once
  * and must pass.
  * At exit the number of ticks stepped goes to stderr as "fz_steps: N".
  *
@@ -62,9 +61,8 @@ static int fz_finite(fz_real t)
     }
 }
 
-/* Finite and at most 1e6 in magnitude: solve_qp has no overflow check (unlike the step, which
- * answers an overflow with NUMERIC), so a state of 1e37 or bounds of 1e38 may give NaN moves
- * under CONSTRAINED. */
+/* Finite and at most 1e6 in magnitude: where the first move is checked against the bounds (far
+ * out, the law's first move, clamp plus shift, may round an ulp past a bound). */
 static int fz_moderate(fz_real t)
 {
     return fz_finite(t) && t <= (fz_real)1e6 && t >= (fz_real)-1e6;
@@ -85,13 +83,17 @@ static void fz_check_qp(FZ_P(_workspace) *ws, const FZ_P(_input) *in, int j)
     const int st = FZ_P(_solve_qp)(ws, j, x, x_d, u_min, u_max, u, &iterations);
     const int bounds_ok = fz_finite(u_min) && fz_finite(u_max);
     int bad = (st == FZ_U(_STATUS_BAD_ARGUMENT)) != !bounds_ok || iterations < 0;
+    for (k = 0; k < FZ_U(_MAX_MOVES); ++k) { /* every answer, even NUMERIC's zeros, is finite */
+        bad |= !fz_finite(u[k]);
+    }
     if (st == FZ_U(_STATUS_UNCONSTRAINED) || st == FZ_U(_STATUS_CONSTRAINED)) {
         if (fz_moderate(x[0]) && fz_moderate(x[1]) && fz_moderate(x_d[0]) && fz_moderate(x_d[1])
             && fz_moderate(u_min) && fz_moderate(u_max)) {
-            for (k = 0; k < FZ_U(_MAX_MOVES); ++k) {
-                bad |= !fz_finite(u[k]);
-            }
             bad |= u[0] < u_min || u[0] > u_max;
+        }
+    } else if (st == FZ_U(_STATUS_NUMERIC)) {
+        for (k = 0; k < FZ_U(_MAX_MOVES); ++k) {
+            bad |= u[k] != (fz_real)0;
         }
     } else if (st != FZ_U(_STATUS_BAD_ARGUMENT)) {
         bad = 1;
