@@ -281,7 +281,12 @@ def test_solve_qp_overflow_is_numeric_with_zero_moves(build):
     moves (arm7, joint 0): now NUMERIC with every move 0, as the step answers."""
     ctl = build(example_dict("arm7"))
     cases = [
-        ((-(2.0**125), 0.0), (float.fromhex("0x1.4d38p-136"), float.fromhex("-0x1.4f4f4ep-48")), -200.0, 200.0),
+        (
+            (-(2.0**125), 0.0),
+            (float.fromhex("0x1.4d38p-136"), float.fromhex("-0x1.4f4f4ep-48")),
+            -200.0,
+            200.0,
+        ),
         (
             (float.fromhex("0x1.fcc0cp-72"), float.fromhex("0x1.565656p-41")),
             (float.fromhex("0x1.565656p-41"), float.fromhex("0x1.565656p-41")),
