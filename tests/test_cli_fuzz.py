@@ -15,6 +15,7 @@ import yaml
 from conftest import example_dict
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
+from hypothesis.errors import InvalidArgument
 
 from fjgen import cli
 from fjgen.emit import MANIFEST
@@ -211,7 +212,10 @@ def _run(tmp: Path, text: str, capsys: pytest.CaptureFixture[str]) -> None:
     rc = cli.main(["--config", str(cfg), "-o", str(out), "-q"])  # an exception fails the test
     err = capsys.readouterr().err
     assert rc in (0, 2), (rc, err)
-    event(f"exit {rc}")
+    try:
+        event(f"exit {rc}")  # the statistics of the property test
+    except InvalidArgument:  # called outside it (test_property_can_fail)
+        pass
     if rc == 2:
         lines = err.splitlines()
         assert len(lines) == 1 and lines[0].startswith("fjgen: error: "), err
