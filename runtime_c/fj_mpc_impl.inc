@@ -143,7 +143,7 @@ static int FJ_NAME(fj_xp_eval)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], 
         code = (acc <= ((plane < zeros) ? (FJ_REAL)0 : (FJ_REAL)1)) ? ((word >> bits) & mask) : (word & mask);
     }
     if (code >= count) {
-        law = (int)(code - count);
+        law = (int)code - (int)count;
     }
     k = &jt->xp_laws[law * (d + 1)];
     acc = k[0] * th[0];
