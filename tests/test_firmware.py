@@ -253,10 +253,18 @@ def _model_rows(des, top: int) -> tuple[np.ndarray, np.ndarray]:
         inputs = analysis.analysis_inputs(jd.config)[:, :, 0]
         if t.method == "explicit":
             deep = np.zeros((2, inputs.shape[1]))
-            deep[0, 0], deep[0, 1], deep[0, 4] = jd.solver.explicit.deepest_theta
+            # theta's entries into the input fields (tau, tau', tau_d, tau_d', a_q_hat, ...)
+            field = {"tau - tau_d": 0, "tau_dot - tau_d_dot": 1, "tau": 0, "tau_dot": 1, "tau_d": 2}
+            field |= {"tau_d_dot": 3, "c": 4}
+            cert = jd.solver.explicit
+            for name, value in zip(cert.parameter, cert.deepest_theta, strict=True):
+                deep[0, field[name]] = value
             deep[1] = -deep[0]
             inputs = np.vstack([deep, inputs])
-            est = np.full(len(inputs), m4.explicit_tick_cost(t.xp_depth + (t.xp_half is not None), t.xp_dim))
+            est = np.full(
+                len(inputs),
+                m4.explicit_tick_cost(t.xp_depth + (t.xp_half is not None), t.xp_dim, des.has_observer),
+            )
         elif t.method == "active_set":
             _, est = analysis.das_estimates(t, jd.config, inputs)
             order = np.argsort(-est, kind="stable")

@@ -231,7 +231,11 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
             )
             + (0 if tree.half is None else par.dim * dtype.itemsize),
             certified_m4_instructions=cost.certified(
-                cost.explicit_tick_cost(tree.depth_max + (0 if tree.half is None else 1), par.dim)
+                cost.explicit_tick_cost(
+                    tree.depth_max + (0 if tree.half is None else 1),
+                    par.dim,
+                    config.observer_bandwidth_hz is not None,
+                )
             ),
             facets_checked=part.facets_checked,
             partition_seconds=part.seconds,

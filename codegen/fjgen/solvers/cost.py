@@ -9,9 +9,9 @@ from __future__ import annotations
 #: tests/test_firmware.py (test_cost_model_against_qemu) replays the costliest instances the
 #: analysis finds for every float example on QEMU with -icount and fails if a measured count
 #: exceeds an estimate times this factor. Measured (arm-none-eabi-gcc 12 -O2): counts up to 1.44 %
-#: above the estimate (paper_sim in float, active set), 1.09 % (arm7, the costliest row, where
-#: the observer's update is not in the model), at or below it for the explicit law and the fast
-#: gradient method. The model covers single-precision arithmetic on the FPU; a double config
+#: above the estimate (paper_sim in float, active set); the explicit law's estimate includes the
+#: observer's update (:data:`_M4_OBSERVER`), the iterative kinds' do not (arm7 active set: 1.09 %
+#: above). The model covers single-precision arithmetic on the FPU; a double config
 #: runs in software floating point on the M4F and is outside it.
 MODEL_MARGIN_PERCENT = 5
 
@@ -122,10 +122,18 @@ def fgm_tick_cost(moves: int, iterations: int) -> int:
 _M4_XP = {"base": 225, "base_dim": 6, "node": 18, "node_dim": 6}
 
 
-def explicit_tick_cost(depth: int, dim: int) -> int:
-    """Cortex-M4F instructions of one joint's explicit step whose walk visits ``depth`` nodes."""
+#: The disturbance observer's update and the step's per-joint loop with it, per joint: arm7
+#: (seven explicit joints with the observer) measured 5,760 on QEMU at its costliest row against
+#: 5,469 without this term, 42 per joint; 48 is taken.
+_M4_OBSERVER = 48
+
+
+def explicit_tick_cost(depth: int, dim: int, observer: bool = False) -> int:
+    """Cortex-M4F instructions of one joint's explicit step whose walk visits ``depth`` nodes
+    (``observer``: the joint's step also updates the disturbance observer)."""
     c = _M4_XP
-    return c["base"] + c["base_dim"] * dim + depth * (c["node"] + c["node_dim"] * dim)
+    fixed = c["base"] + c["base_dim"] * dim + (_M4_OBSERVER if observer else 0)
+    return fixed + depth * (c["node"] + c["node_dim"] * dim)
 
 
 def explicit_table_bytes(planes: int, nodes: int, laws: int, dim: int, real_bytes: int) -> int:

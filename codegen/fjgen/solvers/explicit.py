@@ -420,6 +420,13 @@ def _partition(par: Parameter, seed: int, time_limit: float, max_regions: int, w
     # first-move laws in theta coordinates: law_phi . (basis' theta / scale)
     d = par.dim
     raw = np.array([np.append((ex.basis @ x.law[:r]) / par.scale, x.law[r]) for x in regions])
+    for i, x in enumerate(regions):
+        if not any(x.signs):
+            # the free region: V* = -(2H)^-1 G(theta) on all of R^d, whose c coefficient is -1
+            # exactly (G's c column is 2 H 1) and constant 0; stored exactly, so x = x_d gives
+            # exactly u = 0, as the fast path does
+            raw[i, :d] = -np.linalg.solve(2.0 * par.h, par.gmap)[0]
+            raw[i, d - 1], raw[i, d] = -1.0, 0.0
     coef_scale = np.append(1.0 / par.scale, 1.0) * max(abs(par.lo), abs(par.hi))
     laws: list[np.ndarray] = []
     index = np.zeros(len(regions), int)
@@ -622,7 +629,6 @@ def build_tree(part: Partition, mirror: bool | None = None) -> Tree:
     children: list[list[int]] = []
     deepest: list[tuple[int, np.ndarray]] = [(-1, np.zeros(r))]
     leaves = 0
-    chosen: set[int] = set()
     zero_ray = np.zeros((1, r))
 
     # an item: (law, region, rows a, b, vertices, rays) of a region clipped to the cell
@@ -644,11 +650,10 @@ def build_tree(part: Partition, mirror: bool | None = None) -> Tree:
             leaves += 1
             if depth > deepest[0][0]:
                 deepest[0] = (depth, _relint(items[0][4], items[0][5]))
-            # prefer a law the tree already uses, then the items' own: fewer laws in flash
-            own = {it[0] for it in items}
-            pick = [c for c in common if c in chosen] or [c for c in common if c in own] or [common[0]]
-            chosen.add(int(pick[0]))
-            return -(int(pick[0]) + 1)
+            # an item's own law first: the free region keeps its exact law (x = x_d gives exactly
+            # u = 0 and status UNCONSTRAINED), a clipped region one of its own
+            own = [c for c in common if c in {it[0] for it in items}]
+            return -(int(own[0] if own else common[0]) + 1)
         cand = np.unique(np.concatenate([region_planes[it[1]] for it in items]))
         cand = np.array([c for c in cand if c not in banned], int)
         if not cand.size:
