@@ -55,6 +55,16 @@ class ConfigError(ValueError):
 
 
 @dataclass(frozen=True)
+class StateConstraints:
+    """Bounds on the predicted joint torque and its rate (paper eq. 14, SPEC section 11)."""
+
+    tau: tuple[float, float] | None  #: [Nm]; None: not bounded
+    tau_dot: tuple[float, float] | None  #: [Nm/s]; None: not bounded
+    steps: tuple[int, ...]  #: prediction steps 1..N that carry the bounds, sorted, unique
+    weight: float | None  #: weight w of the relaxation when the bound cannot be met; None: auto
+
+
+@dataclass(frozen=True)
 class MpcSettings:
     """MPC design of one joint (paper section 3)."""
 
@@ -65,6 +75,8 @@ class MpcSettings:
     q_tau: float  #: weight Q_tau [1/(Nm)^2]
     q_tau_dot: float  #: weight Q_tau_dot [s^2/(Nm)^2]
     r: float  #: input weight R [1/(Nm)^2]
+    #: bounds on the predicted torque and rate (``mpc.constraints``); None: only the input box
+    constraints: StateConstraints | None = None
 
     @property
     def moves(self) -> int:
@@ -182,6 +194,8 @@ class Config:
             data["solver"].pop("max_table_bytes")
         for joint in data["joints"]:
             joint.pop("plant")
+            if joint["mpc"]["constraints"] is None:  # configs without state bounds hash as before them
+                joint["mpc"].pop("constraints")
         return data
 
     def digest(self) -> str:
@@ -323,7 +337,18 @@ _CONTACT_KEYS = (
     "rise_time",
     "release_time",
 )
-_MPC_KEYS = ("reference", "prediction_dt", "horizon", "moves", "blocking", "q_tau", "q_tau_dot", "r")
+_MPC_KEYS = (
+    "reference",
+    "prediction_dt",
+    "horizon",
+    "moves",
+    "blocking",
+    "q_tau",
+    "q_tau_dot",
+    "r",
+    "constraints",
+)
+_CONSTRAINT_KEYS = ("tau", "tau_dot", "steps", "weight")
 _SOLVER_KEYS = ("iterations", "warm_start", "method", "max_table_bytes")
 _JOINT_KEYS = (
     "name",
@@ -348,7 +373,14 @@ def _require(mapping: Mapping[str, Any], key: str, where: str) -> Any:
     return mapping[key]
 
 
-def _mpc(merged: Mapping[str, Any], where: str, control_period: float) -> MpcSettings:
+def _mpc(
+    merged: Mapping[str, Any],
+    where: str,
+    control_period: float,
+    constraints: tuple[Mapping[str, Any], Mapping[str, str]] | None = None,
+) -> MpcSettings:
+    """The MPC settings of one joint; ``constraints`` is the merged ``constraints`` mapping and,
+    per key, where it was written (see :func:`_merge_constraints`)."""
     reference = merged.get("reference", _MPC_DEFAULTS["reference"])
     if reference not in ("mcr", "mnr"):
         raise ConfigError(_join(where, "reference"), f"must be 'mcr' or 'mnr', got {_describe(reference)}")
@@ -388,7 +420,100 @@ def _mpc(merged: Mapping[str, Any], where: str, control_period: float) -> MpcSet
     if q_tau == 0.0 and q_tau_dot == 0.0:
         raise ConfigError(_join(where, "q_tau"), "q_tau and q_tau_dot must not both be 0")
     r = _number(_require(merged, "r", where), _join(where, "r"), positive=True)
-    return MpcSettings(str(reference), dt, horizon, blocking, q_tau, q_tau_dot, r)
+    bounds = None if constraints is None else _state_constraints(*constraints, horizon)
+    return MpcSettings(str(reference), dt, horizon, blocking, q_tau, q_tau_dot, r, bounds)
+
+
+def _merge_constraints(
+    default: Any, override: Mapping[str, Any], where: str
+) -> tuple[Mapping[str, Any], Mapping[str, str]] | None:
+    """Merge a joint's ``mpc.constraints`` over the defaults' ``mpc.constraints`` key by key.
+
+    A joint may give only some keys (``steps`` alone, say) and takes the rest from ``mpc:``;
+    ``constraints: null`` in a joint leaves that joint with the input box only. Returns the
+    merged mapping and, per key, the config path it came from (key ``""``: the mapping written
+    last, for errors about the whole mapping), or None when the joint has no state constraints.
+    """
+    merged: dict[str, Any] = {}
+    origin: dict[str, str] = {}
+    if default is not None:
+        dm = _mapping(default, "mpc.constraints")
+        _check_keys(dm, _CONSTRAINT_KEYS, "mpc.constraints")
+        merged.update(dm)
+        origin.update({key: "mpc.constraints" for key in dm})
+        origin[""] = "mpc.constraints"
+    if "constraints" in override:
+        if override["constraints"] is None:
+            return None
+        own = f"{where}.mpc.constraints"
+        om = _mapping(override["constraints"], own)
+        _check_keys(om, _CONSTRAINT_KEYS, own)
+        merged.update(om)
+        origin.update({key: own for key in om})
+        origin[""] = own
+    elif default is None:
+        return None
+    return merged, origin
+
+
+def _bound_pair(value: Any, key: str, unit: str) -> tuple[float, float] | None:
+    """``[min, max]`` of one state bound; ``null`` leaves the quantity unbounded."""
+    if value is None:
+        return None
+    if not isinstance(value, list) or len(value) != 2:
+        raise ConfigError(key, f"must be a list [min, max] of two numbers in {unit}, got {_describe(value)}")
+    lo = _number(value[0], f"{key}[0]")
+    hi = _number(value[1], f"{key}[1]")
+    if not lo < hi:
+        raise ConfigError(key, f"min must be < max, got [{lo!r}, {hi!r}]")
+    if not lo < 0.0 < hi:
+        raise ConfigError(
+            key,
+            f"must contain 0 strictly inside (the model at rest and unloaded has 0 there, so the bound "
+            f"could never be met), got [{lo!r}, {hi!r}]",
+        )
+    return lo, hi
+
+
+def _state_constraints(
+    merged: Mapping[str, Any], origin: Mapping[str, str], horizon: int
+) -> StateConstraints:
+    """Validate the merged ``constraints`` mapping of one joint (SPEC section 11)."""
+
+    def key_of(name: str) -> str:
+        return _join(origin.get(name, origin[""]), name)
+
+    tau = _bound_pair(merged.get("tau"), key_of("tau"), "Nm")
+    tau_dot = _bound_pair(merged.get("tau_dot"), key_of("tau_dot"), "Nm/s")
+    if tau is None and tau_dot is None:
+        raise ConfigError(origin[""], "give tau, tau_dot or both as [min, max]; neither is bounded here")
+    raw_steps = merged.get("steps", "all")
+    key = key_of("steps")
+    if raw_steps == "all":
+        steps = tuple(range(1, horizon + 1))
+    elif isinstance(raw_steps, list):
+        if not raw_steps:
+            raise ConfigError(
+                key, f"must be 'all' or a non-empty list of prediction steps 1..{horizon}, got []"
+            )
+        values = [_integer(v, f"{key}[{i}]", 1, horizon) for i, v in enumerate(raw_steps)]
+        for i, v in enumerate(values):
+            if v in values[:i]:
+                raise ConfigError(f"{key}[{i}]", f"step {v} is listed twice; each step at most once")
+        steps = tuple(sorted(values))
+    else:
+        raise ConfigError(
+            key, f"must be 'all' or a list of prediction steps 1..{horizon}, got {_describe(raw_steps)}"
+        )
+    raw_weight = merged.get("weight", "auto")
+    weight = None
+    if raw_weight != "auto":
+        if isinstance(raw_weight, str):
+            raise ConfigError(
+                key_of("weight"), f"must be 'auto' or a number > 0, got {_describe(raw_weight)}"
+            )
+        weight = _number(raw_weight, key_of("weight"), positive=True)
+    return StateConstraints(tau, tau_dot, steps, weight)
 
 
 def config_from_mapping(data: Any) -> Config:
@@ -473,15 +598,26 @@ def config_from_mapping(data: Any) -> Config:
             raise ConfigError(f"{where}.tau_m_min", f"must be < tau_m_max = {hi!r}, got {lo!r}")
         override = _mapping(jm.get("mpc", {}), f"{where}.mpc")
         _check_keys(override, _MPC_KEYS, f"{where}.mpc")
+        bounds = _merge_constraints(mpc_defaults.get("constraints"), override, where)
         merged = dict(mpc_defaults)
         if "moves" in override or "blocking" in override:
             merged.pop("moves", None)
             merged.pop("blocking", None)
         merged.update(override)
         origin = f"{where}.mpc" if override else "mpc"
-        mpc = _mpc(merged, origin, 1.0 / rate)
+        mpc = _mpc(merged, origin, 1.0 / rate, bounds)
         plant = _plant(jm.get("plant"), f"{where}.plant", b, k, m)
         joints.append(JointConfig(jname, b, k, m, lo, hi, mpc, plant))
+
+    bounded = [j for j in joints if j.mpc.constraints is not None]
+    if method == "fast_gradient" and bounded:
+        given = "solver.method" if "method" in solver_raw else "solver.iterations"
+        implied = "" if "method" in solver_raw else "a budget without solver.method means fast_gradient; "
+        raise ConfigError(
+            given,
+            f"{implied}the fast gradient kind takes no state constraints; use active_set or auto "
+            f"(joint {bounded[0].name!r} has mpc.constraints)",
+        )
 
     simulation = _simulation(top.get("simulation", {}), rate, len(joints))
     observer = None
