@@ -37,13 +37,22 @@ def _rows(f_x: np.ndarray, f_u: np.ndarray, p: np.ndarray, x: np.ndarray, rate: 
 
 
 def _instances(law: Any, count: int, seed: int, rate: bool = False) -> list[dict[str, Any]]:
-    """Random states, references and a_q_hat; every fifth instance starts at 150 Nm."""
+    """Random states, references and a_q_hat: a fifth start at 150 Nm (infeasible), two fifths
+    inside the bound with a reference beyond it, the rest anywhere."""
     rng = np.random.default_rng(seed)
     out = []
     for k in range(count):
-        tau = 150.0 * rng.choice([-1.0, 1.0]) if k % 5 == 0 else rng.uniform(-130.0, 130.0)
-        x = np.array([tau, rng.uniform(-3000.0, 3000.0)])
-        x_d = np.array([rng.uniform(-130.0, 130.0), rng.uniform(-500.0, 500.0)])
+        side = rng.choice([-1.0, 1.0])
+        if k % 5 == 0:  # step 1 out of reach
+            x = np.array([150.0 * side, rng.uniform(-1000.0, 1000.0)])
+        elif k % 5 in (1, 2):  # inside the bound, the reference beyond it: rows active when feasible
+            x = np.array([side * rng.uniform(65.0, 79.0), rng.uniform(-300.0, 300.0)])
+        else:
+            x = np.array([rng.uniform(-130.0, 130.0), rng.uniform(-3000.0, 3000.0)])
+        if k % 5 in (1, 2):  # MNR: the reference is the free response of x_d, rising past the bound
+            x_d = side * np.array([rng.uniform(100.0, 130.0), rng.uniform(3000.0, 8000.0)])
+        else:
+            x_d = np.array([rng.uniform(-130.0, 130.0), rng.uniform(-500.0, 500.0)])
         a = rng.uniform(-20.0, 20.0)
         rows, rhs = _rows(law.F_x, law.F_u, law.P, x, rate)
         out.append(
@@ -56,7 +65,7 @@ def _instances(law: Any, count: int, seed: int, rate: bool = False) -> list[dict
                 "rows": rows,
                 "rhs": rhs,
                 "scales": rng.uniform(0.5, 2.0, rhs.size),
-                "weight": float(10.0 ** rng.uniform(1.0, 5.0)),
+                "weight": float(10.0 ** rng.uniform(-2.0, 5.0)),  # small ones: below the multipliers
                 "rho": float(10.0 ** rng.uniform(-3.0, 0.0)),
                 "rate": rate,
             }
@@ -149,15 +158,18 @@ def test_against_brute_force(name: str):
     joint = load_config(EXAMPLES / "testbed.yaml").joints[0]
     joint = replace(joint, mpc=replace(joint.mpc, horizon=sum(blocking), blocking=blocking))
     law = unconstrained_law(joint)
-    counts = {"hard": 0, "soft": 0}
+    counts = {"box": 0, "rows active": 0, "relaxed": 0}
     for case in _instances(law, 60, seed=11, rate=rate):
         u, sigma = _solve(case)
         u_bf, sigma_bf = _brute_force(case)
         assert (sigma == 0.0) == (sigma_bf == 0.0), (sigma, sigma_bf)
         np.testing.assert_allclose(u, u_bf, rtol=0, atol=1e-7)
         assert abs(sigma - sigma_bf) <= 1e-9 * max(1.0, sigma_bf), (sigma, sigma_bf)
-        counts["hard" if sigma == 0.0 else "soft"] += 1
-    assert counts["hard"] >= 10 and counts["soft"] >= 10, counts
+        if sigma > 0.0:
+            counts["relaxed"] += 1
+        else:
+            counts["box" if np.all(case["rows"] @ u < case["rhs"] - 1e-9) else "rows active"] += 1
+    assert min(counts.values()) >= 8, counts
 
 
 # --------------------------------------------------------------------------------------------
