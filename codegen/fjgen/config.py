@@ -65,6 +65,7 @@ class MpcSettings:
     q_tau: float  #: weight Q_tau [1/(Nm)^2]
     q_tau_dot: float  #: weight Q_tau_dot [s^2/(Nm)^2]
     r: float  #: input weight R [1/(Nm)^2]
+    constraints: Any = None  # placeholder until the config part lands
 
     @property
     def moves(self) -> int:
@@ -182,6 +183,8 @@ class Config:
             data["solver"].pop("max_table_bytes")
         for joint in data["joints"]:
             joint.pop("plant")
+            if joint["mpc"]["constraints"] is None:  # configs without state bounds hash as before them
+                joint["mpc"].pop("constraints")
         return data
 
     def digest(self) -> str:

@@ -248,10 +248,24 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
         )
         return xt, cert
 
-    try:
-        choice, tables, accuracy = analysis.choose_solver(
-            joint, config, tables_for, accuracy_of, explicit_for
+    def state_tables_at(dt: Any, iterations: int) -> tab.SolverTables:
+        sc = mpc.constraints
+        assert sc is not None
+        base = tab.make_tables(
+            fgm, g_x, g_r, u_x, u_r, shift, mpc.reference == "mnr", iterations, dt.type, "active_set", h,
+            max(abs(joint.tau_m_min), abs(joint.tau_m_max)), 0, False, False,
         )
+        return tab.state_row_tables(
+            base, f_x, f_u, p, h, sc.tau, sc.tau_dot, sc.steps, sc.weight, joint.tau_m_max - joint.tau_m_min
+        )
+
+    try:
+        if mpc.constraints is not None:
+            choice, tables, accuracy = analysis.choose_state_solver(joint, config, state_tables_at)
+        else:
+            choice, tables, accuracy = analysis.choose_solver(
+                joint, config, tables_for, accuracy_of, explicit_for
+            )
     except analysis.ExplicitNotUsed as exc:
         raise ConfigError(
             f"joints[{config.joints.index(joint)}] ({joint.name}): solver.method", f"explicit: {exc}"

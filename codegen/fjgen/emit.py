@@ -48,6 +48,12 @@ STATUS_CODES = (
         "solve_qp: bad joint index, non-finite bounds or u_min > u_max; or a joint whose solver kind "
         "the build leaves out (fj_mpc_kinds.h): fallback torque",
     ),
+    (
+        "STATE_BOUND_RELAXED",
+        5,
+        "a state bound (mpc.constraints) cannot be met within the motor limits: the moves minimise the "
+        "relaxed problem (every state bound widened by one shared slack, weighed by the configured weight)",
+    ),
 )
 
 
@@ -136,6 +142,17 @@ def _tables(prefix: str, jd: JointDesign) -> dict[str, _Table]:
                 "xp_half", t.xp_half[None, :], "explicit law: the mirror plane (theta with half . theta > 0 "
                 "is mirrored, the law is odd)"
             )
+    if t.sc_rows is not None and t.sc_data is not None:
+        out["sc_rows"] = table(
+            "sc_rows",
+            t.sc_rows,
+            f"state rows: move coefficients of {t.sc_count} bounded predictions, unit norm",
+        )
+        out["sc_data"] = table(
+            "sc_data",
+            t.sc_data,
+            "state rows: fx (2), lo, hi, slack scale, n' (2H)^-1 n in phase 1 and 2, per row over its norm",
+        )
     if t.method in ("active_set", "explicit"):
         assert t.hinv is not None
         out["gx"] = table("gx", t.gx, f"G_x, {m} x 2 (eq. 19)")
@@ -167,7 +184,7 @@ def _scratch_len(design: Design) -> int:
 
 
 #: Fields of fj_joint (runtime_c/fj_mpc_decl.inc) in order: i int, r real, p pointer.
-_DESCRIPTOR = "iiiii" "rrr" "pppppp" "rrr" "i" "p" "r" "i" "p" "i" "iiiiiii" "pppp"
+_DESCRIPTOR = "iiiii" "rrr" "pppppp" "rrr" "i" "p" "r" "i" "p" "i" "iiiiiii" "pppp" "i" "rrrr" "pp"
 
 
 def _descriptor_bytes(real: int) -> int:
@@ -346,6 +363,10 @@ def _template_context(design: Design) -> dict[str, Any]:
                 }[jd.tables.method],
                 "solver": jd.solver,
                 "motor_inertia": c_real(jd.config.motor_inertia, cfg.precision),
+                "sc": {
+                    k: c_real(getattr(jd.tables, f"sc_{k}"), cfg.precision)
+                    for k in ("weight", "rho2", "inv_rho2", "rtol")
+                },
             }
         )
     suffix = "f32" if cfg.precision == "float" else "f64"

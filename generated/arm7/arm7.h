@@ -92,6 +92,7 @@ extern "C" {
 #define ARM7_STATUS_BAD_INPUT 2
 #define ARM7_STATUS_NUMERIC 3
 #define ARM7_STATUS_BAD_ARGUMENT 4
+#define ARM7_STATUS_STATE_BOUND_RELAXED 5
 
 /** Real type of every input, output and table (float). */
 typedef float arm7_real;

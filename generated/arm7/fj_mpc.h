@@ -69,6 +69,11 @@
 /** Scratch length (in reals) of the active-set method: the 4 m of FJ_SCRATCH_LEN, then an
  *  m x m block and 4 m more. */
 #define FJ_SCRATCH_LEN_AS(m) ((8 * (m)) + ((m) * (m)))
+/** Scratch length (in reals) of the active-set method with s state rows: the 4 m of
+ *  FJ_SCRATCH_LEN, three (m+1) x (m+1) blocks, 5 (m+1) and one flag per constraint. */
+#define FJ_SCRATCH_LEN_SC(m, s) ((4 * (m)) + (3 * ((m) + 1) * ((m) + 1)) + (5 * ((m) + 1)) + (2 * (m)) + 1 + (2 * (s)))
+/** Reals per state row in fj_joint.sc_data. */
+#define FJ_SC_DATA 7
 /** Solver kinds of fj_joint.method. */
 #define FJ_METHOD_FAST_GRADIENT 0
 #define FJ_METHOD_ACTIVE_SET 1
@@ -90,6 +95,9 @@
 /** fj_mpc_solve_cold: bounds not finite or u_min > u_max; nothing solved. Also a joint whose solver
  *  kind this build leaves out (fj_mpc_kinds.h): nothing solved, fallback torque. */
 #define FJ_STATUS_BAD_ARGUMENT 4
+/** A state bound (SPEC section 11) could not be met with the motor limits: the moves minimise the
+ *  relaxed problem (bounds widened by one shared slack, weighed by sc_weight). */
+#define FJ_STATUS_STATE_BOUND_RELAXED 5
 
 #ifdef __cplusplus
 extern "C" {

@@ -38,6 +38,13 @@ typedef struct {
     const FJ_REAL *xp_laws; /**< explicit law: laws x (d + 1), v_0 = k . theta + k_0 */
     const FJ_REAL *xp_half; /**< explicit law, symmetric limits: d reals; theta with half . theta > 0 is
                                  mirrored to -theta and v_0 negated (the tree covers one half); or NULL */
+    int sc_count;           /**< state rows (bounded predictions, SPEC section 11); 0: none (active set only) */
+    FJ_REAL sc_weight;      /**< state rows: weight w of the shared slack sigma in the relaxation */
+    FJ_REAL sc_rho2;        /**< state rows: 2 rho, the Hessian entry of sigma */
+    FJ_REAL sc_inv_rho2;    /**< state rows: 1 / (2 rho) */
+    FJ_REAL sc_rtol;        /**< state rows: H n . n below sc_rtol times n' A^-1 n counts as zero */
+    const FJ_REAL *sc_rows; /**< state rows: sc_count x M, the prediction's move coefficients, unit norm */
+    const FJ_REAL *sc_data; /**< state rows: sc_count x FJ_SC_DATA: fx (2), lo, hi, scale, n'A^-1 n (phases 1, 2) */
 } FJ_NAME(fj_joint);
 
 /** Result of one control tick of one joint. */

@@ -511,6 +511,351 @@ static int FJ_NAME(fj_box_das)(const FJ_NAME(fj_joint) *jt, FJ_REAL lo, FJ_REAL 
 
 #endif
 
+#if FJ_WITH_ACTIVE_SET
+/* Slack (>= 0 when met) of constraint c of fj_state_das at the point xs: c < 2 m the bounds
+ * (2 i: u_i <= hi, 2 i + 1: u_i >= lo), 2 m: sigma >= 0 (phase 2), then two per state row k
+ * (upper, lower), its prediction rows[k] . u + fx . x normalised. */
+static FJ_REAL FJ_NAME(fj_sc_slack)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], FJ_REAL lo, FJ_REAL hi,
+                                    const FJ_REAL *xs, int phase, int c)
+{
+    const int m = jt->n_moves;
+    FJ_REAL s;
+    if (c < (2 * m)) {
+        const int i = c / 2;
+        s = ((c % 2) == 0) ? (hi - xs[i]) : (xs[i] - lo);
+    } else if (c == (2 * m)) {
+        s = xs[m];
+    } else {
+        const int k = (c - (2 * m) - 1) / 2;
+        const FJ_REAL *row = &jt->sc_rows[k * m];
+        const FJ_REAL *dat = &jt->sc_data[k * FJ_SC_DATA];
+        FJ_REAL acc = row[0] * xs[0];
+        int b;
+        for (b = 1; b < m; ++b) {
+            acc += row[b] * xs[b];
+        }
+        acc += (dat[0] * x[0]) + (dat[1] * x[1]);
+        s = (((c - (2 * m) - 1) % 2) == 0) ? (dat[3] - acc) : (acc - dat[2]);
+        if (phase == 2) {
+            s += dat[4] * xs[m];
+        }
+    }
+    return s;
+}
+
+/* Dual active-set method of Goldfarb and Idnani on the box and the state rows (SPEC section
+ * 11), for min 1/2 u'Au + g'u, A = 2H: u holds the unconstrained optimum on entry and the
+ * solution on return. It keeps, for the working set W of n_W constraints with normals N (in
+ * the form n . x >= d), the reduced inverse Hessian Hm = A^-1 - A^-1 N S^-1 N' A^-1 (n x n),
+ * N* = S^-1 N' A^-1 (n_W x n) and S^-1 (n_W x n_W), S = N' A^-1 N; each change is a rank-one
+ * update of the three, O(n^2). Phase 1 is the hard problem. A violated constraint whose normal
+ * lies in the span of W (Hm n = 0) while no multiplier can give way proves it infeasible; phase
+ * 2 then solves the relaxation with one shared slack sigma (bounds widened by sigma times their
+ * scale, cost w sigma + rho sigma^2) from scratch, n = m + 1, with the changes left. At most
+ * jt->iterations changes in all. Once phase 1 ends, one step of iterative refinement from the
+ * gradient g = G corrects the rounding of the updates (not in phase 2, whose multipliers are of
+ * the order of w and would swamp it). *relaxed: 1 when phase 2 ended with
+ * sigma > 0.
+ * scratch from 4 m on: Hm, N*, S^-1 ((m+1)^2 each), xs, z, r, lam, nv (m+1 each), then one flag
+ * per constraint (2 m + 1 + 2 rows). Returns the number of changes. */
+static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], FJ_REAL lo, FJ_REAL hi,
+                                 FJ_REAL *u, const FJ_REAL *g, FJ_REAL *scratch, int *relaxed)
+{
+    const int m = jt->n_moves;
+    const int n1 = m + 1;
+    const int ncon = (2 * m) + 1 + (2 * jt->sc_count);
+    const FJ_REAL zero = (FJ_REAL)0;
+    const FJ_REAL one = (FJ_REAL)1;
+    FJ_REAL *hm = &scratch[4 * m];
+    FJ_REAL *ns = &hm[n1 * n1];
+    FJ_REAL *si = &ns[n1 * n1];
+    FJ_REAL *xs = &si[n1 * n1];
+    FJ_REAL *z = &xs[n1];
+    FJ_REAL *r = &z[n1];
+    FJ_REAL *lam = &r[n1];
+    FJ_REAL *nv = &lam[n1];
+    FJ_REAL *act = &nv[n1]; /* 1: constraint c is in W */
+    int work[FJ_MAX_MOVES + 1];
+    int changes = 0;
+    int phase = 1;
+    int done = 0;
+    int a;
+    int b;
+    int j;
+
+    *relaxed = 0;
+    while (done == 0) {
+        const int n = (phase == 1) ? m : n1;
+        int k = 0;
+        int infeasible = 0;
+        int searching = 1;
+        for (a = 0; a < n; ++a) {
+            xs[a] = (a < m) ? u[a] : -(jt->sc_weight / jt->sc_rho2);
+            for (b = 0; b < n; ++b) {
+                hm[(a * n1) + b] = ((a < m) && (b < m)) ? jt->hinv[(a * m) + b] : zero;
+            }
+        }
+        if (phase == 2) {
+            hm[(m * n1) + m] = jt->sc_inv_rho2;
+        }
+        for (a = 0; a < ncon; ++a) {
+            act[a] = zero;
+        }
+        while ((searching != 0) && (changes < jt->iterations)) {
+            FJ_REAL best = -jt->tol;
+            FJ_REAL lam_p = zero;
+            int p = -1;
+            int added = 0;
+            int c;
+            for (c = 0; c < ncon; ++c) {
+                if (!(((c == (2 * m)) && (phase == 1)) || (act[c] != zero))) {
+                    const FJ_REAL s = FJ_NAME(fj_sc_slack)(jt, x, lo, hi, xs, phase, c);
+                    if (s < best) {
+                        best = s;
+                        p = c;
+                    }
+                }
+            }
+            if (p < 0) {
+                searching = 0;
+            }
+            while ((searching != 0) && (added == 0) && (changes < jt->iterations)) {
+                FJ_REAL delta;
+                FJ_REAL qn;
+                FJ_REAL t1 = zero;
+                FJ_REAL step;
+                int blk = -1;
+                int full;
+                int add = 0;
+                if (p <= (2 * m)) { /* a bound; sigma >= 0 is the lower bound of variable m */
+                    const int i = (p < (2 * m)) ? (p / 2) : m;
+                    const FJ_REAL sg = ((p < (2 * m)) && ((p % 2) == 0)) ? -one : one;
+                    for (a = 0; a < n; ++a) {
+                        z[a] = sg * hm[(a * n1) + i];
+                    }
+                    for (j = 0; j < k; ++j) {
+                        r[j] = sg * ns[(j * n1) + i];
+                    }
+                    delta = sg * z[i];
+                    qn = (i < m) ? jt->hinv[(i * m) + i] : jt->sc_inv_rho2;
+                } else {
+                    const int kr = (p - (2 * m) - 1) / 2;
+                    const FJ_REAL *row = &jt->sc_rows[kr * m];
+                    const int upper = (((p - (2 * m) - 1) % 2) == 0) ? 1 : 0;
+                    for (b = 0; b < m; ++b) {
+                        nv[b] = (upper != 0) ? -row[b] : row[b];
+                    }
+                    if (phase == 2) {
+                        nv[m] = jt->sc_data[(kr * FJ_SC_DATA) + 4];
+                    }
+                    for (a = 0; a < n; ++a) {
+                        const FJ_REAL *hr = &hm[a * n1];
+                        FJ_REAL acc = hr[0] * nv[0];
+                        for (b = 1; b < n; ++b) {
+                            acc += hr[b] * nv[b];
+                        }
+                        z[a] = acc;
+                    }
+                    for (j = 0; j < k; ++j) {
+                        const FJ_REAL *nr = &ns[j * n1];
+                        FJ_REAL acc = nr[0] * nv[0];
+                        for (b = 1; b < n; ++b) {
+                            acc += nr[b] * nv[b];
+                        }
+                        r[j] = acc;
+                    }
+                    delta = z[0] * nv[0];
+                    for (b = 1; b < n; ++b) {
+                        delta += z[b] * nv[b];
+                    }
+                    qn = jt->sc_data[(kr * FJ_SC_DATA) + ((phase == 1) ? 5 : 6)];
+                }
+                for (j = 0; j < k; ++j) {
+                    if (r[j] > zero) {
+                        const FJ_REAL ratio = lam[j] / r[j];
+                        if ((blk < 0) || (ratio < t1)) {
+                            t1 = ratio;
+                            blk = j;
+                        }
+                    }
+                }
+                full = ((k < n) && (delta > (jt->sc_rtol * qn))) ? 1 : 0;
+                if ((full == 0) && (blk < 0)) {
+                    infeasible = 1;
+                    searching = 0;
+                } else {
+                    step = t1;
+                    if (full != 0) {
+                        const FJ_REAL t2 = -FJ_NAME(fj_sc_slack)(jt, x, lo, hi, xs, phase, p) / delta;
+                        if ((blk < 0) || (t2 <= t1)) {
+                            step = t2;
+                            add = 1;
+                        }
+                    }
+                    ++changes;
+                    if (full != 0) {
+                        for (a = 0; a < n; ++a) {
+                            xs[a] += step * z[a];
+                        }
+                    }
+                    for (j = 0; j < k; ++j) {
+                        lam[j] -= step * r[j];
+                    }
+                    lam_p += step;
+                    if (add != 0) {
+                        /* z, r become z / delta, r / delta in place: Hm -= z z'/delta, N* rows
+                         * -= r z'/delta, a new row z'/delta, S^-1 bordered */
+                        for (b = 0; b < n; ++b) {
+                            nv[b] = z[b] / delta;
+                        }
+                        for (a = 0; a < n; ++a) {
+                            for (b = 0; b < n; ++b) {
+                                hm[(a * n1) + b] -= z[a] * nv[b];
+                            }
+                        }
+                        for (j = 0; j < k; ++j) {
+                            for (b = 0; b < n; ++b) {
+                                ns[(j * n1) + b] -= r[j] * nv[b];
+                            }
+                        }
+                        for (b = 0; b < n; ++b) {
+                            ns[(k * n1) + b] = nv[b];
+                        }
+                        for (j = 0; j < k; ++j) {
+                            z[j] = r[j] / delta;
+                        }
+                        for (a = 0; a < k; ++a) {
+                            for (b = 0; b < k; ++b) {
+                                si[(a * n1) + b] += r[a] * z[b];
+                            }
+                        }
+                        for (a = 0; a < k; ++a) {
+                            si[(a * n1) + k] = -z[a];
+                            si[(k * n1) + a] = -z[a];
+                        }
+                        si[(k * n1) + k] = one / delta;
+                        work[k] = p;
+                        lam[k] = lam_p;
+                        act[p] = one;
+                        if (p < (2 * m)) {
+                            xs[p / 2] = ((p % 2) == 0) ? hi : lo;
+                        } else if (p == (2 * m)) {
+                            xs[m] = zero;
+                        } else {
+                            /* a state row holds where the step put it */
+                        }
+                        ++k;
+                        added = 1;
+                    } else {
+                        /* drop entry blk: Hm += v v'/sig, N* rows -= S^-1_{j,blk} v/sig, S^-1
+                         * downdated; then the last entry takes its place */
+                        const FJ_REAL sig = si[(blk * n1) + blk];
+                        const int last = k - 1;
+                        for (b = 0; b < n; ++b) {
+                            nv[b] = ns[(blk * n1) + b];
+                            z[b] = nv[b] / sig;
+                        }
+                        for (a = 0; a < n; ++a) {
+                            for (b = 0; b < n; ++b) {
+                                hm[(a * n1) + b] += nv[a] * z[b];
+                            }
+                        }
+                        for (j = 0; j < k; ++j) {
+                            r[j] = si[(j * n1) + blk];
+                        }
+                        for (j = 0; j < k; ++j) {
+                            if (j != blk) {
+                                const FJ_REAL cj = r[j] / sig;
+                                for (b = 0; b < n; ++b) {
+                                    ns[(j * n1) + b] -= cj * nv[b];
+                                }
+                                for (b = 0; b < k; ++b) {
+                                    if (b != blk) {
+                                        si[(j * n1) + b] -= r[j] * (si[(blk * n1) + b] / sig);
+                                    }
+                                }
+                            }
+                        }
+                        act[work[blk]] = zero;
+                        if (blk != last) {
+                            for (b = 0; b < n; ++b) {
+                                ns[(blk * n1) + b] = ns[(last * n1) + b];
+                            }
+                            for (j = 0; j < k; ++j) {
+                                si[(blk * n1) + j] = si[(last * n1) + j];
+                            }
+                            for (j = 0; j < k; ++j) {
+                                si[(j * n1) + blk] = si[(j * n1) + last];
+                            }
+                            si[(blk * n1) + blk] = si[(last * n1) + last];
+                            work[blk] = work[last];
+                            lam[blk] = lam[last];
+                        }
+                        --k;
+                    }
+                }
+            }
+        }
+        if ((infeasible != 0) && (phase == 1)) {
+            phase = 2;
+        } else {
+            done = 1;
+            if ((infeasible == 0) && (k > 0) && (phase == 1)) {
+                /* one step of iterative refinement on the final working set, from G:
+                 * x += -N*' s_W - Hm (A x + g), s_W the slacks of the working set (in r),
+                 * A x + g in z, the step in nv */
+                for (j = 0; j < k; ++j) {
+                    r[j] = FJ_NAME(fj_sc_slack)(jt, x, lo, hi, xs, phase, work[j]);
+                }
+                for (a = 0; a < n; ++a) {
+                    FJ_REAL acc;
+                    if (a < m) {
+                        const FJ_REAL *hr = &jt->hs[a * m];
+                        acc = g[a];
+                        for (b = 0; b < m; ++b) {
+                            acc += hr[b] * xs[b];
+                        }
+                    } else {
+                        acc = jt->sc_weight + (jt->sc_rho2 * xs[m]);
+                    }
+                    z[a] = acc;
+                }
+                for (a = 0; a < n; ++a) {
+                    FJ_REAL acc = zero;
+                    for (j = 0; j < k; ++j) {
+                        acc -= ns[(j * n1) + a] * r[j];
+                    }
+                    for (b = 0; b < n; ++b) {
+                        acc -= hm[(a * n1) + b] * z[b];
+                    }
+                    nv[a] = acc;
+                }
+                for (a = 0; a < n; ++a) {
+                    xs[a] += nv[a];
+                }
+                for (j = 0; j < k; ++j) {
+                    const int c = work[j];
+                    if (c < (2 * m)) {
+                        xs[c / 2] = ((c % 2) == 0) ? hi : lo;
+                    } else if (c == (2 * m)) {
+                        xs[m] = zero;
+                    } else {
+                        /* a state row: the step above */
+                    }
+                }
+            }
+        }
+    }
+    if ((phase == 2) && (xs[m] > zero)) {
+        *relaxed = 1;
+    }
+    for (a = 0; a < m; ++a) {
+        u[a] = FJ_NAME(fj_clip)(xs[a], lo, hi);
+    }
+    return changes;
+}
+#endif /* FJ_WITH_ACTIVE_SET */
+
 int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const FJ_REAL x_d[2],
                           FJ_REAL lo, FJ_REAL hi, FJ_REAL *u, FJ_REAL *scratch, int *iterations)
 {
@@ -527,6 +872,13 @@ int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const
             inside = 0;
         }
     }
+#if FJ_WITH_ACTIVE_SET
+    for (i = 0; (i < (2 * jt->sc_count)) && (inside != 0); ++i) { /* and the state rows */
+        if (!(FJ_NAME(fj_sc_slack)(jt, x, lo, hi, y, 1, (2 * m) + 1 + i) >= -jt->tol)) {
+            inside = 0;
+        }
+    }
+#endif
     if (inside != 0) {
         for (i = 0; i < m; ++i) {
             u[i] = y[i];
@@ -534,6 +886,17 @@ int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const
         *iterations = 0;
         status = FJ_STATUS_UNCONSTRAINED;
     }
+#if FJ_WITH_ACTIVE_SET
+    else if (jt->sc_count > 0) { /* state rows: the general dual active-set method */
+        int relaxed;
+        for (i = 0; i < m; ++i) {
+            u[i] = y[i];
+        }
+        FJ_NAME(fj_affine)(jt, jt->gx, jt->gr, x, x_d, y); /* G, for the refinement */
+        *iterations = FJ_NAME(fj_state_das)(jt, x, lo, hi, u, y, scratch, &relaxed);
+        status = (relaxed != 0) ? FJ_STATUS_STATE_BOUND_RELAXED : FJ_STATUS_CONSTRAINED;
+    }
+#endif
 #if FJ_WITH_ACTIVE_SET || FJ_WITH_EXPLICIT
     else if (jt->method != FJ_METHOD_FAST_GRADIENT) { /* active set (also solve_qp of the explicit law) */
         for (i = 0; i < m; ++i) {
@@ -807,7 +1170,8 @@ void FJ_NAME(fj_mpc_step)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL 
         }
     }
     if (observer != 0) {
-        if ((res->status >= FJ_STATUS_BAD_INPUT) || (FJ_NAME(fj_finite)(tau_f_hat) == 0)) {
+        if (((res->status >= FJ_STATUS_BAD_INPUT) && (res->status <= FJ_STATUS_BAD_ARGUMENT)) ||
+            (FJ_NAME(fj_finite)(tau_f_hat) == 0)) {
             FJ_NAME(fj_dob_reset)(dob);
             tau_f_hat = (FJ_REAL)0;
         } else {

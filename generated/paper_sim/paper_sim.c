@@ -211,6 +211,13 @@ static const fj_joint_f64 paper_sim_joints[PAPER_SIM_NUM_JOINTS] = {
         .xp_nodes = NULL,
         .xp_laws = NULL,
         .xp_half = NULL,
+        .sc_count = 0,
+        .sc_weight = 0.0,
+        .sc_rho2 = 1.0,
+        .sc_inv_rho2 = 1.0,
+        .sc_rtol = 0.0,
+        .sc_rows = NULL,
+        .sc_data = NULL,
     },
 };
 

@@ -61,6 +61,7 @@ extern "C" {
 #define PAPER_SIM_STATUS_BAD_INPUT 2
 #define PAPER_SIM_STATUS_NUMERIC 3
 #define PAPER_SIM_STATUS_BAD_ARGUMENT 4
+#define PAPER_SIM_STATUS_STATE_BOUND_RELAXED 5
 
 /** Real type of every input, output and table (double). */
 typedef double paper_sim_real;

@@ -62,6 +62,7 @@ extern "C" {
 #define TESTBED_STATUS_BAD_INPUT 2
 #define TESTBED_STATUS_NUMERIC 3
 #define TESTBED_STATUS_BAD_ARGUMENT 4
+#define TESTBED_STATUS_STATE_BOUND_RELAXED 5
 
 /** Real type of every input, output and table (float). */
 typedef float testbed_real;

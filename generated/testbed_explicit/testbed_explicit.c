@@ -344,6 +344,13 @@ static const fj_joint_f32 testbed_explicit_joints[TESTBED_EXPLICIT_NUM_JOINTS] =
         .xp_nodes = testbed_explicit_j1_xp_nodes,
         .xp_laws = testbed_explicit_j1_xp_laws,
         .xp_half = testbed_explicit_j1_xp_half,
+        .sc_count = 0,
+        .sc_weight = 0.0f,
+        .sc_rho2 = 1.0f,
+        .sc_inv_rho2 = 1.0f,
+        .sc_rtol = 0.0f,
+        .sc_rows = NULL,
+        .sc_data = NULL,
     },
 };
 

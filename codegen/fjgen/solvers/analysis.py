@@ -348,3 +348,103 @@ def fgm_budget(
         else:
             hi = mid
     return hi
+
+
+#: Most changes the state-row active set may take when the generator chooses its budget.
+STATE_CAP_PER_CONSTRAINT = 4
+
+
+def state_inputs(joint: JointConfig) -> np.ndarray:
+    """The instances of the state-row analysis, (k, 6): the 400 random QPs of the accuracy figure
+    plus 400 ticks inside the state bounds' reach (``tau``, ``tau_d`` within 1.2 times the torque
+    bound, ``tau'`` within 1.2 times its bound or the natural frequency times the torque bound).
+    The box kinds' 6x-spread instances are left out: a joint torque of several times the gearbox
+    rating is not a state the bound is for (there, float moves differ from double by up to
+    1.5e-2 Nm on the testbed)."""
+    sc = joint.mpc.constraints
+    base = random_inputs([joint], 400, 1)[:, :, 0]
+    near = random_inputs([joint], 400, 3)[:, :, 0]
+    if sc is not None and sc.tau is not None:
+        rng = np.random.default_rng(3)
+        span = max(abs(sc.tau[0]), abs(sc.tau[1]))
+        near[:, 0] = rng.uniform(-1.2, 1.2, len(near)) * span
+        near[:, 2] = rng.uniform(-1.2, 1.2, len(near)) * span
+        w = float(np.sqrt(joint.stiffness / joint.motor_inertia))
+        rate = max(abs(sc.tau_dot[0]), abs(sc.tau_dot[1])) if sc.tau_dot is not None else w * span
+        near[:, 1] = rng.uniform(-1.2, 1.2, len(near)) * rate
+    return np.concatenate([base, near])
+
+
+STATE_SET = (
+    "400 random QPs as for the accuracy figure (seed 1) plus 400 with tau, tau_d within 1.2 times "
+    "the torque bound (seed 3); cold start, twin of the C solver in the target precision"
+)
+
+
+def choose_state_solver(
+    joint: JointConfig,
+    config: Config,
+    tables_at: Callable[[Any, int], SolverTables],
+) -> tuple[SolverChoice, SolverTables, AccuracyReport]:
+    """Budget of the active set with state rows (SPEC section 11; the only kind that takes them).
+
+    ``tables_at(dtype, budget)`` gives the tables with their rows. The twin in the target
+    precision runs on :func:`state_inputs` with a generous cap; the budget is the most changes
+    any instance needed plus a quarter (at least two). The first-move error is measured against
+    the same method in double precision run to completion (the tests check that one against
+    qpOASES with the slack written out).
+    """
+    if config.solver.method == "explicit":
+        raise ExplicitNotUsed("the explicit law does not take mpc.constraints yet; use active_set or auto")
+    m = joint.mpc.moves
+    sc = joint.mpc.constraints
+    assert sc is not None
+    rows = len(sc.steps) * ((sc.tau is not None) + (sc.tau_dot is not None))
+    fixed = config.solver.iterations
+    cap = fixed if fixed is not None else STATE_CAP_PER_CONSTRAINT * (2 * m + 1 + 2 * rows)
+    dtype = np.dtype(np.float32 if config.precision == "float" else np.float64)
+    inputs = state_inputs(joint)
+    probe = tables_at(dtype, cap)
+    exact = tables_at(np.dtype(np.float64), 10 * cap)
+    changes, first = _state_run(probe, joint, inputs)
+    most = int(changes.max())
+    budget = fixed if fixed is not None else min(MAX_ITERATIONS, most + max(2, -(-most // 4)))
+    t = replace(probe, iterations=budget)
+    changes, first = _state_run(t, joint, inputs)
+    ref_changes, ref_first = _state_run(exact, joint, inputs)
+    errors = np.abs(first - ref_first)
+    constrained = np.flatnonzero(ref_changes > 0)
+    acc = AccuracyReport(
+        samples=len(inputs),
+        constrained_samples=int(constrained.size),
+        worst_first_move_error=float(errors.max()),
+        p95_first_move_error=float(np.percentile(errors[constrained], 95)) if constrained.size else 0.0,
+        method=(
+            STATE_SET + "; against the same method in double precision run to completion (checked "
+            "against qpOASES with the slack written out by tests/test_state_constraints.py)"
+        ),
+    )
+    ch = SolverChoice(
+        "active_set",
+        budget,
+        0,
+        "config" if fixed is not None else "analysis",
+        most,
+        0,
+        0,
+        STATE_SET,
+        notes=(
+            f"state rows: {rows} bounded predictions; at most {most} changes on the instances"
+            + (f" (cap {cap})" if fixed is None else ""),
+        ),
+    )
+    return ch, t, acc
+
+
+def _state_run(t: SolverTables, joint: JointConfig, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Changes and first moves of the state-row twin on ``inputs`` (k, 6), cold started."""
+    dt = t.dtype
+    xt, xdt = inputs[:, 0:2].astype(dt), inputs[:, 2:4].astype(dt)
+    lo, hi = twin.input_bounds(dt, joint.tau_m_min, joint.tau_m_max, inputs[:, 4])
+    out, used = twin.solve(t, xt.T, xdt.T, lo, hi, np.zeros((t.hs.shape[0], len(inputs)), dt))
+    return np.asarray(used), np.asarray(out[0], float)

@@ -111,12 +111,28 @@ class SolverTables:
     xp_free_law: int = -1  #: the law of the unconstrained region (status UNCONSTRAINED), -1: none
     xp_limits: tuple[Any, Any] | None = None  #: (tau_m_min, tau_m_max) in the target precision
     xp_half: np.ndarray | None = None  #: (d,): theta with xp_half . theta > 0 is mirrored first
+    # state rows (SPEC section 11; active set only): row k bounds the prediction sc_rows[k] . U +
+    # sc_data[k, :2] . x to [sc_data[k, 2], sc_data[k, 3]], all divided by the row's norm
+    sc_rows: np.ndarray | None = None  #: (rows, M), unit norm
+    #: (rows, 7): fx (2), lo, hi, scale of the slack, n' A^-1 n in phase 1 and in phase 2
+    sc_data: np.ndarray | None = None
+    sc_weight: Any = 0.0  #: weight w of the shared slack sigma
+    sc_rho2: Any = 1.0  #: 2 rho, the Hessian entry of sigma
+    sc_inv_rho2: Any = 1.0  #: 1 / (2 rho)
+    sc_rtol: Any = 0.0  #: H n . n below sc_rtol n' A^-1 n counts as zero (a dependent row)
 
     @property
     def scratch_len(self) -> int:
         """Reals of scratch the C solve needs (FJ_SCRATCH_LEN / FJ_SCRATCH_LEN_AS)."""
         m = self.hs.shape[0]
+        if self.sc_count:
+            return 4 * m + 3 * (m + 1) ** 2 + 5 * (m + 1) + 2 * m + 1 + 2 * self.sc_count
         return 4 * m if self.method == "fast_gradient" else 8 * m + m * m
+
+    @property
+    def sc_count(self) -> int:
+        """Number of state rows (0: none)."""
+        return 0 if self.sc_rows is None else int(self.sc_rows.shape[0])
 
     @property
     def xp_dim(self) -> int:
@@ -256,4 +272,64 @@ def explicit_tables(
         xp_free_law=law_index.get(free_law, -1),
         xp_limits=(dt.type(tau_m_min), dt.type(tau_m_max)),
         xp_half=None if tree.half is None else np.asarray(tree.half, dtype=dt),
+    )
+
+
+#: Weight of the relaxation when ``weight: auto``: a slack of one full half-width costs this many
+#: times the largest cost change one move across the whole input range can make.
+AUTO_WEIGHT_FACTOR = 100.0
+#: rho of the relaxation, relative to w: at sigma = 1 the quadratic term adds 0.1 % of w.
+RHO_OF_WEIGHT = 1e-3
+
+
+def state_row_tables(
+    tables: SolverTables,
+    f_x: np.ndarray,
+    f_u: np.ndarray,
+    p: np.ndarray,
+    h: np.ndarray,
+    tau: tuple[float, float] | None,
+    tau_dot: tuple[float, float] | None,
+    steps: tuple[int, ...],
+    weight: float | None,
+    input_span: float,
+) -> SolverTables:
+    """``tables`` (active set) with the state rows of SPEC section 11 added.
+
+    One row per bounded quantity and step j (predicted tau is row 2 (j - 1) of ``F_x x + F_u P U``,
+    tau' the next), divided by the norm of its move coefficients so every constraint normal has
+    unit length. The slack's scale is the bound's half-width. ``weight`` None: AUTO_WEIGHT_FACTOR
+    times lambda_max(2H) times the square of ``input_span`` (tau_m_max - tau_m_min).
+    """
+    dt = tables.dtype
+    fup = f_u @ p
+    a = 2.0 * h
+    ainv = np.linalg.inv(a)
+    if weight is None:
+        weight = AUTO_WEIGHT_FACTOR * float(np.max(np.linalg.eigvalsh(a))) * input_span**2
+    rho2 = 2.0 * RHO_OF_WEIGHT * weight
+    rows, data = [], []
+    for j in steps:
+        for comp, bound in ((0, tau), (1, tau_dot)):
+            if bound is None:
+                continue
+            r = 2 * (j - 1) + comp
+            e = fup[r]
+            nrm = float(np.linalg.norm(e))
+            en = e / nrm
+            half = 0.5 * (bound[1] - bound[0])
+            q1 = float(en @ ainv @ en)
+            scale = half / nrm
+            rows.append(en)
+            data.append([f_x[r, 0] / nrm, f_x[r, 1] / nrm, bound[0] / nrm, bound[1] / nrm, scale, q1,
+                         q1 + scale * scale / rho2])
+    eps = float(np.finfo(dt).eps)
+    return replace(
+        tables,
+        sc_rows=np.array(rows).astype(dt),
+        sc_data=np.array(data).astype(dt),
+        sc_weight=dt.type(weight),
+        sc_rho2=dt.type(rho2),
+        sc_inv_rho2=dt.type(1.0 / rho2),
+        sc_rtol=dt.type(1e3 * eps),
     )

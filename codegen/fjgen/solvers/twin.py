@@ -150,10 +150,12 @@ def solve(
     lo: np.ndarray | float,
     hi: np.ndarray | float,
     u0: np.ndarray,
+    statuses: list[int] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Numpy twin of ``fj_mpc_solve`` (fast path, then the fixed-budget FGM) for one or many QPs.
 
     Returns the move vectors (M,) or (M, k) and the iterations used per QP (0 on the fast path).
+    With state rows, ``statuses`` (a list) receives the status of each QP.
     """
     dt = t.dtype
     x = np.asarray(x, dt)
@@ -176,6 +178,8 @@ def solve(
                 t, x[:, col], xd[:, col], lo_b[col], hi_b[col], lo_m, hi_m, out[:, col]
             )
         return out, used
+    if t.method == "active_set" and t.sc_count:
+        return _solve_state(t, x, xd, lo_t, hi_t, unc, inside, statuses)
     if t.method == "active_set":
         out = np.array(unc, copy=True)
         gv = affine(t.gx, t.gr, x, xd, t.natural)
@@ -195,6 +199,48 @@ def solve(
     out = np.where(inside, unc, z)
     used = np.where(inside, 0, t.iterations)
     return out, used
+
+
+def state_rows_met(t: SolverTables, x: np.ndarray, lo: Any, hi: Any, u: np.ndarray) -> bool:
+    """The fast path's test of the state rows at ``u`` (``fj_sc_slack`` of every row >= -tol)."""
+    assert t.sc_rows is not None and t.sc_data is not None and t.tol is not None
+    m = t.hs.shape[0]
+    rows, data = t.sc_rows, t.sc_data
+    with np.errstate(all="ignore"):
+        for k in range(t.sc_count):
+            acc = rows[k, 0] * u[0]
+            for b in range(1, m):
+                acc = acc + rows[k, b] * u[b]
+            acc = acc + (data[k, 0] * x[0] + data[k, 1] * x[1])
+            if not (data[k, 3] - acc >= -t.tol and acc - data[k, 2] >= -t.tol):
+                return False
+    return True
+
+
+def _solve_state(t: SolverTables, x, xd, lo_t, hi_t, unc, inside, statuses):
+    """``fj_mpc_solve`` with state rows, one QP per column; ``statuses`` receives each status."""
+    out = np.array(unc, copy=True)
+    batch = out.ndim == 2
+    count = out.shape[1] if batch else 1
+    used = np.zeros(count, dtype=int)
+    lo_b = np.broadcast_to(lo_t, (count,))
+    hi_b = np.broadcast_to(hi_t, (count,))
+    ins = np.broadcast_to(inside, (count,))
+    for n in range(count):
+        xc = x[:, n] if batch else x
+        uc = out[:, n] if batch else out
+        status = STATUS_UNCONSTRAINED
+        if not (ins[n] and state_rows_met(t, xc, lo_b[n], hi_b[n], uc)):
+            gc = affine(t.gx, t.gr, xc, xd[:, n] if batch else xd, t.natural)
+            sol, used[n], relaxed = state_das(t, lo_b[n], hi_b[n], uc, xc, gc)
+            if batch:
+                out[:, n] = sol
+            else:
+                out = sol
+            status = STATUS_STATE_BOUND_RELAXED if relaxed else STATUS_CONSTRAINED
+        if statuses is not None:
+            statuses.append(status)
+    return out, (used if batch else np.asarray(used[0]))
 
 
 def _explicit_first(t: SolverTables, x: Any, xd: Any, lo: Any, hi: Any, lo_m: Any, hi_m: Any, u: np.ndarray):
@@ -373,10 +419,238 @@ def box_das(
     return clip(u, lo, hi), changes
 
 
+def state_das(
+    t: SolverTables, lo: Any, hi: Any, u_star: np.ndarray, x: np.ndarray, g: np.ndarray
+) -> tuple[np.ndarray, int, bool]:
+    """Twin of ``fj_state_das``: the dual active-set method of Goldfarb and Idnani on the box and
+    the state rows, in the C code's operations, order and precision (every sum left to right).
+
+    Phase 1 solves the hard problem from the unconstrained optimum ``u_star``. When a violated
+    row cannot be added (its normal lies in the span of the working set and no multiplier can
+    give way) the hard problem is infeasible, and phase 2 solves the relaxation with the shared
+    slack sigma (SPEC section 11) from scratch, with the changes left. Returns (moves, changes,
+    relaxed).
+    """
+    assert t.hinv is not None and t.tol is not None and t.sc_rows is not None and t.sc_data is not None
+    dt = t.dtype
+    f = dt.type
+    zero = f(0)
+    m = t.hinv.shape[0]
+    nr = t.sc_rows.shape[0]
+    lo = f(lo)
+    hi = f(hi)
+    tol = f(t.tol)
+    rtol = f(t.sc_rtol)
+    rows = t.sc_rows
+    data = t.sc_data
+    # the predicted values' offsets b_k = fx . x
+    off = [data[k, 0] * x[0] + data[k, 1] * x[1] for k in range(nr)]
+    changes = 0
+    phase = 1
+    relaxed = False
+    with np.errstate(all="ignore"):
+        while True:
+            n = m if phase == 1 else m + 1
+            xs = [f(v) for v in u_star] + ([-(t.sc_weight / t.sc_rho2)] if phase == 2 else [])
+            hm = [[f(t.hinv[a, b]) if (a < m and b < m) else zero for b in range(n)] for a in range(n)]
+            if phase == 2:
+                hm[m][m] = f(t.sc_inv_rho2)
+            ns: list[list[Any]] = []
+            si: list[list[Any]] = [[zero] * (m + 1) for _ in range(m + 1)]
+            work: list[int] = []
+            lam: list[Any] = []
+            infeasible = False
+
+            def slack(c: int, xs: list[Any] = xs, phase: int = phase) -> Any:
+                if c < 2 * m:
+                    return (hi - xs[c >> 1]) if (c & 1) == 0 else (xs[c >> 1] - lo)
+                if c == 2 * m:
+                    return xs[m]
+                k = (c - 2 * m - 1) >> 1
+                acc = rows[k, 0] * xs[0]
+                for b in range(1, m):
+                    acc = acc + rows[k, b] * xs[b]
+                acc = acc + off[k]
+                s = (data[k, 3] - acc) if ((c - 2 * m - 1) & 1) == 0 else (acc - data[k, 2])
+                if phase == 2:
+                    s = s + data[k, 4] * xs[m]
+                return s
+
+            def normal(c: int, phase: int = phase) -> list[Any]:
+                k = (c - 2 * m - 1) >> 1
+                upper = ((c - 2 * m - 1) & 1) == 0
+                nv = [(-rows[k, b] if upper else rows[k, b]) for b in range(m)]
+                if phase == 2:
+                    nv.append(data[k, 4])
+                return nv
+
+            while changes < t.iterations:
+                p = -1
+                best = -tol
+                for c in range(2 * m + 1 + 2 * nr):
+                    if (c == 2 * m and phase == 1) or c in work:
+                        continue
+                    s = slack(c)
+                    if s < best:
+                        best, p = s, c
+                if p < 0:
+                    break
+                lam_p = zero
+                added = False
+                while changes < t.iterations:
+                    k = len(work)
+                    if p <= 2 * m:  # a bound (sigma >= 0 is the lower bound of variable m)
+                        i = p >> 1 if p < 2 * m else m
+                        sg = f(-1) if (p < 2 * m and (p & 1) == 0) else f(1)
+                        z = [sg * hm[a][i] for a in range(n)]
+                        r = [sg * ns[j][i] for j in range(k)]
+                        delta = sg * z[i]
+                        qn = f(t.hinv[i, i]) if i < m else f(t.sc_inv_rho2)
+                    else:
+                        nv = normal(p)
+                        z = []
+                        for a in range(n):
+                            acc = hm[a][0] * nv[0]
+                            for b in range(1, n):
+                                acc = acc + hm[a][b] * nv[b]
+                            z.append(acc)
+                        r = []
+                        for j in range(k):
+                            acc = ns[j][0] * nv[0]
+                            for b in range(1, n):
+                                acc = acc + ns[j][b] * nv[b]
+                            r.append(acc)
+                        delta = z[0] * nv[0]
+                        for b in range(1, n):
+                            delta = delta + z[b] * nv[b]
+                        kr = (p - 2 * m - 1) >> 1
+                        qn = data[kr, 5] if phase == 1 else data[kr, 6]
+                    t1 = zero
+                    blk = -1
+                    for j in range(k):
+                        if r[j] > zero:
+                            ratio = lam[j] / r[j]
+                            if blk < 0 or ratio < t1:
+                                t1, blk = ratio, j
+                    full = k < n and delta > rtol * qn
+                    if not full and blk < 0:
+                        infeasible = True
+                        break
+                    add = False
+                    step = t1
+                    if full:
+                        t2 = -slack(p) / delta
+                        if blk < 0 or t2 <= t1:
+                            step, add = t2, True
+                    changes += 1
+                    if full:
+                        for a in range(n):
+                            xs[a] = xs[a] + step * z[a]
+                    for j in range(k):
+                        lam[j] = lam[j] - step * r[j]
+                    lam_p = lam_p + step
+                    if add:
+                        zs = [z[b] / delta for b in range(n)]
+                        for a in range(n):
+                            for b in range(n):
+                                hm[a][b] = hm[a][b] - z[a] * zs[b]
+                        for j in range(k):
+                            for b in range(n):
+                                ns[j][b] = ns[j][b] - r[j] * zs[b]
+                        ns.append(zs)
+                        rs = [r[j] / delta for j in range(k)]
+                        for a in range(k):
+                            for b in range(k):
+                                si[a][b] = si[a][b] + r[a] * rs[b]
+                        for a in range(k):
+                            si[a][k] = -rs[a]
+                            si[k][a] = -rs[a]
+                        si[k][k] = f(1) / delta
+                        work.append(p)
+                        lam.append(lam_p)
+                        if p < 2 * m:
+                            xs[p >> 1] = hi if (p & 1) == 0 else lo
+                        elif p == 2 * m:
+                            xs[m] = zero
+                        added = True
+                        break
+                    # drop the blocking entry blk, then move the last entry into its place
+                    sig = si[blk][blk]
+                    v = list(ns[blk])
+                    vs = [v[b] / sig for b in range(n)]
+                    for a in range(n):
+                        for b in range(n):
+                            hm[a][b] = hm[a][b] + v[a] * vs[b]
+                    col = [si[j][blk] for j in range(k)]
+                    rowv = [si[blk][j] / sig for j in range(k)]
+                    for j in range(k):
+                        if j != blk:
+                            cj = col[j] / sig
+                            for b in range(n):
+                                ns[j][b] = ns[j][b] - cj * v[b]
+                            for b in range(k):
+                                if b != blk:
+                                    si[j][b] = si[j][b] - col[j] * rowv[b]
+                    last = k - 1
+                    if blk != last:
+                        ns[blk] = ns[last]
+                        for j in range(k):
+                            si[blk][j] = si[last][j]
+                        for j in range(k):
+                            si[j][blk] = si[j][last]
+                        si[blk][blk] = si[last][last]
+                        work[blk] = work[last]
+                        lam[blk] = lam[last]
+                    ns.pop()
+                    work.pop()
+                    lam.pop()
+                if infeasible or not added:
+                    break
+            if infeasible and phase == 1:
+                phase = 2
+                continue
+            if not infeasible and work and phase == 1:
+                # one step of iterative refinement on the final working set, from G:
+                # x += -N*' s_W - Hm (A x + g), s_W the slacks of the working set
+                k = len(work)
+                res = [slack(c) for c in work]
+                grad = []
+                for a in range(n):
+                    if a < m:
+                        acc = g[a]
+                        for b in range(m):
+                            acc = acc + t.hs[a, b] * xs[b]
+                    else:
+                        acc = t.sc_weight + t.sc_rho2 * xs[m]
+                    grad.append(acc)
+                dx = []
+                for a in range(n):
+                    acc = zero
+                    for j in range(k):
+                        acc = acc - ns[j][a] * res[j]
+                    for b in range(n):
+                        acc = acc - hm[a][b] * grad[b]
+                    dx.append(acc)
+                for a in range(n):
+                    xs[a] = xs[a] + dx[a]
+                for c in work:
+                    if c < 2 * m:
+                        xs[c >> 1] = hi if (c & 1) == 0 else lo
+                    elif c == 2 * m:
+                        xs[m] = zero
+            break
+    u = np.array(xs[:m], dt)
+    relaxed = phase == 2 and bool(xs[m] > zero)
+    return clip(u, lo, hi), changes, relaxed
+
+
 STATUS_UNCONSTRAINED = 0
 STATUS_CONSTRAINED = 1
 STATUS_BAD_INPUT = 2
 STATUS_NUMERIC = 3
+STATUS_BAD_ARGUMENT = 4
+#: A state bound could not be met with the motor limits: the relaxation of SPEC section 11 ran.
+STATUS_STATE_BOUND_RELAXED = 5
 
 
 class DobTwin:
@@ -463,7 +737,7 @@ class StepTwin:
                     tau_f_hat = self.observer.update(theta_dot)
                 result = self._valid(x, xd, a, tau_f_hat)
             if self.observer is not None:
-                if result[3] >= STATUS_BAD_INPUT or not np.isfinite(tau_f_hat):
+                if STATUS_BAD_INPUT <= result[3] <= STATUS_BAD_ARGUMENT or not np.isfinite(tau_f_hat):
                     self.observer.reset()
                     tau_f_hat = zero
                 else:
@@ -488,12 +762,13 @@ class StepTwin:
             return tau_m, tau_m + a, 0, STATUS_UNCONSTRAINED if free else STATUS_CONSTRAINED
         lo, hi = input_bounds(self.t.dtype, self.lo_m, self.hi_m, a_q_hat, tau_f_hat)
         u0 = matvec(self.t.shift, self.u_warm) if self.warm_start else np.zeros_like(self.u_warm)
-        u, used = solve(self.t, x, xd, lo, hi, u0)
+        statuses: list[int] = []
+        u, used = solve(self.t, x, xd, lo, hi, u0, statuses)
         tau_m = u[0] - a
         if not (np.all(np.isfinite(u)) and np.isfinite(tau_m)):
             self.u_warm[:] = 0
             return self._fallback(), self.t.dtype.type(0), int(used), STATUS_NUMERIC
         if self.warm_start:
             self.u_warm[:] = u
-        status = STATUS_UNCONSTRAINED if used == 0 else STATUS_CONSTRAINED
+        status = statuses[0] if statuses else (STATUS_UNCONSTRAINED if used == 0 else STATUS_CONSTRAINED)
         return clip(np.array(tau_m), self.lo_m, self.hi_m)[()], u[0], int(used), status
