@@ -65,8 +65,9 @@ def _instances(law: Any, count: int, seed: int, rate: bool = False) -> list[dict
                 "rows": rows,
                 "rhs": rhs,
                 "scales": rng.uniform(0.5, 2.0, rhs.size),
-                "weight": float(10.0 ** rng.uniform(-2.0, 5.0)),  # small ones: below the multipliers
-                "rho": float(10.0 ** rng.uniform(-3.0, 0.0)),
+                # from below the multipliers to the size of the auto weight (3.3e9 on the testbed)
+                "weight": (weight := float(10.0 ** rng.uniform(-2.0, 10.0))),
+                "rho": weight * float(10.0 ** rng.uniform(-4.0, -2.0)),  # the generator's: 1e-3 w
                 "rate": rate,
             }
         )

@@ -118,7 +118,8 @@ def solve_soft_qp(
     ``solver="daqp"``, by DAQP; the answer is then checked against the KKT conditions with
     multipliers of our own (a non-negative least-squares fit on the constraints active at it),
     so a wrong answer raises ``RuntimeError`` instead of passing silently, as in
-    :func:`solve_box_qp`.
+    :func:`solve_box_qp`. Tested for ``w`` from 1e-2 to 1e10 with ``rho`` from 1e-4 to 1e-2
+    times ``w`` (qpOASES gives up near ``w / rho = 1e13``).
 
     Returns
     -------
@@ -176,17 +177,22 @@ def solve_soft_qp(
         u = _solve_qp(h2, g, lo, hi, e_s, b_hard, solver)
         _check_kkt(h2, g, lo, hi, e_s, b_hard, u, "hard")
         return np.clip(u, lo, hi), 0.0
-    # the soft problem in z = (U, sigma)
+    # The soft problem in z = (U, c sigma): the slack is scaled so that its curvature 2 rho / c^2
+    # is the largest of 2H (a large weight, as the auto one, otherwise makes qpOASES fail its
+    # first homotopy step), and bounded above by a widening that meets every row (any larger one
+    # only costs more).
+    c = math.sqrt(2.0 * rho / float(np.max(np.diag(h2))))
     q2 = np.zeros((m + 1, m + 1))
     q2[:m, :m] = h2
-    q2[m, m] = 2.0 * rho
-    q = np.append(g, weight)
-    a_soft = np.hstack([e_s, -np.ones((r, 1))])
+    q2[m, m] = 2.0 * rho / (c * c)
+    q = np.append(g, weight / c)
+    a_soft = np.hstack([e_s, -np.full((r, 1), 1.0 / c)])
+    enough = float(np.max(np.abs(e_s) @ reach - b_s)) + 1.0
     z_lo = np.append(lo, 0.0)
-    z_hi = np.append(hi, np.inf)
+    z_hi = np.append(hi, c * max(enough, 2.0 * sigma_min))
     z = _solve_qp(q2, q, z_lo, z_hi, a_soft, b_s, solver)
     _check_kkt(q2, q, z_lo, z_hi, a_soft, b_s, z, "soft")
-    sigma = float(z[m])
+    sigma = float(z[m]) / c
     if not sigma >= sigma_min * (1.0 - 1e-6) - FEASIBILITY_TOL * size:
         raise RuntimeError(
             f"soft QP reference: slack {sigma:.6g} below the least widening {sigma_min:.6g} of the LP"
@@ -247,11 +253,20 @@ def _solve_qp(
         return np.asarray(x, float)
     import casadi
 
+    # the objective scaled to unit size changes no answer, and keeps qpOASES' homotopy within
+    # its absolute tolerances when a weight is large
+    size = max(float(np.max(np.abs(q2))), float(np.max(np.abs(q))), 1e-300)
+    q2, q = q2 / size, q / size
     qp = casadi.conic(
         "soft",
         "qpoases",
         {"h": casadi.Sparsity.dense(n, n), "a": casadi.Sparsity.dense(b.size, n)},
-        {"printLevel": "none", "terminationTolerance": 1e-14, "error_on_fail": False},
+        {
+            "printLevel": "none",
+            "terminationTolerance": 1e-14,
+            "nWSR": 100 * (n + b.size),
+            "error_on_fail": False,
+        },
     )
     out = qp(
         h=casadi.DM(q2),
@@ -283,7 +298,8 @@ def _check_kkt(
 
     The multipliers are our own, not the solver's: the constraints within ``1e-8`` (relative)
     of their bound count as active, and a non-negative least-squares fit of ``-(Q2 z + q)`` by
-    their outward normals must leave a residual below ``1e-7`` of the gradient's size.
+    their outward normals must leave a residual below ``1e-7`` of the gradient's size, component by
+    component.
     """
     from scipy.optimize import nnls
 
@@ -304,13 +320,16 @@ def _check_kkt(
     normals = [np.eye(n)[j] for j in np.flatnonzero(z >= hi - 1e-8 * bscale)]
     normals += [-np.eye(n)[j] for j in np.flatnonzero(z <= lo + 1e-8 * bscale)]
     normals += [a[i] for i in np.flatnonzero(slack <= 1e-8 * rscale)]
-    gsize = max(1.0, float(np.max(np.abs(q))), float(np.max(np.abs(q2 @ z))))
+    # each component of the gradient against its own size (the slack's, with a large weight, is
+    # many orders above the moves')
+    gsize = np.maximum(1.0, np.maximum(np.abs(q), np.abs(q2) @ np.abs(z)))
     if normals:
-        _, residual = nnls(np.array(normals).T, -grad)
+        lam, _ = nnls(np.array(normals).T / gsize[:, None], -grad / gsize)
+        residual = float(np.max(np.abs(grad + np.array(normals).T @ lam) / gsize))
     else:
-        residual = float(np.linalg.norm(grad))
-    if not residual <= 1e-7 * gsize:
+        residual = float(np.max(np.abs(grad) / gsize))
+    if not residual <= 1e-7:
         raise RuntimeError(
             f"soft QP reference: KKT conditions not met ({what} problem: stationarity residual "
-            f"{residual:.3g} of {gsize:.3g})"
+            f"{residual:.3g} of the gradient's size)"
         )
