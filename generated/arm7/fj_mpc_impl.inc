@@ -512,6 +512,21 @@ static int FJ_NAME(fj_box_das)(const FJ_NAME(fj_joint) *jt, FJ_REAL lo, FJ_REAL 
 #endif
 
 #if FJ_WITH_ACTIVE_SET
+/* Normalised prediction of state row k at the moves xs: rows[k] . u + fx . x. */
+static FJ_REAL FJ_NAME(fj_sc_pred)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const FJ_REAL *xs, int k)
+{
+    const int m = jt->n_moves;
+    const FJ_REAL *row = &jt->sc_rows[k * m];
+    const FJ_REAL *dat = &jt->sc_data[k * FJ_SC_DATA];
+    FJ_REAL acc = row[0] * xs[0];
+    int b;
+    for (b = 1; b < m; ++b) {
+        acc += row[b] * xs[b];
+    }
+    acc += (dat[0] * x[0]) + (dat[1] * x[1]);
+    return acc;
+}
+
 /* Slack (>= 0 when met) of constraint c of fj_state_das at the point xs: c < 2 m the bounds
  * (2 i: u_i <= hi, 2 i + 1: u_i >= lo), 2 m: sigma >= 0 (phase 2), then two per state row k
  * (upper, lower), its prediction rows[k] . u + fx . x normalised. */
@@ -527,14 +542,8 @@ static FJ_REAL FJ_NAME(fj_sc_slack)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x
         s = xs[m];
     } else {
         const int k = (c - (2 * m) - 1) / 2;
-        const FJ_REAL *row = &jt->sc_rows[k * m];
         const FJ_REAL *dat = &jt->sc_data[k * FJ_SC_DATA];
-        FJ_REAL acc = row[0] * xs[0];
-        int b;
-        for (b = 1; b < m; ++b) {
-            acc += row[b] * xs[b];
-        }
-        acc += (dat[0] * x[0]) + (dat[1] * x[1]);
+        const FJ_REAL acc = FJ_NAME(fj_sc_pred)(jt, x, xs, k);
         s = (((c - (2 * m) - 1) % 2) == 0) ? (dat[3] - acc) : (acc - dat[2]);
         if (phase == 2) {
             s += dat[4] * xs[m];
@@ -543,12 +552,35 @@ static FJ_REAL FJ_NAME(fj_sc_slack)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x
     return s;
 }
 
+/* 1 when state row k alone cannot be met by any moves in the box: its prediction's least value
+ * over the box lies above its upper bound, or its largest below its lower bound (by more than
+ * the tolerance). Proves the hard problem infeasible without a change. */
+static int FJ_NAME(fj_sc_row_infeasible)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], FJ_REAL lo, FJ_REAL hi,
+                                         int k)
+{
+    const int m = jt->n_moves;
+    const FJ_REAL *row = &jt->sc_rows[k * m];
+    const FJ_REAL *dat = &jt->sc_data[k * FJ_SC_DATA];
+    const FJ_REAL off = (dat[0] * x[0]) + (dat[1] * x[1]);
+    FJ_REAL vmin = (row[0] >= (FJ_REAL)0) ? (row[0] * lo) : (row[0] * hi);
+    FJ_REAL vmax = (row[0] >= (FJ_REAL)0) ? (row[0] * hi) : (row[0] * lo);
+    int b;
+    for (b = 1; b < m; ++b) {
+        vmin += (row[b] >= (FJ_REAL)0) ? (row[b] * lo) : (row[b] * hi);
+        vmax += (row[b] >= (FJ_REAL)0) ? (row[b] * hi) : (row[b] * lo);
+    }
+    vmin += off;
+    vmax += off;
+    return (((dat[3] - vmin) < -jt->tol) || ((vmax - dat[2]) < -jt->tol)) ? 1 : 0;
+}
+
 /* Dual active-set method of Goldfarb and Idnani on the box and the state rows (SPEC section
  * 11), for min 1/2 u'Au + g'u, A = 2H: u holds the unconstrained optimum on entry and the
  * solution on return. It keeps, for the working set W of n_W constraints with normals N (in
  * the form n . x >= d), the reduced inverse Hessian Hm = A^-1 - A^-1 N S^-1 N' A^-1 (n x n),
  * N* = S^-1 N' A^-1 (n_W x n) and S^-1 (n_W x n_W), S = N' A^-1 N; each change is a rank-one
- * update of the three, O(n^2). Phase 1 is the hard problem. A violated constraint whose normal
+ * update of the three, O(n^2). Phase 1 is the hard problem (skipped when one state row alone is
+ * out of reach of the box, fj_sc_row_infeasible). A violated constraint whose normal
  * lies in the span of W (Hm n = 0) while no multiplier can give way proves it infeasible; phase
  * 2 then solves the relaxation with one shared slack sigma (bounds widened by sigma times their
  * scale, cost w sigma + rho sigma^2) from scratch, n = m + 1, with the changes left. At most
@@ -584,6 +616,11 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
     int j;
 
     *relaxed = 0;
+    for (j = 0; (j < jt->sc_count) && (phase == 1); ++j) {
+        if (FJ_NAME(fj_sc_row_infeasible)(jt, x, lo, hi, j) != 0) {
+            phase = 2; /* one row alone is out of reach: straight to the relaxation */
+        }
+    }
     while (done == 0) {
         const int n = (phase == 1) ? m : n1;
         int k = 0;
@@ -607,12 +644,33 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
             int p = -1;
             int added = 0;
             int c;
-            for (c = 0; c < ncon; ++c) {
+            for (c = 0; c <= (2 * m); ++c) { /* the bounds and sigma >= 0 */
                 if (!(((c == (2 * m)) && (phase == 1)) || (act[c] != zero))) {
                     const FJ_REAL s = FJ_NAME(fj_sc_slack)(jt, x, lo, hi, xs, phase, c);
                     if (s < best) {
                         best = s;
                         p = c;
+                    }
+                }
+            }
+            for (j = 0; j < jt->sc_count; ++j) { /* each state row's prediction once, both sides */
+                const int cu = (2 * m) + 1 + (2 * j);
+                if ((act[cu] == zero) || (act[cu + 1] == zero)) {
+                    const FJ_REAL *dat = &jt->sc_data[j * FJ_SC_DATA];
+                    const FJ_REAL acc = FJ_NAME(fj_sc_pred)(jt, x, xs, j);
+                    FJ_REAL su = dat[3] - acc;
+                    FJ_REAL sl = acc - dat[2];
+                    if (phase == 2) {
+                        su += dat[4] * xs[m];
+                        sl += dat[4] * xs[m];
+                    }
+                    if ((act[cu] == zero) && (su < best)) {
+                        best = su;
+                        p = cu;
+                    }
+                    if ((act[cu + 1] == zero) && (sl < best)) {
+                        best = sl;
+                        p = cu + 1;
                     }
                 }
             }

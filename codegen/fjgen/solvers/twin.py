@@ -449,6 +449,17 @@ def state_das(
     phase = 1
     relaxed = False
     with np.errstate(all="ignore"):
+        for k in range(nr):  # fj_sc_row_infeasible: one row alone out of reach of the box
+            vmin = rows[k, 0] * lo if rows[k, 0] >= zero else rows[k, 0] * hi
+            vmax = rows[k, 0] * hi if rows[k, 0] >= zero else rows[k, 0] * lo
+            for b in range(1, m):
+                vmin = vmin + (rows[k, b] * lo if rows[k, b] >= zero else rows[k, b] * hi)
+                vmax = vmax + (rows[k, b] * hi if rows[k, b] >= zero else rows[k, b] * lo)
+            vmin = vmin + off[k]
+            vmax = vmax + off[k]
+            if data[k, 3] - vmin < -tol or vmax - data[k, 2] < -tol:
+                phase = 2
+                break
         while True:
             n = m if phase == 1 else m + 1
             xs = [f(v) for v in u_star] + ([-(t.sc_weight / t.sc_rho2)] if phase == 2 else [])
@@ -461,16 +472,19 @@ def state_das(
             lam: list[Any] = []
             infeasible = False
 
+            def pred(k: int, xs: list[Any] = xs) -> Any:
+                acc = rows[k, 0] * xs[0]
+                for b in range(1, m):
+                    acc = acc + rows[k, b] * xs[b]
+                return acc + off[k]
+
             def slack(c: int, xs: list[Any] = xs, phase: int = phase) -> Any:
                 if c < 2 * m:
                     return (hi - xs[c >> 1]) if (c & 1) == 0 else (xs[c >> 1] - lo)
                 if c == 2 * m:
                     return xs[m]
                 k = (c - 2 * m - 1) >> 1
-                acc = rows[k, 0] * xs[0]
-                for b in range(1, m):
-                    acc = acc + rows[k, b] * xs[b]
-                acc = acc + off[k]
+                acc = pred(k, xs)
                 s = (data[k, 3] - acc) if ((c - 2 * m - 1) & 1) == 0 else (acc - data[k, 2])
                 if phase == 2:
                     s = s + data[k, 4] * xs[m]
@@ -487,12 +501,26 @@ def state_das(
             while changes < t.iterations:
                 p = -1
                 best = -tol
-                for c in range(2 * m + 1 + 2 * nr):
+                for c in range(2 * m + 1):
                     if (c == 2 * m and phase == 1) or c in work:
                         continue
                     s = slack(c)
                     if s < best:
                         best, p = s, c
+                for j in range(nr):  # each state row's prediction once, both sides
+                    cu = 2 * m + 1 + 2 * j
+                    if cu in work and cu + 1 in work:
+                        continue
+                    acc = pred(j)
+                    su = data[j, 3] - acc
+                    sl = acc - data[j, 2]
+                    if phase == 2:
+                        su = su + data[j, 4] * xs[m]
+                        sl = sl + data[j, 4] * xs[m]
+                    if cu not in work and su < best:
+                        best, p = su, cu
+                    if cu + 1 not in work and sl < best:
+                        best, p = sl, cu + 1
                 if p < 0:
                     break
                 lam_p = zero
