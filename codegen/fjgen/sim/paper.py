@@ -658,9 +658,17 @@ def reproduce(out: Path, workdir: Path) -> Path:
     )
     overlay(order6, "tau_m", figs / "fig10_contact_motor_torque.png", "Fig. 10: motor torque in contact")
 
+    from . import state_study
+
+    state_lines = state_study.section(state_study.run(bed_cfg_of(), workdir), figs)
     path = out / "paper-reproduction.md"
-    path.write_text(report(numbers))
+    path.write_text(report(numbers) + "\n".join(state_lines) + "\n")
     return path
+
+
+def bed_cfg_of() -> Config:
+    """The testbed config the studies run."""
+    return load_config(ROOT / "examples" / "testbed.yaml")
 
 
 def main() -> int:

@@ -112,7 +112,8 @@ def solve_soft_qp(
     problem is feasible when ``sigma_min <= FEASIBILITY_TOL * c``, with ``c`` the largest of 1,
     ``|e_i| / s_i`` and ``sum_j |E_ij| max(|lo_j|, |hi_j|) / s_i``. In that case the hard QP is
     solved with each row widened by ``s_i sigma_min`` (zero, or within that tolerance), so a
-    solver is never handed a problem it may call infeasible by rounding.
+    solver is never handed a problem it may call infeasible by rounding (should it still, the rows
+    are widened once more by the tolerance itself).
 
     The QP itself is solved by qpOASES (through casadi, the slack an explicit variable) or, with
     ``solver="daqp"``, by DAQP; the answer is then checked against the KKT conditions with
@@ -173,7 +174,13 @@ def solve_soft_qp(
     h2 = 2.0 * h
     if sigma_min <= FEASIBILITY_TOL * size:
         b_hard = b_s + sigma_min if sigma_min > 0.0 else b_s
-        u = _solve_qp(h2, g, lo, hi, e_s, b_hard, solver)
+        try:
+            u = _solve_qp(h2, g, lo, hi, e_s, b_hard, solver)
+        except RuntimeError:
+            # on the edge of feasibility a solver's own tolerance may still call the set empty:
+            # widen once more by the feasibility tolerance itself
+            b_hard = b_hard + FEASIBILITY_TOL * size
+            u = _solve_qp(h2, g, lo, hi, e_s, b_hard, solver)
         _check_kkt(h2, g, lo, hi, e_s, b_hard, u, "hard")
         return np.clip(u, lo, hi), 0.0
     # the soft problem in z = (U, sigma)
@@ -183,10 +190,17 @@ def solve_soft_qp(
     q = np.append(g, weight)
     a_soft = np.hstack([e_s, -np.ones((r, 1))])
     z_lo = np.append(lo, 0.0)
-    z_hi = np.append(hi, np.inf)
+    # a finite upper bound on sigma that the optimum never reaches (checked below): qpOASES's
+    # homotopy can fail to start on an unbounded slack with a large weight
+    sigma_cap = 4.0 * sigma_min + size
+    z_hi = np.append(hi, sigma_cap)
     z = _solve_qp(q2, q, z_lo, z_hi, a_soft, b_s, solver)
     _check_kkt(q2, q, z_lo, z_hi, a_soft, b_s, z, "soft")
     sigma = float(z[m])
+    if not sigma < sigma_cap * (1.0 - 1e-9):
+        raise RuntimeError(
+            f"soft QP reference: the slack {sigma:.6g} reached its working cap {sigma_cap:.6g}"
+        )
     if not sigma >= sigma_min * (1.0 - 1e-6) - FEASIBILITY_TOL * size:
         raise RuntimeError(
             f"soft QP reference: slack {sigma:.6g} below the least widening {sigma_min:.6g} of the LP"
@@ -247,6 +261,10 @@ def _solve_qp(
         return np.asarray(x, float)
     import casadi
 
+    # the objective scaled to entries of order one (the same minimiser): qpOASES's homotopy can
+    # fail to start ("initial QP infeasible") on testbed-sized data (G up to 1e6)
+    f = 1.0 / max(1.0, float(np.max(np.abs(q2))), float(np.max(np.abs(q))))
+    q2, q = q2 * f, q * f
     qp = casadi.conic(
         "soft",
         "qpoases",
