@@ -112,7 +112,8 @@ def solve_soft_qp(
     problem is feasible when ``sigma_min <= FEASIBILITY_TOL * c``, with ``c`` the largest of 1,
     ``|e_i| / s_i`` and ``sum_j |E_ij| max(|lo_j|, |hi_j|) / s_i``. In that case the hard QP is
     solved with each row widened by ``s_i sigma_min`` (zero, or within that tolerance), so a
-    solver is never handed a problem it may call infeasible by rounding.
+    solver is never handed a problem it may call infeasible by rounding (should it still, the rows
+    are widened once more by the tolerance itself).
 
     The QP itself is solved by qpOASES (through casadi, the slack an explicit variable) or, with
     ``solver="daqp"``, by DAQP; the answer is then checked against the KKT conditions with
@@ -174,7 +175,13 @@ def solve_soft_qp(
     h2 = 2.0 * h
     if sigma_min <= FEASIBILITY_TOL * size:
         b_hard = b_s + sigma_min if sigma_min > 0.0 else b_s
-        u = _solve_qp(h2, g, lo, hi, e_s, b_hard, solver)
+        try:
+            u = _solve_qp(h2, g, lo, hi, e_s, b_hard, solver)
+        except RuntimeError:
+            # on the edge of feasibility a solver's own tolerance may still call the set empty:
+            # widen once more by the feasibility tolerance itself
+            b_hard = b_hard + FEASIBILITY_TOL * size
+            u = _solve_qp(h2, g, lo, hi, e_s, b_hard, solver)
         _check_kkt(h2, g, lo, hi, e_s, b_hard, u, "hard")
         return np.clip(u, lo, hi), 0.0
     # The soft problem in z = (U, c sigma): the slack is scaled so that its curvature 2 rho / c^2
@@ -189,9 +196,12 @@ def solve_soft_qp(
     a_soft = np.hstack([e_s, -np.full((r, 1), 1.0 / c)])
     enough = float(np.max(np.abs(e_s) @ reach - b_s)) + 1.0
     z_lo = np.append(lo, 0.0)
-    z_hi = np.append(hi, c * max(enough, 2.0 * sigma_min))
+    cap = c * max(enough, 2.0 * sigma_min)
+    z_hi = np.append(hi, cap)
     z = _solve_qp(q2, q, z_lo, z_hi, a_soft, b_s, solver)
     _check_kkt(q2, q, z_lo, z_hi, a_soft, b_s, z, "soft")
+    if not z[m] < cap * (1.0 - 1e-9):  # cannot happen at an optimum (see above)
+        raise RuntimeError(f"soft QP reference: the slack {z[m] / c:.6g} reached its cap {cap / c:.6g}")
     sigma = float(z[m]) / c
     if not sigma >= sigma_min * (1.0 - 1e-6) - FEASIBILITY_TOL * size:
         raise RuntimeError(
@@ -253,10 +263,10 @@ def _solve_qp(
         return np.asarray(x, float)
     import casadi
 
-    # the objective scaled to unit size changes no answer, and keeps qpOASES' homotopy within
-    # its absolute tolerances when a weight is large
-    size = max(float(np.max(np.abs(q2))), float(np.max(np.abs(q))), 1e-300)
-    q2, q = q2 / size, q / size
+    # the objective scaled to entries of order one (the same minimiser): qpOASES's homotopy can
+    # fail to start ("initial QP infeasible") on testbed-sized data (G up to 1e6)
+    f = 1.0 / max(1.0, float(np.max(np.abs(q2))), float(np.max(np.abs(q))))
+    q2, q = q2 * f, q * f
     qp = casadi.conic(
         "soft",
         "qpoases",
