@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.fjgen-installed
-EXAMPLES := paper_sim testbed arm7 testbed_explicit
+EXAMPLES := paper_sim testbed arm7 testbed_explicit testbed_gearbox
 
 .PHONY: all run test generate fuzz firmware paper bench lint clean
 FUZZ_SECONDS ?= 60

@@ -16,6 +16,7 @@ import copy
 import shutil
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import yaml
@@ -72,7 +73,10 @@ def instance_inputs(cfg: fjgen.Config) -> tuple[np.ndarray, str]:
         parts.insert(0, np.concatenate([deep, -deep]))  # and its mirror image
         text = "the deepest leaf (and its mirror) + " + text
     if len(cfg.joints) == 1:
-        loop = instances.closed_loop_inputs(des)
+        # with state bounds the closed loop runs the generated C (its QPs solved exactly by
+        # qpOASES per tick would take minutes); the constrained ticks are kept as before
+        bounded = des.joints[0].config.mpc.constraints is not None
+        loop = instances.closed_loop_inputs(des, backend="c" if bounded else "exact")
         loop = loop[instances.first_move_errors(des, 0, loop).constrained]
         loop = loop[:: max(1, len(loop) // 600)]
         parts.append(loop)
@@ -98,6 +102,45 @@ def _table(results: list[TargetResult], period_us: float) -> list[str]:
     return rows
 
 
+def state_bound_costs(workdir: Path) -> list[tuple[str, str, Any, TargetResult, int]]:
+    """QEMU counts of the testbed with state bounds over a growing number of bounded steps (and a
+    rate bound), each beside the box-only active set on the same instances."""
+    from fjgen.sim import simulate
+
+    base = yaml.safe_load((ROOT / "examples" / "testbed.yaml").read_text())
+    cases = [
+        ("tau within 80 Nm", [1], "contact", {"tau": [-80.0, 80.0]}),
+        ("tau within 80 Nm", [1, 2, 3], "contact", {"tau": [-80.0, 80.0]}),
+        ("tau within 80 Nm", [1, 2, 3, 4, 5], "contact", {"tau": [-80.0, 80.0]}),
+        ("tau within 80 Nm", "all", "contact", {"tau": [-80.0, 80.0]}),
+        ("tau' within 300 Nm/s", "all", "step", {"tau_dot": [-300.0, 300.0]}),
+    ]
+    box_data = copy.deepcopy(base)
+    box_data.update(name="testbed_box_as", solver={"method": "active_set"})
+    box_cfg = fjgen.load_config(box_data)
+    out = []
+    for i, (label, steps, scenario, bounds) in enumerate(cases):
+        data = copy.deepcopy(base)
+        data["name"] = f"testbed_state_{i}"
+        data["mpc"]["constraints"] = {**bounds, "steps": steps}
+        cfg = fjgen.load_config(data)
+        rec: list[np.ndarray] = []
+        simulate(cfg, scenario, "mpc", record=rec)
+        loop = np.stack(rec)
+        loop = loop[instances.first_move_errors(fjgen.design(cfg), 0, loop).constrained]
+        inputs = np.concatenate([instances.random_inputs(fjgen.design(cfg), 200, 11), loop])
+        r = build_and_run_target(cfg, workdir / "state" / cfg.name, instances=inputs)
+        b = build_and_run_target(box_cfg, workdir / "state" / f"box_{i}", instances=inputs)
+        box_max = int((b.instances or {}).get("instr_max", 0))
+        text = "1..10" if steps == "all" else ", ".join(map(str, steps))
+        print(
+            f"state bounds {label} steps {text}: {(r.instances or {}).get('instr_max')} instructions max "
+            f"(box-only {box_max}); {len(loop)} closed-loop ticks"
+        )
+        out.append((label, text, fjgen.design(cfg).joints[0], r, box_max))
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument(
@@ -109,6 +152,8 @@ def main() -> int:
             "arm7",
             "paper_sim",
             "paper_sim@float",
+            "testbed_gearbox",
+            "testbed:active_set",
             "testbed:fast_gradient:30",
             "arm7:fast_gradient:40",
         ],
@@ -172,6 +217,8 @@ def main() -> int:
             ok &= r.passed
             sweep.append((n, m, it, fjgen.design(cfg).joints[0], r))
             print(f"sweep N={n} M={m} iterations={it}: {r.instr_max} instructions max, flash {r.flash} B")
+    state_rows = state_bound_costs(args.workdir) if args.sweep else []
+    ok &= all(r.passed for *_, r in state_rows)
     if args.benchmarks:
         period = 1e6 / 3000.0
         lines = [
@@ -232,6 +279,28 @@ def main() -> int:
                     f"| {n} | {m} | {jd.solver.method} ({jd.tables.iterations}) | {r.flash} | {r.stack} | "
                     f"{(r.instances or {}).get('instr_median')} / {top} | {r.micros(top):.1f} | "
                     f"{jd.accuracy.worst_first_move_error:.2g} Nm |"
+                )
+        if state_rows:
+            lines += [
+                "",
+                "State bounds (`mpc.constraints`, issue 14) on the testbed, active set in float: "
+                "instructions per cold step over 200 random instances (seed 11) and every constrained "
+                "tick of the bounded controller's own closed loop (contact for the torque bound, step for "
+                "the rate bound), beside the box-only active set on the same instances. The aim of 1.5 "
+                "times the box-only worst case is met only with few bounded steps: each change of the "
+                "general method updates three (M+1) x (M+1) matrices.",
+                "",
+                "| bounds | bounded steps | budget (changes) | flash B | instructions median / p99 / max "
+                "| est. us (max) | box-only max on the same instances | ratio |",
+                "|---|---|---|---|---|---|---|---|",
+            ]
+            for label, steps, jd, r, box_max in state_rows:
+                inst = r.instances or {}
+                top = inst.get("instr_max", 0)
+                counts = f"{inst.get('instr_median')} / {inst.get('instr_p99')} / {top}"
+                lines.append(
+                    f"| {label} | {steps} | {jd.tables.iterations} | {r.flash} | {counts} "
+                    f"| {r.micros(top):.1f} | {box_max} | {top / box_max:.2f} |"
                 )
         update_section(args.benchmarks, "firmware", lines)
     return 0 if ok else 1

@@ -170,10 +170,12 @@ def test_explicit_kind_refuses_state_bounds():
         fjgen.design(fjgen.load_config(data))
 
 
-def test_cortex_m4f_matches_twin_and_costs(tmp_path):
-    """On the emulated Cortex-M4F the bounded testbed (80 Nm on all ten steps) answers random and
-    closed-loop ticks bit for bit as the host twin; the instruction counts are reported by
-    make firmware (BENCHMARKS.md)."""
+@pytest.mark.parametrize("case", ["tau_all", "tau_rate_3"])
+def test_cortex_m4f_matches_twin_and_cost_model(tmp_path, case):
+    """On the emulated Cortex-M4F the bounded testbed answers random and closed-loop ticks bit for
+    bit as the host twin, and no tick's instruction count exceeds the cost model's estimate for it
+    with the model's margin (cost.certified), nor the bound at the budget (report.md); instances
+    the model was not fitted on (other seeds, a mixed case)."""
     from test_firmware import fw
 
     missing = fw.missing_tools()
@@ -181,11 +183,25 @@ def test_cortex_m4f_matches_twin_and_costs(tmp_path):
         from conftest import missing_system_tool
 
         missing_system_tool(f"not run: {', '.join(missing)} missing; install with: {fw.INSTALL_HINT}")
-    data = bounded("float")
+    from fjgen.solvers import analysis
+    from fjgen.solvers import cost as m4
+
+    if case == "tau_all":
+        data = bounded("float")
+    else:
+        data = bounded("float", tau_dot=(-2000.0, 2000.0), steps=[1, 4, 8])
     cfg = fjgen.load_config(data)
     des = fjgen.design(cfg)
-    ticks = np.concatenate([draws(des, 120, 51), closed_loop_ticks(data)[::60]])
+    jd = des.joints[0]
+    ticks = np.concatenate([draws(des, 150, 51), closed_loop_ticks(data)[::40]])
     r = fw.build_and_run_target(cfg, tmp_path / "sc", instances=ticks[:, :, None])
     assert r.passed, r.output[-2000:]
     assert r.instances is not None and r.instances["max_dev"] == 0.0
     assert r.selftest == 0
+    counts = np.array(r.instances["counts"])
+    _, _, est = analysis._state_run(jd.tables, jd.config, ticks)
+    solved = est > 0
+    assert solved.sum() > 50
+    assert np.all(counts[solved] <= [m4.certified(int(e)) for e in est[solved]])
+    assert counts.max() <= jd.solver.bound_estimate
+    assert np.max(counts[solved] / est[solved]) > 0.75  # and not loose

@@ -60,10 +60,36 @@ class JointDesign:
         return bool(np.any(self.G_r[:, 1] != 0.0))
 
     def solve_exact(self, x: Any, x_d: Any, u_min: float, u_max: float) -> np.ndarray:
-        """Exact move vector of the box-constrained QP for state ``x`` and reference ``x_d``."""
-        g = self.G_x @ np.asarray(x, float) + self.G_r @ np.asarray(x_d, float)
+        """Exact move vector of the QP for state ``x`` and reference ``x_d``: the box QP, or with
+        ``mpc.constraints`` the soft one of SPEC section 11 (the tables' weight and rho)."""
+        x = np.asarray(x, float)
+        g = self.G_x @ x + self.G_r @ np.asarray(x_d, float)
         m = self.moves
-        return reference.solve_box_qp(self.H, g, np.full(m, u_min), np.full(m, u_max))
+        if self.config.mpc.constraints is None:
+            return reference.solve_box_qp(self.H, g, np.full(m, u_min), np.full(m, u_max))
+        rows, rhs, scales = self.state_rows(x)
+        t = self.tables
+        return reference.solve_soft_qp(
+            self.H, g, u_min, u_max, rows, rhs, scales, float(t.sc_weight), float(t.sc_rho2) / 2.0
+        )[0]
+
+    def state_rows(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The state bounds at ``x`` as rows ``E U <= e`` with the slack scale of each (the
+        half-width of its bound), unnormalised, in double (SPEC section 11)."""
+        sc = self.config.mpc.constraints
+        assert sc is not None
+        fup = self.F_u @ self.P
+        rows, rhs, scales = [], [], []
+        for j in sc.steps:
+            for comp, bound in ((0, sc.tau), (1, sc.tau_dot)):
+                if bound is not None:
+                    r = 2 * (j - 1) + comp
+                    pred = float(self.F_x[r] @ x)
+                    half = 0.5 * (bound[1] - bound[0])
+                    rows += [fup[r], -fup[r]]
+                    rhs += [bound[1] - pred, pred - bound[0]]
+                    scales += [half, half]
+        return np.array(rows), np.array(rhs), np.array(scales)
 
 
 @dataclass(frozen=True)

@@ -175,6 +175,27 @@ def _tables(prefix: str, jd: JointDesign) -> dict[str, _Table]:
     return out
 
 
+def _state_summary(jd: JointDesign) -> dict[str, str] | None:
+    """The state bounds of a joint as report.md shows them, or None without them."""
+    sc = jd.config.mpc.constraints
+    if sc is None:
+        return None
+
+    def box(b: tuple[float, float] | None, unit: str) -> str:
+        return "not bounded" if b is None else f"[{b[0]:g}, {b[1]:g}] {unit}"
+
+    steps = list(sc.steps)
+    consecutive = steps == list(range(steps[0], steps[-1] + 1))
+    return {
+        "tau": box(sc.tau, "Nm"),
+        "tau_dot": box(sc.tau_dot, "Nm/s"),
+        "steps": f"{steps[0]}..{steps[-1]}" if consecutive and len(steps) > 2 else ", ".join(map(str, steps)),
+        "rows": str(jd.tables.sc_count),
+        "weight": f"{float(jd.tables.sc_weight):.6g}" + (" (auto)" if sc.weight is None else ""),
+        "rho": f"{float(jd.tables.sc_rho2) / 2:.6g}",
+    }
+
+
 def _fmt_matrix(a: np.ndarray) -> str:
     return "[" + "; ".join(", ".join(f"{v:.6g}" for v in row) for row in np.atleast_2d(a)) + "]"
 
@@ -224,6 +245,7 @@ def _macs(design: Design, jd: JointDesign) -> dict[str, int]:
         jd.tables.method,
         jd.tables.xp_depth,
         jd.tables.xp_dim,
+        jd.tables.sc_count,
     )
 
 
@@ -367,6 +389,7 @@ def _template_context(design: Design) -> dict[str, Any]:
                     k: c_real(getattr(jd.tables, f"sc_{k}"), cfg.precision)
                     for k in ("weight", "rho2", "inv_rho2", "rtol")
                 },
+                "state": _state_summary(jd),
             }
         )
     suffix = "f32" if cfg.precision == "float" else "f64"

@@ -40,8 +40,8 @@ def run(config: Config, workdir: Path) -> dict[str, dict[str, Trajectory]]:
     step_cfg = bounded(config, None, (-RATE_BOUND, RATE_BOUND))
     out: dict[str, dict[str, Trajectory]] = {}
     for scenario, cfg, label in (
-        ("contact", contact_cfg, f"mnr, |tau| <= {GEARBOX_RATING:g} Nm"),
-        ("step", step_cfg, f"mnr, |tau'| <= {RATE_BOUND:g} Nm/s"),
+        ("contact", contact_cfg, f"mnr, joint torque within {GEARBOX_RATING:g} Nm"),
+        ("step", step_cfg, f"mnr, torque rate within {RATE_BOUND:g} Nm/s"),
     ):
         out[scenario] = {
             "mnr": simulate(config, scenario, "mnr", workdir=workdir / f"{scenario}-box"),

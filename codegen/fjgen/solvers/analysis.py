@@ -406,12 +406,12 @@ def choose_state_solver(
     inputs = state_inputs(joint)
     probe = tables_at(dtype, cap)
     exact = tables_at(np.dtype(np.float64), 10 * cap)
-    changes, first = _state_run(probe, joint, inputs)
+    changes, first, _ = _state_run(probe, joint, inputs)
     most = int(changes.max())
     budget = fixed if fixed is not None else min(MAX_ITERATIONS, most + max(2, -(-most // 4)))
     t = replace(probe, iterations=budget)
-    changes, first = _state_run(t, joint, inputs)
-    ref_changes, ref_first = _state_run(exact, joint, inputs)
+    changes, first, costs = _state_run(t, joint, inputs)
+    ref_changes, ref_first, _ = _state_run(exact, joint, inputs)
     errors = np.abs(first - ref_first)
     constrained = np.flatnonzero(ref_changes > 0)
     acc = AccuracyReport(
@@ -424,14 +424,15 @@ def choose_state_solver(
             "against qpOASES with the slack written out by tests/test_state_constraints.py)"
         ),
     )
+    observer = m4._M4_OBSERVER if config.observer_bandwidth_hz is not None else 0
     ch = SolverChoice(
         "active_set",
         budget,
         0,
         "config" if fixed is not None else "analysis",
         most,
-        0,
-        0,
+        int(costs.max()) + observer,
+        m4.certified(m4.state_bound(m, rows, budget) + observer),
         STATE_SET,
         notes=(
             f"state rows: {rows} bounded predictions; at most {most} changes on the instances"
@@ -441,10 +442,28 @@ def choose_state_solver(
     return ch, t, acc
 
 
-def _state_run(t: SolverTables, joint: JointConfig, inputs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Changes and first moves of the state-row twin on ``inputs`` (k, 6), cold started."""
+def _state_run(
+    t: SolverTables, joint: JointConfig, inputs: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Changes, first moves and estimated M4 instructions (:func:`cost.state_tick_cost`, 0 on
+    the fast path) of the state-row twin on ``inputs`` (k, 6), cold started (the path of
+    ``twin.solve``, with the solver's trace)."""
     dt = t.dtype
-    xt, xdt = inputs[:, 0:2].astype(dt), inputs[:, 2:4].astype(dt)
+    m = t.hs.shape[0]
     lo, hi = twin.input_bounds(dt, joint.tau_m_min, joint.tau_m_max, inputs[:, 4])
-    out, used = twin.solve(t, xt.T, xdt.T, lo, hi, np.zeros((t.hs.shape[0], len(inputs)), dt))
-    return np.asarray(used), np.asarray(out[0], float)
+    changes = np.zeros(len(inputs), dtype=int)
+    first = np.zeros(len(inputs))
+    costs = np.zeros(len(inputs), dtype=int)
+    for i, row in enumerate(inputs):
+        x = row[0:2].astype(dt)
+        xd = row[2:4].astype(dt)
+        unc = twin.affine(t.ux, t.ur, x, xd, t.natural)
+        if np.all((unc >= lo[i]) & (unc <= hi[i])) and twin.state_rows_met(t, x, lo[i], hi[i], unc):
+            first[i] = float(unc[0])
+            continue
+        g = twin.affine(t.gx, t.gr, x, xd, t.natural)
+        trace: list[tuple[str, int, int]] = []
+        u, changes[i], _ = twin.state_das(t, lo[i], hi[i], unc, x, g, trace)
+        first[i] = float(u[0])
+        costs[i] = m4.state_tick_cost(trace, m, t.sc_count)
+    return changes, first, costs

@@ -3,6 +3,8 @@ of the generated code) and the multiply-adds of a tick."""
 
 from __future__ import annotations
 
+import math
+
 #: The model's margin [%]: a bound that rests on the model (the active set's bound at its budget,
 #: the fast gradient method's tick, the explicit law's certified worst case) is the model's
 #: estimate times (1 + MODEL_MARGIN_PERCENT / 100), rounded up (:func:`certified`).
@@ -30,6 +32,7 @@ def multiply_adds(
     method: str = "fast_gradient",
     xp_depth: int = 0,
     xp_dim: int = 0,
+    state_rows: int = 0,
 ) -> dict[str, int]:
     """Multiply-adds of one joint's tick in the C runtime, by path (counts of the loops; for the
     active set an upper bound per change, with every move active).
@@ -40,6 +43,25 @@ def multiply_adds(
     affine = (2 if natural else 4) * moves
     if method == "explicit":  # the walk: a dot product per node; the leaf's law
         return {"fast": xp_dim, "per_iteration": xp_dim, "worst": (xp_depth + 1) * xp_dim}
+    if method == "active_set" and state_rows:
+        # fj_state_das: the fast path also checks the rows; a change at its dearest (a full scan,
+        # a state row's direction, the dearer of an add and a drop, n = M + 1 = k)
+        n = moves + 1
+        fast = affine + state_rows * (moves + 2)
+        per_iteration = (
+            state_macs("scan", n, state_rows, moves, state_rows)
+            + state_macs("dir_row", n, n, moves, state_rows)
+            + max(state_macs("add", n, n, moves, state_rows), state_macs("drop", n, n, moves, state_rows))
+        )
+        fixed = state_macs("pre", moves, state_rows, moves, state_rows) + 2 * state_macs(
+            "init", n, 0, moves, state_rows
+        )
+        refine = state_macs("refine", n, n, moves, state_rows)
+        return {
+            "fast": fast,
+            "per_iteration": per_iteration,
+            "worst": 2 * fast + fixed + refine + iterations * per_iteration,
+        }
     if method == "active_set":
         # a change: multiplier rates |A||F|, the step |F|, then a downdate (|F|-1)^2 or a
         # bordering 2|F|^2 + |F|; at most 2 m^2 + 2 m. Then the gradient and one refinement, 2 m^2.
@@ -139,3 +161,63 @@ def explicit_tick_cost(depth: int, dim: int, observer: bool = False) -> int:
 def explicit_table_bytes(planes: int, nodes: int, laws: int, dim: int, real_bytes: int) -> int:
     """Flash of the explicit law's tables: planes of d reals, laws of d + 1, nodes of one 32-bit word."""
     return (planes * dim + laws * (dim + 1)) * real_bytes + nodes * 4
+
+
+#: The state-row active set (``fj_state_das``): Cortex-M4F instructions per multiply-add of each
+#: piece of work and per occurrence, fitted (non-negative least squares) to QEMU -icount counts of
+#: 2,250 constrained testbed ticks (80 Nm on all ten steps, on three steps, and with a 300 Nm/s
+#: rate bound; random, near-bound and closed-loop ticks), then scaled by 1.163 so that no
+#: calibration tick exceeds it (the fit then overestimates by at most 18 %).
+_M4_STATE = {
+    "pre": (5.86, 0.0),
+    "init": (24.42, 0.0),
+    "scan": (11.15, 0.0),
+    "dir_box": (40.19, 0.0),
+    "dir_row": (9.03, 479.06),
+    "add": (9.55, 332.15),
+    "drop": (9.33, 0.0),
+    "refine": (6.43, 1580.32),
+}
+
+
+def state_macs(kind: str, n: int, k: int, moves: int, rows: int) -> int:
+    """Multiply-adds (and comparable loop steps) of one piece of ``fj_state_das``'s work: ``n``
+    variables and ``k`` working-set entries (for ``scan`` the rows evaluated, for ``pre`` the
+    rows), ``moves`` M, ``rows`` the state rows."""
+    m = moves
+    return {
+        "pre": 2 * n * k,
+        "init": n * n + n + 2 * m + 1 + 2 * rows,
+        "scan": 2 * m + 1 + k * (m + 2),
+        "dir_box": n + k,
+        "dir_row": 2 * n + n * n + k * n,
+        "add": n * n + k * n + 3 * n + k * k + 5 * k,
+        "drop": n * n + max(k - 1, 0) * (n + k) + 4 * n + 5 * k,
+        "refine": k * (m + 2) + n * m + n * (k + n) + 2 * n,
+    }[kind]
+
+
+def state_tick_cost(trace: list[tuple[str, int, int]], moves: int, rows: int) -> int:
+    """Estimated Cortex-M4F instructions of a tick that runs the state-row active set, from the
+    twin's trace (:func:`fjgen.solvers.twin.state_das`)."""
+    total = 0.0
+    for kind, n, k in trace:
+        per_mac, per_event = _M4_STATE[kind]
+        total += per_mac * state_macs(kind, n, k, moves, rows) + per_event
+    return math.ceil(total)
+
+
+def state_bound(moves: int, rows: int, budget: int) -> int:
+    """Instructions no tick of the state-row active set exceeds at ``budget`` changes (model):
+    the check, both phases' set-up, and every change at its costliest (a full scan, a state row's
+    direction and the dearer of an add and a drop, with n = M + 1 variables and k = n entries),
+    and the refinement."""
+    n = moves + 1
+
+    def cost(kind: str, k: int) -> float:
+        per_mac, per_event = _M4_STATE[kind]
+        return per_mac * state_macs(kind, n, k, moves, rows) + per_event
+
+    change = cost("scan", rows) + cost("dir_row", n) + max(cost("add", n), cost("drop", n))
+    fixed = _M4_STATE["pre"][0] * state_macs("pre", moves, rows, moves, rows) + 2 * cost("init", 0)
+    return math.ceil(fixed + budget * change + cost("scan", rows) + cost("refine", n))

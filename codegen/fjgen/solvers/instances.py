@@ -65,11 +65,14 @@ def random_inputs(
     return out
 
 
-def closed_loop_inputs(des: Design, scenarios: tuple[str, ...] = ("step", "contact")) -> np.ndarray:
-    """Every tick's inputs in the closed loops of ``scenarios``, each QP solved exactly."""
+def closed_loop_inputs(
+    des: Design, scenarios: tuple[str, ...] = ("step", "contact"), backend: str = "exact"
+) -> np.ndarray:
+    """Every tick's inputs in the closed loops of ``scenarios``, each QP solved exactly (or by the
+    generated C with ``backend="c"``)."""
     from ..sim.closed_loop import closed_loop_inputs as run
 
-    return run(des.config, scenarios)
+    return run(des.config, scenarios, backend)
 
 
 @dataclass(frozen=True)

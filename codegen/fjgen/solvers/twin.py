@@ -420,7 +420,13 @@ def box_das(
 
 
 def state_das(
-    t: SolverTables, lo: Any, hi: Any, u_star: np.ndarray, x: np.ndarray, g: np.ndarray
+    t: SolverTables,
+    lo: Any,
+    hi: Any,
+    u_star: np.ndarray,
+    x: np.ndarray,
+    g: np.ndarray,
+    trace: list[tuple[str, int, int]] | None = None,
 ) -> tuple[np.ndarray, int, bool]:
     """Twin of ``fj_state_das``: the dual active-set method of Goldfarb and Idnani on the box and
     the state rows, in the C code's operations, order and precision (every sum left to right).
@@ -428,8 +434,14 @@ def state_das(
     Phase 1 solves the hard problem from the unconstrained optimum ``u_star``. When a violated
     row cannot be added (its normal lies in the span of the working set and no multiplier can
     give way) the hard problem is infeasible, and phase 2 solves the relaxation with the shared
-    slack sigma (SPEC section 11) from scratch, with the changes left. Returns (moves, changes,
-    relaxed).
+    slack sigma (SPEC section 11) from scratch, with the changes left. Once phase 1 ends, one
+    step of iterative refinement from the gradient ``g`` = G corrects the rounding of the updates
+    (not in phase 2, whose multipliers are of the order of w and would swamp it).
+
+    Returns (moves, changes, relaxed). With ``trace``, every piece of work appends ``(kind, n,
+    k)`` (kind one of pre, init, scan, dir_box, dir_row, add, drop, refine; n the variables, k the
+    working set, for scan the rows evaluated), which is what its cost depends on
+    (:func:`fjgen.solvers.cost.state_tick_cost`).
     """
     assert t.hinv is not None and t.tol is not None and t.sc_rows is not None and t.sc_data is not None
     dt = t.dtype
@@ -448,7 +460,9 @@ def state_das(
     changes = 0
     phase = 1
     relaxed = False
+    log = trace.append if trace is not None else (lambda item: None)
     with np.errstate(all="ignore"):
+        log(("pre", m, nr))
         for k in range(nr):  # fj_sc_row_infeasible: one row alone out of reach of the box
             vmin = rows[k, 0] * lo if rows[k, 0] >= zero else rows[k, 0] * hi
             vmax = rows[k, 0] * hi if rows[k, 0] >= zero else rows[k, 0] * lo
@@ -462,6 +476,7 @@ def state_das(
                 break
         while True:
             n = m if phase == 1 else m + 1
+            log(("init", n, 0))
             xs = [f(v) for v in u_star] + ([-(t.sc_weight / t.sc_rho2)] if phase == 2 else [])
             hm = [[f(t.hinv[a, b]) if (a < m and b < m) else zero for b in range(n)] for a in range(n)]
             if phase == 2:
@@ -507,10 +522,12 @@ def state_das(
                     s = slack(c)
                     if s < best:
                         best, p = s, c
+                evaluated = 0
                 for j in range(nr):  # each state row's prediction once, both sides
                     cu = 2 * m + 1 + 2 * j
                     if cu in work and cu + 1 in work:
                         continue
+                    evaluated += 1
                     acc = pred(j)
                     su = data[j, 3] - acc
                     sl = acc - data[j, 2]
@@ -521,6 +538,7 @@ def state_das(
                         best, p = su, cu
                     if cu + 1 not in work and sl < best:
                         best, p = sl, cu + 1
+                log(("scan", n, evaluated))
                 if p < 0:
                     break
                 lam_p = zero
@@ -534,6 +552,7 @@ def state_das(
                         r = [sg * ns[j][i] for j in range(k)]
                         delta = sg * z[i]
                         qn = f(t.hinv[i, i]) if i < m else f(t.sc_inv_rho2)
+                        log(("dir_box", n, k))
                     else:
                         nv = normal(p)
                         z = []
@@ -553,6 +572,7 @@ def state_das(
                             delta = delta + z[b] * nv[b]
                         kr = (p - 2 * m - 1) >> 1
                         qn = data[kr, 5] if phase == 1 else data[kr, 6]
+                        log(("dir_row", n, k))
                     t1 = zero
                     blk = -1
                     for j in range(k):
@@ -577,6 +597,7 @@ def state_das(
                     for j in range(k):
                         lam[j] = lam[j] - step * r[j]
                     lam_p = lam_p + step
+                    log(("add" if add else "drop", n, k))
                     if add:
                         zs = [z[b] / delta for b in range(n)]
                         for a in range(n):
@@ -641,6 +662,7 @@ def state_das(
                 # one step of iterative refinement on the final working set, from G:
                 # x += -N*' s_W - Hm (A x + g), s_W the slacks of the working set
                 k = len(work)
+                log(("refine", n, k))
                 res = [slack(c) for c in work]
                 grad = []
                 for a in range(n):
