@@ -5,6 +5,8 @@ status and the guarantees under hostile inputs."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from conftest import example_dict
@@ -205,3 +207,28 @@ def test_cortex_m4f_matches_twin_and_cost_model(tmp_path, case):
     assert np.all(counts[solved] <= [m4.certified(int(e)) for e in est[solved]])
     assert counts.max() <= jd.solver.bound_estimate
     assert np.max(counts[solved] / est[solved]) > 0.75  # and not loose
+
+
+def test_tune_keeps_the_horizon_of_a_bounded_joint(tmp_path):
+    """fjgen tune on a bounded joint searches only its own horizon (the bounded steps refer to
+    it) and writes a config that reads back with the same bounds."""
+    import yaml
+
+    from fjgen.tune import Target, tune_joint
+
+    cfg = fjgen.load_config(bounded("float"))
+    joint = cfg.joints[0]
+    # gains the testbed's own horizon cannot reach: without bounds tune tries nine others
+    far = Target(1e5, 50.0, "table2")
+    free = tune_joint(replace(joint, mpc=replace(joint.mpc, constraints=None)), far, cfg.control_period)
+    assert len(free.horizons_tried) > 1
+    res = tune_joint(joint, far, cfg.control_period)
+    assert res.horizons_tried == ((10, 10),)
+    assert res.joint.mpc.constraints == joint.mpc.constraints
+    path = tmp_path / "bounded.yaml"
+    path.write_text(yaml.safe_dump(bounded("float")))
+    out = tmp_path / "tuned.yaml"
+    from fjgen.cli import main
+
+    main(["tune", "--config", str(path), "--gains", "K_tau=3429.8,D_tau=118.2", "-o", str(out)])
+    assert fjgen.load_config(out).joints[0].mpc.constraints == joint.mpc.constraints

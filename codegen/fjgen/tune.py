@@ -314,7 +314,8 @@ def tune_joint(
     target : requested gains and their convention.
     control_period : smallest allowed prediction step (the config's ``prediction_dt >= 1/rate``).
     tolerance : largest relative error of each gain that counts as reached.
-    keep_horizon : only the config's horizon and blocking.
+    keep_horizon : only the config's horizon and blocking (always so for a joint with
+        ``mpc.constraints``, whose bounded steps refer to its horizon).
 
     Returns the tuned joint if some candidate reaches ``target`` within ``tolerance``, else the
     nearest found (``reached`` False).
@@ -326,7 +327,9 @@ def tune_joint(
     if len(nonzero) == 1:  # a weight the config holds at 0 stays 0 if that suffices
         frees.append(nonzero)
     frees.append(("q_tau", "q_tau_dot"))
-    candidates = [mpc.blocking] + ([] if keep_horizon else horizon_candidates(mpc.blocking))
+    # a joint with state bounds keeps its horizon: its bounded prediction steps refer to it
+    fixed_horizon = keep_horizon or mpc.constraints is not None
+    candidates = [mpc.blocking] + ([] if fixed_horizon else horizon_candidates(mpc.blocking))
     nearest: _Fit | None = None
     chosen: _Fit | None = None
     tried: list[tuple[int, int]] = []
