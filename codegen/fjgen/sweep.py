@@ -538,8 +538,18 @@ def _one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text[0] if text else ''}".rstrip(": ")
 
 
-def run_task(spec: RunSpec, cache: str | None, _built: Any = None) -> dict[str, Any]:
-    """One closed-loop run; never raises: failures are rows with their status and reason."""
+def run_task(
+    spec: RunSpec,
+    cache: str | None,
+    _built: Any = None,
+    check: Callable[[Any], str | None] | None = None,
+) -> dict[str, Any]:
+    """One closed-loop run; never raises: failures are rows with their status and reason.
+
+    ``check``: a further stability test of a bounded run (a module-level function, so a worker
+    can unpickle it): given the :class:`fjgen.sim.closed_loop.Trajectory`, the reason the run
+    counts as unstable, or None (see :mod:`fjgen.sim.robustness`).
+    """
     import warnings
 
     started = time.perf_counter()
@@ -584,6 +594,10 @@ def run_task(spec: RunSpec, cache: str | None, _built: Any = None) -> dict[str, 
                 if finite
                 else "unstable: the state left the floating-point range",
             )
+        elif check is not None:
+            why = check(tr)
+            if why:
+                row.update(status="unstable", reason=f"unstable: {why}")
     except ConfigError as exc:
         row.update(status="config_error", reason=str(exc))
     except Exception as exc:  # a failed run is a row, never a crashed sweep
@@ -718,10 +732,14 @@ def _build_key(spec: RunSpec) -> str | None:
     return cc.digest() if cc is not None else None
 
 
-def run_serial(todo: Sequence[RunSpec], cache: str | None) -> Iterator[dict[str, Any]]:
+#: What runs one :class:`RunSpec`: ``task(spec, cache, built)`` -> row (:func:`run_task`).
+Task = Callable[..., dict[str, Any]]
+
+
+def run_serial(todo: Sequence[RunSpec], cache: str | None, task: Task = run_task) -> Iterator[dict[str, Any]]:
     """The runs one after the other in this process (no Dask)."""
     for spec in todo:
-        yield run_task(spec, cache)
+        yield task(spec, cache)
 
 
 def run_dask(
@@ -729,9 +747,11 @@ def run_dask(
     cache: str | None,
     scheduler: str | None = None,
     workers: int | None = None,
+    task: Task = run_task,
 ) -> Iterator[dict[str, Any]]:
     """The runs on a Dask cluster: a LocalCluster of ``workers`` processes, or the scheduler at
-    ``scheduler``. Each distinct controller is built by one task; its runs wait for it."""
+    ``scheduler``. Each distinct controller is built by one task; its runs wait for it. ``task``
+    runs one spec (picklable: a module-level function or a ``functools.partial`` of one)."""
     import logging
 
     from distributed import Client, LocalCluster, as_completed
@@ -763,7 +783,7 @@ def run_dask(
         for spec in todo:
             bkey = _build_key(spec)
             dep = builds.get(bkey) if bkey is not None else None
-            fut = client.submit(run_task, spec, cache, dep, key=f"run-{spec.run_id}", pure=False)
+            fut = client.submit(task, spec, cache, dep, key=f"run-{spec.run_id}", pure=False)
             futures[fut] = spec
         for fut in as_completed(list(futures)):
             spec = futures[fut]
@@ -824,8 +844,13 @@ def sweep(
     plots: bool = True,
     stream: Any = None,
     runner: Callable[[Sequence[RunSpec]], Iterable[dict[str, Any]]] | None = None,
+    task: Task = run_task,
 ) -> SweepResult:
-    """Run the sweep into ``out`` (table, plots, index.html); resumes from ``out``'s part file."""
+    """Run the sweep into ``out`` (table, plots, index.html); resumes from ``out``'s part file.
+
+    ``task`` runs one spec on the engine (default :func:`run_task`); a study that judges runs
+    by its own criterion passes ``functools.partial(run_task, check=...)``. The part file keys
+    runs by their content address alone, so give such a study a folder of its own."""
     require_engine(serial=engine == "serial")
     raw = _raw_config(config_path)
     load_config(config_path)  # the base config must be valid itself
@@ -844,9 +869,9 @@ def sweep(
     if runner is not None:
         results: Iterable[dict[str, Any]] = runner(unique_todo)
     elif engine == "serial":
-        results = run_serial(unique_todo, cache)
+        results = run_serial(unique_todo, cache, task)
     else:
-        results = run_dask(unique_todo, cache, scheduler, workers)  # a generator: starts in the loop
+        results = run_dask(unique_todo, cache, scheduler, workers, task)  # a generator: starts in the loop
     try:
         for row in results:
             transient = row.pop("_transient", False)
