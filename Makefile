@@ -5,9 +5,11 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.fjgen-installed
 EXAMPLES := paper_sim testbed arm7 testbed_explicit
 
-.PHONY: all run test generate fuzz firmware paper bench lint clean
+.PHONY: all run test generate fuzz firmware paper robustness bench lint clean
 FUZZ_SECONDS ?= 60
 FUZZ_MIN_STEPS ?= 10000000
+ROBUSTNESS_POINTS ?= 9
+ROBUSTNESS_SPAN ?= 8
 
 all: test
 
@@ -52,6 +54,11 @@ bench: $(STAMP)
 ## paper: rerun the paper's studies; writes docs/paper-reproduction.md and docs/figures/
 paper: $(STAMP)
 	$(PY) -m fjgen.sim.paper --out docs
+
+## robustness: MCR and MNR over true motor inertia and stiffness (ROBUSTNESS_POINTS levels per axis,
+## 1/ROBUSTNESS_SPAN to ROBUSTNESS_SPAN x nominal) by fjgen sweep; docs/robustness.md and its maps
+robustness: $(STAMP)
+	$(PY) -m fjgen.sim.robustness --points $(ROBUSTNESS_POINTS) --span $(ROBUSTNESS_SPAN) --out docs
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check codegen tests
