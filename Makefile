@@ -9,6 +9,7 @@ EXAMPLES := paper_sim testbed arm7 testbed_explicit
 FUZZ_SECONDS ?= 60
 FUZZ_MIN_STEPS ?= 10000000
 ROBUSTNESS_POINTS ?= 9
+ROBUSTNESS_CONTACT_POINTS ?= 5
 ROBUSTNESS_SPAN ?= 8
 
 all: test
@@ -56,9 +57,11 @@ paper: $(STAMP)
 	$(PY) -m fjgen.sim.paper --out docs
 
 ## robustness: MCR and MNR over true motor inertia and stiffness (ROBUSTNESS_POINTS levels per axis,
-## 1/ROBUSTNESS_SPAN to ROBUSTNESS_SPAN x nominal) by fjgen sweep; docs/robustness.md and its maps
+## ROBUSTNESS_CONTACT_POINTS for contact, 1/ROBUSTNESS_SPAN to ROBUSTNESS_SPAN x nominal) by fjgen
+## sweep; docs/robustness.md and its maps
 robustness: $(STAMP)
-	$(PY) -m fjgen.sim.robustness --points $(ROBUSTNESS_POINTS) --span $(ROBUSTNESS_SPAN) --out docs
+	$(PY) -m fjgen.sim.robustness --points $(ROBUSTNESS_POINTS) --contact-points $(ROBUSTNESS_CONTACT_POINTS) \
+	  --span $(ROBUSTNESS_SPAN) --out docs
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check codegen tests

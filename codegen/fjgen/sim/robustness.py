@@ -1,7 +1,8 @@
 """Robustness of MCR and MNR to a plant that is not the model: a sweep over the true motor
 inertia B and joint stiffness K, read as maps of stability and RMS torque error.
 
-    python -m fjgen.sim.robustness [--points 9] [--span 8] [--out docs] [--results DIR]
+    python -m fjgen.sim.robustness [--points 9] [--contact-points 5] [--span 8] [--out docs]
+                                   [--results DIR] [--study paper_sim,testbed]
                                    [--workers N | --serial]
 
 For each study (the paper's simulation config ``examples/paper_sim.yaml``, scenario step; the
@@ -53,8 +54,12 @@ CONTROLLERS = ("mcr", "mnr")
 #: Varied keys: the true plant only, the controller stays nominal.
 B_KEY = "joints.*.plant.motor_inertia"
 K_KEY = "joints.*.plant.stiffness"
-#: Default grid: levels per axis, and the span (from 1/span to span times nominal).
+#: Default grid: levels per axis, and the span (from 1/span to span times nominal). Contact
+#: runs take seconds each today (a nonlinear plant integrated by RK4 in Python, 3 s of 3 kHz),
+#: so their grid has its own, coarser default; with 5 and 9 levels on the same span every
+#: contact level is also a step level.
 DEFAULT_POINTS = 9
+DEFAULT_CONTACT_POINTS = 5
 DEFAULT_SPAN = 8.0
 MAX_POINTS = 101
 #: The tail of a run the settling test reads, as a fraction of its duration.
@@ -70,7 +75,7 @@ CHATTER = 0.1
 #: second cannot tell such a mode from a neutral one, so the comparison leaves them out.
 BOUNDARY_MARGIN = 2.0
 #: Levels per axis of the linear verdict's map (the contour drawn over the heat maps).
-FINE_POINTS = 61
+FINE_POINTS = 41
 
 
 @dataclass(frozen=True)
@@ -189,8 +194,7 @@ def linear_loop(
         )
     if config.observer_bandwidth_hz is not None:
         raise RobustnessError(f"{config.name}: the linear check does not model the disturbance observer")
-    law = unconstrained_law(replace(joint, mpc=replace(joint.mpc, reference=reference)))
-    k_x, k_c = np.ravel(law.K_x), np.ravel(law.K_c)
+    k_x, k_c = _gains(joint, reference)
     dt = config.control_period
     b_n, k_n, m_n = joint.motor_inertia, joint.stiffness, joint.link_inertia
     b_t, k_t, m_t = plant.motor_inertia * b_factor, plant.stiffness * k_factor, plant.link_inertia
@@ -266,6 +270,13 @@ def linear_loop(
     for i, n in enumerate(("q", "qd", "th", "thd")):
         rows[n] = x_next[i]
     return np.stack([rows[n] for n in names])
+
+
+@functools.lru_cache(maxsize=32)
+def _gains(joint: Any, reference: str) -> tuple[np.ndarray, np.ndarray]:
+    """K_x and K_c of eq. (23) for ``joint`` with ``reference`` (cached: a map asks thousands of times)."""
+    law = unconstrained_law(replace(joint, mpc=replace(joint.mpc, reference=reference)))
+    return np.ravel(law.K_x), np.ravel(law.K_c)
 
 
 def decay_rate(
@@ -439,7 +450,9 @@ def plot_map(cells: Sequence[Cell], config: Config, scenario: str, span: float, 
     fk = sorted({c.k_factor for c in sub})
     stable_rms = [c.torque_error_rms for c in sub if c.stable and c.torque_error_rms > 0]
     norm = LogNorm(min(stable_rms), max(stable_rms)) if stable_rms else None
-    fig, axs = plt.subplots(1, len(CONTROLLERS), figsize=(5.2 * len(CONTROLLERS), 4.4), squeeze=False)
+    fig, axs = plt.subplots(
+        1, len(CONTROLLERS), figsize=(5.2 * len(CONTROLLERS), 5.0), squeeze=False, layout="constrained"
+    )
     fine = np.geomspace(1.0 / span, span, FINE_POINTS)
     mesh = None
     for ax, ctl in zip(axs[0], CONTROLLERS, strict=True):
@@ -457,8 +470,8 @@ def plot_map(cells: Sequence[Cell], config: Config, scenario: str, span: float, 
                 ax.scatter(ks, bs, marker=marker, c=colour, s=40, label=LABELS[kind])
         rates = fine_rates(config, scenario, ctl, span)
         if np.nanmin(rates) < 0.0 < np.nanmax(rates):
-            ax.contour(fine, fine, rates, levels=[0.0], colors="white", linewidths=1.6)
-            ax.plot([], [], c="white", lw=1.6, label="linear loop: decay rate 0")
+            ax.contour(fine, fine, rates, levels=[0.0], colors="k", linewidths=1.8, linestyles="dashed")
+            ax.plot([], [], c="k", lw=1.8, ls="--", label="linear loop: decay rate 0")
         ax.scatter([1.0], [1.0], marker="o", facecolors="none", edgecolors="k", s=80, label="nominal plant")
         ax.set_xscale("log")
         ax.set_yscale("log")
@@ -466,7 +479,11 @@ def plot_map(cells: Sequence[Cell], config: Config, scenario: str, span: float, 
         ax.set_ylabel("true B / nominal B")
         ax.set_title(f"{config.name}, {scenario}: {ctl.upper()}")
         ax.set_facecolor("0.85")
-        ax.legend(loc="lower left", fontsize=7, framealpha=0.8)
+    handles: dict[str, Any] = {}
+    for ax in axs[0]:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            handles.setdefault(lab, h)
+    fig.legend(list(handles.values()), list(handles), loc="outside lower center", ncol=3, fontsize=8)
     if mesh is not None and norm is not None:
         fig.colorbar(mesh, ax=list(axs[0]), label="RMS torque error e = tau - tau_d [Nm] (stable runs)")
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -559,9 +576,17 @@ def report(
     seconds: float,
     command: str,
     reading: Sequence[str] = (),
+    contact_points: int | None = None,
 ) -> str:
     """``robustness.md``: the grid, the maps, their numbers and what they show."""
     factors = grid_factors(points, span)
+    contact = ""
+    if contact_points is not None and any(st.scenario == "contact" for st, _ in figures):
+        contact = (
+            f" The contact scenario, whose runs take seconds each today, on **{contact_points} x "
+            f"{contact_points}** levels of the same span (factors "
+            f"{', '.join(_factor(f) for f in grid_factors(contact_points, span))})."
+        )
     clear, agree, bad = agreement(cells)
     lines = [
         "# Robustness of MCR and MNR to B and K mismatch",
@@ -573,11 +598,11 @@ def report(
         f"`{B_KEY}` and `{K_KEY}` (the true motor inertia B and joint stiffness K) on a grid of "
         f"**{points} x {points} levels, log-spaced from 1/{span:g} to {span:g} times nominal** "
         f"(factors {', '.join(_factor(f) for f in factors)}), for MCR and MNR, through `fjgen sweep` "
-        "(one closed-loop run of the generated C per grid point, controller and scenario: "
-        f"{len(cells)} runs, {seconds:.0f} s of runs on this machine). Change the grid with `make robustness "
-        "ROBUSTNESS_POINTS=n ROBUSTNESS_SPAN=s`; the sweeps' own tables, plots and summary pages are in "
-        "`build/robustness/<config>/` (not committed), the cells of every map in "
-        "[robustness.csv](robustness.csv).",
+        "(one closed-loop run of the generated C per grid point, controller and scenario)."
+        f"{contact} {len(cells)} runs in all. Change the grid with `make robustness ROBUSTNESS_POINTS=n "
+        "ROBUSTNESS_CONTACT_POINTS=m ROBUSTNESS_SPAN=s`; the sweeps' own tables, plots and summary pages "
+        "are in `build/robustness/<config>_<scenario>/` (not committed; a second run resumes there), the "
+        "cells of every map in [robustness.csv](robustness.csv).",
         "",
         "The measured torque is the nominal K times the deflection, as on a drive that believes its "
         "stiffness, and the pre-compensation (5) uses the nominal B; the torque error e = tau - tau_d is "
@@ -591,7 +616,7 @@ def report(
         "(eq. 23, gains of `fjgen.design`) on the mismatched linear plant, with the sensors' filtered "
         "differences, the numerical derivatives and the computation delay of each config (step: with the "
         "outer loop (21); contact: the link on the end stop's spring-damper); no bounds, quantisation "
-        "or noise. Its boundary (rate 0) is the white line of each map. Where the rate is within "
+        "or noise. Its boundary (rate 0) is the dashed line of each map. Where the rate is within "
         f"{BOUNDARY_MARGIN:g} 1/s of zero, a run of about a second cannot tell the two apart; away from "
         f"it, the verdicts agree at **{agree} of {clear}** grid points.",
         "",
@@ -615,8 +640,8 @@ def report(
         "",
         "Colour: RMS torque error of the stable runs (log scale, one scale per figure); markers: the "
         "runs the simulation finds unstable (red x: unbounded; red +: the motor torque chatters; orange "
-        "triangle: the torque error does not settle); white line: the linear loop's stability boundary "
-        "(decay rate 0, computed on a 61 x 61 grid); ringed: the nominal plant.",
+        "triangle: the torque error does not settle); dashed black line: the linear loop's stability "
+        f"boundary (decay rate 0, computed on a {FINE_POINTS} x {FINE_POINTS} grid); ringed: the nominal plant.",
         "",
         "| config | scenario | controller | stable runs | RMS e at nominal [Nm] | stable in B, K within "
         "[0.5, 2] x nominal | RMS e there [Nm] | unstable B / B_nom at nominal K |",
@@ -755,6 +780,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--points", type=int, default=DEFAULT_POINTS, help=f"levels per axis, odd (default {DEFAULT_POINTS})"
     )
     p.add_argument(
+        "--contact-points",
+        type=int,
+        default=DEFAULT_CONTACT_POINTS,
+        help=f"levels per axis of the contact scenario, odd (default {DEFAULT_CONTACT_POINTS})",
+    )
+    p.add_argument(
         "--span",
         type=float,
         default=DEFAULT_SPAN,
@@ -779,6 +810,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         check_grid(args.points, args.span)
+        try:
+            check_grid(args.contact_points, args.span)
+        except RobustnessError as exc:
+            raise RobustnessError(str(exc).replace("--points", "--contact-points")) from None
         known = {s.name for s in STUDIES}
         names = [n.strip() for n in args.study.split(",")]
         for n in names:
@@ -794,8 +829,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         for study in STUDIES:
             if study.name not in names:
                 continue
+            points = args.contact_points if study.scenario == "contact" else args.points
             got, secs = run_study(
-                study, args.points, args.span, Path(args.results),
+                study, points, args.span, Path(args.results),
                 engine="serial" if args.serial else "dask", workers=args.workers, progress=not args.quiet,
             )  # fmt: skip
             cells += got
@@ -803,13 +839,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             fig = f"robustness_{study.key}.png"
             plot_map(got, load_config(study.config), study.scenario, args.span, out / "figures" / fig)
             figures.append((study, fig))
+        grid = (args.points, args.contact_points, args.span)
         command = "make robustness" + (
-            "" if (args.points, args.span) == (DEFAULT_POINTS, DEFAULT_SPAN)
-            else f" ROBUSTNESS_POINTS={args.points} ROBUSTNESS_SPAN={args.span:g}"
+            "" if grid == (DEFAULT_POINTS, DEFAULT_CONTACT_POINTS, DEFAULT_SPAN)
+            else f" ROBUSTNESS_POINTS={args.points} ROBUSTNESS_CONTACT_POINTS={args.contact_points} "
+            f"ROBUSTNESS_SPAN={args.span:g}"
         )  # fmt: skip
         write_csv(cells, out / "robustness.csv")
         notes = reading_notes(cells, [f[0] for f in figures], args.span)
-        text = report(cells, figures, args.points, args.span, seconds, command, notes)
+        text = report(cells, figures, args.points, args.span, seconds, command, notes, args.contact_points)
         (out / "robustness.md").write_text(text)
     except RobustnessError as exc:
         print(f"fjgen: error: {exc}", file=sys.stderr)
