@@ -641,7 +641,8 @@ def report(
         "Colour: RMS torque error of the stable runs (log scale, one scale per figure); markers: the "
         "runs the simulation finds unstable (red x: unbounded; red +: the motor torque chatters; orange "
         "triangle: the torque error does not settle); dashed black line: the linear loop's stability "
-        f"boundary (decay rate 0, computed on a {FINE_POINTS} x {FINE_POINTS} grid); ringed: the nominal plant.",
+        f"boundary (decay rate 0, computed on a {FINE_POINTS} x {FINE_POINTS} grid); ringed: the nominal "
+        "plant.",
         "",
         "| config | scenario | controller | stable runs | RMS e at nominal [Nm] | stable in B, K within "
         "[0.5, 2] x nominal | RMS e there [Nm] | unstable B / B_nom at nominal K |",
