@@ -573,7 +573,6 @@ def report(
     figures: Sequence[tuple[Study, str]],
     points: int,
     span: float,
-    seconds: float,
     command: str,
     reading: Sequence[str] = (),
     contact_points: int | None = None,
@@ -848,7 +847,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )  # fmt: skip
         write_csv(cells, out / "robustness.csv")
         notes = reading_notes(cells, [f[0] for f in figures], args.span)
-        text = report(cells, figures, args.points, args.span, seconds, command, notes, args.contact_points)
+        text = report(cells, figures, args.points, args.span, command, notes, args.contact_points)
         (out / "robustness.md").write_text(text)
     except RobustnessError as exc:
         print(f"fjgen: error: {exc}", file=sys.stderr)
@@ -856,7 +855,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.quiet:
         took = time.perf_counter() - started
         print(
-            f"robustness: {len(cells)} runs in {took:.0f} s; wrote {out / 'robustness.md'}", file=sys.stderr
+            f"robustness: {len(cells)} runs ({seconds:.0f} s of them made now) in {took:.0f} s; wrote {out / 'robustness.md'}",
+            file=sys.stderr,
         )
     return 0
 
