@@ -855,7 +855,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.quiet:
         took = time.perf_counter() - started
         print(
-            f"robustness: {len(cells)} runs ({seconds:.0f} s of them made now) in {took:.0f} s; wrote {out / 'robustness.md'}",
+            f"robustness: {len(cells)} runs ({seconds:.0f} s of runs made now) in {took:.0f} s; "
+            f"wrote {out / 'robustness.md'}",
             file=sys.stderr,
         )
     return 0
