@@ -714,7 +714,7 @@ def reading_notes(cells: Sequence[Cell], studies: Sequence[Study], span: float) 
         mid = [
             c for c in sub if 0.5 - 1e-9 <= c.b_factor <= 2 + 1e-9 and 0.5 - 1e-9 <= c.k_factor <= 2 + 1e-9
         ]
-        if mid and all(c.stable for c in mid):
+        if len(mid) > len(CONTROLLERS) and all(c.stable for c in mid):
             spread = {
                 ctl: max(c.torque_error_rms for c in mid if c.controller == ctl)
                 / min(c.torque_error_rms for c in mid if c.controller == ctl)
@@ -724,7 +724,7 @@ def reading_notes(cells: Sequence[Cell], studies: Sequence[Study], span: float) 
                 " Within half to twice nominal B and K every run is stable; the RMS torque error spans a "
                 f"factor {spread['mcr']:.2g} (MCR) and {spread['mnr']:.2g} (MNR) there."
             )
-        elif mid:
+        elif any(not c.stable for c in mid):
             text += (
                 f" Within half to twice nominal B and K, {sum(not c.stable for c in mid)} of {len(mid)} runs "
                 "are unstable."
@@ -742,6 +742,13 @@ def reading_notes(cells: Sequence[Cell], studies: Sequence[Study], span: float) 
                     else ""
                 )
                 + "."
+            )
+        slow = [c for c in sub if not c.clear and c.linear_stable and c.kind == "unsettled"]
+        if slow:
+            text += (
+                f" {len(slow)} runs marked as not settling have a linear decay rate between "
+                f"-{BOUNDARY_MARGIN:g} 1/s and 0: a slow mode, too slow "
+                "to settle within the run, rather than a divergence."
             )
         pairs = [
             (a, b)
