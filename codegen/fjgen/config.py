@@ -28,6 +28,9 @@ DEFAULT_MAX_TABLE_BYTES = 16384
 MAX_NAME_LENGTH = 32
 #: Config files larger than this are refused before parsing.
 MAX_FILE_BYTES = 1 << 20
+#: Longest hold and ramp of the fallback torque policy [ticks] (``safety.hold_ticks``,
+#: ``safety.ramp_ticks``); a tick count stays exact in float arithmetic far below this.
+MAX_FALLBACK_TICKS = 1 << 20
 
 C_KEYWORDS = frozenset(
     """auto break case char const continue default do double else enum extern float for goto if
@@ -95,6 +98,22 @@ class PlantSettings:
 
 
 @dataclass(frozen=True)
+class SafetySettings:
+    """Fallback torque policy of one joint (``safety:``, per joint ``joints[i].safety``).
+
+    On a tick whose status is BAD_INPUT or NUMERIC the step cannot trust its own answer.
+    ``zero``: the motor torque is 0 clamped into the limits. ``hold``: the last valid motor
+    torque is kept for ``hold_ticks`` consecutive bad ticks, then ramped linearly to zero over
+    ``ramp_ticks`` ticks (bad tick k of the ramp gets ``(ramp_ticks - k) / ramp_ticks`` of it),
+    then 0; every value clamped into the motor limits. Any valid tick ends the fault.
+    """
+
+    fallback: str = "zero"  #: "zero" or "hold"
+    hold_ticks: int = 0  #: bad ticks that keep the last valid tau_m (hold only)
+    ramp_ticks: int = 0  #: bad ticks of the linear ramp to zero after the hold (hold only)
+
+
+@dataclass(frozen=True)
 class JointConfig:
     """One elastic joint: plant parameters, motor limits and its MPC design."""
 
@@ -106,6 +125,7 @@ class JointConfig:
     tau_m_max: float  #: upper motor torque limit [Nm]
     mpc: MpcSettings
     plant: PlantSettings | None = None  #: simulation only; None: the nominal model
+    safety: SafetySettings = SafetySettings()  #: fallback torque policy
 
 
 @dataclass(frozen=True)
@@ -182,6 +202,8 @@ class Config:
             data["solver"].pop("max_table_bytes")
         for joint in data["joints"]:
             joint.pop("plant")
+            if joint["safety"] == asdict(SafetySettings()):  # the default policy hashes as before it existed
+                joint.pop("safety")
         return data
 
     def digest(self) -> str:
@@ -289,7 +311,18 @@ def _identifier(value: Any, key: str, prefix: bool = True) -> str:
 # --------------------------------------------------------------------------------------------
 # schema
 
-_TOP_KEYS = ("name", "precision", "control_rate_hz", "mpc", "solver", "observer", "joints", "simulation")
+_TOP_KEYS = (
+    "name",
+    "precision",
+    "control_rate_hz",
+    "mpc",
+    "solver",
+    "observer",
+    "safety",
+    "joints",
+    "simulation",
+)
+_SAFETY_KEYS = ("fallback", "hold_ticks", "ramp_ticks")
 _PLANT_KEYS = (
     "motor_inertia",
     "stiffness",
@@ -334,6 +367,7 @@ _JOINT_KEYS = (
     "tau_m_min",
     "mpc",
     "plant",
+    "safety",
 )
 _MPC_DEFAULTS: dict[str, Any] = {
     "reference": "mnr",
@@ -391,6 +425,23 @@ def _mpc(merged: Mapping[str, Any], where: str, control_period: float) -> MpcSet
     return MpcSettings(str(reference), dt, horizon, blocking, q_tau, q_tau_dot, r)
 
 
+def _safety(merged: Mapping[str, Any], where: str) -> SafetySettings:
+    """The fallback policy from ``safety:`` merged with a joint's ``safety:`` (``where`` names it)."""
+    policy = merged.get("fallback", "zero")
+    if policy not in ("zero", "hold"):
+        raise ConfigError(_join(where, "fallback"), f"must be 'zero' or 'hold', got {_describe(policy)}")
+    if policy == "zero":
+        for key in ("hold_ticks", "ramp_ticks"):
+            if key in merged:
+                raise ConfigError(
+                    _join(where, key), "is read only with fallback: hold (fallback zero commands 0 at once)"
+                )
+        return SafetySettings()
+    hold = _integer(_require(merged, "hold_ticks", where), _join(where, "hold_ticks"), 1, MAX_FALLBACK_TICKS)
+    ramp = _integer(_require(merged, "ramp_ticks", where), _join(where, "ramp_ticks"), 0, MAX_FALLBACK_TICKS)
+    return SafetySettings("hold", hold, ramp)
+
+
 def config_from_mapping(data: Any) -> Config:
     """Validate plain data (as parsed from YAML) into a :class:`Config`."""
     top = _mapping(data, "")
@@ -403,6 +454,9 @@ def config_from_mapping(data: Any) -> Config:
 
     mpc_defaults = _mapping(top.get("mpc", {}), "mpc")
     _check_keys(mpc_defaults, _MPC_KEYS, "mpc")
+
+    safety_defaults = _mapping(top.get("safety", {}), "safety")
+    _check_keys(safety_defaults, _SAFETY_KEYS, "safety")
 
     solver_raw = _mapping(top.get("solver", {}), "solver")
     _check_keys(solver_raw, _SOLVER_KEYS, "solver")
@@ -481,7 +535,13 @@ def config_from_mapping(data: Any) -> Config:
         origin = f"{where}.mpc" if override else "mpc"
         mpc = _mpc(merged, origin, 1.0 / rate)
         plant = _plant(jm.get("plant"), f"{where}.plant", b, k, m)
-        joints.append(JointConfig(jname, b, k, m, lo, hi, mpc, plant))
+        safety_own = _mapping(jm.get("safety", {}), f"{where}.safety")
+        _check_keys(safety_own, _SAFETY_KEYS, f"{where}.safety")
+        safety_merged = {**safety_defaults, **safety_own}
+        if safety_own.get("fallback") == "zero":  # a joint that opts out drops the shared hold settings
+            safety_merged = dict(safety_own)
+        safety = _safety(safety_merged, f"{where}.safety" if safety_own else "safety")
+        joints.append(JointConfig(jname, b, k, m, lo, hi, mpc, plant, safety))
 
     simulation = _simulation(top.get("simulation", {}), rate, len(joints))
     observer = None

@@ -96,7 +96,14 @@ class Design:
             jd.uses_tau_d_dot,
             self.config.solver.warm_start,
             observer,
+            jd.config.safety.hold_ticks,
+            jd.config.safety.ramp_ticks,
         )
+
+    @property
+    def has_fallback_hold(self) -> bool:
+        """Whether a joint holds its last valid torque on bad ticks (workspace state for it)."""
+        return any(jd.config.safety.fallback == "hold" for jd in self.joints)
 
     @property
     def has_observer(self) -> bool:

@@ -19,6 +19,7 @@ import jinja2
 import numpy as np
 
 from . import __version__
+from .config import SafetySettings
 from .design import Design, JointDesign
 from .resources import resource_dir
 from .solvers.analysis import ACCURACY_TARGET
@@ -133,8 +134,9 @@ def _tables(prefix: str, jd: JointDesign) -> dict[str, _Table]:
         )
         if t.xp_half is not None:
             out["xp_half"] = table(
-                "xp_half", t.xp_half[None, :], "explicit law: the mirror plane (theta with half . theta > 0 "
-                "is mirrored, the law is odd)"
+                "xp_half",
+                t.xp_half[None, :],
+                "explicit law: the mirror plane (theta with half . theta > 0 is mirrored, the law is odd)",
             )
     if t.method in ("active_set", "explicit"):
         assert t.hinv is not None
@@ -167,7 +169,7 @@ def _scratch_len(design: Design) -> int:
 
 
 #: Fields of fj_joint (runtime_c/fj_mpc_decl.inc) in order: i int, r real, p pointer.
-_DESCRIPTOR = "iiiii" "rrr" "pppppp" "rrr" "i" "p" "r" "i" "p" "i" "iiiiiii" "pppp"
+_DESCRIPTOR = "iiiiirrrpppppprrripripiiiiiiiippppii"
 
 
 def _descriptor_bytes(real: int) -> int:
@@ -191,6 +193,8 @@ def _sizes(design: Design) -> dict[str, int]:
     workspace = real * (len(design.joints) * design.max_moves + _scratch_len(design))
     if design.has_observer:
         workspace += real * 6 * len(design.joints)
+    if design.has_fallback_hold:  # tau_hold (real) and bad_ticks (int) per joint
+        workspace += (real + 4) * len(design.joints)
     return {
         "const_table_bytes": tables,
         "const_descriptor_bytes_ilp32": descriptor * len(design.joints),
@@ -207,6 +211,23 @@ def _macs(design: Design, jd: JointDesign) -> dict[str, int]:
         jd.tables.method,
         jd.tables.xp_depth,
         jd.tables.xp_dim,
+    )
+
+
+def fallback_text(safety: SafetySettings, period: float) -> str:
+    """What a joint commands on a BAD_INPUT or NUMERIC tick, one sentence for report.md."""
+    if safety.fallback == "zero":
+        return "zero: 0 clamped into the motor limits at once"
+    ramp_ms = safety.ramp_ticks * period * 1e3
+    ramp = (
+        f"then ramps it linearly to 0 over {safety.ramp_ticks} ticks ({ramp_ms:.6g} ms)"
+        if safety.ramp_ticks
+        else "then 0"
+    )
+    return (
+        f"hold: keeps the last valid tau_m for {safety.hold_ticks} consecutive bad ticks "
+        f"({safety.hold_ticks * period * 1e3:.6g} ms), {ramp}, clamped into the motor limits; "
+        "a valid tick ends the fault"
     )
 
 
@@ -253,6 +274,13 @@ def report_data(design: Design) -> dict[str, Any]:
                     "explicit": jd.solver.explicit.as_dict() if jd.solver.explicit is not None else None,
                 },
                 "uses_tau_d_dot": jd.uses_tau_d_dot,
+                "fallback": {
+                    "policy": jc.safety.fallback,
+                    "hold_ticks": jc.safety.hold_ticks,
+                    "ramp_ticks": jc.safety.ramp_ticks,
+                    "hold_seconds": jc.safety.hold_ticks * cfg.control_period,
+                    "ramp_seconds": jc.safety.ramp_ticks * cfg.control_period,
+                },
                 "first_move_error": {
                     "worst": float(f"{acc.worst_first_move_error:.4g}"),
                     "p95_constrained": float(f"{acc.p95_first_move_error:.4g}"),
@@ -346,6 +374,8 @@ def _template_context(design: Design) -> dict[str, Any]:
                 }[jd.tables.method],
                 "solver": jd.solver,
                 "motor_inertia": c_real(jd.config.motor_inertia, cfg.precision),
+                "safety": jd.config.safety,
+                "fallback_text": fallback_text(jd.config.safety, cfg.control_period),
             }
         )
     suffix = "f32" if cfg.precision == "float" else "f64"
@@ -371,6 +401,7 @@ def _template_context(design: Design) -> dict[str, Any]:
         "max_moves": design.max_moves,
         "max_budget": max(jd.tables.iterations for jd in design.joints),
         "has_observer": design.has_observer,
+        "has_fallback_hold": design.has_fallback_hold,
         "scratch_len": _scratch_len(design),
         "input_fields": design.input_fields,
         "dt": c_real(cfg.control_period, cfg.precision),

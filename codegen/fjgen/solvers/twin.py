@@ -419,6 +419,8 @@ class StepTwin:
         uses_tau_d_dot: bool,
         warm_start: bool,
         observer: DobTwin | None = None,
+        hold_ticks: int = 0,
+        ramp_ticks: int = 0,
     ):
         self.t = t
         dt = t.dtype
@@ -429,11 +431,38 @@ class StepTwin:
         self.u_warm = np.zeros(t.hs.shape[0], dt)
         self.observer = observer
         self.tau_f_hat: Any = dt.type(0)
+        self.hold_ticks = hold_ticks
+        self.ramp_ticks = ramp_ticks
+        self.tau_hold: Any = dt.type(0)  #: fallback policy: last valid tau_m
+        self.bad_ticks = 0  #: fallback policy: consecutive bad ticks
 
     def reset(self) -> None:
         self.u_warm[:] = 0
         if self.observer is not None:
             self.observer.reset()
+        self.tau_hold = self.t.dtype.type(0)
+        self.bad_ticks = 0
+
+    def fallback(self, result: tuple[Any, Any, int, int]) -> tuple[Any, Any, int, int]:
+        """``fj_mpc_fallback``: on a bad tick the k-th consecutive one gets the last valid tau_m
+        for k <= hold, times (hold + ramp - k) / ramp up to hold + ramp, then 0, clamped into the
+        limits; a valid tick records its tau_m."""
+        dt = self.t.dtype
+        end = self.hold_ticks + self.ramp_ticks
+        if result[3] < STATUS_BAD_INPUT:
+            self.tau_hold = result[0]
+            self.bad_ticks = 0
+            return result
+        k = self.bad_ticks + 1 if self.bad_ticks <= end else end + 1
+        tau = dt.type(0)
+        if k <= self.hold_ticks:
+            tau = self.tau_hold
+        elif k <= end:
+            tau = self.tau_hold * (dt.type(end - k) / dt.type(self.ramp_ticks))
+        self.bad_ticks = k
+        if not np.isfinite(tau):
+            tau = dt.type(0)
+        return clip(np.array(tau), self.lo_m, self.hi_m)[()], result[1], result[2], result[3]
 
     def step(
         self,
@@ -468,6 +497,7 @@ class StepTwin:
                     tau_f_hat = zero
                 else:
                     self.observer.commit(result[0], x[0])
+            result = self.fallback(result)
         self.tau_f_hat = tau_f_hat
         return result
 
