@@ -9028,6 +9028,8 @@ static const fj_joint_f32 arm7_joints[ARM7_NUM_JOINTS] = {
         .xp_nodes = arm7_shoulder_pan_xp_nodes,
         .xp_laws = arm7_shoulder_pan_xp_laws,
         .xp_half = arm7_shoulder_pan_xp_half,
+        .fallback_hold = 0,
+        .fallback_ramp = 0,
     },
     {
         .n_moves = 10,
@@ -9064,6 +9066,8 @@ static const fj_joint_f32 arm7_joints[ARM7_NUM_JOINTS] = {
         .xp_nodes = arm7_shoulder_lift_xp_nodes,
         .xp_laws = arm7_shoulder_lift_xp_laws,
         .xp_half = NULL,
+        .fallback_hold = 0,
+        .fallback_ramp = 0,
     },
     {
         .n_moves = 10,
@@ -9100,6 +9104,8 @@ static const fj_joint_f32 arm7_joints[ARM7_NUM_JOINTS] = {
         .xp_nodes = arm7_upper_arm_xp_nodes,
         .xp_laws = arm7_upper_arm_xp_laws,
         .xp_half = arm7_upper_arm_xp_half,
+        .fallback_hold = 0,
+        .fallback_ramp = 0,
     },
     {
         .n_moves = 10,
@@ -9136,6 +9142,8 @@ static const fj_joint_f32 arm7_joints[ARM7_NUM_JOINTS] = {
         .xp_nodes = arm7_elbow_xp_nodes,
         .xp_laws = arm7_elbow_xp_laws,
         .xp_half = arm7_elbow_xp_half,
+        .fallback_hold = 0,
+        .fallback_ramp = 0,
     },
     {
         .n_moves = 5,
@@ -9172,6 +9180,8 @@ static const fj_joint_f32 arm7_joints[ARM7_NUM_JOINTS] = {
         .xp_nodes = arm7_forearm_xp_nodes,
         .xp_laws = arm7_forearm_xp_laws,
         .xp_half = arm7_forearm_xp_half,
+        .fallback_hold = 0,
+        .fallback_ramp = 0,
     },
     {
         .n_moves = 5,
@@ -9208,6 +9218,8 @@ static const fj_joint_f32 arm7_joints[ARM7_NUM_JOINTS] = {
         .xp_nodes = arm7_wrist_1_xp_nodes,
         .xp_laws = arm7_wrist_1_xp_laws,
         .xp_half = arm7_wrist_1_xp_half,
+        .fallback_hold = 0,
+        .fallback_ramp = 0,
     },
     {
         .n_moves = 5,
@@ -9244,6 +9256,8 @@ static const fj_joint_f32 arm7_joints[ARM7_NUM_JOINTS] = {
         .xp_nodes = arm7_wrist_2_xp_nodes,
         .xp_laws = arm7_wrist_2_xp_laws,
         .xp_half = arm7_wrist_2_xp_half,
+        .fallback_hold = 0,
+        .fallback_ramp = 0,
     },
 };
 

@@ -817,3 +817,26 @@ void FJ_NAME(fj_mpc_step)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL 
     }
     res->tau_f_hat = tau_f_hat;
 }
+
+void FJ_NAME(fj_mpc_fallback)(const FJ_NAME(fj_joint) *jt, FJ_REAL *tau_hold, int *bad_ticks,
+                              FJ_NAME(fj_result) *res)
+{
+    const int hold = jt->fallback_hold;
+    const int end = hold + jt->fallback_ramp;
+    if (res->status >= FJ_STATUS_BAD_INPUT) {
+        const int k = (*bad_ticks <= end) ? (*bad_ticks + 1) : (end + 1);
+        FJ_REAL t = (FJ_REAL)0;
+        if (k <= hold) {
+            t = *tau_hold;
+        } else if (k <= end) { /* fallback_ramp > 0 here */
+            t = *tau_hold * ((FJ_REAL)(end - k) / (FJ_REAL)jt->fallback_ramp);
+        } else {
+            /* past the ramp: 0 */
+        }
+        *bad_ticks = k;
+        res->tau_m = FJ_NAME(fj_torque)(jt, t); /* clamped into this tick's limits */
+    } else {
+        *tau_hold = res->tau_m;
+        *bad_ticks = 0;
+    }
+}

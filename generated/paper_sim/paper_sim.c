@@ -211,6 +211,8 @@ static const fj_joint_f64 paper_sim_joints[PAPER_SIM_NUM_JOINTS] = {
         .xp_nodes = NULL,
         .xp_laws = NULL,
         .xp_half = NULL,
+        .fallback_hold = 0,
+        .fallback_ramp = 0,
     },
 };
 

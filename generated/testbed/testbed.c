@@ -1134,6 +1134,8 @@ static const fj_joint_f32 testbed_joints[TESTBED_NUM_JOINTS] = {
         .xp_nodes = testbed_j1_xp_nodes,
         .xp_laws = testbed_j1_xp_laws,
         .xp_half = testbed_j1_xp_half,
+        .fallback_hold = 0,
+        .fallback_ramp = 0,
     },
 };
 

@@ -38,6 +38,8 @@ typedef struct {
     const FJ_REAL *xp_laws; /**< explicit law: laws x (d + 1), v_0 = k . theta + k_0 */
     const FJ_REAL *xp_half; /**< explicit law, symmetric limits: d reals; theta with half . theta > 0 is
                                  mirrored to -theta and v_0 negated (the tree covers one half); or NULL */
+    int fallback_hold;      /**< fallback policy (fj_mpc_fallback): bad ticks that keep the last valid tau_m; 0: zero at once */
+    int fallback_ramp;      /**< fallback policy: bad ticks of the linear ramp to zero after the hold */
 } FJ_NAME(fj_joint);
 
 /** Result of one control tick of one joint. */
@@ -100,6 +102,23 @@ int FJ_NAME(fj_mpc_solve_cold)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2],
 void FJ_NAME(fj_mpc_step)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL *dob, FJ_REAL *scratch,
                           const FJ_REAL x[2], const FJ_REAL x_d[2], FJ_REAL a_q_hat,
                           FJ_REAL theta_dot, FJ_NAME(fj_result) *res);
+
+/**
+ * @brief Fallback torque policy, applied to the result of fj_mpc_step of the same tick.
+ *
+ * On a bad tick (status FJ_STATUS_BAD_INPUT or above) the k-th consecutive bad tick commands
+ * the last valid tau_m for k <= fallback_hold, that torque times (hold + ramp - k) / ramp for
+ * k <= hold + ramp, then 0; always clamped into [tau_m_min, tau_m_max]. u stays 0 and the status
+ * is kept. A valid tick records its tau_m and ends the fault. With hold = ramp = 0 every bad tick
+ * gets 0 clamped, as fj_mpc_step alone gives.
+ *
+ * @param[in]     jt         joint descriptor
+ * @param[in,out] tau_hold   last valid motor torque (0 after reset)
+ * @param[in,out] bad_ticks  consecutive bad ticks so far, saturating at hold + ramp + 1 (0 after reset)
+ * @param[in,out] res        result of this tick's fj_mpc_step; tau_m replaced on a bad tick
+ */
+void FJ_NAME(fj_mpc_fallback)(const FJ_NAME(fj_joint) *jt, FJ_REAL *tau_hold, int *bad_ticks,
+                              FJ_NAME(fj_result) *res);
 
 /** @brief Clear the warm-start state of one joint. @param[out] u_warm n_moves reals */
 void FJ_NAME(fj_mpc_reset)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm);

@@ -344,6 +344,8 @@ static const fj_joint_f32 testbed_explicit_joints[TESTBED_EXPLICIT_NUM_JOINTS] =
         .xp_nodes = testbed_explicit_j1_xp_nodes,
         .xp_laws = testbed_explicit_j1_xp_laws,
         .xp_half = testbed_explicit_j1_xp_half,
+        .fallback_hold = 0,
+        .fallback_ramp = 0,
     },
 };
 

@@ -19,10 +19,12 @@
  *  - out.tau_m[i] is finite and within [tau_m_min, tau_m_max] of joint i;
  *  - a NaN or infinite input that joint i uses (tau, tau_dot, tau_d, a_q_hat, and tau_d_dot
  *    where TESTBED_EXPLICIT_<JOINT>_USES_TAU_D_DOT is 1) gives status TESTBED_EXPLICIT_STATUS_BAD_INPUT,
- *    tau_m = 0 clamped into the limits, u = 0, and clears that joint's warm start, so the next
- *    valid tick solves normally;
+ *    the fallback torque below, u = 0, and clears that joint's warm start, so the
+ *    next valid tick solves normally;
  *  - huge finite inputs (say 1e30) that overflow inside the solver give TESTBED_EXPLICIT_STATUS_NUMERIC
  *    with the same fallback; otherwise they saturate like any large error;
+ *  - fallback torque (config key safety.fallback), per joint:
+ *      j1: zero: 0 clamped into the motor limits at once;
  *  - the bounds of u, [tau_m_min + a_q_hat, tau_m_max + a_q_hat], never cross (rounding is
  *    monotonic); when |a_q_hat| is so large that both round to the same value, u is pinned to it
  *    and tau_m = u - a_q_hat, clamped into the limits;
