@@ -1,7 +1,8 @@
 """Stage 7: the ``fjgen`` command line.
 
     fjgen [generate] --config joint.yaml [-o DIR] [--force] [--strict] [--measure-target]
-    fjgen simulate --config joint.yaml [--scenario S] [--controller C] [--csv FILE] [--plot PNG]
+    fjgen simulate --config joint.yaml [--scenario S] [--controller C] [--faults FILE] [--csv FILE]
+                   [--plot PNG]
     fjgen tune --config joint.yaml (--gains K_tau=V,D_tau=V | --bandwidth-hz F --damping Z) -o tuned.yaml
     fjgen sweep --config joint.yaml --vary KEY=SPEC ... --out DIR (see fjgen/sweep.py)
 
@@ -122,6 +123,14 @@ def _simulate_parser() -> argparse.ArgumentParser:
         help="write one row per control tick; # lines after the column names say what each column "
         "means and that tau_m lags u by one tick when simulation.delay_ticks is 1",
     )
+    p.add_argument(
+        "--faults",
+        metavar="FILE",
+        help="inject the faults of this YAML file into the generated MPC (see docs/faults.md): NaN, "
+        "stuck, spike, offset, drift on a controller input, encoder glitches, missed ticks, stiffness "
+        "drift; also prints, per fault, the statuses, link deviation and recovery against the "
+        "fault-free run",
+    )
     p.add_argument("--plot", metavar="PNG", help="write a figure of q, tau, tau_m and e")
     p.add_argument(
         "--workdir", metavar="DIR", help="where the controller is compiled (default: a temp folder)"
@@ -131,12 +140,22 @@ def _simulate_parser() -> argparse.ArgumentParser:
 
 def simulate_main(argv: list[str]) -> int:
     args = _simulate_parser().parse_args(argv)
+    from .sim.faults import Fault, load_faults
+
+    faults: tuple[Fault, ...] = ()
     try:
         cfg = load_config(args.config)
         if args.duration is not None and not args.duration > 0:
             raise ConfigError("--duration", f"must be > 0, got {args.duration}")
+        if args.faults is not None:
+            if args.controller not in ("mpc", "mcr", "mnr"):
+                raise ConfigError(
+                    "--faults", f"faults are injected into the generated MPC, not {args.controller}"
+                )
+            faults = load_faults(args.faults, cfg)
     except ConfigError as exc:
-        print(f"fjgen: error: {exc}", file=sys.stderr)
+        where = f"{args.faults}: " if args.faults is not None and str(exc).startswith("faults") else ""
+        print(f"fjgen: error: {where}{exc}", file=sys.stderr)
         return 2
     from .sim import simulate
     from .sim.closed_loop import print_progress
@@ -150,6 +169,7 @@ def simulate_main(argv: list[str]) -> int:
         args.duration,
         args.workdir,
         progress=print_progress if long_run and sys.stderr.isatty() else None,
+        faults=faults or None,
     )
     if args.csv:
         tr.to_csv(args.csv)
@@ -163,7 +183,28 @@ def simulate_main(argv: list[str]) -> int:
             return 2
     for key, value in metrics(tr).items():
         print(f"{key}: {value:.6g}" if isinstance(value, float) else f"{key}: {value}")
+    if faults:
+        _print_fault_responses(cfg, args, tr, faults)
     return 0
+
+
+def _print_fault_responses(cfg: Any, args: argparse.Namespace, tr: Any, faults: tuple[Any, ...]) -> None:
+    """Per fault: statuses, limits, deviation and recovery against the fault-free run."""
+    from .sim import simulate
+    from .sim.faults import RECOVERY_TOL_Q, RECOVERY_TOL_TAU, response
+
+    clean = simulate(cfg, args.scenario, args.controller, args.duration, args.workdir)
+    names = tuple(j.name for j in cfg.joints)
+    for i, fault in enumerate(faults):
+        for j in range(len(names)) if fault.joint is None else (fault.joint,):
+            r = response(tr, clean, fault, names, RECOVERY_TOL_Q, RECOVERY_TOL_TAU, joint=j)
+            print(
+                f"fault {i} ({r.label}) joint {names[j]}: statuses {list(r.statuses)}, tau_m within limits "
+                f"{r.tau_m_within_limits}, max |q - q_ref| {r.max_q_deviation:.3g} rad, max |tau - tau_ref| "
+                f"{r.max_tau_deviation:.3g} Nm, recovery {r.recovery_time:.4g} s (within "
+                f"{RECOVERY_TOL_Q:g} rad and {RECOVERY_TOL_TAU:g} Nm of the fault-free run), at the end "
+                f"{r.final_q_error:.3g} rad"
+            )
 
 
 class _OneLineParser(argparse.ArgumentParser):
@@ -394,6 +435,8 @@ def _tune_unreached(r: Any) -> str:
         f"the nearest: K_tau = {r.gains[0]:.6g}, D_tau = {r.gains[1]:.6g} (relative errors {e_k:+.2e}, "
         f"{e_d:+.2e}) at {_tune_settings(r)}"
     )
+
+
 def sweep_main(argv: list[str]) -> int:
     from . import sweep
 

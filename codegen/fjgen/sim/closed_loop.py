@@ -15,6 +15,7 @@ import numpy as np
 from ..config import Config
 from ..design import design
 from .controllers import FblController, MpcController
+from .faults import STATUS_MISSED, Fault, FaultInjector, load_faults
 from .plant import Plant
 from .sensors import FilteredDifference, Sensors
 
@@ -56,6 +57,7 @@ class Trajectory:
     tau_m_max: np.ndarray = field(default_factory=lambda: np.zeros(0))
     loop_seconds: float = 0.0  #: wall time of the tick loop alone (set-up and build excluded)
     delay_ticks: int = 0  #: ticks between computing a motor torque and applying it (0 or 1)
+    faults: tuple[Fault, ...] = ()  #: injected faults (status -1: the controller was not called)
 
     @property
     def e(self) -> np.ndarray:
@@ -88,9 +90,10 @@ class Trajectory:
             "tau_m [Nm]: the motor torque the plant receives during this tick, formed from u by the "
             "pre-compensation (5) and the motor limits",
             timing,
-            "status: 0 unconstrained, 1 a bound active, 2 bad input, 3 numeric fallback (FBL: 0); "
-            "iterations: active-set changes or FGM iterations of this tick",
-        ]
+            "status: 0 unconstrained, 1 a bound active, 2 bad input, 3 numeric fallback (FBL: 0)"
+            + (", -1 controller not called (missed tick)" if self.faults else "")
+            + "; iterations: active-set changes or FGM iterations of this tick",
+        ] + [f"fault: {f.describe(self.joint_names)} from tick {f.start_tick}" for f in self.faults]
 
     def to_csv(self, path: str | Path) -> None:
         """The column names, then ``#`` lines that say what the columns mean and how tau_m and u
@@ -138,6 +141,7 @@ def simulate(
     backend: str = "c",
     progress: Callable[[float], None] | None = None,
     record: list[np.ndarray] | None = None,
+    faults: tuple[Fault, ...] | str | Path | dict | None = None,
 ) -> Trajectory:
     """Run one scenario in closed loop and return the trajectory.
 
@@ -147,6 +151,9 @@ def simulate(
     ``duration`` defaults to ``simulation.duration`` (step) or one second past the release
     (contact). ``record``: a list the MPC appends its inputs to each tick, shape (6, joints):
     tau, tau', tau_d, tau_d', a_q_hat, theta' (see :func:`closed_loop_inputs`).
+    ``faults``: faults to inject (:mod:`fjgen.sim.faults`: a fault file, its parsed mapping, or
+    :class:`~fjgen.sim.faults.Fault` objects); the generated MPC only, with the "c" or "twin"
+    backend.
     """
     sim = config.simulation
     assert sim is not None
@@ -154,6 +161,11 @@ def simulate(
         raise ValueError(f"scenario must be one of {', '.join(SCENARIOS)}, got {scenario!r}")
     if controller not in CONTROLLERS:
         raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)}, got {controller!r}")
+    if faults is not None and not isinstance(faults, tuple):
+        faults = load_faults(faults, config)
+    if faults and (controller not in ("mpc", "mcr", "mnr") or backend == "exact"):
+        raise ValueError("faults are injected into the generated MPC with the c or twin backend only")
+    injector = FaultInjector(faults, config) if faults else None
     n = len(config.joints)
     dt = config.control_period
     if duration is None:
@@ -161,6 +173,8 @@ def simulate(
         duration = sim.duration if scenario == "step" else max(sim.duration, sim.contact.release_time + 1.0)
     ticks = int(round(duration / dt))
     plant = Plant(config, sim.contact if scenario == "contact" else None)
+    if injector is not None and injector.changes_plant:
+        plant.linear = False  # the exact maps hold for the nominal K only: RK4 with the drifting K
     sensors = Sensors(config)
     B = np.array([j.motor_inertia for j in config.joints])
     m = np.array([j.link_inertia for j in config.joints])
@@ -195,11 +209,12 @@ def simulate(
         for k in ("q", "q_dot", "theta", "tau", "tau_d", "tau_m", "u", "status", "iterations")
     }
     pending = np.zeros(n)
+    last_tau_m = np.zeros(n)
     report_every = max(1, ticks // 10)
     started = time.perf_counter()
     for k in range(ticks):
         t = k * dt
-        meas = sensors.measure(x, n)
+        meas = sensors.measure(x if injector is None else injector.encoders(x, k), n)
         # desired torque and its derivatives
         if scenario == "step":
             tau_d = -k_d * (meas.q - q_d) - d_d * meas.q_dot
@@ -223,15 +238,35 @@ def simulate(
         if isinstance(ctl, FblController):
             tau_m = ctl(meas.tau, meas.tau_dot, tau_d, tau_d_dot, tau_d_ddot, a_q_hat, meas.theta_dot)
             u, status, iters = ctl.u, np.zeros(n), np.zeros(n)
-        else:
+        elif injector is None:
             tau_m = ctl(meas.tau, meas.tau_dot, tau_d, tau_d_dot, a_q_hat, meas.theta_dot)
             u, status, iters = ctl.u, ctl.status, ctl.iterations
+        elif injector.missed(k):  # the drive keeps the torque of the last call
+            tau_m = pending if sim.delay_ticks else last_tau_m
+            u, status, iters = np.full(n, np.nan), np.full(n, STATUS_MISSED), np.zeros(n)
+        else:
+            clean = {
+                "tau": meas.tau,
+                "tau_dot": meas.tau_dot,
+                "tau_d": tau_d,
+                "tau_d_dot": tau_d_dot,
+                "a_q_hat": a_q_hat,
+                "theta_dot": meas.theta_dot,
+            }
+            sig = injector.signals(k, clean)
+            tau_m = ctl(
+                sig["tau"], sig["tau_dot"], sig["tau_d"], sig["tau_d_dot"], sig["a_q_hat"], sig["theta_dot"]
+            )
+            u, status, iters = ctl.u, ctl.status, ctl.iterations
+        last_tau_m = tau_m
         applied = pending if sim.delay_ticks else tau_m
         pending = tau_m
         rows["q"][k], rows["q_dot"][k] = x[:n], x[n : 2 * n]
         rows["theta"][k], rows["tau"][k] = x[2 * n : 3 * n], plant.joint_torque(x)
         rows["tau_d"][k], rows["tau_m"][k], rows["u"][k] = tau_d, applied, u
         rows["status"][k], rows["iterations"][k] = status, iters
+        if injector is not None and injector.changes_plant:
+            plant.K = injector.stiffness(k)
         x = plant.step(x, applied)
         if progress is not None and (k + 1) % report_every == 0:
             progress((k + 1) / ticks)
@@ -244,6 +279,7 @@ def simulate(
         controller=controller,
         scenario=scenario,
         delay_ticks=sim.delay_ticks,
+        faults=faults or (),
         tau_m_min=lo,
         tau_m_max=hi,
         **rows,
