@@ -6,6 +6,7 @@ bounds these tests assert)."""
 from __future__ import annotations
 
 import copy
+import re
 
 import numpy as np
 import pytest
@@ -13,6 +14,8 @@ from conftest import EXAMPLES, example_dict, with_precision
 
 import fjgen
 from fjgen.config import ConfigError, load_config
+from fjgen.sim import simulate
+from fjgen.sim.faults import RECOVERY_TOL_Q, RECOVERY_TOL_TAU, load_faults, response
 from fjgen.solvers import twin
 
 HOLD = {"fallback": "hold", "hold_ticks": 5, "ramp_ticks": 4}
@@ -143,3 +146,220 @@ def test_joint_override_of_the_policy():
     assert cfg.joints[0].safety == fjgen.config.SafetySettings("hold", 5, 9)
     assert cfg.joints[1].safety == fjgen.config.SafetySettings()
     assert cfg.joints[2].safety == fjgen.config.SafetySettings("hold", 5, 4)
+
+
+# --------------------------------------------------------------------------------------------
+# the fault file
+
+_GOOD = {"kind": "nan", "signal": "tau", "start": 0.1, "ticks": 10}
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"kind": "fire"}, "faults[0].kind: must be one of nan, stuck, spike"),
+        ({"signal": "tua"}, "faults[0].signal: must be one of tau, tau_dot, tau_d, tau_d_dot, a_q_hat"),
+        (
+            {"signal": "theta_dot"},
+            "faults[0].signal: theta_dot is read only by a controller with an observer",
+        ),
+        ({"start": -1}, "faults[0].start: must be a time >= 0 in seconds, got -1"),
+        ({"start": "soon"}, "faults[0].start: must be a time >= 0 in seconds, got 'soon'"),
+        ({"ticks": 0}, "faults[0].ticks: must be an integer in [1, 10000000], got 0"),
+        ({"ticks": 2.5}, "faults[0].ticks: must be an integer"),
+        ({"joint": "j9"}, "faults[0].joint: must be one of j1, got 'j9'"),
+        ({"value": 3.0}, "faults[0].value: nan takes no value"),
+        ({"colour": 1}, "faults[0].colour: unknown key; allowed: kind, signal"),
+        ({"kind": "spike", "value": float("nan")}, "faults[0].value: must be a finite number, got nan"),
+        (
+            {"kind": "encoder_glitch", "signal": None, "encoder": "link", "value": 0.5},
+            "faults[0].value: must be a nonzero whole number",
+        ),
+        (
+            {"kind": "encoder_glitch", "signal": None, "encoder": "hall", "value": 3},
+            "faults[0].encoder: must be link or motor",
+        ),
+        ({"kind": "stiffness_drift", "signal": None, "value": -0.5}, "faults[0].value: must be a factor > 0"),
+        (
+            {"kind": "missed_ticks", "signal": None, "joint": "j1"},
+            "faults[0].joint: missed_ticks skips the whole",
+        ),
+        ({"kind": "missed_ticks"}, "faults[0].signal: is read only by the kinds nan, stuck, spike"),
+    ],
+)
+def test_bad_fault_entries_name_the_key(change, message):
+    cfg = load_config(EXAMPLES / "testbed.yaml")
+    spec = {k: v for k, v in {**_GOOD, **change}.items() if v is not None}
+    with pytest.raises(ConfigError) as err:
+        load_faults({"faults": [spec]}, cfg)
+    assert str(err.value).startswith(message) and "\n" not in str(err.value)
+
+
+def test_bad_fault_files(tmp_path):
+    cfg = load_config(EXAMPLES / "testbed.yaml")
+    cases = {
+        "list.yaml": ("- kind: nan\n", "faults: the file must be a mapping with the single key 'faults'"),
+        "empty.yaml": ("faults: []\n", "faults: must be a non-empty list of faults"),
+        "broken.yaml": ("faults: [\n", "faults: not valid YAML"),
+    }
+    for name, (text, message) in cases.items():
+        (tmp_path / name).write_text(text)
+        with pytest.raises(ConfigError, match=re.escape(message)):
+            load_faults(tmp_path / name, cfg)
+    with pytest.raises(ConfigError, match="faults: cannot read"):
+        load_faults(tmp_path / "absent.yaml", cfg)
+
+
+def test_cli_faults(tmp_path, build_dir, capsys):
+    """fjgen simulate --faults prints one line per fault; a bad file is one line, status 2."""
+    from fjgen.cli import main
+
+    good = tmp_path / "f.yaml"
+    good.write_text("faults:\n  - {kind: missed_ticks, start: 0.1, ticks: 30}\n")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("faults:\n  - {kind: nan, signal: tau, start: 0.1}\n")
+    cfg = EXAMPLES / "testbed.yaml"
+    args = ["simulate", "--config", str(cfg), "--duration", "0.3", "--workdir", str(build_dir)]
+    assert main([*args, "--faults", str(good)]) == 0
+    lines = [x for x in capsys.readouterr().out.splitlines() if x.startswith("fault 0")]
+    assert len(lines) == 1 and "statuses [-1], tau_m within limits True" in lines[0]
+    assert main([*args, "--faults", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err == f"fjgen: error: {bad}: faults[0].ticks: must be an integer in [1, 10000000], got None\n"
+    assert main([*args, "--controller", "fbl", "--faults", str(good)]) == 2
+    assert capsys.readouterr().err.count("\n") == 1
+
+
+# --------------------------------------------------------------------------------------------
+# the closed loop under faults (docs/faults.md)
+
+#: Recovery band and the no-wind-up tolerances the study uses (docs/faults.md).
+TOL_Q, TOL_TAU = RECOVERY_TOL_Q, RECOVERY_TOL_TAU
+#: Over the last 0.1 s of a 2 s run (at least 0.8 s after every fault), the faulty run is within
+#: these of the fault-free one: no wind-up in the observer, the warm start or the hold state.
+FINAL_Q, FINAL_TAU = 1e-5, 0.01
+DURATION = 2.0
+
+#: (fault, statuses of the faulty ticks, bound on max |q - q_ref| [rad], bound on the recovery
+#: time [s]) on the testbed, faults from 0.1 s (mid-step, tau_m saturated shortly before).
+TESTBED = [
+    ({"kind": "nan", "signal": "tau", "ticks": 100}, {2}, 7.5e-3, 0.7),
+    ({"kind": "nan", "signal": "tau_dot", "ticks": 10}, {2}, 4e-4, 0.05),
+    ({"kind": "nan", "signal": "tau_d", "ticks": 10}, {2}, 4e-4, 0.05),
+    ({"kind": "nan", "signal": "tau_d_dot", "ticks": 1}, {2}, 4e-5, 0.01),
+    ({"kind": "nan", "signal": "a_q_hat", "ticks": 10}, {2}, 4e-4, 0.05),
+    ({"kind": "stuck", "signal": "tau", "ticks": 100}, {0}, 3.5e-3, 0.5),
+    ({"kind": "spike", "signal": "tau", "value": 50.0}, {1}, 4e-4, 0.05),
+    ({"kind": "offset", "signal": "tau", "ticks": 300, "value": 2.0}, {0}, 1e-2, 0.7),
+    ({"kind": "drift", "signal": "tau", "ticks": 300, "value": 10.0}, {0}, 2.5e-3, 0.4),
+    ({"kind": "encoder_glitch", "encoder": "link", "ticks": 10, "value": 1024}, {1}, 1.1e-3, 0.17),
+    ({"kind": "encoder_glitch", "encoder": "motor", "ticks": 10, "value": 128}, {0}, 6e-5, 0.01),
+    ({"kind": "missed_ticks", "ticks": 30}, {-1}, 4e-4, 0.05),
+    ({"kind": "stiffness_drift", "ticks": 300, "value": 0.8}, {0}, 7e-3, 1.0),
+]
+
+
+@pytest.fixture(scope="module")
+def testbed_clean(build_dir):
+    cfg = load_config(EXAMPLES / "testbed.yaml")
+    return cfg, simulate(cfg, "step", "mpc", duration=DURATION, workdir=build_dir)
+
+
+@pytest.fixture(scope="module")
+def gravity_clean(build_dir):
+    cfg = load_config(EXAMPLES / "testbed_gravity.yaml")
+    return cfg, simulate(cfg, "step", "mpc", duration=DURATION, workdir=build_dir)
+
+
+def _run(cfg, clean, spec, start, build_dir):
+    (fault,) = load_faults({"faults": [{**spec, "start": start}]}, cfg)
+    tr = simulate(cfg, "step", "mpc", duration=DURATION, workdir=build_dir, faults=(fault,))
+    names = tuple(j.name for j in cfg.joints)
+    return fault, tr, response(tr, clean, fault, names, TOL_Q, TOL_TAU)
+
+
+def _check_common(tr, res, statuses, final_q=FINAL_Q):
+    tau_m = tr.tau_m[:, 0]
+    assert np.all(np.isfinite(tau_m)) and np.all((tau_m >= tr.tau_m_min[0]) & (tau_m <= tr.tau_m_max[0]))
+    assert res.tau_m_within_limits
+    assert set(res.statuses) == statuses
+    assert res.final_q_error <= final_q and res.final_tau_error <= FINAL_TAU, res
+
+
+@pytest.mark.parametrize(("spec", "statuses", "max_dq", "max_recovery"), TESTBED, ids=lambda v: str(v))
+def test_testbed_fault(testbed_clean, build_dir, spec, statuses, max_dq, max_recovery):
+    """Each fault on the testbed: statuses, tau_m within limits every tick, the link deviation
+    and the recovery time within their bounds, and the run rejoins the fault-free one."""
+    cfg, clean = testbed_clean
+    _, tr, res = _run(cfg, clean, spec, 0.1, build_dir)
+    _check_common(tr, res, statuses)
+    assert res.max_q_deviation <= max_dq, res
+    assert res.recovery_time <= max_recovery, res  # NaN (never back) fails too
+
+
+def test_gravity_hold_limits_the_drop(gravity_clean, build_dir):
+    """A 100-tick NaN burst on the loaded joint: the hold policy keeps the drop below 1 mrad and
+    recovers within 0.15 s; the same controller with fallback zero drops the link by more than
+    10 times as much (measured: 0.61 mrad against 19 mrad)."""
+    cfg, clean = gravity_clean
+    spec = {"kind": "nan", "signal": "tau", "ticks": 100}
+    _, tr, res = _run(cfg, clean, spec, 1.0, build_dir)
+    _check_common(tr, res, {2})
+    assert res.max_q_deviation <= 1e-3 and res.recovery_time <= 0.15, res
+    data = example_dict("testbed_gravity")
+    data.pop("safety")
+    data["name"] = "testbed_gravity_zero"
+    zero_cfg = load_config(data)
+    _, tz, rz = _run(zero_cfg, clean, spec, 1.0, build_dir)
+    _check_common(tz, rz, {2})
+    assert rz.max_q_deviation >= 10 * res.max_q_deviation, (rz, res)
+
+
+def test_gravity_long_burst_holds_then_ramps_to_zero(gravity_clean, build_dir):
+    """A burst longer than hold + ramp (300 > 60 + 120 ticks): the drive gets the last valid
+    torque for 60 ticks, a linear ramp, then exactly 0 until the fault ends (tau_m is applied
+    one tick late, simulation.delay_ticks: 1). The link drops by 75 mrad; 0.9 s after the fault
+    it is back within 1e-4 rad of the fault-free run (measured 3.3e-5 rad and still closing)."""
+    cfg, clean = gravity_clean
+    fault, tr, res = _run(cfg, clean, {"kind": "nan", "signal": "tau", "ticks": 300}, 1.0, build_dir)
+    _check_common(tr, res, {2}, final_q=1e-4)
+    k0 = fault.start_tick
+    applied = tr.tau_m[:, 0]
+    held = applied[k0]  # computed on the last valid tick
+    assert abs(held) > 10.0
+    np.testing.assert_array_equal(applied[k0 : k0 + 61], held)
+    ramp = held * (np.arange(119, -1, -1, dtype=np.float64) / 120.0)
+    np.testing.assert_allclose(applied[k0 + 61 : k0 + 181], ramp, rtol=1e-6, atol=1e-5)
+    assert np.all(applied[k0 + 181 : fault.end_tick + 1] == 0.0)
+    assert res.recovery_time <= 1.0, res
+
+
+@pytest.mark.parametrize(
+    ("spec", "statuses", "max_dq", "max_recovery"),
+    [
+        ({"kind": "nan", "signal": "theta_dot", "ticks": 10}, {2}, 3e-5, 0.05),
+        ({"kind": "spike", "signal": "tau_dot", "value": 1e4}, {1}, 3e-4, 0.05),
+        ({"kind": "encoder_glitch", "encoder": "link", "ticks": 10, "value": 1024}, {1}, 2e-3, 0.25),
+        ({"kind": "missed_ticks", "ticks": 30}, {-1}, 1e-4, 0.02),
+    ],
+    ids=lambda v: str(v),
+)
+def test_gravity_fault(gravity_clean, build_dir, spec, statuses, max_dq, max_recovery):
+    """Faults on the loaded joint with the observer (theta_dot read): as on the testbed."""
+    cfg, clean = gravity_clean
+    _, tr, res = _run(cfg, clean, spec, 1.0, build_dir)
+    _check_common(tr, res, statuses)
+    assert res.max_q_deviation <= max_dq and res.recovery_time <= max_recovery, res
+
+
+def test_gravity_stiffness_drift_settles(gravity_clean, build_dir):
+    """The loaded joint's K drifting to 0.8 of nominal (permanent): tau_m stays within limits,
+    the link settles (moves less than 1e-4 rad over the last 0.1 s) within 0.05 rad of the
+    fault-free position; it does not return, since the torque reading keeps the nominal K."""
+    cfg, clean = gravity_clean
+    _, tr, res = _run(cfg, clean, {"kind": "stiffness_drift", "ticks": 300, "value": 0.8}, 1.0, build_dir)
+    tau_m = tr.tau_m[:, 0]
+    assert np.all((tau_m >= -100.0) & (tau_m <= 100.0)) and set(res.statuses) == {0}
+    tail = tr.q[-300:, 0]
+    assert tail.max() - tail.min() <= 1e-4
+    assert res.final_q_error <= 0.05
