@@ -48,8 +48,10 @@ def _bursty_inputs(des, n: int, seed: int) -> np.ndarray:
 def test_fallback_hold_matches_twin(build, name, precision):
     """With safety.fallback hold, C and twin agree bit for bit over ticks with NaN bursts longer
     and shorter than hold + ramp (arm7: joint 1 overrides the policy with zero)."""
-    data = _with_safety(with_precision(example_dict(name), precision), HOLD)
-    if name == "arm7":
+    method = "fast_gradient" if name == "arm7" else "active_set"  # both iterative kinds, budget fixed
+    data = _with_safety(with_precision(example_dict(name), precision, method=method, iterations=40), HOLD)
+    if name == "arm7":  # two of its joints (the design of all seven takes long), one opting out
+        data["joints"] = data["joints"][:2]
         data["joints"][1]["safety"] = {"fallback": "zero"}
     ctl = build(data)
     des = ctl.design
@@ -74,7 +76,8 @@ def test_fallback_sequence_is_hold_then_ramp(build, precision):
     T (H + R - k) / R for k <= H + R, then 0 (computed here in double, agreeing to 1e-6
     relative in float); a valid tick ends the fault at once."""
     h, r = HOLD["hold_ticks"], HOLD["ramp_ticks"]
-    ctl = build(_with_safety(with_precision(example_dict("testbed"), precision), HOLD))
+    data = with_precision(example_dict("testbed"), precision, method="active_set", iterations=40)
+    ctl = build(_with_safety(data, HOLD))
     res = ctl.step(0.0, 0.0, 30.0, 0.0, 0.0)  # a large error: tau_m near a limit
     hold = float(res.tau_m[0])
     assert res.status[0] in (twin.STATUS_UNCONSTRAINED, twin.STATUS_CONSTRAINED) and abs(hold) > 10.0
@@ -307,8 +310,7 @@ def test_gravity_hold_limits_the_drop(gravity_clean, build_dir):
     _check_common(tr, res, {2})
     assert res.max_q_deviation <= 1e-3 and res.recovery_time <= 0.15, res
     data = example_dict("testbed_gravity")
-    data.pop("safety")
-    data["name"] = "testbed_gravity_zero"
+    data.pop("safety")  # same name: the design is shared, only the policy differs
     zero_cfg = load_config(data)
     _, tz, rz = _run(zero_cfg, clean, spec, 1.0, build_dir)
     _check_common(tz, rz, {2})

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from . import model, qp
-from .config import Config, ConfigError, JointConfig
+from .config import Config, ConfigError, JointConfig, SafetySettings
 from .solvers import analysis, cost, explicit, reference
 from .solvers import tables as tab
 from .solvers.twin import DobTwin, StepTwin
@@ -300,7 +300,13 @@ def design(config: Config) -> Design:
     is ``c`` itself.
     """
     core = controller_part(config)
-    out = _design(core)
+    # the fallback policy changes no numbers: configs that differ only in it share one design
+    numerics = replace(core, joints=tuple(replace(j, safety=SafetySettings()) for j in core.joints))
+    out = _design(numerics)
+    if numerics != core:
+        out = replace(
+            out, joints=tuple(replace(jd, config=jc) for jd, jc in zip(out.joints, core.joints, strict=True))
+        )
     return out if core == config else replace(out, config=config)
 
 

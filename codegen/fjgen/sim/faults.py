@@ -411,7 +411,7 @@ def study(
     zero_cfg = None
     if any(j.safety.fallback == "hold" for j in config.joints):
         joints = tuple(replace(j, safety=SafetySettings()) for j in config.joints)
-        zero_cfg = replace(config, name=f"{config.name}_zero", joints=joints)
+        zero_cfg = replace(config, joints=joints)  # same name: the design is shared
     rows = []
     for spec in faults if faults is not None else catalogue(config, start):
         (fault,) = load_faults({"faults": [spec]}, config)
