@@ -42,12 +42,13 @@ firmware: $(STAMP)
 
 ## bench: closed-loop speed (x real time), controller call times, and the generated solvers beside
 ## DAQP, OSQP and qpOASES on the same QPs, and the explicit law beside DAQP and PPOPT (the peers
-## are the `bench` extra), into BENCHMARKS.md
+## are the `bench` extra), and every fault kind in the closed loop (docs/faults.md), into BENCHMARKS.md
 bench: $(STAMP)
 	$(PY) -m pip install --quiet -e '.[bench]'
 	$(PY) tests/bench/run_bench.py --benchmarks BENCHMARKS.md
 	$(PY) tests/bench/solvers.py --benchmarks BENCHMARKS.md > /dev/null
 	$(PY) tests/bench/explicit.py --benchmarks BENCHMARKS.md > /dev/null
+	$(PY) tests/bench/faults.py --benchmarks BENCHMARKS.md --doc docs/faults.md > /dev/null
 
 ## paper: rerun the paper's studies; writes docs/paper-reproduction.md and docs/figures/
 paper: $(STAMP)
