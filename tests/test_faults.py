@@ -66,6 +66,9 @@ def test_fallback_hold_matches_twin(build, name, precision):
             np.testing.assert_array_equal(res.u[j], u)
             seen.add((j, status, bool(tau_m != 0)))
     assert (0, twin.STATUS_BAD_INPUT, True) in seen  # a held, nonzero fallback torque occurred
+    from fjgen.emit import report_data
+
+    assert ctl.workspace_bytes == report_data(des)["workspace_bytes"]  # the hold state counted
     if name == "arm7":
         assert (1, twin.STATUS_BAD_INPUT, True) not in seen  # the zero joint never holds
 

@@ -120,7 +120,7 @@ _SCHEMA: dict[tuple[str, ...], tuple[str, ...]] = {
     ("mpc",): tuple(k for k in _MPC_KEYS if k != "blocking"),
     ("solver",): _SOLVER_KEYS,
     ("observer",): ("bandwidth_hz",),
-    ("joints",): tuple(k for k in _JOINT_KEYS if k not in ("name", "mpc", "plant")),
+    ("joints",): tuple(k for k in _JOINT_KEYS if k not in ("name", "mpc", "plant", "safety")),
     ("joints", "mpc"): tuple(k for k in _MPC_KEYS if k != "blocking"),
     ("joints", "plant"): _PLANT_KEYS,
     ("simulation",): _SCALAR_SIM_KEYS,

@@ -87,7 +87,8 @@ int FJ_NAME(fj_mpc_solve_cold)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2],
  * leave them. Any NaN or infinite input that the controller uses gives FJ_STATUS_BAD_INPUT, and
  * an overflow inside gives FJ_STATUS_NUMERIC: in both cases tau_m is 0 clamped into the limits,
  * u is 0 and the warm start (and observer) state is cleared, so the next valid tick solves
- * normally.
+ * normally. A generated step whose config holds the torque instead passes the result on to
+ * fj_mpc_fallback.
  *
  * @param[in]     jt        joint descriptor
  * @param[in,out] u_warm    n_moves reals of warm-start state (zero after fj_mpc_reset)
