@@ -193,8 +193,9 @@ def _sizes(design: Design) -> dict[str, int]:
     workspace = real * (len(design.joints) * design.max_moves + _scratch_len(design))
     if design.has_observer:
         workspace += real * 6 * len(design.joints)
-    if design.has_fallback_hold:  # tau_hold (real) and bad_ticks (int) per joint
+    if design.has_fallback_hold:  # tau_hold (real) and bad_ticks (int) per joint, padded to a real
         workspace += (real + 4) * len(design.joints)
+        workspace = -(-workspace // real) * real
     return {
         "const_table_bytes": tables,
         "const_descriptor_bytes_ilp32": descriptor * len(design.joints),

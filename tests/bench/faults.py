@@ -53,7 +53,8 @@ def main() -> int:
     table = [
         "| joint | fault | statuses of the faulty ticks | tau_m within limits, every tick | "
         "max \\|q - q_ref\\| [mrad] | max \\|tau - tau_ref\\| [Nm] | recovery [ms] | "
-        "\\|q - q_ref\\| at the end [rad] | fallback zero instead: max \\|q - q_ref\\| [mrad] / recovery [ms] |",
+        "\\|q - q_ref\\| at the end [rad] | "
+        "fallback zero instead: max \\|q - q_ref\\| [mrad] / recovery [ms] |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     started = time.perf_counter()
