@@ -45,6 +45,8 @@ typedef struct {
     FJ_REAL sc_rtol;        /**< state rows: H n . n below sc_rtol times n' A^-1 n counts as zero */
     const FJ_REAL *sc_rows; /**< state rows: sc_count x M, the prediction's move coefficients, unit norm */
     const FJ_REAL *sc_data; /**< state rows: sc_count x FJ_SC_DATA: fx (2), lo, hi, scale, n'A^-1 n (phases 1, 2) */
+    int fallback_hold;      /**< fallback policy (fj_mpc_fallback): bad ticks that keep the last valid tau_m; 0: zero at once */
+    int fallback_ramp;      /**< fallback policy: bad ticks of the linear ramp to zero after the hold */
 } FJ_NAME(fj_joint);
 
 /** Result of one control tick of one joint. */
@@ -92,7 +94,8 @@ int FJ_NAME(fj_mpc_solve_cold)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2],
  * leave them. Any NaN or infinite input that the controller uses gives FJ_STATUS_BAD_INPUT, and
  * an overflow inside gives FJ_STATUS_NUMERIC: in both cases tau_m is 0 clamped into the limits,
  * u is 0 and the warm start (and observer) state is cleared, so the next valid tick solves
- * normally.
+ * normally. A generated step whose config holds the torque instead passes the result on to
+ * fj_mpc_fallback.
  *
  * @param[in]     jt        joint descriptor
  * @param[in,out] u_warm    n_moves reals of warm-start state (zero after fj_mpc_reset)
@@ -107,6 +110,23 @@ int FJ_NAME(fj_mpc_solve_cold)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2],
 void FJ_NAME(fj_mpc_step)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL *dob, FJ_REAL *scratch,
                           const FJ_REAL x[2], const FJ_REAL x_d[2], FJ_REAL a_q_hat,
                           FJ_REAL theta_dot, FJ_NAME(fj_result) *res);
+
+/**
+ * @brief Fallback torque policy, applied to the result of fj_mpc_step of the same tick.
+ *
+ * On a bad tick (status FJ_STATUS_BAD_INPUT or above) the k-th consecutive bad tick commands
+ * the last valid tau_m for k <= fallback_hold, that torque times (hold + ramp - k) / ramp for
+ * k <= hold + ramp, then 0; always clamped into [tau_m_min, tau_m_max]. u stays 0 and the status
+ * is kept. A valid tick records its tau_m and ends the fault. With hold = ramp = 0 every bad tick
+ * gets 0 clamped, as fj_mpc_step alone gives.
+ *
+ * @param[in]     jt         joint descriptor
+ * @param[in,out] tau_hold   last valid motor torque (0 after reset)
+ * @param[in,out] bad_ticks  consecutive bad ticks so far, saturating at hold + ramp + 1 (0 after reset)
+ * @param[in,out] res        result of this tick's fj_mpc_step; tau_m replaced on a bad tick
+ */
+void FJ_NAME(fj_mpc_fallback)(const FJ_NAME(fj_joint) *jt, FJ_REAL *tau_hold, int *bad_ticks,
+                              FJ_NAME(fj_result) *res);
 
 /** @brief Clear the warm-start state of one joint. @param[out] u_warm n_moves reals */
 void FJ_NAME(fj_mpc_reset)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm);

@@ -9035,6 +9035,8 @@ static const fj_joint_f32 arm7_joints[ARM7_NUM_JOINTS] = {
         .sc_rtol = 0.0f,
         .sc_rows = NULL,
         .sc_data = NULL,
+        .fallback_hold = 0,
+        .fallback_ramp = 0,
     },
     {
         .n_moves = 10,
@@ -9078,6 +9080,8 @@ static const fj_joint_f32 arm7_joints[ARM7_NUM_JOINTS] = {
         .sc_rtol = 0.0f,
         .sc_rows = NULL,
         .sc_data = NULL,
+        .fallback_hold = 0,
+        .fallback_ramp = 0,
     },
     {
         .n_moves = 10,
@@ -9121,6 +9125,8 @@ static const fj_joint_f32 arm7_joints[ARM7_NUM_JOINTS] = {
         .sc_rtol = 0.0f,
         .sc_rows = NULL,
         .sc_data = NULL,
+        .fallback_hold = 0,
+        .fallback_ramp = 0,
     },
     {
         .n_moves = 10,
@@ -9164,6 +9170,8 @@ static const fj_joint_f32 arm7_joints[ARM7_NUM_JOINTS] = {
         .sc_rtol = 0.0f,
         .sc_rows = NULL,
         .sc_data = NULL,
+        .fallback_hold = 0,
+        .fallback_ramp = 0,
     },
     {
         .n_moves = 5,
@@ -9207,6 +9215,8 @@ static const fj_joint_f32 arm7_joints[ARM7_NUM_JOINTS] = {
         .sc_rtol = 0.0f,
         .sc_rows = NULL,
         .sc_data = NULL,
+        .fallback_hold = 0,
+        .fallback_ramp = 0,
     },
     {
         .n_moves = 5,
@@ -9250,6 +9260,8 @@ static const fj_joint_f32 arm7_joints[ARM7_NUM_JOINTS] = {
         .sc_rtol = 0.0f,
         .sc_rows = NULL,
         .sc_data = NULL,
+        .fallback_hold = 0,
+        .fallback_ramp = 0,
     },
     {
         .n_moves = 5,
@@ -9293,6 +9305,8 @@ static const fj_joint_f32 arm7_joints[ARM7_NUM_JOINTS] = {
         .sc_rtol = 0.0f,
         .sc_rows = NULL,
         .sc_data = NULL,
+        .fallback_hold = 0,
+        .fallback_ramp = 0,
     },
 };
 

@@ -218,6 +218,8 @@ static const fj_joint_f64 paper_sim_joints[PAPER_SIM_NUM_JOINTS] = {
         .sc_rtol = 0.0,
         .sc_rows = NULL,
         .sc_data = NULL,
+        .fallback_hold = 0,
+        .fallback_ramp = 0,
     },
 };
 

@@ -1141,6 +1141,8 @@ static const fj_joint_f32 testbed_joints[TESTBED_NUM_JOINTS] = {
         .sc_rtol = 0.0f,
         .sc_rows = NULL,
         .sc_data = NULL,
+        .fallback_hold = 0,
+        .fallback_ramp = 0,
     },
 };
 

@@ -351,6 +351,8 @@ static const fj_joint_f32 testbed_explicit_joints[TESTBED_EXPLICIT_NUM_JOINTS] =
         .sc_rtol = 0.0f,
         .sc_rows = NULL,
         .sc_data = NULL,
+        .fallback_hold = 0,
+        .fallback_ramp = 0,
     },
 };
 

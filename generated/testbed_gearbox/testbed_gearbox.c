@@ -142,6 +142,8 @@ static const fj_joint_f32 testbed_gearbox_joints[TESTBED_GEARBOX_NUM_JOINTS] = {
         .sc_rtol = 0.00011920929f,
         .sc_rows = testbed_gearbox_j1_sc_rows,
         .sc_data = testbed_gearbox_j1_sc_data,
+        .fallback_hold = 0,
+        .fallback_ramp = 0,
     },
 };
 
