@@ -12,6 +12,7 @@ import hashlib
 import importlib.util
 import re
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,6 +31,12 @@ HOST_CFLAGS = ("-std=c99", "-O2", "-ffp-contract=off")
 _LOADED: dict[tuple[Config, tuple[str, ...]], str] = {}
 
 _CDEF = re.compile(r"/\* fjgen:cdef-begin \*/\n(.*)/\* fjgen:cdef-end \*/", re.S)
+_SIM_CDEF = re.compile(r"/\* fjsim:cdef-begin \*/\n(.*)/\* fjsim:cdef-end \*/", re.S)
+
+#: The closed loop in C (``fjgen.sim.fast``), compiled into every controller's module: simulation
+#: code, not part of the generated output.
+SIM_DIR = Path(__file__).resolve().parent / "sim"
+SIM_SOURCES = ("fjsim.h", "fjsim.c")
 
 
 @dataclass(frozen=True)
@@ -82,6 +89,8 @@ class Controller:
         self._u_out = self.ffi.new(f"{prefix}_real[{des.max_moves}]")
         self._u_view = np.frombuffer(self.ffi.buffer(self._u_out), dtype=self.dtype)
         self._n_iter = self.ffi.new("int *")
+        #: the workspace as the closed loop in C takes it (``fjs_run``)
+        self.workspace_ptr = self.ffi.cast("void *", self._ws)
         self.reset()
 
     @property
@@ -179,8 +188,9 @@ def build_controller(config: Config, workdir: Path, compiler_args: tuple[str, ..
         return Controller(sys.modules[loaded], des)
     files = render(des)
     prefix = config.name
+    sim = {name: (SIM_DIR / name).read_text() for name in SIM_SOURCES}
     tag = hashlib.sha256(
-        "\0".join(f"{k}\0{v}" for k, v in sorted(files.items())).encode()
+        "\0".join(f"{k}\0{v}" for k, v in sorted({**files, **sim}.items())).encode()
         + repr(HOST_CFLAGS + compiler_args).encode()
     ).hexdigest()[:12]
     modname = f"_fjgen_{prefix}_{tag}"
@@ -189,25 +199,73 @@ def build_controller(config: Config, workdir: Path, compiler_args: tuple[str, ..
     _LOADED[(controller_part(config), compiler_args)] = modname
     if modname in sys.modules:
         return Controller(sys.modules[modname], des)
-    # Built once per folder: processes sharing ``workdir`` (the workers of a sweep) load the first
-    # one's build; the lock keeps two of them from compiling into the same folder at once.
+    module = _load_once(
+        modname,
+        workdir,
+        lambda: _compile(config, files, modname, srcdir, workdir / f"build_{prefix}_{tag}", compiler_args),
+    )
+    return Controller(module, des)
+
+
+def _load_once(modname: str, workdir: Path, compile_module: Callable[[], str]) -> Any:
+    """Load the extension ``modname`` from ``workdir``, compiling it first when it is not there.
+
+    Built once per folder: processes sharing ``workdir`` (the workers of a sweep) load the first
+    one's build; the lock keeps two of them from compiling into the same folder at once.
+    """
     ready = workdir / f"{modname}.{sys.implementation.cache_tag}.ready"
     workdir.mkdir(parents=True, exist_ok=True)
     with open(workdir / f"{modname}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         built = ready.read_text() if ready.exists() else None
         if built is None or not Path(built).exists():
-            built = _compile(config, files, modname, srcdir, workdir / f"build_{prefix}_{tag}", compiler_args)
+            built = compile_module()
             tmp = ready.with_suffix(".tmp")
             tmp.write_text(built)
             tmp.replace(ready)
     spec = importlib.util.spec_from_file_location(modname, built)
     if spec is None or spec.loader is None:
-        raise ImportError(f"cannot load the compiled controller {built}")
+        raise ImportError(f"cannot load the compiled module {built}")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     sys.modules[modname] = module
-    return Controller(module, des)
+    return module
+
+
+def _sim_cdef() -> str:
+    match = _SIM_CDEF.search((SIM_DIR / "fjsim.h").read_text())
+    if match is None:
+        raise ValueError("fjsim.h has no fjsim:cdef block")
+    return match.group(1)
+
+
+def build_loop(workdir: Path) -> Any:
+    """The closed loop in C without a generated controller (feedback linearisation only): a cffi
+    module with ``fjs_run``, content-addressed by its sources like a controller's."""
+    sim = {name: (SIM_DIR / name).read_text() for name in SIM_SOURCES}
+    tag = hashlib.sha256(
+        "\0".join(f"{k}\0{v}" for k, v in sorted(sim.items())).encode() + repr(HOST_CFLAGS).encode()
+    ).hexdigest()[:12]
+    modname = f"_fjgen_fjsim_{tag}"
+    if modname in sys.modules:
+        return sys.modules[modname]
+    workdir = Path(workdir).resolve()
+
+    def compile_module() -> str:
+        import cffi
+
+        ffi = cffi.FFI()
+        ffi.cdef(_sim_cdef())
+        ffi.set_source(
+            modname,
+            '#include "fjsim.c"\n',
+            libraries=["m"],
+            include_dirs=[str(SIM_DIR)],
+            extra_compile_args=list(HOST_CFLAGS),
+        )
+        return str(ffi.compile(tmpdir=str(workdir / f"build_fjsim_{tag}"), verbose=False))
+
+    return _load_once(modname, workdir, compile_module)
 
 
 def _compile(
@@ -226,15 +284,25 @@ def _compile(
 
     ffi = cffi.FFI()
     ffi.cdef(cdef_of(files[f"{prefix}.h"]))
+    ffi.cdef(_sim_cdef())
+    observer = 1 if "theta_dot" in design(config).input_fields else 0
+    # the closed loop in C calls this controller's step directly (fjsim.c)
+    preamble = (
+        f'#include "{prefix}.h"\n'
+        f"#define FJS_CTL(x) {prefix}_##x\n"
+        f"#define FJS_HAS_OBSERVER {observer}\n"
+        '#include "fjsim.c"\n'
+    )
     ffi.set_source(
         modname,
-        f'#include "{prefix}.h"\n',
+        preamble,
+        libraries=["m"],
         sources=[
             str(srcdir / f"{prefix}.c"),
             str(srcdir / RUNTIME_SOURCE[config.precision]),
             str(srcdir / f"{prefix}_selftest.c"),
         ],
-        include_dirs=[str(srcdir)],
+        include_dirs=[str(srcdir), str(SIM_DIR)],
         extra_compile_args=list(HOST_CFLAGS) + list(compiler_args),
     )
     return str(ffi.compile(tmpdir=str(builddir), verbose=False))

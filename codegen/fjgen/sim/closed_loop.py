@@ -14,6 +14,7 @@ import numpy as np
 
 from ..config import Config
 from ..design import design
+from . import fast
 from .controllers import FblController, MpcController
 from .plant import Plant
 from .sensors import FilteredDifference, Sensors
@@ -23,6 +24,9 @@ from .sensors import FilteredDifference, Sensors
 #: linearisation (4), nominal or with tau_m clipped to the motor limits.
 CONTROLLERS = ("mpc", "mcr", "mnr", "fbl", "fbl-sat")
 SCENARIOS = ("step", "contact")
+#: How the ticks run: "auto" the C loop (``fast.py``) where it covers the run, else the Python
+#: loop; "c" the C loop or an error saying why not; "python" the tick loop of this module.
+ENGINES = ("auto", "c", "python")
 #: Cutoff of the filtered differences used for numerically differentiated signals [Hz].
 NUMERIC_CUTOFF_HZ = 200.0
 
@@ -138,6 +142,7 @@ def simulate(
     backend: str = "c",
     progress: Callable[[float], None] | None = None,
     record: list[np.ndarray] | None = None,
+    engine: str = "auto",
 ) -> Trajectory:
     """Run one scenario in closed loop and return the trajectory.
 
@@ -147,6 +152,9 @@ def simulate(
     ``duration`` defaults to ``simulation.duration`` (step) or one second past the release
     (contact). ``record``: a list the MPC appends its inputs to each tick, shape (6, joints):
     tau, tau', tau_d, tau_d', a_q_hat, theta' (see :func:`closed_loop_inputs`).
+    ``engine`` (see :data:`ENGINES`): the C loop runs everything except the MPC backends "twin"
+    and "exact", ``record`` and feedback linearisation with an observer; both engines return the
+    same trajectory to rounding.
     """
     sim = config.simulation
     assert sim is not None
@@ -160,12 +168,36 @@ def simulate(
         # the contact scenario needs its release and a second of the aftermath
         duration = sim.duration if scenario == "step" else max(sim.duration, sim.contact.release_time + 1.0)
     ticks = int(round(duration / dt))
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+    lo = np.array([j.tau_m_min for j in config.joints])
+    hi = np.array([j.tau_m_max for j in config.joints])
+
+    def trajectory(rows: dict[str, np.ndarray], loop_seconds: float) -> Trajectory:
+        return Trajectory(
+            loop_seconds=loop_seconds,
+            t=np.arange(ticks) * dt,
+            q_d=np.full(n, sim.q_d if scenario == "step" else 0.0),
+            joint_names=tuple(j.name for j in config.joints),
+            controller=controller,
+            scenario=scenario,
+            delay_ticks=sim.delay_ticks,
+            tau_m_min=lo,
+            tau_m_max=hi,
+            **rows,
+        )
+
+    uncovered = fast.not_covered(config, controller, backend, record)
+    if engine == "c" and uncovered is not None:
+        raise ValueError(f"engine 'c' cannot run this simulation: {uncovered} (engine 'python' can)")
+    if engine != "python" and uncovered is None:
+        wd = Path(workdir) if workdir is not None else Path(tempfile.mkdtemp(prefix="fjgen-sim-"))
+        return trajectory(*fast.run(config, scenario, controller, ticks, wd, progress))
+
     plant = Plant(config, sim.contact if scenario == "contact" else None)
     sensors = Sensors(config)
     B = np.array([j.motor_inertia for j in config.joints])
     m = np.array([j.link_inertia for j in config.joints])
-    lo = np.array([j.tau_m_min for j in config.joints])
-    hi = np.array([j.tau_m_max for j in config.joints])
     k_d = sim.k_d
     d_d = np.full(n, sim.d_d) if sim.d_d is not None else 2.0 * np.sqrt(k_d * m)
 
@@ -235,19 +267,7 @@ def simulate(
         x = plant.step(x, applied)
         if progress is not None and (k + 1) % report_every == 0:
             progress((k + 1) / ticks)
-    loop_seconds = time.perf_counter() - started
-    return Trajectory(
-        loop_seconds=loop_seconds,
-        t=np.arange(ticks) * dt,
-        q_d=q_d,
-        joint_names=tuple(j.name for j in config.joints),
-        controller=controller,
-        scenario=scenario,
-        delay_ticks=sim.delay_ticks,
-        tau_m_min=lo,
-        tau_m_max=hi,
-        **rows,
-    )
+    return trajectory(rows, time.perf_counter() - started)
 
 
 def closed_loop_inputs(

@@ -1,0 +1,295 @@
+/*
+ * fjsim: the closed loop of fjgen.sim.simulate in one C call (see fjsim.h).
+ *
+ * Not compiled on its own: fjgen.cffi_build includes it into the cffi module of one generated
+ * controller, after that controller's header and two macros:
+ *   FJS_CTL(x)         pastes the controller's prefix (testbed_##x)
+ *   FJS_HAS_OBSERVER   1 when the controller's input has theta_dot
+ * so the controller's step is called directly, with its own structs and real type. Without
+ * FJS_CTL (fjgen.cffi_build.build_loop) only feedback linearisation is available. All the
+ * plant, sensor and outer-loop arithmetic is in double, whatever the controller's precision.
+ */
+#include <math.h>
+#include <stddef.h>
+
+#include "fjsim.h"
+
+#define FJS_MAX_JOINTS 64
+
+/* -- plant (plant.py) -------------------------------------------------------------------- */
+
+/* rhs of the link equation, divided by the link inertia (or solved with M(q)) */
+static void fjs_link_acceleration(const fjs_setup *s, const double *x, double *qdd)
+{
+    const int n = s->joints;
+    const double *q = x, *qd = x + n, *th = x + 2 * n;
+    double rhs[FJS_MAX_JOINTS];
+    double coriolis[2] = {0.0, 0.0};
+    double m11 = 0.0, m12 = 0.0, m22 = 0.0;
+    if (s->two_link) {
+        /* planar two-link arm: M(q) and C(q, q') q' */
+        const double l1 = s->link_lengths[0], l2 = s->link_lengths[1];
+        const double m1 = s->link_masses[0], m2 = s->link_masses[1];
+        const double c2 = cos(q[1]);
+        m11 = (m1 + m2) * (l1 * l1) + m2 * (l2 * l2) + 2.0 * m2 * l1 * l2 * c2;
+        m12 = m2 * (l2 * l2) + m2 * l1 * l2 * c2;
+        m22 = m2 * (l2 * l2);
+        const double h = m2 * l1 * l2 * sin(q[1]);
+        coriolis[0] = -h * (2.0 * qd[0] * qd[1] + qd[1] * qd[1]);
+        coriolis[1] = h * (qd[0] * qd[0]);
+    }
+    for (int i = 0; i < n; ++i) {
+        double bias = s->mgl[i] * sin(q[i]);
+        if (s->two_link) {
+            bias = coriolis[i] + bias;
+        }
+        double contact = 0.0;
+        if (s->has_contact) {
+            double depth = q[i] - s->stop_angle;
+            double force = -s->stop_stiffness * depth - s->stop_damping * qd[i];
+            contact = depth > 0.0 ? (force < 0.0 ? force : 0.0) : 0.0;
+        }
+        double tau = s->K[i] * (th[i] - q[i]);
+        rhs[i] = tau - bias + contact;
+    }
+    if (!s->two_link) {
+        for (int i = 0; i < n; ++i) {
+            qdd[i] = rhs[i] / s->m[i];
+        }
+        return;
+    }
+    /* M(q) q'' = rhs, by Cramer's rule (M is symmetric positive definite) */
+    const double det = m11 * m22 - m12 * m12;
+    qdd[0] = (m22 * rhs[0] - m12 * rhs[1]) / det;
+    qdd[1] = (m11 * rhs[1] - m12 * rhs[0]) / det;
+}
+
+static void fjs_derivative(const fjs_setup *s, const double *x, const double *tau_m, double *dx)
+{
+    const int n = s->joints;
+    const double *q = x, *qd = x + n, *th = x + 2 * n, *thd = x + 3 * n;
+    fjs_link_acceleration(s, x, dx + n);
+    for (int i = 0; i < n; ++i) {
+        double tau = s->K[i] * (th[i] - q[i]);
+        double tau_f = -s->dv[i] * thd[i] - s->dc[i] * tanh(thd[i] / s->coulomb_smoothing);
+        dx[i] = qd[i];
+        dx[2 * n + i] = thd[i];
+        dx[3 * n + i] = (tau_m[i] + tau_f - tau) / s->B[i];
+    }
+}
+
+static void fjs_plant_step(const fjs_setup *s, double *x, const double *tau_m)
+{
+    const int n = s->joints, nx = 4 * n;
+    if (s->linear) {
+        double next[4 * FJS_MAX_JOINTS];
+        for (int r = 0; r < nx; ++r) {
+            double acc = 0.0;
+            for (int c = 0; c < nx; ++c) {
+                acc += s->phi[r * nx + c] * x[c];
+            }
+            double acc_u = 0.0;
+            for (int c = 0; c < n; ++c) {
+                acc_u += s->gamma[r * n + c] * tau_m[c];
+            }
+            next[r] = acc + acc_u;
+        }
+        for (int r = 0; r < nx; ++r) {
+            x[r] = next[r];
+        }
+        return;
+    }
+    const double h = s->dt / s->substeps;
+    double k1[4 * FJS_MAX_JOINTS], k2[4 * FJS_MAX_JOINTS], k3[4 * FJS_MAX_JOINTS];
+    double k4[4 * FJS_MAX_JOINTS], y[4 * FJS_MAX_JOINTS];
+    for (int sub = 0; sub < s->substeps; ++sub) {
+        fjs_derivative(s, x, tau_m, k1);
+        for (int r = 0; r < nx; ++r) {
+            y[r] = x[r] + 0.5 * h * k1[r];
+        }
+        fjs_derivative(s, y, tau_m, k2);
+        for (int r = 0; r < nx; ++r) {
+            y[r] = x[r] + 0.5 * h * k2[r];
+        }
+        fjs_derivative(s, y, tau_m, k3);
+        for (int r = 0; r < nx; ++r) {
+            y[r] = x[r] + h * k3[r];
+        }
+        fjs_derivative(s, y, tau_m, k4);
+        for (int r = 0; r < nx; ++r) {
+            x[r] = x[r] + (h / 6.0) * (k1[r] + 2.0 * k2[r] + 2.0 * k3[r] + k4[r]);
+        }
+    }
+}
+
+/* -- sensors (sensors.py) ---------------------------------------------------------------- */
+
+static double fjs_quantize(double angle, double lsb)
+{
+    return lsb == 0.0 ? angle : nearbyint(angle / lsb) * lsb;
+}
+
+/* FilteredDifference: the first sample only primes it (the output stays 0) */
+static void fjs_filtered_difference(
+    double alpha, double dt, int len, const double *v, double *prev, double *y, int *primed)
+{
+    for (int i = 0; i < len; ++i) {
+        if (*primed) {
+            y[i] = y[i] + alpha * ((v[i] - prev[i]) / dt - y[i]);
+        }
+        prev[i] = v[i];
+    }
+    *primed = 1;
+}
+
+/* -- the loop (closed_loop.py) ----------------------------------------------------------- */
+
+int fjs_run(const fjs_setup *s, fjs_state *st, void *ws, int end, const fjs_trajectory *tr)
+{
+    const int n = s->joints;
+    if (n < 1 || n > FJS_MAX_JOINTS || (s->two_link && n != 2) || s->substeps < 1 || end < st->tick
+        || s->controller < 0 || s->controller > 2) {
+        return -1;
+    }
+#ifdef FJS_CTL
+    FJS_CTL(workspace) *cws = (FJS_CTL(workspace) *)ws;
+    FJS_CTL(input) in;
+    FJS_CTL(output) out;
+#else
+    (void)ws;
+    if (s->controller == 0) {
+        return -1; /* built without a controller */
+    }
+#endif
+    double *x = st->x;
+    for (; st->tick < end; ++st->tick) {
+        const int k = st->tick;
+        double qm[FJS_MAX_JOINTS], thm[FJS_MAX_JOINTS], tau_meas[FJS_MAX_JOINTS];
+        double q_dot[FJS_MAX_JOINTS], tau_dot[FJS_MAX_JOINTS], theta_dot[FJS_MAX_JOINTS];
+        double tau_d[FJS_MAX_JOINTS], tau_d_dot[FJS_MAX_JOINTS], tau_d_ddot[FJS_MAX_JOINTS];
+        double q_ddot[FJS_MAX_JOINTS], tau_m[FJS_MAX_JOINTS], u[FJS_MAX_JOINTS];
+        double status[FJS_MAX_JOINTS], iterations[FJS_MAX_JOINTS];
+        /* sensors */
+        for (int i = 0; i < n; ++i) {
+            qm[i] = fjs_quantize(x[i], s->link_lsb);
+            thm[i] = fjs_quantize(x[2 * n + i], s->motor_lsb);
+            tau_meas[i] = s->K_nom[i] * (thm[i] - qm[i]);
+            if (s->noise != NULL) {
+                tau_meas[i] = tau_meas[i] + s->noise[k * n + i];
+            }
+        }
+        if (s->ideal_rates) {
+            for (int i = 0; i < n; ++i) {
+                q_dot[i] = x[n + i];
+                tau_dot[i] = s->K_nom[i] * (x[3 * n + i] - x[n + i]);
+                theta_dot[i] = x[3 * n + i];
+            }
+        } else {
+            double v[3 * FJS_MAX_JOINTS];
+            for (int i = 0; i < n; ++i) {
+                v[i] = qm[i];
+                v[n + i] = tau_meas[i];
+                v[2 * n + i] = thm[i];
+            }
+            fjs_filtered_difference(
+                s->sensor_alpha, s->dt, 3 * n, v, st->sens_prev, st->sens_y, &st->sens_primed);
+            for (int i = 0; i < n; ++i) {
+                q_dot[i] = st->sens_y[i];
+                tau_dot[i] = st->sens_y[n + i];
+                theta_dot[i] = st->sens_y[2 * n + i];
+            }
+        }
+        (void)theta_dot; /* read only by a controller with an observer */
+        /* desired torque and its derivatives */
+        const double *prof = s->profile + 3 * k;
+        for (int i = 0; i < n; ++i) {
+            tau_d[i] = s->scenario_step ? -s->k_d * (qm[i] - s->q_d[i]) - s->d_d[i] * q_dot[i] : prof[0];
+        }
+        if (s->numeric) {
+            double v[2 * FJS_MAX_JOINTS];
+            for (int i = 0; i < n; ++i) {
+                v[i] = tau_d[i];
+                v[n + i] = q_dot[i];
+            }
+            fjs_filtered_difference(
+                s->numeric_alpha, s->dt, 2 * n, v, st->num1_prev, st->num1_y, &st->num1_primed);
+            for (int i = 0; i < n; ++i) {
+                tau_d_dot[i] = st->num1_y[i];
+                q_ddot[i] = st->num1_y[n + i];
+            }
+            fjs_filtered_difference(
+                s->numeric_alpha, s->dt, n, tau_d_dot, st->num2_prev, st->num2_y, &st->num2_primed);
+            for (int i = 0; i < n; ++i) {
+                tau_d_ddot[i] = st->num2_y[i];
+            }
+        } else {
+            fjs_link_acceleration(s, x, q_ddot);
+            for (int i = 0; i < n; ++i) {
+                if (s->scenario_step) {
+                    double q_dddot = tau_dot[i] / s->m_nom[i];
+                    tau_d_dot[i] = -s->k_d * q_dot[i] - s->d_d[i] * q_ddot[i];
+                    tau_d_ddot[i] = -s->k_d * q_ddot[i] - s->d_d[i] * q_dddot;
+                } else {
+                    tau_d_dot[i] = prof[1];
+                    tau_d_ddot[i] = prof[2];
+                }
+            }
+        }
+        /* pre-compensation (5) and the torque controller */
+#ifdef FJS_CTL
+        if (s->controller == 0) {
+            for (int i = 0; i < n; ++i) {
+                in.tau[i] = (FJS_CTL(real))tau_meas[i];
+                in.tau_dot[i] = (FJS_CTL(real))tau_dot[i];
+                in.tau_d[i] = (FJS_CTL(real))tau_d[i];
+                in.tau_d_dot[i] = (FJS_CTL(real))tau_d_dot[i];
+                in.a_q_hat[i] = (FJS_CTL(real))(-s->B_nom[i] * q_ddot[i]);
+#if FJS_HAS_OBSERVER
+                in.theta_dot[i] = (FJS_CTL(real))theta_dot[i];
+#endif
+            }
+            FJS_CTL(step)(cws, &in, &out);
+            for (int i = 0; i < n; ++i) {
+                tau_m[i] = (double)out.tau_m[i];
+                u[i] = (double)out.u[i];
+                status[i] = (double)out.status[i];
+                iterations[i] = (double)out.iterations[i];
+            }
+        } else
+#endif
+        {
+            for (int i = 0; i < n; ++i) {
+                double a_q_hat = -s->B_nom[i] * q_ddot[i];
+                double e = tau_meas[i] - tau_d[i];
+                double e_dot = tau_dot[i] - tau_d_dot[i];
+                u[i] = tau_meas[i]
+                    + (s->B_nom[i] / s->K_nom[i])
+                        * (tau_d_ddot[i] - s->k_tau[i] * e - s->d_tau[i] * e_dot);
+                tau_m[i] = u[i] - a_q_hat;
+                if (s->controller == 2) {
+                    tau_m[i] = tau_m[i] < s->lo[i] ? s->lo[i] : (tau_m[i] > s->hi[i] ? s->hi[i] : tau_m[i]);
+                }
+                status[i] = 0.0;
+                iterations[i] = 0.0;
+            }
+        }
+        /* the delay, the row, the plant */
+        double applied[FJS_MAX_JOINTS];
+        for (int i = 0; i < n; ++i) {
+            applied[i] = s->delay_ticks ? st->pending[i] : tau_m[i];
+            st->pending[i] = tau_m[i];
+            const int r = k * n + i;
+            tr->q[r] = x[i];
+            tr->q_dot[r] = x[n + i];
+            tr->theta[r] = x[2 * n + i];
+            tr->tau[r] = s->K[i] * (x[2 * n + i] - x[i]);
+            tr->tau_d[r] = tau_d[i];
+            tr->tau_m[r] = applied[i];
+            tr->u[r] = u[i];
+            tr->status[r] = status[i];
+            tr->iterations[r] = iterations[i];
+        }
+        fjs_plant_step(s, x, applied);
+    }
+    return 0;
+}
