@@ -153,7 +153,7 @@ def simulate(
     (contact). ``record``: a list the MPC appends its inputs to each tick, shape (6, joints):
     tau, tau', tau_d, tau_d', a_q_hat, theta' (see :func:`closed_loop_inputs`).
     ``engine`` (see :data:`ENGINES`): the C loop runs everything except the MPC backends "twin"
-    and "exact", ``record`` and feedback linearisation with an observer; both engines return the
+    and "exact" and ``record``; both engines return the
     same trajectory to rounding.
     """
     sim = config.simulation

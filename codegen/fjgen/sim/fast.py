@@ -35,8 +35,6 @@ def not_covered(config: Config, controller: str, backend: str, record: Any) -> s
         return "recording the controller's inputs needs the Python loop"
     if controller in ("mpc", "mcr", "mnr") and backend != "c":
         return f"the MPC backend {backend!r} runs in Python (the C loop calls the generated C)"
-    if controller in ("fbl", "fbl-sat") and config.observer_bandwidth_hz is not None:
-        return "feedback linearisation with an observer runs in Python"
     if len(config.joints) > MAX_JOINTS:
         return f"at most {MAX_JOINTS} joints"
     return None
@@ -115,6 +113,8 @@ def run(
         s.link_lengths = [float(v) for v in plant.lengths]
         s.link_masses = [float(v) for v in plant.masses]
     s.k_d = sim.k_d
+    if kind and config.observer_bandwidth_hz is not None:  # the generated C has its own
+        s.observer_gain = 2.0 * np.pi * config.observer_bandwidth_hz
     s.B, s.K, s.m = (_doubles(ffi, keep, v) for v in (plant.B, plant.K, plant.m))
     s.mgl, s.dv, s.dc = (_doubles(ffi, keep, v) for v in (plant.mgl, plant.dv, plant.dc))
     joints = config.joints

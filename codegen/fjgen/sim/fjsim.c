@@ -142,6 +142,24 @@ static void fjs_filtered_difference(
     *primed = 1;
 }
 
+/* -- FBL's observer (fjgen.solvers.twin.DobTwin, in double) ----------------------------- */
+
+/* state: primed, initial momentum, integral, estimate, last tau_m, last tau */
+static double fjs_dob_update(double *ob, double gain, double dt, double b, double theta_dot)
+{
+    double momentum = b * theta_dot;
+    if (ob[0] == 0.0) {
+        ob[0] = 1.0;
+        ob[1] = momentum;
+        ob[2] = 0.0;
+        ob[3] = 0.0;
+    } else {
+        ob[2] = ob[2] + dt * ((ob[4] - ob[5]) + ob[3]);
+        ob[3] = gain * ((momentum - ob[1]) - ob[2]);
+    }
+    return ob[3];
+}
+
 /* -- the loop (closed_loop.py) ----------------------------------------------------------- */
 
 int fjs_run(const fjs_setup *s, fjs_state *st, void *ws, int end, const fjs_trajectory *tr)
@@ -199,7 +217,6 @@ int fjs_run(const fjs_setup *s, fjs_state *st, void *ws, int end, const fjs_traj
                 theta_dot[i] = st->sens_y[2 * n + i];
             }
         }
-        (void)theta_dot; /* read only by a controller with an observer */
         /* desired torque and its derivatives */
         const double *prof = s->profile + 3 * k;
         for (int i = 0; i < n; ++i) {
@@ -260,6 +277,10 @@ int fjs_run(const fjs_setup *s, fjs_state *st, void *ws, int end, const fjs_traj
         {
             for (int i = 0; i < n; ++i) {
                 double a_q_hat = -s->B_nom[i] * q_ddot[i];
+                if (s->observer_gain != 0.0) {
+                    a_q_hat = a_q_hat
+                        + fjs_dob_update(st->dob + 6 * i, s->observer_gain, s->dt, s->B_nom[i], theta_dot[i]);
+                }
                 double e = tau_meas[i] - tau_d[i];
                 double e_dot = tau_dot[i] - tau_d_dot[i];
                 u[i] = tau_meas[i]
@@ -268,6 +289,10 @@ int fjs_run(const fjs_setup *s, fjs_state *st, void *ws, int end, const fjs_traj
                 tau_m[i] = u[i] - a_q_hat;
                 if (s->controller == 2) {
                     tau_m[i] = tau_m[i] < s->lo[i] ? s->lo[i] : (tau_m[i] > s->hi[i] ? s->hi[i] : tau_m[i]);
+                }
+                if (s->observer_gain != 0.0) {
+                    st->dob[6 * i + 4] = tau_m[i];
+                    st->dob[6 * i + 5] = tau_meas[i];
                 }
                 status[i] = 0.0;
                 iterations[i] = 0.0;

@@ -37,6 +37,7 @@ typedef struct {
     double coulomb_smoothing; /* velocity scale of tanh in the Coulomb friction [rad/s] */
     double link_lengths[2], link_masses[2];
     double k_d;          /* stiffness of the compliance law */
+    double observer_gain; /* FBL's momentum observer: 2 pi bandwidth [1/s], 0: none */
     const double *B, *K, *m, *mgl, *dv, *dc; /* the true plant */
     const double *B_nom, *K_nom, *m_nom;     /* the controller's model */
     const double *lo, *hi;                   /* motor limits */
@@ -56,6 +57,7 @@ typedef struct {
     double sens_prev[192], sens_y[192]; /* [q, tau, theta] -> [q', tau', theta'] */
     double num1_prev[128], num1_y[128]; /* [tau_d, q'] -> [tau_d', q''] */
     double num2_prev[64], num2_y[64];   /* tau_d' -> tau_d'' */
+    double dob[384];          /* FBL's observer, 6 per joint as in fjgen.solvers.twin.DobTwin */
 } fjs_state;
 
 /** One row per tick (ticks x n, row-major), as the columns of fjgen.sim.Trajectory. */
