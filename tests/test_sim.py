@@ -95,7 +95,8 @@ def test_static_deflection_on_end_stop():
 @pytest.mark.parametrize("name,controller", [("paper_sim", "mnr"), ("testbed", "mcr"), ("testbed", "mnr")])
 def test_generated_c_equals_numpy_twin_in_closed_loop(tmp_path, name, controller):
     cfg = fjgen.load_config(EXAMPLES / f"{name}.yaml")
-    c = simulate(cfg, "step", controller, duration=0.3, workdir=tmp_path)
+    # the Python loop for both, so only the controller differs (the C loop: test_sim_fast.py)
+    c = simulate(cfg, "step", controller, duration=0.3, workdir=tmp_path, engine="python")
     t = simulate(cfg, "step", controller, duration=0.3, backend="twin")
     np.testing.assert_array_equal(c.tau_m, t.tau_m)
     np.testing.assert_array_equal(c.q, t.q)
@@ -234,7 +235,7 @@ def test_observer_compensates_motor_friction(tmp_path, controller):
 
 def test_observer_c_equals_twin_in_closed_loop(tmp_path):
     cfg = _friction_config(True)
-    c = simulate(cfg, "step", "mnr", duration=0.3, workdir=tmp_path)
+    c = simulate(cfg, "step", "mnr", duration=0.3, workdir=tmp_path, engine="python")
     t = simulate(cfg, "step", "mnr", duration=0.3, backend="twin")
     np.testing.assert_array_equal(c.tau_m, t.tau_m)
 
@@ -247,7 +248,7 @@ def test_mpc_runs_each_joints_configured_reference(tmp_path):
     cfg = fjgen.load_config(EXAMPLES / "arm7.yaml")
     refs = [j.mpc.reference for j in cfg.joints]
     assert refs == ["mnr"] * 5 + ["mcr"] * 2 and cfg.simulation.link_model == "independent"
-    c = simulate(cfg, "step", duration=0.1, workdir=tmp_path)
+    c = simulate(cfg, "step", duration=0.1, workdir=tmp_path, engine="python")
     assert c.controller == "mpc"
     forced = {r: simulate(cfg, "step", r, duration=0.1, backend="twin") for r in ("mnr", "mcr")}
     for j, r in enumerate(refs):
