@@ -147,7 +147,11 @@ def run(
     tr = ffi.new("fjs_trajectory *")
     for key, arr in rows.items():
         setattr(tr, key, ffi.cast("double *", ffi.from_buffer(arr)))
-    ends = [ticks] if progress is None else sorted({ticks * (c + 1) // PROGRESS_CHUNKS for c in range(PROGRESS_CHUNKS)})
+    ends = (
+        [ticks]
+        if progress is None
+        else sorted({ticks * (c + 1) // PROGRESS_CHUNKS for c in range(PROGRESS_CHUNKS)})
+    )
     started = time.perf_counter()
     for end in ends:
         if lib.fjs_run(s, st, ws, end, tr) != 0:
