@@ -46,6 +46,7 @@ firmware: $(STAMP)
 bench: $(STAMP)
 	$(PY) -m pip install --quiet -e '.[bench]'
 	$(PY) tests/bench/run_bench.py --benchmarks BENCHMARKS.md
+	$(PY) tests/bench/sim_speed.py --benchmarks BENCHMARKS.md
 	$(PY) tests/bench/solvers.py --benchmarks BENCHMARKS.md > /dev/null
 	$(PY) tests/bench/explicit.py --benchmarks BENCHMARKS.md > /dev/null
 

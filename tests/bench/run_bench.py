@@ -26,7 +26,12 @@ from fjgen.solvers import instances  # noqa: E402
 
 
 def closed_loop(cfg, scenario, controller, repeats, workdir, backend="c"):
-    runs = [simulate(cfg, scenario, controller, workdir=workdir, backend=backend) for _ in range(repeats)]
+    # the Python tick loop, so the cffi step and its numpy twin are compared in the same loop (the
+    # C loop that simulate runs by default: tests/bench/sim_speed.py)
+    runs = [
+        simulate(cfg, scenario, controller, workdir=workdir, backend=backend, engine="python")
+        for _ in range(repeats)
+    ]
     loop = statistics.median(r.loop_seconds for r in runs)
     return runs[0].t[-1] + cfg.control_period, loop
 
@@ -91,8 +96,9 @@ def main() -> int:
             "## Closed loop and controller calls (`make bench`)",
             "",
             f"On {machine()}; medians of {args.repeats} runs; the testbed config (one joint, 3 kHz, "
-            f"float, {solver_label(bed)}), the tick loop alone (the build excluded). Real-time factor = "
-            "simulated time / wall time; the target is at least 10x for a one-joint loop through cffi.",
+            f"float, {solver_label(bed)}), the Python tick loop (`engine=\"python\"`) alone (the build "
+            "excluded). Real-time factor = simulated time / wall time. The loop in one C call that "
+            "`simulate` runs by default is in the next section.",
             "",
             "| scenario | controller | backend | simulated s | wall s | x real time |",
             "|---|---|---|---|---|---|",
@@ -106,9 +112,9 @@ def main() -> int:
             "|---|---|",
             *[f"| {k} | {v * 1e6:.2f} |" for k, v in calls.items()],
             "",
-            f"The cffi step is {ratio:.0f}x faster than the numpy twin of the same C code. The contact "
-            "scenario integrates the nonlinear plant (end stop) with RK4 substeps in numpy, which dominates "
-            "its wall time.",
+            f"The cffi step is {ratio:.0f}x faster than the numpy twin of the same C code. In this loop "
+            "the contact scenario integrates the nonlinear plant (end stop) with RK4 substeps in numpy, "
+            "which dominates its wall time.",
         ]
         update_section(args.benchmarks, "bench", lines)
     return 0

@@ -108,9 +108,7 @@ def main() -> int:
                 sim_s, old = real_time(cfg, scenario, "python", args.repeats, wd)
                 _, new = real_time(cfg, scenario, "c", args.repeats, wd)
                 rows.append((name, cfg, scenario, sim_s, old, new))
-                print(
-                    f"{name} {scenario}: python loop {old:.1f}x, C loop {new:.1f}x real time"
-                )
+                print(f"{name} {scenario}: python loop {old:.1f}x, C loop {new:.1f}x real time")
         rates = {}
         for workers in (1, 2):
             ran, rate, failed = sweep_rate(workers, wd / "cache", wd / f"sweep{workers}")
