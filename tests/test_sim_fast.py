@@ -155,3 +155,18 @@ def test_engine_errors(tmp_path):
         simulate(cfg, "step", "mnr", 0.1, tmp_path, engine="rust")
     with pytest.raises(ValueError, match="engine 'c' cannot run this simulation: the MPC backend 'twin'"):
         simulate(cfg, "step", "mnr", 0.1, tmp_path, backend="twin", engine="c")
+
+
+def test_contact_profiles_equal_the_scalar_profile():
+    """The per-tick profile the C loop takes against the scalar function the Python loop calls,
+    at 1e-12 of the peak (numpy's array sin and cos may differ from its scalar ones in the last
+    bit): across the rise, the bump, the plateau and the release."""
+    from fjgen.sim.closed_loop import contact_profile, contact_profiles
+
+    c = _variant("testbed").simulation.contact
+    t = np.arange(9000) / 3000.0
+    got = contact_profiles(t, c)
+    want = np.array([contact_profile(v, c) for v in t])
+    scale = np.max(np.abs(want), axis=0)
+    assert np.all(np.max(np.abs(got - want), axis=0) <= 1e-12 * scale)
+    assert np.all(want[t >= c.release_time] == 0.0) and np.any(want[:, 2] < 0)

@@ -101,6 +101,7 @@ def design_warnings(des: Design) -> list[str]:
 
 def _simulate_parser() -> argparse.ArgumentParser:
     from .sim import CONTROLLERS, SCENARIOS
+    from .sim.closed_loop import ENGINES
 
     p = argparse.ArgumentParser(
         prog="fjgen simulate", description="Run the generated controller in closed loop."
@@ -126,6 +127,13 @@ def _simulate_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--workdir", metavar="DIR", help="where the controller is compiled (default: a temp folder)"
     )
+    p.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default="auto",
+        help="auto (default): the whole run in one C call; python: the tick loop in Python (the "
+        "reference the C loop is tested against); c: the C loop only",
+    )
     return p
 
 
@@ -150,6 +158,7 @@ def simulate_main(argv: list[str]) -> int:
         args.duration,
         args.workdir,
         progress=print_progress if long_run and sys.stderr.isatty() else None,
+        engine=args.engine,
     )
     if args.csv:
         tr.to_csv(args.csv)

@@ -133,6 +133,27 @@ def contact_profile(t: float, c) -> tuple[float, float, float]:
     return base + bump, base_d + bump_d, base_dd + bump_dd
 
 
+def contact_profiles(t: np.ndarray, c) -> np.ndarray:
+    """:func:`contact_profile` at every time of ``t`` at once: (len(t), 3), the same arithmetic
+    elementwise (for the C loop, which takes the profile of every tick)."""
+    t = np.asarray(t, dtype=float)
+    t_on = 0.25 * c.rise_time
+    s = np.minimum(t / t_on, 1.0)
+    rising = s < 1.0
+    base = c.base_torque * s * s * (3 - 2 * s)
+    base_d = np.where(rising, c.base_torque * 6 * s * (1 - s) / t_on, 0.0)
+    base_dd = np.where(rising, c.base_torque * (6 - 12 * s) / t_on**2, 0.0)
+    w = np.pi / c.rise_time
+    amp = c.peak_torque - c.base_torque
+    bumping = t < c.rise_time
+    bump = np.where(bumping, amp * np.sin(w * t) ** 2, 0.0)
+    bump_d = np.where(bumping, amp * w * np.sin(2 * w * t), 0.0)
+    bump_dd = np.where(bumping, 2 * amp * w**2 * np.cos(2 * w * t), 0.0)
+    out = np.stack([base + bump, base_d + bump_d, base_dd + bump_dd], axis=1)
+    out[t >= c.release_time] = 0.0
+    return out
+
+
 def simulate(
     config: Config,
     scenario: str = "step",

@@ -59,7 +59,7 @@ def run(
     Same arguments and meaning as :func:`fjgen.sim.simulate` (whose checks have already run).
     """
     from ..cffi_build import build_loop
-    from .closed_loop import NUMERIC_CUTOFF_HZ, contact_profile
+    from .closed_loop import NUMERIC_CUTOFF_HZ, contact_profiles
     from .controllers import MpcController
 
     sim = config.simulation
@@ -129,12 +129,14 @@ def run(
     s.k_tau, s.d_tau = _doubles(ffi, keep, k_tau), _doubles(ffi, keep, d_tau)
     if plant.linear:
         s.phi, s.gamma = _doubles(ffi, keep, plant._phi), _doubles(ffi, keep, plant._gamma)
+    # the clock starts here: what numpy computes per tick for the C loop counts as the loop's time
+    started = time.perf_counter()
     if sen.torque_noise > 0.0:
         # the stream Sensors.measure draws from, one row of n per tick
         rng = np.random.default_rng(sen.seed)
         s.noise = _doubles(ffi, keep, rng.normal(scale=sen.torque_noise, size=(ticks, n)))
     if scenario == "contact":
-        profile = np.array([contact_profile(k * dt, sim.contact) for k in range(ticks)]).reshape(ticks, 3)
+        profile = contact_profiles(np.arange(ticks) * dt, sim.contact)
     else:
         profile = np.zeros((ticks, 3))
     s.profile = _doubles(ffi, keep, profile)
@@ -152,7 +154,6 @@ def run(
         if progress is None
         else sorted({ticks * (c + 1) // PROGRESS_CHUNKS for c in range(PROGRESS_CHUNKS)})
     )
-    started = time.perf_counter()
     for end in ends:
         if lib.fjs_run(s, st, ws, end, tr) != 0:
             raise RuntimeError(f"fjs_run refused the setup ({n} joints, controller {controller})")
