@@ -39,7 +39,8 @@ static void fjs_link_acceleration(const fjs_setup *s, const double *x, double *q
         coriolis[1] = h * (qd[0] * qd[0]);
     }
     for (int i = 0; i < n; ++i) {
-        double bias = s->mgl[i] * sin(q[i]);
+        /* a term whose coefficient is 0 is 0: skip its sin (and tanh below), same result */
+        double bias = s->mgl[i] != 0.0 ? s->mgl[i] * sin(q[i]) : 0.0;
         if (s->two_link) {
             bias = coriolis[i] + bias;
         }
@@ -71,7 +72,10 @@ static void fjs_derivative(const fjs_setup *s, const double *x, const double *ta
     fjs_link_acceleration(s, x, dx + n);
     for (int i = 0; i < n; ++i) {
         double tau = s->K[i] * (th[i] - q[i]);
-        double tau_f = -s->dv[i] * thd[i] - s->dc[i] * tanh(thd[i] / s->coulomb_smoothing);
+        double tau_f = -s->dv[i] * thd[i];
+        if (s->dc[i] != 0.0) {
+            tau_f = tau_f - s->dc[i] * tanh(thd[i] / s->coulomb_smoothing);
+        }
         dx[i] = qd[i];
         dx[2 * n + i] = thd[i];
         dx[3 * n + i] = (tau_m[i] + tau_f - tau) / s->B[i];
