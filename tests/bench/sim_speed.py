@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import statistics
 import sys
 import tempfile
@@ -98,6 +99,7 @@ def main() -> int:
     ap.add_argument("--benchmarks", type=Path)
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args()
+    load = os.getloadavg()[0]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         wd = Path(tmp)
@@ -106,7 +108,7 @@ def main() -> int:
             simulate(cfg, "step", "mpc", duration=0.01, workdir=wd)  # the build, outside the clock
             for scenario in ("step", "contact"):
                 sim_s, old = real_time(cfg, scenario, "python", args.repeats, wd)
-                _, new = real_time(cfg, scenario, "c", args.repeats, wd)
+                _, new = real_time(cfg, scenario, "c", max(5, args.repeats), wd)
                 rows.append((name, cfg, scenario, sim_s, old, new))
                 print(f"{name} {scenario}: python loop {old:.1f}x, C loop {new:.1f}x real time")
         rates = {}
@@ -120,8 +122,10 @@ def main() -> int:
         lines = [
             "## Closed-loop engines and sweep throughput (`make bench`: tests/bench/sim_speed.py)",
             "",
-            f"On {machine()}, in one run; x real time = simulated time / wall time of the tick loop "
-            f"(the build excluded), medians of {args.repeats} runs, one core each. `python`: the tick "
+            f"On {machine()} (load average {load:.1f} when it started: the machine is shared, "
+            "so other processes take their part of both cores), in one run; x real time = "
+            "simulated time / wall time of the tick loop (the build excluded), medians of "
+            f"{args.repeats} runs (C: {max(5, args.repeats)}), one core each. `python`: the tick "
             'loop of `closed_loop.py` (`simulate(..., engine="python")`); `C`: the whole run in one '
             'call of `fjsim.c` with the generated step (`engine="c"`, what `simulate` runs by default). '
             "Controller `mpc` (as configured); the contact scenario is the nonlinear end-stop plant "
