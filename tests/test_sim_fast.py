@@ -8,7 +8,7 @@ in another order than numpy's, and libm's sin, cos and tanh may differ from nump
 bit. The largest differences measured over the cases below are 1.2e-7 Nm of tau_m (one float
 ulp at 1 Nm, arm7's float controller) and 1e-11 rad of q; the RK4 runs (contact, gravity,
 friction, end stop) agree bit for bit. ``REL_TOL`` = 1e-5 sits far below what a wrong term
-gives (a one-bit change of the noise seed, a delay tick, a missing friction term: 1e-2 and more,
+gives (another noise seed, a delay tick, a friction term: 1e-2 and more,
 see ``test_comparison_detects_a_changed_input``).
 """
 
