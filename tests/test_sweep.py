@@ -358,8 +358,10 @@ def test_local_cluster_equals_serial(
     res = _run(config_file, tmp_path / "out", cache, engine="dask", workers=2, progress=True)
     elapsed = time.perf_counter() - started
     assert _key(res.rows) == _key(serial[0].rows)  # deterministic runs: bit-equal metrics
-    # two distinct generated controllers, each compiled once for 4 runs on 2 processes
-    assert len(list(cache.glob("build_*"))) == 2 and len(list(cache.glob("*.ready"))) == 2
+    # two distinct generated controllers, each compiled once for 4 runs on 2 processes, and the
+    # closed loop without a controller (fbl-sat's runs) once
+    assert len(list(cache.glob("build_sw_*"))) == 2 and len(list(cache.glob("build_fjsim_*"))) == 1
+    assert len(list(cache.glob("*.ready"))) == 3
     err = capsys.readouterr().err
     assert "sweep: 12/12 runs (100 %), 4 failed" in err and "ETA" in err
     print(
