@@ -469,7 +469,9 @@ def test_dask_cli_cluster_equals_serial(
 
     rows = pq.read_table(tmp_path / "out" / "runs.parquet").to_pylist()
     assert _key(rows) == _key(serial[0].rows)
-    assert len(list((tmp_path / "cache").glob("build_*"))) == 2
+    # the two controllers and the controller-less closed loop (fbl-sat), each built once
+    assert len(list((tmp_path / "cache").glob("build_sw_*"))) == 2
+    assert len(list((tmp_path / "cache").glob("build_fjsim_*"))) == 1
 
 
 def test_unreachable_scheduler(
