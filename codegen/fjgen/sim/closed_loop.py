@@ -14,6 +14,7 @@ import numpy as np
 
 from ..config import Config
 from ..design import design
+from . import fast
 from .controllers import FblController, MpcController
 from .faults import STATUS_MISSED, Fault, FaultInjector, load_faults
 from .plant import Plant
@@ -24,6 +25,9 @@ from .sensors import FilteredDifference, Sensors
 #: linearisation (4), nominal or with tau_m clipped to the motor limits.
 CONTROLLERS = ("mpc", "mcr", "mnr", "fbl", "fbl-sat")
 SCENARIOS = ("step", "contact")
+#: How the ticks run: "auto" the C loop (``fast.py``) where it covers the run, else the Python
+#: loop; "c" the C loop or an error saying why not; "python" the tick loop of this module.
+ENGINES = ("auto", "c", "python")
 #: Cutoff of the filtered differences used for numerically differentiated signals [Hz].
 NUMERIC_CUTOFF_HZ = 200.0
 
@@ -132,6 +136,27 @@ def contact_profile(t: float, c) -> tuple[float, float, float]:
     return base + bump, base_d + bump_d, base_dd + bump_dd
 
 
+def contact_profiles(t: np.ndarray, c) -> np.ndarray:
+    """:func:`contact_profile` at every time of ``t`` at once: (len(t), 3), the same arithmetic
+    elementwise (for the C loop, which takes the profile of every tick)."""
+    t = np.asarray(t, dtype=float)
+    t_on = 0.25 * c.rise_time
+    s = np.minimum(t / t_on, 1.0)
+    rising = s < 1.0
+    base = c.base_torque * s * s * (3 - 2 * s)
+    base_d = np.where(rising, c.base_torque * 6 * s * (1 - s) / t_on, 0.0)
+    base_dd = np.where(rising, c.base_torque * (6 - 12 * s) / t_on**2, 0.0)
+    w = np.pi / c.rise_time
+    amp = c.peak_torque - c.base_torque
+    bumping = t < c.rise_time
+    bump = np.where(bumping, amp * np.sin(w * t) ** 2, 0.0)
+    bump_d = np.where(bumping, amp * w * np.sin(2 * w * t), 0.0)
+    bump_dd = np.where(bumping, 2 * amp * w**2 * np.cos(2 * w * t), 0.0)
+    out = np.stack([base + bump, base_d + bump_d, base_dd + bump_dd], axis=1)
+    out[t >= c.release_time] = 0.0
+    return out
+
+
 def simulate(
     config: Config,
     scenario: str = "step",
@@ -142,6 +167,7 @@ def simulate(
     progress: Callable[[float], None] | None = None,
     record: list[np.ndarray] | None = None,
     faults: tuple[Fault, ...] | str | Path | dict | None = None,
+    engine: str = "auto",
 ) -> Trajectory:
     """Run one scenario in closed loop and return the trajectory.
 
@@ -154,6 +180,9 @@ def simulate(
     ``faults``: faults to inject (:mod:`fjgen.sim.faults`: a fault file, its parsed mapping, or
     :class:`~fjgen.sim.faults.Fault` objects); the generated MPC only, with the "c" or "twin"
     backend.
+    ``engine`` (see :data:`ENGINES`): the C loop runs everything except the MPC backends "twin"
+    and "exact", ``record`` and ``faults``; both engines return the
+    same trajectory to rounding.
     """
     sim = config.simulation
     assert sim is not None
@@ -172,14 +201,39 @@ def simulate(
         # the contact scenario needs its release and a second of the aftermath
         duration = sim.duration if scenario == "step" else max(sim.duration, sim.contact.release_time + 1.0)
     ticks = int(round(duration / dt))
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+    lo = np.array([j.tau_m_min for j in config.joints])
+    hi = np.array([j.tau_m_max for j in config.joints])
+
+    def trajectory(rows: dict[str, np.ndarray], loop_seconds: float) -> Trajectory:
+        return Trajectory(
+            loop_seconds=loop_seconds,
+            t=np.arange(ticks) * dt,
+            q_d=np.full(n, sim.q_d if scenario == "step" else 0.0),
+            joint_names=tuple(j.name for j in config.joints),
+            controller=controller,
+            scenario=scenario,
+            delay_ticks=sim.delay_ticks,
+            faults=faults or (),
+            tau_m_min=lo,
+            tau_m_max=hi,
+            **rows,
+        )
+
+    uncovered = fast.not_covered(config, controller, backend, record, bool(faults))
+    if engine == "c" and uncovered is not None:
+        raise ValueError(f"engine 'c' cannot run this simulation: {uncovered} (engine 'python' can)")
+    if engine != "python" and uncovered is None:
+        wd = Path(workdir) if workdir is not None else Path(tempfile.mkdtemp(prefix="fjgen-sim-"))
+        return trajectory(*fast.run(config, scenario, controller, ticks, wd, progress))
+
     plant = Plant(config, sim.contact if scenario == "contact" else None)
     if injector is not None and injector.changes_plant:
         plant.linear = False  # the exact maps hold for the nominal K only: RK4 with the drifting K
     sensors = Sensors(config)
     B = np.array([j.motor_inertia for j in config.joints])
     m = np.array([j.link_inertia for j in config.joints])
-    lo = np.array([j.tau_m_min for j in config.joints])
-    hi = np.array([j.tau_m_max for j in config.joints])
     k_d = sim.k_d
     d_d = np.full(n, sim.d_d) if sim.d_d is not None else 2.0 * np.sqrt(k_d * m)
 
@@ -270,20 +324,7 @@ def simulate(
         x = plant.step(x, applied)
         if progress is not None and (k + 1) % report_every == 0:
             progress((k + 1) / ticks)
-    loop_seconds = time.perf_counter() - started
-    return Trajectory(
-        loop_seconds=loop_seconds,
-        t=np.arange(ticks) * dt,
-        q_d=q_d,
-        joint_names=tuple(j.name for j in config.joints),
-        controller=controller,
-        scenario=scenario,
-        delay_ticks=sim.delay_ticks,
-        faults=faults or (),
-        tau_m_min=lo,
-        tau_m_max=hi,
-        **rows,
-    )
+    return trajectory(rows, time.perf_counter() - started)
 
 
 def closed_loop_inputs(
