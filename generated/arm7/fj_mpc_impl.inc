@@ -681,13 +681,17 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
                 FJ_REAL delta;
                 FJ_REAL qn;
                 FJ_REAL t1 = zero;
-                FJ_REAL step;
                 int blk = -1;
-                int full;
-                int add = 0;
+                int full = 0;
                 if (p <= (2 * m)) { /* a bound; sigma >= 0 is the lower bound of variable m */
-                    const int i = (p < (2 * m)) ? (p / 2) : m;
-                    const FJ_REAL sg = ((p < (2 * m)) && ((p % 2) == 0)) ? -one : one;
+                    int i = m;
+                    FJ_REAL sg = one;
+                    if (p < (2 * m)) {
+                        i = p / 2;
+                        if ((p % 2) == 0) {
+                            sg = -one;
+                        }
+                    }
                     for (a = 0; a < n; ++a) {
                         z[a] = sg * hm[(a * n1) + i];
                     }
@@ -699,9 +703,9 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
                 } else {
                     const int kr = (p - (2 * m) - 1) / 2;
                     const FJ_REAL *row = &jt->sc_rows[kr * m];
-                    const int upper = (((p - (2 * m) - 1) % 2) == 0) ? 1 : 0;
+                    const FJ_REAL sg = (((p - (2 * m) - 1) % 2) == 0) ? -one : one; /* upper: -row */
                     for (b = 0; b < m; ++b) {
-                        nv[b] = (upper != 0) ? -row[b] : row[b];
+                        nv[b] = sg * row[b];
                     }
                     if (phase == 2) {
                         nv[m] = jt->sc_data[(kr * FJ_SC_DATA) + 4];
@@ -737,12 +741,15 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
                         }
                     }
                 }
-                full = ((k < n) && (delta > (jt->sc_rtol * qn))) ? 1 : 0;
+                if ((k < n) && (delta > (jt->sc_rtol * qn))) {
+                    full = 1;
+                }
                 if ((full == 0) && (blk < 0)) {
                     infeasible = 1;
                     searching = 0;
                 } else {
-                    step = t1;
+                    FJ_REAL step = t1;
+                    int add = 0;
                     if (full != 0) {
                         const FJ_REAL t2 = -FJ_NAME(fj_sc_slack)(jt, x, lo, hi, xs, phase, p) / delta;
                         if ((blk < 0) || (t2 <= t1)) {
@@ -952,7 +959,10 @@ int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const
         }
         FJ_NAME(fj_affine)(jt, jt->gx, jt->gr, x, x_d, y); /* G, for the refinement */
         *iterations = FJ_NAME(fj_state_das)(jt, x, lo, hi, u, y, scratch, &relaxed);
-        status = (relaxed != 0) ? FJ_STATUS_STATE_BOUND_RELAXED : FJ_STATUS_CONSTRAINED;
+        status = FJ_STATUS_CONSTRAINED;
+        if (relaxed != 0) {
+            status = FJ_STATUS_STATE_BOUND_RELAXED;
+        }
     }
 #endif
 #if FJ_WITH_ACTIVE_SET || FJ_WITH_EXPLICIT
@@ -1246,12 +1256,16 @@ void FJ_NAME(fj_mpc_fallback)(const FJ_NAME(fj_joint) *jt, FJ_REAL *tau_hold, in
     const int hold = jt->fallback_hold;
     const int end = hold + jt->fallback_ramp;
     if ((res->status >= FJ_STATUS_BAD_INPUT) && (res->status <= FJ_STATUS_BAD_ARGUMENT)) { /* a bad tick */
-        const int k = (*bad_ticks <= end) ? (*bad_ticks + 1) : (end + 1);
+        int k = end + 1;
+        if (*bad_ticks <= end) {
+            k = *bad_ticks + 1;
+        }
         FJ_REAL t = (FJ_REAL)0;
         if (k <= hold) {
             t = *tau_hold;
         } else if (k <= end) { /* fallback_ramp > 0 here */
-            t = *tau_hold * ((FJ_REAL)(end - k) / (FJ_REAL)jt->fallback_ramp);
+            const int left = end - k;
+            t = *tau_hold * ((FJ_REAL)left / (FJ_REAL)jt->fallback_ramp);
         } else {
             /* past the ramp: 0 */
         }
