@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import Config, load_config
+from . import state_study
 from .closed_loop import Trajectory, simulate
 from .metrics import metrics
 from .plots import overlay
@@ -583,10 +584,12 @@ def report(n: Numbers) -> str:
         "torque-error overshoot: the largest excursion of e opposite in sign to the initial error; "
         "motor-torque noise: RMS of tau_m minus its 5 ms moving average.",
         "",
+        *state_study.section(n, _fmt),
         NUMBERS_HEADING,
         "",
         "Every number the verdicts and tables above are computed from, at full precision "
-        "(`fjgen.sim.paper.measure`): s4 the simulated step, s5 the testbed step, s6 the contact.",
+        "(`fjgen.sim.paper.measure`): s4 the simulated step, s5 the testbed step, s6 the contact, s7 "
+        "the state bounds (`fjgen.sim.state_study.measure`).",
         "",
         "| number | value |",
         "|---|---|",
@@ -616,7 +619,11 @@ def run_studies(workdir: Path) -> tuple[dict[str, dict[str, Trajectory]], dict[s
         study: {c: simulate(cfgs[study], scenario, c, workdir=workdir) for c in controllers}
         for study, (scenario, controllers) in RUNS.items()
     }
-    return runs, measure(runs, bed_cfg.simulation.contact)  # type: ignore[union-attr]
+    numbers = measure(runs, bed_cfg.simulation.contact)  # type: ignore[union-attr]
+    state_runs = state_study.run(bed_cfg, workdir)
+    numbers.update(state_study.measure(state_runs))
+    runs.update({f"s7.{scenario}": by for scenario, by in state_runs.items()})
+    return runs, numbers
 
 
 def reproduce(out: Path, workdir: Path) -> Path:
@@ -658,17 +665,11 @@ def reproduce(out: Path, workdir: Path) -> Path:
     )
     overlay(order6, "tau_m", figs / "fig10_contact_motor_torque.png", "Fig. 10: motor torque in contact")
 
-    from . import state_study
+    state_study.figures({k: runs[f"s7.{k}"] for k in ("contact", "step")}, figs)
 
-    state_lines = state_study.section(state_study.run(bed_cfg_of(), workdir), figs)
     path = out / "paper-reproduction.md"
-    path.write_text(report(numbers) + "\n".join(state_lines) + "\n")
+    path.write_text(report(numbers))
     return path
-
-
-def bed_cfg_of() -> Config:
-    """The testbed config the studies run."""
-    return load_config(ROOT / "examples" / "testbed.yaml")
 
 
 def main() -> int:

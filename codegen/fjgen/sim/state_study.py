@@ -5,6 +5,7 @@ box-only MNR and saturated FBL. Writes figures and a section of docs/paper-repro
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import replace
 from pathlib import Path
 
@@ -53,88 +54,107 @@ def run(config: Config, workdir: Path) -> dict[str, dict[str, Trajectory]]:
     return out
 
 
-def section(runs: dict[str, dict[str, Trajectory]], figures: Path) -> list[str]:
-    """Figures into ``figures`` and the markdown lines of the section (tables of 3+ columns, so
-    :func:`fjgen.sim.paper.read_numbers` does not read them)."""
-    contact, step = runs["contact"], runs["step"]
-    order_c = [contact[k] for k in ("fbl-sat", "mnr", "bounded")]
-    order_s = [step[k] for k in ("fbl-sat", "mnr", "bounded")]
+CONTROLLERS = ("fbl-sat", "mnr", "bounded")
+
+
+def measure(runs: dict[str, dict[str, Trajectory]]) -> dict[str, float]:
+    """The study's numbers (``s7.<scenario>.<controller>.<metric>``) for the report."""
+    out: dict[str, float] = {
+        "s7.gearbox_rating": GEARBOX_RATING,
+        "s7.rate_bound": RATE_BOUND,
+        "s7.contact.tau_d_peak": float(np.max(runs["contact"]["mnr"].tau_d[:, 0])),
+    }
+    for scenario, by in runs.items():
+        for key, tr in by.items():
+            st = tr.status[:, 0].astype(int)
+            pre = f"s7.{scenario}.{key}"
+            out[f"{pre}.tau_peak"] = float(np.max(np.abs(tr.tau[:, 0])))
+            out[f"{pre}.tau_dot_peak"] = float(np.max(np.abs(_rate(tr))))
+            out[f"{pre}.tau_m_peak"] = float(np.max(np.abs(tr.tau_m[:, 0])))
+            out[f"{pre}.error_rms"] = float(np.sqrt(np.mean(tr.e[:, 0] ** 2)))
+            out[f"{pre}.ticks_relaxed"] = float(np.sum(st == 5))
+            out[f"{pre}.most_changes"] = float(tr.iterations.max())
+    return out
+
+
+def figures(runs: dict[str, dict[str, Trajectory]], figs: Path) -> None:
+    """The study's figures into ``figs``."""
+    order_c = [runs["contact"][k] for k in CONTROLLERS]
+    order_s = [runs["step"][k] for k in CONTROLLERS]
+    rating, rate = GEARBOX_RATING, RATE_BOUND
     overlay(
         order_c,
         "tau",
-        figures / "state_contact_torque.png",
-        f"Contact with a {GEARBOX_RATING:g} Nm gearbox bound: joint torque",
+        figs / "state_contact_torque.png",
+        f"Contact with a {rating:g} Nm gearbox bound: joint torque",
         reference=True,
     )
-    overlay(
-        order_c,
-        "tau_m",
-        figures / "state_contact_motor_torque.png",
-        "Contact with the gearbox bound: motor torque",
-    )
-    overlay(order_c, "e", figures / "state_contact_error.png", "Contact with the gearbox bound: torque error")
+    overlay(order_c, "tau_m", figs / "state_contact_motor_torque.png", "Contact with the bound: motor torque")
+    overlay(order_c, "e", figs / "state_contact_error.png", "Contact with the bound: torque error")
     overlay(
         order_s,
         "tau",
-        figures / "state_step_torque.png",
-        f"Step with a {RATE_BOUND:g} Nm/s torque-rate bound: joint torque",
+        figs / "state_step_torque.png",
+        f"Step with a {rate:g} Nm/s torque-rate bound: joint torque",
         reference=True,
     )
-    overlay(
-        order_s, "tau_m", figures / "state_step_motor_torque.png", "Step with the rate bound: motor torque"
-    )
+    overlay(order_s, "tau_m", figs / "state_step_motor_torque.png", "Step with the rate bound: motor torque")
 
-    def row_c(key: str, tr: Trajectory) -> str:
-        st = tr.status[:, 0].astype(int)
-        rms = float(np.sqrt(np.mean(tr.e[:, 0] ** 2)))
+
+def section(n: Mapping[str, float], fmt: Callable[[float], str]) -> list[str]:
+    """The markdown of the section, from the numbers alone (tables of six columns, so
+    :func:`fjgen.sim.paper.read_numbers` does not read them)."""
+    rating, rate = n["s7.gearbox_rating"], n["s7.rate_bound"]
+    label = {
+        "fbl-sat": "saturated FBL",
+        "mnr": "MNR, input box only",
+        "bounded": "MNR with the state bound",
+    }
+
+    def row(scenario: str, key: str, metrics: tuple[str, ...]) -> str:
+        pre = f"s7.{scenario}.{key}"
+        vals = " | ".join(fmt(n[f"{pre}.{c}"]) for c in metrics)
         return (
-            f"| {tr.controller} | {np.max(np.abs(tr.tau[:, 0])):.2f} | {np.max(np.abs(tr.tau_m[:, 0])):.1f} "
-            f"| {rms:.2f} | {int(np.sum(st == 5))} | {int(tr.iterations.max())} |"
+            f"| {label[key]} | {vals} | {int(n[f'{pre}.ticks_relaxed'])} | {int(n[f'{pre}.most_changes'])} |"
         )
 
-    def row_s(key: str, tr: Trajectory) -> str:
-        st = tr.status[:, 0].astype(int)
-        return (
-            f"| {tr.controller} | {np.max(np.abs(_rate(tr))):.1f} | {np.max(np.abs(tr.tau[:, 0])):.2f} "
-            f"| {np.max(np.abs(tr.tau_m[:, 0])):.1f} | {int(np.sum(st == 5))} | {int(tr.iterations.max())} |"
-        )
-
-    lines = [
-        "",
+    contact = ("tau_peak", "tau_m_peak", "error_rms")
+    step = ("tau_dot_peak", "tau_peak", "tau_m_peak", "error_rms")
+    return [
         "## State bounds (paper eq. 14): a gearbox rating and a torque-rate bound",
         "",
         "The paper's problem (13)-(14) also bounds the predicted states; `mpc.constraints` adds them "
-        "(SPEC section 11: hard whenever the motor limits allow it, otherwise relaxed by one shared slack, "
-        "status 5 `STATE_BOUND_RELAXED`). Testbed config, MNR on every step of the horizon, solved by the "
-        "active set in float; this section is written by `fjgen.sim.state_study`.",
+        "(SPEC section 11: hard whenever the motor limits allow it, otherwise relaxed by one shared "
+        "slack, status 5 `STATE_BOUND_RELAXED`). Testbed config, MNR, the bound on every step of the "
+        "horizon, solved by the active set in float (`fjgen.sim.state_study`).",
         "",
-        f"**Contact** (reference peaking at {max(contact['mnr'].tau_d[:, 0]):.0f} Nm) with "
-        f"|tau| <= {GEARBOX_RATING:g} Nm on the predicted joint torque:",
+        f"**Contact** (reference peaking at {fmt(n['s7.contact.tau_d_peak'])} Nm) with the predicted "
+        f"joint torque bounded to {fmt(rating)} Nm:",
         "",
         "| controller | largest joint torque [Nm] | largest motor torque [Nm] | RMS error [Nm] "
         "| ticks relaxed | most changes |",
         "|---|---|---|---|---|---|",
-        *(row_c(k, contact[k]) for k in ("fbl-sat", "mnr", "bounded")),
+        *(row("contact", k, contact) for k in CONTROLLERS),
         "",
         "![contact torque](figures/state_contact_torque.png) "
         "![contact motor torque](figures/state_contact_motor_torque.png) "
         "![contact error](figures/state_contact_error.png)",
         "",
-        f"The bounded MNR holds the joint torque at the rating while the reference exceeds it, and tracks "
-        f"the reference again once it falls below; the box-only MNR and saturated FBL pass the rating by the "
-        f"margins in the table. The residual above {GEARBOX_RATING:g} Nm is the plant's own: the bound holds "
-        f"on the model's prediction, and the end stop's stiffness is not in the torque model.",
+        f"With the bound, MNR holds the joint torque at the rating while the reference exceeds it, "
+        f"and tracks the reference again once it falls below; the box-only MNR and saturated FBL pass "
+        f"the rating by the margins in the table. What is left above {fmt(rating)} Nm is the plant's "
+        "own: the bound holds on the model's prediction.",
         "",
-        f"**Step** (q_d = 0.25 rad) with |tau'| <= {RATE_BOUND:g} Nm/s on the predicted torque rate:",
+        f"**Step** (q_d = 0.25 rad) with the predicted torque rate bounded to {fmt(rate)} Nm/s:",
         "",
         "| controller | largest torque rate [Nm/s] | largest joint torque [Nm] | largest motor torque [Nm] "
-        "| ticks relaxed | most changes |",
-        "|---|---|---|---|---|---|",
-        *(row_s(k, step[k]) for k in ("fbl-sat", "mnr", "bounded")),
+        "| RMS error [Nm] | ticks relaxed | most changes |",
+        "|---|---|---|---|---|---|---|",
+        *(row("step", k, step) for k in CONTROLLERS),
         "",
         "![step torque](figures/state_step_torque.png) "
         "![step motor torque](figures/state_step_motor_torque.png)",
         "",
         "Torque rates are differences of the simulated joint torque over one control period.",
+        "",
     ]
-    return lines
