@@ -218,7 +218,7 @@ def main() -> int:
             sweep.append((n, m, it, fjgen.design(cfg).joints[0], r))
             print(f"sweep N={n} M={m} iterations={it}: {r.instr_max} instructions max, flash {r.flash} B")
     state_rows = state_bound_costs(args.workdir) if args.sweep else []
-    ok &= all(r.passed for *_, r in state_rows)
+    ok &= all(r.passed for _, _, _, r, _ in state_rows)
     if args.benchmarks:
         period = 1e6 / 3000.0
         lines = [

@@ -6,4 +6,5 @@
 #define FJ_WITH_FAST_GRADIENT 1
 #define FJ_WITH_ACTIVE_SET 1
 #define FJ_WITH_EXPLICIT 1
+#define FJ_WITH_STATE_ROWS 1
 #endif /* FJ_MPC_KINDS_H */

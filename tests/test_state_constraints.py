@@ -232,3 +232,32 @@ def test_tune_keeps_the_horizon_of_a_bounded_joint(tmp_path):
 
     main(["tune", "--config", str(path), "--gains", "K_tau=3429.8,D_tau=118.2", "-o", str(out)])
     assert fjgen.load_config(out).joints[0].mpc.constraints == joint.mpc.constraints
+
+
+def test_state_rows_are_a_kind_of_their_own(tmp_path):
+    """fj_mpc_kinds.h compiles the state-row solver only where a joint has bounds: the committed
+    testbed_gearbox says FJ_WITH_STATE_ROWS 1, the box-only examples 0 (their active set carries no
+    state code), and the gearbox source refuses a kinds header that leaves the rows out."""
+    import shutil
+    import subprocess
+
+    from conftest import ROOT
+
+    gen = ROOT / "generated"
+    assert "#define FJ_WITH_STATE_ROWS 1" in (gen / "testbed_gearbox" / "fj_mpc_kinds.h").read_text()
+    assert "#define FJ_WITH_STATE_ROWS 0" in (gen / "paper_sim" / "fj_mpc_kinds.h").read_text()
+    src = tmp_path / "src"
+    shutil.copytree(gen / "testbed_gearbox", src)
+    kinds = (src / "fj_mpc_kinds.h").read_text().replace(
+        "#define FJ_WITH_STATE_ROWS 1", "#define FJ_WITH_STATE_ROWS 0"
+    )
+    (src / "fj_mpc_kinds.h").write_text(kinds)
+    cc = shutil.which("gcc") or shutil.which("cc")
+    if cc is None:
+        pytest.skip("no C compiler")
+    out = subprocess.run(
+        [cc, "-std=c99", "-O2", "-c", str(src / "testbed_gearbox.c"), "-o", str(tmp_path / "t.o")],
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode != 0 and "(FJ_WITH_STATE_ROWS)" in out.stderr

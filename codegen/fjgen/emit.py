@@ -493,6 +493,16 @@ def _kinds(design: Design) -> list[dict[str, Any]]:
         else:
             why = "no joint uses it"
         out.append({"macro": macro, "value": int(bool(users[kind])), "why": why})
+    bounded = [jd.config.name for jd in design.joints if jd.tables.sc_count]
+    out.append(
+        {
+            "macro": "FJ_WITH_STATE_ROWS",
+            "value": int(bool(bounded)),
+            "why": ("the active set with state rows: joints " + ", ".join(bounded))
+            if bounded
+            else "no joint has state bounds (mpc.constraints)",
+        }
+    )
     return out
 
 

@@ -511,7 +511,7 @@ static int FJ_NAME(fj_box_das)(const FJ_NAME(fj_joint) *jt, FJ_REAL lo, FJ_REAL 
 
 #endif
 
-#if FJ_WITH_ACTIVE_SET
+#if FJ_WITH_ACTIVE_SET && FJ_WITH_STATE_ROWS
 /* Normalised prediction of state row k at the moves xs: rows[k] . u + fx . x. */
 static FJ_REAL FJ_NAME(fj_sc_pred)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const FJ_REAL *xs, int k)
 {
@@ -919,7 +919,7 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
     }
     return changes;
 }
-#endif /* FJ_WITH_ACTIVE_SET */
+#endif /* FJ_WITH_ACTIVE_SET && FJ_WITH_STATE_ROWS */
 
 int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const FJ_REAL x_d[2],
                           FJ_REAL lo, FJ_REAL hi, FJ_REAL *u, FJ_REAL *scratch, int *iterations)
@@ -937,7 +937,7 @@ int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const
             inside = 0;
         }
     }
-#if FJ_WITH_ACTIVE_SET
+#if FJ_WITH_ACTIVE_SET && FJ_WITH_STATE_ROWS
     for (i = 0; (i < (2 * jt->sc_count)) && (inside != 0); ++i) { /* and the state rows */
         if (!(FJ_NAME(fj_sc_slack)(jt, x, lo, hi, y, 1, (2 * m) + 1 + i) >= -jt->tol)) {
             inside = 0;
@@ -951,7 +951,7 @@ int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const
         *iterations = 0;
         status = FJ_STATUS_UNCONSTRAINED;
     }
-#if FJ_WITH_ACTIVE_SET
+#if FJ_WITH_ACTIVE_SET && FJ_WITH_STATE_ROWS
     else if (jt->sc_count > 0) { /* state rows: the general dual active-set method */
         int relaxed;
         for (i = 0; i < m; ++i) {

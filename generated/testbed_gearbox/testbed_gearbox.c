@@ -12,6 +12,9 @@
 #if !FJ_WITH_ACTIVE_SET
 #error "fj_mpc_kinds.h leaves out a solver kind this controller uses (FJ_WITH_ACTIVE_SET): use the fj_mpc_kinds.h generated with this file"
 #endif
+#if !FJ_WITH_STATE_ROWS
+#error "fj_mpc_kinds.h leaves out a solver kind this controller uses (FJ_WITH_STATE_ROWS): use the fj_mpc_kinds.h generated with this file"
+#endif
 
 /* ---- joint 0: j1 (MNR, T = 0.01 s, N = 10, M = 10) ---- */
 
