@@ -269,3 +269,10 @@ def test_property_can_fail(tmp_path, capsys, monkeypatch):
     (tmp_path / "out" / MANIFEST).write_text("old.c\n")
     with pytest.raises(AssertionError):
         _run(tmp_path, _dump(SMALL), capsys)
+
+
+@pytest.mark.parametrize("text", ['"\\r":\n', '"a\\nb": 1\n', 'name: "x\\u2028y"\n'])
+def test_control_characters_stay_on_one_line(tmp_path, capsys, text):
+    """A key or value holding a line break (found by the property test: a key "\\r") gives the
+    usual one-line error, the character escaped."""
+    _run(tmp_path, text, capsys)

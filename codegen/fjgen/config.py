@@ -54,7 +54,10 @@ class ConfigError(ValueError):
     def __init__(self, key: str, message: str):
         self.key = key
         self.message = message
-        super().__init__(f"{key}: {message}" if key else message)
+        text = f"{key}: {message}" if key else message
+        # a key or value from the file may hold line breaks or other control characters: escaped,
+        # so the message stays one line (unicode names print as they are)
+        super().__init__("".join(c if c.isprintable() else repr(c)[1:-1] for c in text))
 
 
 @dataclass(frozen=True)
