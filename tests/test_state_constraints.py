@@ -241,7 +241,7 @@ def test_state_rows_are_a_kind_of_their_own(tmp_path):
     import shutil
     import subprocess
 
-    from conftest import ROOT
+    from conftest import ROOT, require_tool
 
     gen = ROOT / "generated"
     assert "#define FJ_WITH_STATE_ROWS 1" in (gen / "testbed_gearbox" / "fj_mpc_kinds.h").read_text()
@@ -252,9 +252,7 @@ def test_state_rows_are_a_kind_of_their_own(tmp_path):
         "#define FJ_WITH_STATE_ROWS 1", "#define FJ_WITH_STATE_ROWS 0"
     )
     (src / "fj_mpc_kinds.h").write_text(kinds)
-    cc = shutil.which("gcc") or shutil.which("cc")
-    if cc is None:
-        pytest.skip("no C compiler")
+    cc = require_tool("gcc")
     out = subprocess.run(
         [cc, "-std=c99", "-O2", "-c", str(src / "testbed_gearbox.c"), "-o", str(tmp_path / "t.o")],
         capture_output=True,

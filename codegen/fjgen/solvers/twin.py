@@ -201,17 +201,24 @@ def solve(
     return out, used
 
 
+def state_pred(t: SolverTables, x: Any, u: Any, k: int) -> Any:
+    """``fj_sc_pred``: the normalised prediction of state row ``k`` at the moves ``u``,
+    rows[k] . u + fx . x, summed as the C code does."""
+    assert t.sc_rows is not None and t.sc_data is not None
+    rows, data = t.sc_rows, t.sc_data
+    acc = rows[k, 0] * u[0]
+    for b in range(1, t.hs.shape[0]):
+        acc = acc + rows[k, b] * u[b]
+    return acc + (data[k, 0] * x[0] + data[k, 1] * x[1])
+
+
 def state_rows_met(t: SolverTables, x: np.ndarray, lo: Any, hi: Any, u: np.ndarray) -> bool:
     """The fast path's test of the state rows at ``u`` (``fj_sc_slack`` of every row >= -tol)."""
-    assert t.sc_rows is not None and t.sc_data is not None and t.tol is not None
-    m = t.hs.shape[0]
-    rows, data = t.sc_rows, t.sc_data
+    assert t.sc_data is not None and t.tol is not None
+    data = t.sc_data
     with np.errstate(all="ignore"):
         for k in range(t.sc_count):
-            acc = rows[k, 0] * u[0]
-            for b in range(1, m):
-                acc = acc + rows[k, b] * u[b]
-            acc = acc + (data[k, 0] * x[0] + data[k, 1] * x[1])
+            acc = state_pred(t, x, u, k)
             if not (data[k, 3] - acc >= -t.tol and acc - data[k, 2] >= -t.tol):
                 return False
     return True
@@ -487,19 +494,13 @@ def state_das(
             lam: list[Any] = []
             infeasible = False
 
-            def pred(k: int, xs: list[Any] = xs) -> Any:
-                acc = rows[k, 0] * xs[0]
-                for b in range(1, m):
-                    acc = acc + rows[k, b] * xs[b]
-                return acc + off[k]
-
             def slack(c: int, xs: list[Any] = xs, phase: int = phase) -> Any:
                 if c < 2 * m:
                     return (hi - xs[c >> 1]) if (c & 1) == 0 else (xs[c >> 1] - lo)
                 if c == 2 * m:
                     return xs[m]
                 k = (c - 2 * m - 1) >> 1
-                acc = pred(k, xs)
+                acc = state_pred(t, x, xs, k)
                 s = (data[k, 3] - acc) if ((c - 2 * m - 1) & 1) == 0 else (acc - data[k, 2])
                 if phase == 2:
                     s = s + data[k, 4] * xs[m]
@@ -528,7 +529,7 @@ def state_das(
                     if cu in work and cu + 1 in work:
                         continue
                     evaluated += 1
-                    acc = pred(j)
+                    acc = state_pred(t, x, xs, j)
                     su = data[j, 3] - acc
                     sl = acc - data[j, 2]
                     if phase == 2:
