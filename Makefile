@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.fjgen-installed
-EXAMPLES := paper_sim testbed arm7 testbed_explicit testbed_gearbox
+EXAMPLES := paper_sim testbed arm7 testbed_explicit testbed_gearbox testbed_gearbox_explicit
 
 .PHONY: all run test generate fuzz firmware paper robustness bench lint clean
 FUZZ_SECONDS ?= 60

@@ -12,7 +12,7 @@ import numpy as np
 
 from . import model, qp
 from .config import Config, ConfigError, JointConfig, SafetySettings
-from .solvers import analysis, cost, explicit, reference
+from .solvers import analysis, cost, explicit, explicit_rows, reference
 from .solvers import tables as tab
 from .solvers.twin import DobTwin, StepTwin
 
@@ -53,6 +53,17 @@ class JointDesign:
     def natural_frequency(self) -> float:
         """Natural frequency sqrt(K/B) of the torque dynamics [rad/s]."""
         return float(np.sqrt(self.config.stiffness / self.config.motor_inertia))
+
+    def state_law(self) -> tuple[explicit_rows.LawPartition, explicit.Tree]:
+        """The explicit law's partition and tree with state rows (computed once per process;
+        the tables' own law where the design chose it)."""
+        return explicit_rows.law_of(
+            *state_law_problems(
+                self.H, self.G_x, self.G_r, self.F_x, self.F_u, self.P, self.config, self.tables
+            ),
+            explicit.MAX_REGIONS,
+            explicit_rows.TIME_LIMIT,
+        )
 
     @property
     def uses_tau_d_dot(self) -> bool:
@@ -184,6 +195,66 @@ def unconstrained_law(joint: JointConfig) -> UnconstrainedLaw:
     return UnconstrainedLaw(a_c, b_c, a_d, b_d, f_x, f_u, p, qbar, h, g_x, g_r, u_x, u_r, k_x, k_c, gains)
 
 
+def _certificate(
+    xt: tab.SolverTables,
+    tree: explicit.Tree,
+    part: explicit.Partition,
+    names: tuple[str, ...],
+    dtype: np.dtype,
+    observer: bool,
+) -> explicit.Certificate:
+    """What the generator proves about one joint's explicit law (report.json)."""
+    assert xt.xp_planes is not None and xt.xp_nodes is not None and xt.xp_laws is not None
+    dim = part.parameter.dim
+    return explicit.Certificate(
+        regions=len(part.regions),
+        laws=len(xt.xp_laws),
+        tree_nodes=len(xt.xp_nodes),
+        tree_depth_max=tree.depth_max,
+        table_bytes=cost.explicit_table_bytes(
+            len(xt.xp_planes), len(xt.xp_nodes), len(xt.xp_laws), dim, dtype.itemsize
+        )
+        + (0 if tree.half is None else dim * dtype.itemsize),
+        certified_m4_instructions=cost.certified(
+            cost.explicit_tick_cost(tree.depth_max + (0 if tree.half is None else 1), dim, observer)
+        ),
+        facets_checked=part.facets_checked,
+        partition_seconds=part.seconds,
+        tree_seconds=tree.seconds,
+        deepest_theta=tuple(float(v) for v in tree.deepest_point),
+        parameter=names,
+        boundary_error=explicit.boundary_error_bound(
+            part, float(np.finfo(dtype).eps) / 2, 10.0 * float(np.sqrt(dim))
+        ),
+    )
+
+
+def state_law_problems(
+    h: np.ndarray,
+    g_x: np.ndarray,
+    g_r: np.ndarray,
+    f_x: np.ndarray,
+    f_u: np.ndarray,
+    p: np.ndarray,
+    joint: JointConfig,
+    tables: tab.SolverTables,
+) -> tuple[explicit_rows.RowProblem, explicit_rows.RowProblem]:
+    """The hard problem and the relaxation the explicit law with state rows partitions, from
+    the rows as the C reads them (``tables.state_row_tables``) computed in double."""
+    sc = joint.mpc.constraints
+    assert sc is not None
+    dbl = tab.state_row_tables(
+        replace(tables, hs=tables.hs.astype(np.float64)), f_x, f_u, p, h, sc.tau, sc.tau_dot, sc.steps,
+        sc.weight, joint.tau_m_max - joint.tau_m_min,
+    )
+    assert dbl.sc_rows is not None and dbl.sc_data is not None
+    return explicit_rows.problems(
+        h, g_x, g_r, joint.mpc.reference == "mnr", bool(np.any(g_r[:, 1] != 0.0)), joint.tau_m_min,
+        joint.tau_m_max, float(np.sqrt(joint.stiffness / joint.motor_inertia)), dbl.sc_rows, dbl.sc_data,
+        float(dbl.sc_weight), float(dbl.sc_rho2),
+    )
+
+
 def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDesign:
     """Run stages 2-4 for one joint."""
     mpc = joint.mpc
@@ -253,33 +324,7 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
             )
         except ValueError as exc:
             raise analysis.ExplicitNotUsed(str(exc)) from exc
-        assert xt.xp_planes is not None and xt.xp_nodes is not None and xt.xp_laws is not None
-        cert = explicit.Certificate(
-            regions=len(part.regions),
-            laws=len(xt.xp_laws),
-            tree_nodes=len(xt.xp_nodes),
-            tree_depth_max=tree.depth_max,
-            table_bytes=cost.explicit_table_bytes(
-                len(xt.xp_planes), len(xt.xp_nodes), len(xt.xp_laws), par.dim, dtype.itemsize
-            )
-            + (0 if tree.half is None else par.dim * dtype.itemsize),
-            certified_m4_instructions=cost.certified(
-                cost.explicit_tick_cost(
-                    tree.depth_max + (0 if tree.half is None else 1),
-                    par.dim,
-                    config.observer_bandwidth_hz is not None,
-                )
-            ),
-            facets_checked=part.facets_checked,
-            partition_seconds=part.seconds,
-            tree_seconds=tree.seconds,
-            deepest_theta=tuple(float(v) for v in tree.deepest_point),
-            parameter=par.names,
-            boundary_error=explicit.boundary_error_bound(
-                part, float(np.finfo(dtype).eps) / 2, 10.0 * float(np.sqrt(par.dim))
-            ),
-        )
-        return xt, cert
+        return xt, _certificate(xt, tree, part, par.names, dtype, config.observer_bandwidth_hz is not None)
 
     def state_tables_at(dt: Any, iterations: int) -> tab.SolverTables:
         sc = mpc.constraints
@@ -292,9 +337,48 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
             base, f_x, f_u, p, h, sc.tau, sc.tau_dot, sc.steps, sc.weight, joint.tau_m_max - joint.tau_m_min
         )
 
+    def explicit_state_for(
+        das: tab.SolverTables, auto: bool
+    ) -> tuple[tab.SolverTables, explicit.Certificate]:
+        rows = das.sc_count
+        if auto and rows > analysis.AUTO_MAX_STATE_ROWS:
+            raise analysis.ExplicitNotUsed(
+                f"{rows} bounded predictions, above the {analysis.AUTO_MAX_STATE_ROWS} that auto partitions"
+            )
+        if auto and mpc.moves > analysis.AUTO_MAX_MOVES:
+            raise analysis.ExplicitNotUsed(
+                f"{mpc.moves} moves, above the {analysis.AUTO_MAX_MOVES} that auto partitions"
+            )
+        hard, soft = state_law_problems(h, g_x, g_r, f_x, f_u, p, joint, das)
+        try:
+            lp, tree = explicit_rows.law_of(
+                hard,
+                soft,
+                analysis.AUTO_MAX_REGIONS if auto else explicit.MAX_REGIONS,
+                float("inf") if auto else explicit_rows.TIME_LIMIT,
+            )
+        except explicit.ExplicitTooLarge as exc:
+            more = " (auto stops there; solver.method: explicit goes on)" if auto else ""
+            raise analysis.ExplicitNotUsed(f"{exc}{more}") from exc
+        except RuntimeError as exc:
+            raise analysis.ExplicitNotUsed(f"the exploration did not close: {exc}") from exc
+        part = lp.part
+        try:
+            xt = tab.explicit_tables(
+                replace(das, hinv1=None), tree, part.laws, part.free_law, joint.tau_m_min, joint.tau_m_max,
+                relaxed_law=lp.relaxed_law,
+            )
+        except ValueError as exc:
+            raise analysis.ExplicitNotUsed(str(exc)) from exc
+        cert = _certificate(xt, tree, part, hard.names, dtype, config.observer_bandwidth_hz is not None)
+        pieces = int(lp.region_relaxed.sum())
+        return xt, replace(cert, state_parts=(len(part.regions) - pieces, pieces, len(lp.feasible)))
+
     try:
         if mpc.constraints is not None:
-            choice, tables, accuracy = analysis.choose_state_solver(joint, config, state_tables_at)
+            choice, tables, accuracy = analysis.choose_state_solver(
+                joint, config, state_tables_at, explicit_state_for
+            )
         else:
             choice, tables, accuracy = analysis.choose_solver(
                 joint, config, tables_for, accuracy_of, explicit_for

@@ -498,7 +498,10 @@ def _kinds(design: Design) -> list[dict[str, Any]]:
         {
             "macro": "FJ_WITH_STATE_ROWS",
             "value": int(bool(bounded)),
-            "why": ("the active set with state rows: joints " + ", ".join(bounded))
+            "why": (
+                "the state-row solver (active set, or solve_qp of the explicit law): joints "
+                + ", ".join(bounded)
+            )
             if bounded
             else "no joint has state bounds (mpc.constraints)",
         }

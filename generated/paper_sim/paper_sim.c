@@ -204,6 +204,7 @@ static const fj_joint_f64 paper_sim_joints[PAPER_SIM_NUM_JOINTS] = {
         .xp_root = 0,
         .xp_depth = 0,
         .xp_free_law = -1,
+        .xp_relaxed_law = 0,
         .xp_node_count = 0,
         .xp_zero_planes = 0,
         .xp_child_bits = 1,

@@ -1127,6 +1127,7 @@ static const fj_joint_f32 testbed_joints[TESTBED_NUM_JOINTS] = {
         .xp_root = 0,
         .xp_depth = 12,
         .xp_free_law = 67,
+        .xp_relaxed_law = 114,
         .xp_node_count = 559,
         .xp_zero_planes = 0,
         .xp_child_bits = 10,

@@ -83,7 +83,8 @@ static void FJ_NAME(fj_affine)(const FJ_NAME(fj_joint) *jt, const FJ_REAL *a, co
 
 #if FJ_WITH_EXPLICIT
 /* The explicit law (SPEC section 10): theta = (tau - tau_d, tau' - tau_d', c) for MNR, or
- * (tau, tau', tau_d[, tau_d'], c) for MCR, c the shift of the bounds; with symmetric limits
+ * (tau, tau', tau_d[, tau_d'], c) for MCR and for a joint with state rows (whose bounds depend on
+ * the state itself), c the shift of the bounds; with symmetric limits
  * mirror theta into the half-space the tree covers (the law is odd); walk the tree (at most
  * xp_depth nodes, each one dot product and a compare), evaluate the leaf's law. Writes v_0 before
  * the clamp and returns the law's index. */
@@ -105,7 +106,7 @@ static int FJ_NAME(fj_xp_eval)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], 
     int i;
     int step;
 
-    if (jt->natural_reference != 0) {
+    if ((jt->natural_reference != 0) && (jt->sc_count == 0)) {
         th[0] = x[0] - x_d[0];
         th[1] = x[1] - x_d[1];
         n = 2;
@@ -511,7 +512,7 @@ static int FJ_NAME(fj_box_das)(const FJ_NAME(fj_joint) *jt, FJ_REAL lo, FJ_REAL 
 
 #endif
 
-#if FJ_WITH_ACTIVE_SET && FJ_WITH_STATE_ROWS
+#if (FJ_WITH_ACTIVE_SET || FJ_WITH_EXPLICIT) && FJ_WITH_STATE_ROWS
 /* Normalised prediction of state row k at the moves xs: rows[k] . u + fx . x. */
 static FJ_REAL FJ_NAME(fj_sc_pred)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const FJ_REAL *xs, int k)
 {
@@ -919,7 +920,7 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
     }
     return changes;
 }
-#endif /* FJ_WITH_ACTIVE_SET && FJ_WITH_STATE_ROWS */
+#endif /* (FJ_WITH_ACTIVE_SET || FJ_WITH_EXPLICIT) && FJ_WITH_STATE_ROWS */
 
 int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const FJ_REAL x_d[2],
                           FJ_REAL lo, FJ_REAL hi, FJ_REAL *u, FJ_REAL *scratch, int *iterations)
@@ -937,7 +938,7 @@ int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const
             inside = 0;
         }
     }
-#if FJ_WITH_ACTIVE_SET && FJ_WITH_STATE_ROWS
+#if (FJ_WITH_ACTIVE_SET || FJ_WITH_EXPLICIT) && FJ_WITH_STATE_ROWS
     for (i = 0; (i < (2 * jt->sc_count)) && (inside != 0); ++i) { /* and the state rows */
         if (!(FJ_NAME(fj_sc_slack)(jt, x, lo, hi, y, 1, (2 * m) + 1 + i) >= -jt->tol)) {
             inside = 0;
@@ -951,7 +952,7 @@ int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const
         *iterations = 0;
         status = FJ_STATUS_UNCONSTRAINED;
     }
-#if FJ_WITH_ACTIVE_SET && FJ_WITH_STATE_ROWS
+#if (FJ_WITH_ACTIVE_SET || FJ_WITH_EXPLICIT) && FJ_WITH_STATE_ROWS
     else if (jt->sc_count > 0) { /* state rows: the general dual active-set method */
         int relaxed;
         for (i = 0; i < m; ++i) {
@@ -1087,6 +1088,8 @@ static void FJ_NAME(fj_mpc_step_explicit)(const FJ_NAME(fj_joint) *jt, const FJ_
         res->u = tau_m + a_q_hat;
         if ((law == jt->xp_free_law) && (tau_m == v)) {
             res->status = FJ_STATUS_UNCONSTRAINED;
+        } else if (law >= jt->xp_relaxed_law) { /* the relaxation's law: a state bound not met */
+            res->status = FJ_STATUS_STATE_BOUND_RELAXED;
         } else {
             res->status = FJ_STATUS_CONSTRAINED;
         }

@@ -337,6 +337,7 @@ static const fj_joint_f32 testbed_explicit_joints[TESTBED_EXPLICIT_NUM_JOINTS] =
         .xp_root = 0,
         .xp_depth = 12,
         .xp_free_law = 11,
+        .xp_relaxed_law = 25,
         .xp_node_count = 140,
         .xp_zero_planes = 0,
         .xp_child_bits = 8,

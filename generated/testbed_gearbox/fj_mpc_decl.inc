@@ -21,7 +21,7 @@ typedef struct {
     FJ_REAL dt;             /**< control period [s] */
     FJ_REAL motor_inertia;  /**< B [kg m^2], for the observer's momentum */
     int method;             /**< FJ_METHOD_FAST_GRADIENT or FJ_METHOD_ACTIVE_SET */
-    const FJ_REAL *hinv;    /**< M x M, (2H)^-1 (active set only) */
+    const FJ_REAL *hinv;    /**< M x M, (2H)^-1 (active set and explicit law) */
     FJ_REAL tol;            /**< active set: bound violation treated as zero [Nm] */
     int selection;          /**< active set: bound to add, 0 largest violation, 1 largest dual gain */
     const FJ_REAL *hinv1;   /**< active set: M blocks of M x M, (2H)^-1 with move k at its bound; or NULL */
@@ -30,6 +30,7 @@ typedef struct {
     int xp_root;            /**< explicit law: code of the first node (a code >= xp_node_count is a leaf) */
     int xp_depth;           /**< explicit law: most comparisons on any path */
     int xp_free_law;        /**< explicit law: the law of the unconstrained region, -1: none */
+    int xp_relaxed_law;     /**< explicit law: laws from this one on are the relaxation's (state rows) */
     int xp_node_count;      /**< explicit law: nodes; code c >= xp_node_count is the leaf of law c - xp_node_count */
     int xp_zero_planes;     /**< explicit law: planes [0, xp_zero_planes) compare with 0, the others with 1 */
     int xp_child_bits;      /**< explicit law: width b of a child code in a node word */
@@ -38,7 +39,7 @@ typedef struct {
     const FJ_REAL *xp_laws; /**< explicit law: laws x (d + 1), v_0 = k . theta + k_0 */
     const FJ_REAL *xp_half; /**< explicit law, symmetric limits: d reals; theta with half . theta > 0 is
                                  mirrored to -theta and v_0 negated (the tree covers one half); or NULL */
-    int sc_count;           /**< state rows (bounded predictions, SPEC section 11); 0: none (active set only) */
+    int sc_count;           /**< state rows (bounded predictions, SPEC section 11); 0: none (active set and explicit law) */
     FJ_REAL sc_weight;      /**< state rows: weight w of the shared slack sigma in the relaxation */
     FJ_REAL sc_rho2;        /**< state rows: 2 rho, the Hessian entry of sigma */
     FJ_REAL sc_inv_rho2;    /**< state rows: 1 / (2 rho) */

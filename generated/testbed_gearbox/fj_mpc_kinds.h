@@ -6,5 +6,5 @@
 #define FJ_WITH_FAST_GRADIENT 0 /* no joint uses it */
 #define FJ_WITH_ACTIVE_SET 1 /* joints j1 */
 #define FJ_WITH_EXPLICIT 0 /* no joint uses it */
-#define FJ_WITH_STATE_ROWS 1 /* the active set with state rows: joints j1 */
+#define FJ_WITH_STATE_ROWS 1 /* the state-row solver (active set, or solve_qp of the explicit law): joints j1 */
 #endif /* FJ_MPC_KINDS_H */

@@ -131,6 +131,7 @@ static const fj_joint_f32 testbed_gearbox_joints[TESTBED_GEARBOX_NUM_JOINTS] = {
         .xp_root = 0,
         .xp_depth = 0,
         .xp_free_law = -1,
+        .xp_relaxed_law = 0,
         .xp_node_count = 0,
         .xp_zero_planes = 0,
         .xp_child_bits = 1,

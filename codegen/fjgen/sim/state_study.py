@@ -30,13 +30,33 @@ def bounded(config: Config, tau: tuple[float, float] | None, tau_dot: tuple[floa
     return replace(config, name=f"{config.name}_bounded", joints=tuple(joints))
 
 
+def explicit_bounded(config: Config, tau: tuple[float, float]) -> Config:
+    """``config`` with the torque bound on the first prediction step only, five moves and the
+    explicit law (examples/testbed_gearbox_explicit.yaml): the variant whose partition fits."""
+    joints = []
+    for j in config.joints:
+        sc = StateConstraints(tau=tau, tau_dot=None, steps=(1,), weight=None)
+        joints.append(replace(j, mpc=replace(j.mpc, moves=EXPLICIT_MOVES, constraints=sc)))
+    return replace(
+        config,
+        name=f"{config.name}_bounded_explicit",
+        joints=tuple(joints),
+        solver=replace(config.solver, method="explicit", iterations=None),
+    )
+
+
+#: Moves of the explicit variant of the contact study.
+EXPLICIT_MOVES = 5
+
+
 def _rate(tr: Trajectory) -> np.ndarray:
     """Joint-torque rate of the true plant by differences of the recorded torque [Nm/s]."""
     return np.diff(tr.tau[:, 0]) / np.diff(tr.t)
 
 
 def run(config: Config, workdir: Path) -> dict[str, dict[str, Trajectory]]:
-    """The six runs: contact and step, each box-only MNR, bounded MNR and saturated FBL."""
+    """The seven runs: contact and step, each box-only MNR, bounded MNR and saturated FBL; and
+    the contact with the explicit law bounded on its first step."""
     contact_cfg = bounded(config, (-GEARBOX_RATING, GEARBOX_RATING), None)
     step_cfg = bounded(config, None, (-RATE_BOUND, RATE_BOUND))
     out: dict[str, dict[str, Trajectory]] = {}
@@ -51,10 +71,17 @@ def run(config: Config, workdir: Path) -> dict[str, dict[str, Trajectory]]:
             ),
             "fbl-sat": simulate(config, scenario, "fbl-sat", workdir=workdir),
         }
+    xcfg = explicit_bounded(config, (-GEARBOX_RATING, GEARBOX_RATING))
+    out["contact"]["explicit"] = replace(
+        simulate(xcfg, "contact", "mnr", workdir=workdir / "contact-explicit"),
+        controller=f"mnr, explicit law, step 1 within {GEARBOX_RATING:g} Nm",
+    )
     return out
 
 
 CONTROLLERS = ("fbl-sat", "mnr", "bounded")
+#: The contact study's controllers: the explicit law's too.
+CONTACT_CONTROLLERS = (*CONTROLLERS, "explicit")
 
 
 def measure(runs: dict[str, dict[str, Trajectory]]) -> dict[str, float]:
@@ -79,7 +106,7 @@ def measure(runs: dict[str, dict[str, Trajectory]]) -> dict[str, float]:
 
 def figures(runs: dict[str, dict[str, Trajectory]], figs: Path) -> None:
     """The study's figures into ``figs``."""
-    order_c = [runs["contact"][k] for k in CONTROLLERS]
+    order_c = [runs["contact"][k] for k in CONTACT_CONTROLLERS]
     order_s = [runs["step"][k] for k in CONTROLLERS]
     rating, rate = GEARBOX_RATING, RATE_BOUND
     overlay(
@@ -109,6 +136,7 @@ def section(n: Mapping[str, float], fmt: Callable[[float], str]) -> list[str]:
         "fbl-sat": "saturated FBL",
         "mnr": "MNR, input box only",
         "bounded": "MNR with the state bound",
+        "explicit": f"MNR, explicit law, bound on step 1, M = {EXPLICIT_MOVES}",
     }
 
     def row(scenario: str, key: str, metrics: tuple[str, ...]) -> str:
@@ -134,7 +162,7 @@ def section(n: Mapping[str, float], fmt: Callable[[float], str]) -> list[str]:
         "| controller | largest joint torque [Nm] | largest motor torque [Nm] | RMS error [Nm] "
         "| ticks relaxed | most changes |",
         "|---|---|---|---|---|---|",
-        *(row("contact", k, contact) for k in CONTROLLERS),
+        *(row("contact", k, contact) for k in CONTACT_CONTROLLERS),
         "",
         "![contact torque](figures/state_contact_torque.png) "
         "![contact motor torque](figures/state_contact_motor_torque.png) "
@@ -143,7 +171,10 @@ def section(n: Mapping[str, float], fmt: Callable[[float], str]) -> list[str]:
         f"With the bound, MNR holds the joint torque at the rating while the reference exceeds it, "
         f"and tracks the reference again once it falls below; the box-only MNR and saturated FBL pass "
         f"the rating by the margins in the table. What is left above {fmt(rating)} Nm is the plant's "
-        "own: the bound holds on the model's prediction.",
+        "own: the bound holds on the model's prediction. The explicit law (last row; "
+        "`examples/testbed_gearbox_explicit.yaml`, the partition of the same soft problem with the "
+        f"bound on the first prediction step and {EXPLICIT_MOVES} moves, which fits a drive's flash) "
+        "needs no iteration (most changes 0): the tree finds the region, and its law gives the move.",
         "",
         f"**Step** (q_d = 0.25 rad) with the predicted torque rate bounded to {fmt(rate)} Nm/s:",
         "",

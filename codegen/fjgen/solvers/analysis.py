@@ -326,6 +326,10 @@ class ExplicitNotUsed(RuntimeError):
 #: count work, not seconds, so what auto chooses never depends on how busy the machine is.
 AUTO_MAX_REGIONS = 2000
 AUTO_MAX_MOVES = 12
+#: ``auto`` tries the explicit law with state rows only up to this many bounded predictions
+#: (testbed, one bounded step: 1,707 hard and 987 relaxed regions, 90 s with the tree; every
+#: further step multiplies them); ``method: explicit`` tries any number.
+AUTO_MAX_STATE_ROWS = 1
 
 
 def fgm_budget(
@@ -385,8 +389,11 @@ def choose_state_solver(
     joint: JointConfig,
     config: Config,
     tables_at: Callable[[Any, int], SolverTables],
+    explicit_for: Callable[[SolverTables, bool], tuple[SolverTables, Any]] | None = None,
 ) -> tuple[SolverChoice, SolverTables, AccuracyReport]:
-    """Budget of the active set with state rows (SPEC section 11; the only kind that takes them).
+    """Budget of the active set with state rows (SPEC section 11), and the explicit law with
+    them (``explicit_for``, :mod:`fjgen.solvers.explicit_rows`) where the config asks for it or
+    ``auto`` finds it fits, as :func:`choose_solver` weighs it.
 
     ``tables_at(dtype, budget)`` gives the tables with their rows. The twin in the target
     precision runs on :func:`state_inputs` with a generous cap; the budget is the most changes
@@ -394,13 +401,12 @@ def choose_state_solver(
     the same method in double precision run to completion (the tests check that one against
     qpOASES with the slack written out).
     """
-    if config.solver.method == "explicit":
-        raise ExplicitNotUsed("the explicit law does not take mpc.constraints yet; use active_set or auto")
     m = joint.mpc.moves
     sc = joint.mpc.constraints
     assert sc is not None
     rows = len(sc.steps) * ((sc.tau is not None) + (sc.tau_dot is not None))
-    fixed = config.solver.iterations
+    want = config.solver.method
+    fixed = config.solver.iterations if want != "explicit" else None
     cap = fixed if fixed is not None else STATE_CAP_PER_CONSTRAINT * (2 * m + 1 + 2 * rows)
     dtype = np.dtype(np.float32 if config.precision == "float" else np.float64)
     inputs = state_inputs(joint)
@@ -439,7 +445,79 @@ def choose_state_solver(
             + (f" (cap {cap})" if fixed is None else ""),
         ),
     )
-    return ch, t, acc
+    if want not in ("auto", "explicit") or explicit_for is None:
+        return ch, t, acc
+    notes = list(ch.notes)
+    try:
+        xt, cert = explicit_for(t, want == "auto")
+    except ExplicitNotUsed as exc:
+        if want == "explicit":
+            raise
+        notes.append(f"explicit law not used: {exc}")
+        return replace(ch, notes=tuple(notes)), t, acc
+    xfirst = _explicit_state_first(xt, joint, inputs)
+    xerr = np.abs(xfirst - ref_first)
+    xacc = replace(
+        acc,
+        worst_first_move_error=float(xerr.max()),
+        p95_first_move_error=float(np.percentile(xerr[constrained], 95)) if constrained.size else 0.0,
+    )
+    fits = cert.table_bytes <= config.solver.max_table_bytes
+    good = xacc.worst_first_move_error <= ACCURACY_TARGET[config.precision]
+    cheaper = cert.certified_m4_instructions < ch.bound_estimate
+    notes.append(
+        f"explicit law: {cert.regions} regions, {cert.laws} laws, tree of {cert.tree_nodes} nodes "
+        f"(depth {cert.tree_depth_max}), {cert.table_bytes} B of tables (cap "
+        f"{config.solver.max_table_bytes} B), certified {cert.certified_m4_instructions} M4 "
+        f"instructions, worst first-move error {xacc.worst_first_move_error:.3g} Nm"
+    )
+    if want == "explicit" and not fits:
+        raise ExplicitNotUsed(
+            f"its tables need {cert.table_bytes} B, above solver.max_table_bytes = "
+            f"{config.solver.max_table_bytes}"
+        )
+    if want == "explicit" or (fits and good and cheaper):
+        notes.append("so the explicit law is used")
+        xch = SolverChoice(
+            "explicit",
+            budget,
+            0,
+            "config" if want == "explicit" else "analysis",
+            0,
+            cert.certified_m4_instructions,
+            cert.certified_m4_instructions,
+            "the complete partition (every input, proven); accuracy on " + STATE_SET,
+            notes=tuple(notes),
+            explicit=cert,
+        )
+        return xch, xt, xacc
+    why = [
+        w
+        for w, bad in (
+            ("its tables exceed the cap", not fits),
+            ("it misses the accuracy target", not good),
+            ("it is not cheaper", not cheaper),
+        )
+        if bad
+    ]
+    notes.append("so it is not used: " + ", ".join(why))
+    return replace(ch, notes=tuple(notes)), t, acc
+
+
+def _explicit_state_first(t: SolverTables, joint: JointConfig, inputs: np.ndarray) -> np.ndarray:
+    """First moves of the explicit law with state rows on ``inputs`` (k, 6), as the step
+    computes them (the law, clamped to the motor limits, plus c)."""
+    dt = t.dtype
+    assert t.xp_limits is not None
+    lo_m, hi_m = t.xp_limits
+    out = np.zeros(len(inputs))
+    for i, row in enumerate(inputs):
+        x = row[0:2].astype(dt)
+        xd = row[2:4].astype(dt)
+        c = dt.type(row[4])
+        v, _ = twin.explicit_law(t, twin.explicit_theta(t, x, xd, c))
+        out[i] = float(twin.clip(np.array(v), lo_m, hi_m)[()] + c)
+    return out
 
 
 def _state_run(

@@ -112,6 +112,8 @@ class Region:
     rays: np.ndarray  #: (nr, r)
     law: np.ndarray  #: (r + 1,): v_0 = law[:r] @ phi + law[r]
     facets: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))  #: rows that are facets
+    #: the first move's bound (-1 lower, 0 free, +1 upper); None: ``signs[0]`` (the box QP)
+    first: int | None = None
 
 
 def _vrep(a: np.ndarray, b: np.ndarray, eq: tuple[np.ndarray, float] | None = None) -> tuple[np.ndarray, ...]:
@@ -213,6 +215,8 @@ class _Explorer:
         self.w = 2.0 * par.h
         self.m = par.h.shape[0]
         self.regions: dict[tuple[int, ...], Region | None] = {}
+        #: (region, facet row) whose far side the exploration leaves out (never for the box QP)
+        self.outside: list[tuple[tuple[int, ...], int]] = []
 
     # -- one region from its active set -------------------------------------------------------
     def region(self, signs: tuple[int, ...]) -> Region | None:
@@ -295,7 +299,7 @@ class _Explorer:
     def contains(reg: Region, phi: np.ndarray, slack: float = 1e-9) -> bool:
         return bool(np.all(reg.a @ phi <= reg.b + slack * (1.0 + np.abs(phi).max())))
 
-    def neighbour(self, reg: Region, row: int, point: np.ndarray, normal: np.ndarray) -> Region:
+    def neighbour(self, reg: Region, row: int, point: np.ndarray, normal: np.ndarray) -> Region | None:
         """The region on the other side of ``reg``'s facet ``row`` at ``point``."""
         move, sign = reg.flips[row]
         cand = list(reg.signs)
@@ -330,6 +334,9 @@ class _Explorer:
             if any(self.covers(self.regions[k], verts, rays, 1e-6 * mag) for k in found):
                 continue  # a neighbour found already covers the piece, to COVER_SLACK
             nb = self.neighbour(reg, row, _relint(verts, rays), normal)
+            if nb is None:  # the other side is outside the explored set (explicit_rows)
+                self.outside.append((reg.signs, row))
+                continue
             if nb.signs not in found:
                 found.append(nb.signs)
             mag = 1.0 + (np.abs(verts).max() if len(verts) else 0.0)
@@ -548,7 +555,7 @@ def acceptable_laws(part: Partition, tolerance: float = LAW_TOLERANCE) -> np.nda
     out = np.zeros((len(part.regions), len(part.laws)), bool)
     for i, reg in enumerate(part.regions):
         out[i, part.region_law[i]] = True
-        first = reg.signs[0]
+        first = reg.signs[0] if reg.first is None else reg.first
         vals = reg.verts @ kphi.T + k0  # (nv, laws)
         rv = reg.rays @ kphi.T if len(reg.rays) else np.zeros((0, len(k0)))
         tol = tolerance * span
@@ -598,10 +605,11 @@ def symmetric(part: Partition) -> bool:
     return bool(part.parameter.lo == -part.parameter.hi)
 
 
-def build_tree(part: Partition, mirror: bool | None = None) -> Tree:
+def build_tree(part: Partition, mirror: bool | None = None, accept: np.ndarray | None = None) -> Tree:
     """Greedy tree over the facet hyperplanes of the partition (module docstring, step 4). With
     ``mirror`` (default: when the limits are symmetric) the tree covers only one half-space of a
-    plane through the origin, and the step mirrors theta into it."""
+    plane through the origin, and the step mirrors theta into it. ``accept`` (regions, laws):
+    which laws may serve which region (default :func:`acceptable_laws`)."""
     r = part.basis.shape[1]
     if mirror is None:
         mirror = symmetric(part)
@@ -624,7 +632,8 @@ def build_tree(part: Partition, mirror: bool | None = None) -> Tree:
             own.append(index[key])
         region_planes.append(np.array(own, int))
     hyp = np.array(cands)
-    accept = acceptable_laws(part)
+    if accept is None:
+        accept = acceptable_laws(part)
     nodes: list[np.ndarray] = []
     children: list[list[int]] = []
     deepest: list[tuple[int, np.ndarray]] = [(-1, np.zeros(r))]
@@ -747,9 +756,17 @@ class Certificate:
     #: first-move error bound at points the tree sends to a neighbouring cell, for every theta
     #: within ten times its natural scale (:func:`boundary_error_bound`) [Nm]
     boundary_error: float = 0.0
+    #: with state rows (:mod:`fjgen.solvers.explicit_rows`): regions of the hard problem, pieces
+    #: of the relaxation outside the feasible set, and that set's facets; None for the box QP
+    state_parts: tuple[int, int, int] | None = None
 
     def as_dict(self) -> dict[str, object]:
+        extra: dict[str, object] = {}
+        if self.state_parts is not None:
+            keys = ("hard_regions", "relaxed_pieces", "feasible_set_facets")
+            extra = dict(zip(keys, self.state_parts, strict=True))
         return {
+            **extra,
             "regions": self.regions,
             "laws": self.laws,
             "tree_nodes": self.tree_nodes,

@@ -109,6 +109,8 @@ class SolverTables:
     xp_child_bits: int = 1  #: width b of a child code in a node word
     xp_depth: int = 0  #: most comparisons on any path (the loop bound of the C walk)
     xp_free_law: int = -1  #: the law of the unconstrained region (status UNCONSTRAINED), -1: none
+    #: laws [xp_relaxed_law, laws) are the relaxation's (state rows; status STATE_BOUND_RELAXED)
+    xp_relaxed_law: int = 0
     xp_limits: tuple[Any, Any] | None = None  #: (tau_m_min, tau_m_max) in the target precision
     xp_half: np.ndarray | None = None  #: (d,): theta with xp_half . theta > 0 is mirrored first
     # state rows (SPEC section 11; active set only): row k bounds the prediction sc_rows[k] . U +
@@ -214,7 +216,13 @@ def first_change_inverses(h: np.ndarray) -> np.ndarray:
 
 
 def explicit_tables(
-    das: SolverTables, tree: Any, laws: np.ndarray, free_law: int, tau_m_min: float, tau_m_max: float
+    das: SolverTables,
+    tree: Any,
+    laws: np.ndarray,
+    free_law: int,
+    tau_m_min: float,
+    tau_m_max: float,
+    relaxed_law: int | None = None,
 ) -> SolverTables:
     """The active-set tables ``das`` (for solve_qp's other bounds) with the explicit law added:
     only the planes and laws the tree uses, renumbered, in the target precision.
@@ -222,7 +230,9 @@ def explicit_tables(
     Each plane a . theta <= b is stored as d reals: a / b against the threshold 1 (the children
     swapped where b < 0, since dividing by b flips the comparison), or, where b = 0, a / max|a|
     against 0; planes of threshold 0 come first. A node is one 32-bit word: its plane above two
-    child codes of ``b`` bits each; a code below the node count is a node, the others leaves."""
+    child codes of ``b`` bits each; a code below the node count is a node, the others leaves.
+    ``relaxed_law``: laws from this index on are the relaxation's (state rows); they keep their
+    place after the others in the renumbering."""
     dt = das.dtype
     used_laws = sorted(
         {int(-c - 1) for c in tree.children.reshape(-1) if c < 0}
@@ -270,6 +280,7 @@ def explicit_tables(
         xp_child_bits=bits,
         xp_depth=int(tree.depth_max),
         xp_free_law=law_index.get(free_law, -1),
+        xp_relaxed_law=sum(1 for k in used_laws if relaxed_law is None or k < relaxed_law),
         xp_limits=(dt.type(tau_m_min), dt.type(tau_m_max)),
         xp_half=None if tree.half is None else np.asarray(tree.half, dtype=dt),
     )

@@ -96,8 +96,9 @@ def input_bounds(
 
 
 def explicit_theta(t: SolverTables, x: np.ndarray, xd: np.ndarray, c: Any) -> list[Any]:
-    """The parameter of the explicit law as the C code forms it (SPEC section 10)."""
-    if t.natural:
+    """The parameter of the explicit law as the C code forms it (SPEC section 10; with state
+    rows the state itself, for MNR too)."""
+    if t.natural and not t.sc_count:
         return [x[0] - xd[0], x[1] - xd[1], c]
     out = [x[0], x[1], xd[0]]
     if t.xp_dim == 5:
@@ -166,7 +167,7 @@ def solve(
     inside = np.all((unc >= lo_t) & (unc <= hi_t), axis=0)
     if t.method == "explicit":  # solve_qp: the active set, then the law for the first move
         t_das = replace(t, method="active_set")
-        out, used = solve(t_das, x, xd, lo_t, hi_t, u0)
+        out, used = solve(t_das, x, xd, lo_t, hi_t, u0, statuses)
         assert t.xp_limits is not None
         lo_m, hi_m = t.xp_limits
         if out.ndim == 1:
@@ -839,8 +840,13 @@ class StepTwin:
             if not np.isfinite(v):
                 return self._fallback(), self.t.dtype.type(0), 0, STATUS_NUMERIC
             tau_m = clip(np.array(v), self.lo_m, self.hi_m)[()]
-            free = law == self.t.xp_free_law and tau_m == v
-            return tau_m, tau_m + a, 0, STATUS_UNCONSTRAINED if free else STATUS_CONSTRAINED
+            if law == self.t.xp_free_law and tau_m == v:
+                status = STATUS_UNCONSTRAINED
+            elif law >= self.t.xp_relaxed_law:
+                status = STATUS_STATE_BOUND_RELAXED
+            else:
+                status = STATUS_CONSTRAINED
+            return tau_m, tau_m + a, 0, status
         lo, hi = input_bounds(self.t.dtype, self.lo_m, self.hi_m, a_q_hat, tau_f_hat)
         u0 = matvec(self.t.shift, self.u_warm) if self.warm_start else np.zeros_like(self.u_warm)
         statuses: list[int] = []

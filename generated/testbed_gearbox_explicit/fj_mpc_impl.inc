@@ -1,0 +1,1281 @@
+/* Implementation of one precision of the fjgen runtime. Included by fj_mpc_f32.c and
+ * fj_mpc_f64.c with FJ_REAL and FJ_NAME(name) defined. The numpy twin of this code is
+ * fjgen.solvers.twin (solve, box_das, StepTwin): keep the two in the same operation order. */
+
+/* Floating-point contract (fj_mpc.h): IEEE arithmetic, every a * b + c rounded twice, as the
+ * numpy twin computes it. fj_mpc.h stops the build under the modes that cannot keep it; here the
+ * contraction into fused multiply-adds is turned off for this code whatever the command line says
+ * (GNU C modes contract by default): gcc ignores the STDC pragma but honours its optimize pragma;
+ * clang honours the STDC pragma, except under -ffp-contract=fast (see fj_mpc.h). */
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC optimize("fp-contract=off")
+#else
+#pragma STDC FP_CONTRACT OFF
+#endif
+
+/* The bit pattern of v, copied byte by byte (what memcpy does, without <string.h>; compilers
+ * turn it into one register move). */
+static FJ_BITS FJ_NAME(fj_bits)(FJ_REAL v)
+{
+    FJ_BITS b = 0u;
+    const unsigned char *src = (const unsigned char *)&v;
+    unsigned char *dst = (unsigned char *)&b;
+    size_t i;
+    for (i = 0u; i < sizeof b; ++i) {
+        dst[i] = src[i];
+    }
+    return b;
+}
+
+/* 1 when v is neither NaN nor infinite. Read from the bit pattern (exponent field not all ones),
+ * so no compiler mode that assumes finite arithmetic can fold the test away. */
+static int FJ_NAME(fj_finite)(FJ_REAL v)
+{
+    return ((FJ_NAME(fj_bits)(v) & FJ_EXP_MASK) != FJ_EXP_MASK) ? 1 : 0;
+}
+
+/* 1 when v is a NaN (exponent field all ones, fraction not zero), from the bit pattern. */
+static int FJ_NAME(fj_isnan)(FJ_REAL v)
+{
+    const FJ_BITS b = FJ_NAME(fj_bits)(v);
+    return (((b & FJ_EXP_MASK) == FJ_EXP_MASK) && ((b & FJ_FRAC_MASK) != 0u)) ? 1 : 0;
+}
+
+/* Projection onto [lo, hi]. A NaN passes through unchanged, decided on its bit pattern: a
+ * compiler that rewrites the compares into min/max instructions (which turn a NaN into one of
+ * the limits) cannot launder it into a finite move, so the output guard sees it in every build. */
+static FJ_REAL FJ_NAME(fj_clip)(FJ_REAL v, FJ_REAL lo, FJ_REAL hi)
+{
+    FJ_REAL r = v;
+    if (FJ_NAME(fj_isnan)(v) == 0) {
+        r = (v < lo) ? lo : ((v > hi) ? hi : v);
+    }
+    return r;
+}
+
+/* The motor torque written to a result: v clamped to the motor limits when finite; otherwise
+ * (never reached after the guards, kept so no path can emit a NaN) the fallback 0 clamped. */
+static FJ_REAL FJ_NAME(fj_torque)(const FJ_NAME(fj_joint) *jt, FJ_REAL v)
+{
+    const FJ_REAL t = (FJ_NAME(fj_finite)(v) != 0) ? v : (FJ_REAL)0;
+    return FJ_NAME(fj_clip)(t, jt->tau_m_min, jt->tau_m_max);
+}
+
+/* out = a x + r x_d, or a (x - x_d) for the natural reference; a, r are m x 2. */
+static void FJ_NAME(fj_affine)(const FJ_NAME(fj_joint) *jt, const FJ_REAL *a, const FJ_REAL *r,
+                               const FJ_REAL x[2], const FJ_REAL x_d[2], FJ_REAL *out)
+{
+    int i;
+    const int m = jt->n_moves;
+    if (jt->natural_reference != 0) {
+        const FJ_REAL e0 = x[0] - x_d[0];
+        const FJ_REAL e1 = x[1] - x_d[1];
+        for (i = 0; i < m; ++i) {
+            out[i] = (a[2 * i] * e0) + (a[(2 * i) + 1] * e1);
+        }
+    } else {
+        for (i = 0; i < m; ++i) {
+            out[i] = (((a[2 * i] * x[0]) + (a[(2 * i) + 1] * x[1])) + (r[2 * i] * x_d[0])) +
+                     (r[(2 * i) + 1] * x_d[1]);
+        }
+    }
+}
+
+#if FJ_WITH_EXPLICIT
+/* The explicit law (SPEC section 10): theta = (tau - tau_d, tau' - tau_d', c) for MNR, or
+ * (tau, tau', tau_d[, tau_d'], c) for MCR and for a joint with state rows (whose bounds depend on
+ * the state itself), c the shift of the bounds; with symmetric limits
+ * mirror theta into the half-space the tree covers (the law is odd); walk the tree (at most
+ * xp_depth nodes, each one dot product and a compare), evaluate the leaf's law. Writes v_0 before
+ * the clamp and returns the law's index. */
+static int FJ_NAME(fj_xp_eval)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const FJ_REAL x_d[2],
+                               FJ_REAL c, FJ_REAL *v)
+{
+    FJ_REAL th[FJ_XP_MAX_DIM];
+    const int d = jt->xp_dim;
+    const FJ_REAL *k;
+    FJ_REAL acc;
+    const uint32_t count = (uint32_t)jt->xp_node_count;
+    const uint32_t zeros = (uint32_t)jt->xp_zero_planes;
+    const uint32_t bits = (uint32_t)jt->xp_child_bits;
+    const uint32_t mask = (((uint32_t)1) << bits) - 1U;
+    uint32_t code = (uint32_t)jt->xp_root;
+    int law = 0;
+    int flip = 0;
+    int n;
+    int i;
+    int step;
+
+    if ((jt->natural_reference != 0) && (jt->sc_count == 0)) {
+        th[0] = x[0] - x_d[0];
+        th[1] = x[1] - x_d[1];
+        n = 2;
+    } else {
+        th[0] = x[0];
+        th[1] = x[1];
+        th[2] = x_d[0];
+        n = 3;
+        if (d == FJ_XP_MAX_DIM) {
+            th[3] = x_d[1];
+            n = 4;
+        }
+    }
+    th[n] = c;
+    if (jt->xp_half != NULL) { /* symmetric limits: the law is odd, the tree covers one half */
+        acc = jt->xp_half[0] * th[0];
+        for (i = 1; i < d; ++i) {
+            acc += jt->xp_half[i] * th[i];
+        }
+        if (acc > (FJ_REAL)0) {
+            flip = 1;
+            for (i = 0; i < d; ++i) {
+                th[i] = -th[i];
+            }
+        }
+    }
+    for (step = 0; (step < jt->xp_depth) && (code < count); ++step) {
+        const uint32_t word = jt->xp_nodes[code];
+        const uint32_t plane = word >> (2U * bits);
+        const FJ_REAL *p = &jt->xp_planes[plane * (uint32_t)d];
+        acc = p[0] * th[0];
+        for (i = 1; i < d; ++i) {
+            acc += p[i] * th[i];
+        }
+        code = (acc <= ((plane < zeros) ? (FJ_REAL)0 : (FJ_REAL)1)) ? ((word >> bits) & mask) : (word & mask);
+    }
+    if (code >= count) {
+        law = (int)code - (int)count;
+    }
+    k = &jt->xp_laws[law * (d + 1)];
+    acc = k[0] * th[0];
+    for (i = 1; i < d; ++i) {
+        acc += k[i] * th[i];
+    }
+    acc += k[d];
+    *v = (flip != 0) ? -acc : acc;
+    return law;
+}
+
+#endif /* FJ_WITH_EXPLICIT */
+
+#if FJ_WITH_ACTIVE_SET || FJ_WITH_EXPLICIT /* the explicit law's solve_qp runs the active set */
+/* The active-set method keeps minv = (A_FF)^-1, symmetric, as its lower triangle only: entry
+ * (a, b) with b <= a at minv[a * m + b]. */
+
+/* y = minv w for the nf x nf symmetric minv (lower triangle), summed over b in order. */
+static void FJ_NAME(fj_symv)(const FJ_REAL *minv, int m, const FJ_REAL *w, int nf, FJ_REAL *y)
+{
+    int a;
+    int b;
+    for (a = 0; a < nf; ++a) {
+        const FJ_REAL *row = &minv[a * m];
+        FJ_REAL acc = row[0] * w[0];
+        for (b = 1; b <= a; ++b) {
+            acc += row[b] * w[b];
+        }
+        for (b = a + 1; b < nf; ++b) {
+            acc += minv[(b * m) + a] * w[b];
+        }
+        y[a] = acc;
+    }
+}
+
+/* Remove position k from the free set: Schur downdate of src = (A_FF)^-1 by its pivot row d
+ * (gathered beforehand) into dst, compacting rows and columns (dst may be src: every write goes
+ * to a lower-triangle position already read). Also takes the step uf -= st d of the free moves
+ * and compacts them and the index list idx (nf entries each). */
+static void FJ_NAME(fj_das_downdate)(const FJ_REAL *src, FJ_REAL *dst, int m, const FJ_REAL *d, int k,
+                                     int nf, FJ_REAL st, FJ_REAL *uf, unsigned char *idx)
+{
+    const FJ_REAL piv = d[k];
+    int a;
+    int b;
+    for (a = 0; a < k; ++a) { /* rows before k keep their place */
+        const FJ_REAL c = d[a] / piv;
+        const FJ_REAL *in = &src[a * m];
+        FJ_REAL *out = &dst[a * m];
+        for (b = 0; b <= a; ++b) {
+            out[b] = in[b] - (c * d[b]);
+        }
+        uf[a] -= st * d[a];
+    }
+    for (a = k + 1; a < nf; ++a) { /* rows after k move up by one, columns after k left */
+        const FJ_REAL c = d[a] / piv;
+        const FJ_REAL *in = &src[a * m];
+        FJ_REAL *out = &dst[(a - 1) * m];
+        for (b = 0; b < k; ++b) {
+            out[b] = in[b] - (c * d[b]);
+        }
+        for (b = k + 1; b <= a; ++b) {
+            out[b - 1] = in[b] - (c * d[b]);
+        }
+        idx[a - 1] = idx[a];
+        uf[a - 1] = uf[a] - (st * d[a]);
+    }
+}
+
+/* Append variable i to the free set: border minv = (A_FF)^-1 with column A[F, i]. w, y: nf
+ * reals of workspace. Returns 0 (minv unchanged) when the bordered matrix is not numerically
+ * positive definite. */
+static int FJ_NAME(fj_das_border)(FJ_REAL *minv, int m, const FJ_REAL *am, int i, int nf,
+                                  unsigned char *idx, FJ_REAL *w, FJ_REAL *y)
+{
+    const FJ_REAL *col = &am[i * m]; /* A is symmetric: row i is column i */
+    FJ_REAL sig = col[i];
+    int a;
+    int ok = 0;
+    for (a = 0; a < nf; ++a) {
+        w[a] = col[idx[a]];
+    }
+    FJ_NAME(fj_symv)(minv, m, w, nf, y);
+    for (a = 0; a < nf; ++a) {
+        sig -= w[a] * y[a];
+    }
+    if (sig > (FJ_REAL)0) {
+        FJ_REAL *last = &minv[nf * m];
+        for (a = 0; a < nf; ++a) {
+            const FJ_REAL c = y[a] / sig;
+            FJ_REAL *row = &minv[a * m];
+            int b;
+            for (b = 0; b <= a; ++b) {
+                row[b] += c * y[b];
+            }
+            last[a] = -c;
+        }
+        last[nf] = (FJ_REAL)1 / sig;
+        idx[nf] = (unsigned char)i;
+        ok = 1;
+    }
+    return ok;
+}
+
+/* One step of iterative refinement of the free moves: uf -= minv (A u + G)_F with the moves at
+ * their bounds in u (G from the tables, not from the large u*). w, y: nf reals of workspace. */
+static void FJ_NAME(fj_das_refine)(const FJ_NAME(fj_joint) *jt, const FJ_REAL *g, const FJ_REAL *minv,
+                                   int nf, const unsigned char *idx, FJ_REAL *uf, FJ_REAL *u, FJ_REAL *w,
+                                   FJ_REAL *y)
+{
+    const int m = jt->n_moves;
+    int a;
+    int b;
+    for (a = 0; a < nf; ++a) {
+        u[idx[a]] = uf[a];
+    }
+    for (a = 0; a < nf; ++a) {
+        const FJ_REAL *row = &jt->hs[(int)idx[a] * m];
+        FJ_REAL acc = g[idx[a]];
+        for (b = 0; b < m; ++b) {
+            acc += row[b] * u[b];
+        }
+        w[a] = acc;
+    }
+    FJ_NAME(fj_symv)(minv, m, w, nf, y);
+    for (a = 0; a < nf; ++a) {
+        uf[a] -= y[a];
+    }
+}
+
+/* Dual active-set method (Goldfarb-Idnani, specialised to bounds) for min 1/2 u'Au + g'u over
+ * the box, A = 2H (jt->hs), started at the unconstrained optimum: u holds u* on entry and the
+ * solution on return. Every iterate is optimal on its free set F with the other moves at their
+ * bounds; minv = (A_FF)^-1 and the free moves uf are kept packed in free-set order, so a change
+ * costs O(|F| m). Each step pushes the free move with the largest violation (jt->selection 0)
+ * or the largest dual gain violation^2 / minv_pp (1) to its bound, dropping first any bound
+ * whose multiplier would turn negative; at most jt->iterations changes. With jt->refine, when no
+ * bound is violated one step of iterative refinement recomputes the free moves from the gradient
+ * G (not from the large u*), which keeps the float result accurate on ill-conditioned weights,
+ * and the search goes on if that moved a free move past its bound.
+ * minv starts as the table (2H)^-1; after the first change it is the table hinv1 (when given)
+ * or the work copy that the downdates write.
+ * g: G (read only with jt->refine). scratch: the signs of the active bounds (m reals), then
+ * from 4 m on minv (m x m), uf, w, y, lam (m each); u may be scratch[3 m .. 4 m), g
+ * scratch[m .. 2 m). Returns the number of changes. */
+static int FJ_NAME(fj_box_das)(const FJ_NAME(fj_joint) *jt, FJ_REAL lo, FJ_REAL hi, FJ_REAL *u,
+                               const FJ_REAL *g, FJ_REAL *scratch)
+{
+    const int m = jt->n_moves;
+    const FJ_REAL *am = jt->hs;
+    const FJ_REAL zero = (FJ_REAL)0;
+    const FJ_REAL tol = jt->tol;
+    FJ_REAL *work = &scratch[4 * m];
+    const int gain = jt->selection; /* 1: largest dual gain, 0: largest violation */
+    FJ_REAL *minv = &work[0];
+    FJ_REAL *uf = &work[m * m];
+    FJ_REAL *w = &work[(m * m) + m];
+    FJ_REAL *y = &work[(m * m) + (2 * m)];
+    FJ_REAL *lam = &work[(m * m) + (3 * m)];
+    FJ_REAL *sgn = &scratch[0]; /* per active entry: +1 at the upper bound, -1 at the lower */
+    const FJ_REAL *cur = jt->hinv;    /* minv until the first downdate, then the work copy */
+    unsigned char fidx[FJ_MAX_MOVES]; /* free moves, in minv order */
+    unsigned char aidx[FJ_MAX_MOVES]; /* moves at a bound */
+    FJ_REAL t_prev = zero; /* step length of the last change, its multiplier step still pending */
+    int pending = 0;       /* active entries whose step t_prev y is pending */
+    int refined = 0;       /* 1: refined at least once */
+    int failed = 0;        /* 1: stopped on a numerically singular step */
+    int nf = m;
+    int na = 0;
+    int changes = 0;
+    int passes = 1;        /* 0 once the search (and refinement) is done */
+    int i;
+    int a;
+    int b;
+
+    for (i = 0; i < m; ++i) {
+        fidx[i] = (unsigned char)i;
+        uf[i] = u[i];
+    }
+    while (passes != 0) {
+        const int start = changes;
+        int searching = 1;
+        while ((searching != 0) && (changes < jt->iterations)) {
+            FJ_REAL best = zero;
+            FJ_REAL s = zero;
+            FJ_REAL lam_p = zero;
+            int kp = -1;
+            int adding = 1;
+            if (gain != 0) {
+                for (a = 0; a < nf; ++a) {
+                    const FJ_REAL over = uf[a] - hi;
+                    const FJ_REAL under = lo - uf[a];
+                    if ((over > tol) || (under > tol)) {
+                        const FJ_REAL viol = (over > under) ? over : under;
+                        const FJ_REAL score = (viol * viol) / cur[(a * m) + a];
+                        if ((kp < 0) || (score > best)) {
+                            best = score;
+                            kp = a;
+                            s = (over > under) ? (FJ_REAL)1 : (FJ_REAL)-1;
+                        }
+                    }
+                }
+            } else if (nf > 0) {
+                /* largest violation: decided by the largest and the smallest free move (the first of
+                 * equal ones); the upper bound wins a tie */
+                int kmax = 0;
+                int kmin = 0;
+                FJ_REAL vmax = uf[0];
+                FJ_REAL vmin = uf[0];
+                FJ_REAL over;
+                FJ_REAL under;
+                for (a = 1; a < nf; ++a) {
+                    const FJ_REAL v = uf[a];
+                    if (v > vmax) {
+                        vmax = v;
+                        kmax = a;
+                    }
+                    if (v < vmin) {
+                        vmin = v;
+                        kmin = a;
+                    }
+                }
+                over = vmax - hi;
+                under = lo - vmin;
+                if ((over > tol) && !(under > over)) {
+                    kp = kmax;
+                    s = (FJ_REAL)1;
+                } else if (under > tol) {
+                    kp = kmin;
+                    s = (FJ_REAL)-1;
+                } else {
+                    kp = -1;
+                }
+            } else {
+                kp = -1;
+            }
+            if (kp < 0) {
+                searching = 0;
+            }
+            while ((searching != 0) && (adding != 0) && (changes < jt->iterations)) {
+                const int p = (int)fidx[kp];
+                const FJ_REAL bound = (s > zero) ? hi : lo;
+                const FJ_REAL *rowk = &cur[kp * m];
+                FJ_REAL dpp;
+                /* w = row kp of the symmetric minv: the step direction of the free moves */
+                for (a = 0; a <= kp; ++a) {
+                    w[a] = rowk[a];
+                }
+                for (a = kp + 1; a < nf; ++a) {
+                    w[a] = cur[(a * m) + kp];
+                }
+                dpp = w[kp];
+                if (!(dpp > zero)) {
+                    searching = 0; /* numerically singular: keep the current point */
+                    failed = 1;
+                } else {
+                    const FJ_REAL t_full = (s * (uf[kp] - bound)) / dpp;
+                    FJ_REAL t_block = zero;
+                    FJ_REAL t;
+                    FJ_REAL st;
+                    int blocking = -1;
+                    for (b = 0; b < na; ++b) {
+                        const FJ_REAL *row = &am[(int)aidx[b] * m];
+                        FJ_REAL acc = row[fidx[0]] * w[0];
+                        FJ_REAL rate;
+                        if (b < pending) {
+                            lam[b] += t_prev * y[b]; /* the multiplier step of the previous change */
+                        }
+                        for (a = 1; a < nf; ++a) {
+                            acc += row[fidx[a]] * w[a];
+                        }
+                        rate = (sgn[b] * s) * acc;
+                        y[b] = rate;
+                        if (rate < zero) {
+                            const FJ_REAL ratio = lam[b] / -rate;
+                            if ((blocking < 0) || (ratio < t_block)) {
+                                t_block = ratio;
+                                blocking = b;
+                            }
+                        }
+                    }
+                    t = ((blocking < 0) || (t_full <= t_block)) ? t_full : t_block;
+                    st = s * t;
+                    t_prev = t; /* lam += t y is taken at the next change's rates, or below */
+                    pending = na;
+                    lam_p += t;
+                    ++changes;
+                    if ((blocking < 0) || (t_full <= t_block)) {
+                        /* p reaches its bound: it leaves the free set */
+                        if ((cur == jt->hinv) && (jt->hinv1 != NULL)) {
+                            /* the first change: the downdated inverse is a table */
+                            cur = &jt->hinv1[kp * m * m];
+                            for (a = 0; a < kp; ++a) {
+                                uf[a] -= st * w[a];
+                            }
+                            for (a = kp + 1; a < nf; ++a) {
+                                fidx[a - 1] = fidx[a];
+                                uf[a - 1] = uf[a] - (st * w[a]);
+                            }
+                        } else {
+                            FJ_NAME(fj_das_downdate)(cur, minv, m, w, kp, nf, st, uf, fidx);
+                            cur = minv;
+                        }
+                        --nf;
+                        aidx[na] = (unsigned char)p;
+                        sgn[na] = s;
+                        lam[na] = lam_p;
+                        u[p] = bound;
+                        ++na;
+                        adding = 0;
+                    } else {
+                        /* a multiplier reaches zero first: that bound is dropped, p stays at kp */
+                        const int q = (int)aidx[blocking];
+                        for (a = 0; a < nf; ++a) {
+                            uf[a] -= st * w[a];
+                        }
+                        for (b = 0; b < na; ++b) { /* the multiplier step now: bordering reuses y */
+                            lam[b] += t * y[b];
+                        }
+                        pending = 0;
+                        if (cur != minv) { /* still the table: bordering needs the work copy */
+                            for (a = 0; a < nf; ++a) {
+                                for (b = 0; b <= a; ++b) {
+                                    minv[(a * m) + b] = cur[(a * m) + b];
+                                }
+                            }
+                            cur = minv;
+                        }
+                        if (FJ_NAME(fj_das_border)(minv, m, am, q, nf, fidx, w, y) == 0) {
+                            searching = 0;
+                            failed = 1;
+                        } else {
+                            uf[nf] = u[q];
+                            ++nf;
+                            --na; /* the last entry takes the dropped one's place */
+                            aidx[blocking] = aidx[na];
+                            sgn[blocking] = sgn[na];
+                            lam[blocking] = lam[na];
+                        }
+                    }
+                }
+            }
+        }
+        /* No bound violated (or the budget spent): refine the free moves, then look again, since
+         * refining may push one past its bound; stop once a pass changes nothing. */
+        if ((jt->refine == 0) || (failed != 0) || ((changes == start) && (refined != 0))) {
+            passes = 0;
+        } else {
+            for (b = 0; b < pending; ++b) {
+                lam[b] += t_prev * y[b]; /* y is the refinement's workspace */
+            }
+            pending = 0;
+            FJ_NAME(fj_das_refine)(jt, g, cur, nf, fidx, uf, u, w, y);
+            refined = 1;
+            if (changes >= jt->iterations) {
+                passes = 0;
+            }
+        }
+    }
+    for (a = 0; a < nf; ++a) { /* the moves at a bound hold it exactly; clip the free ones */
+        u[fidx[a]] = FJ_NAME(fj_clip)(uf[a], lo, hi);
+    }
+    return changes;
+}
+
+#endif
+
+#if (FJ_WITH_ACTIVE_SET || FJ_WITH_EXPLICIT) && FJ_WITH_STATE_ROWS
+/* Normalised prediction of state row k at the moves xs: rows[k] . u + fx . x. */
+static FJ_REAL FJ_NAME(fj_sc_pred)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const FJ_REAL *xs, int k)
+{
+    const int m = jt->n_moves;
+    const FJ_REAL *row = &jt->sc_rows[k * m];
+    const FJ_REAL *dat = &jt->sc_data[k * FJ_SC_DATA];
+    FJ_REAL acc = row[0] * xs[0];
+    int b;
+    for (b = 1; b < m; ++b) {
+        acc += row[b] * xs[b];
+    }
+    acc += (dat[0] * x[0]) + (dat[1] * x[1]);
+    return acc;
+}
+
+/* Slack (>= 0 when met) of constraint c of fj_state_das at the point xs: c < 2 m the bounds
+ * (2 i: u_i <= hi, 2 i + 1: u_i >= lo), 2 m: sigma >= 0 (phase 2), then two per state row k
+ * (upper, lower), its prediction rows[k] . u + fx . x normalised. */
+static FJ_REAL FJ_NAME(fj_sc_slack)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], FJ_REAL lo, FJ_REAL hi,
+                                    const FJ_REAL *xs, int phase, int c)
+{
+    const int m = jt->n_moves;
+    FJ_REAL s;
+    if (c < (2 * m)) {
+        const int i = c / 2;
+        s = ((c % 2) == 0) ? (hi - xs[i]) : (xs[i] - lo);
+    } else if (c == (2 * m)) {
+        s = xs[m];
+    } else {
+        const int k = (c - (2 * m) - 1) / 2;
+        const FJ_REAL *dat = &jt->sc_data[k * FJ_SC_DATA];
+        const FJ_REAL acc = FJ_NAME(fj_sc_pred)(jt, x, xs, k);
+        s = (((c - (2 * m) - 1) % 2) == 0) ? (dat[3] - acc) : (acc - dat[2]);
+        if (phase == 2) {
+            s += dat[4] * xs[m];
+        }
+    }
+    return s;
+}
+
+/* 1 when state row k alone cannot be met by any moves in the box: its prediction's least value
+ * over the box lies above its upper bound, or its largest below its lower bound (by more than
+ * the tolerance). Proves the hard problem infeasible without a change. */
+static int FJ_NAME(fj_sc_row_infeasible)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], FJ_REAL lo, FJ_REAL hi,
+                                         int k)
+{
+    const int m = jt->n_moves;
+    const FJ_REAL *row = &jt->sc_rows[k * m];
+    const FJ_REAL *dat = &jt->sc_data[k * FJ_SC_DATA];
+    const FJ_REAL off = (dat[0] * x[0]) + (dat[1] * x[1]);
+    FJ_REAL vmin = (row[0] >= (FJ_REAL)0) ? (row[0] * lo) : (row[0] * hi);
+    FJ_REAL vmax = (row[0] >= (FJ_REAL)0) ? (row[0] * hi) : (row[0] * lo);
+    int b;
+    for (b = 1; b < m; ++b) {
+        vmin += (row[b] >= (FJ_REAL)0) ? (row[b] * lo) : (row[b] * hi);
+        vmax += (row[b] >= (FJ_REAL)0) ? (row[b] * hi) : (row[b] * lo);
+    }
+    vmin += off;
+    vmax += off;
+    return (((dat[3] - vmin) < -jt->tol) || ((vmax - dat[2]) < -jt->tol)) ? 1 : 0;
+}
+
+/* Dual active-set method of Goldfarb and Idnani on the box and the state rows (SPEC section
+ * 11), for min 1/2 u'Au + g'u, A = 2H: u holds the unconstrained optimum on entry and the
+ * solution on return. It keeps, for the working set W of n_W constraints with normals N (in
+ * the form n . x >= d), the reduced inverse Hessian Hm = A^-1 - A^-1 N S^-1 N' A^-1 (n x n),
+ * N* = S^-1 N' A^-1 (n_W x n) and S^-1 (n_W x n_W), S = N' A^-1 N; each change is a rank-one
+ * update of the three, O(n^2). Phase 1 is the hard problem (skipped when one state row alone is
+ * out of reach of the box, fj_sc_row_infeasible). A violated constraint whose normal
+ * lies in the span of W (Hm n = 0) while no multiplier can give way proves it infeasible; phase
+ * 2 then solves the relaxation with one shared slack sigma (bounds widened by sigma times their
+ * scale, cost w sigma + rho sigma^2) from scratch, n = m + 1, with the changes left. At most
+ * jt->iterations changes in all. Once phase 1 ends, one step of iterative refinement from the
+ * gradient g = G corrects the rounding of the updates (not in phase 2, whose multipliers are of
+ * the order of w and would swamp it). *relaxed: 1 when phase 2 ended with
+ * sigma > 0.
+ * scratch from 4 m on: Hm, N*, S^-1 ((m+1)^2 each), xs, z, r, lam, nv (m+1 each), then one flag
+ * per constraint (2 m + 1 + 2 rows). Returns the number of changes. */
+static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], FJ_REAL lo, FJ_REAL hi,
+                                 FJ_REAL *u, const FJ_REAL *g, FJ_REAL *scratch, int *relaxed)
+{
+    const int m = jt->n_moves;
+    const int n1 = m + 1;
+    const int ncon = (2 * m) + 1 + (2 * jt->sc_count);
+    const FJ_REAL zero = (FJ_REAL)0;
+    const FJ_REAL one = (FJ_REAL)1;
+    FJ_REAL *hm = &scratch[4 * m];
+    FJ_REAL *ns = &hm[n1 * n1];
+    FJ_REAL *si = &ns[n1 * n1];
+    FJ_REAL *xs = &si[n1 * n1];
+    FJ_REAL *z = &xs[n1];
+    FJ_REAL *r = &z[n1];
+    FJ_REAL *lam = &r[n1];
+    FJ_REAL *nv = &lam[n1];
+    FJ_REAL *act = &nv[n1]; /* 1: constraint c is in W */
+    int work[FJ_MAX_MOVES + 1];
+    int changes = 0;
+    int phase = 1;
+    int done = 0;
+    int a;
+    int b;
+    int j;
+
+    *relaxed = 0;
+    for (j = 0; (j < jt->sc_count) && (phase == 1); ++j) {
+        if (FJ_NAME(fj_sc_row_infeasible)(jt, x, lo, hi, j) != 0) {
+            phase = 2; /* one row alone is out of reach: straight to the relaxation */
+        }
+    }
+    while (done == 0) {
+        const int n = (phase == 1) ? m : n1;
+        int k = 0;
+        int infeasible = 0;
+        int searching = 1;
+        for (a = 0; a < n; ++a) {
+            xs[a] = (a < m) ? u[a] : -(jt->sc_weight / jt->sc_rho2);
+            for (b = 0; b < n; ++b) {
+                hm[(a * n1) + b] = ((a < m) && (b < m)) ? jt->hinv[(a * m) + b] : zero;
+            }
+        }
+        if (phase == 2) {
+            hm[(m * n1) + m] = jt->sc_inv_rho2;
+        }
+        for (a = 0; a < ncon; ++a) {
+            act[a] = zero;
+        }
+        while ((searching != 0) && (changes < jt->iterations)) {
+            FJ_REAL best = -jt->tol;
+            FJ_REAL lam_p = zero;
+            int p = -1;
+            int added = 0;
+            int c;
+            for (c = 0; c <= (2 * m); ++c) { /* the bounds and sigma >= 0 */
+                if (!(((c == (2 * m)) && (phase == 1)) || (act[c] != zero))) {
+                    const FJ_REAL s = FJ_NAME(fj_sc_slack)(jt, x, lo, hi, xs, phase, c);
+                    if (s < best) {
+                        best = s;
+                        p = c;
+                    }
+                }
+            }
+            for (j = 0; j < jt->sc_count; ++j) { /* each state row's prediction once, both sides */
+                const int cu = (2 * m) + 1 + (2 * j);
+                if ((act[cu] == zero) || (act[cu + 1] == zero)) {
+                    const FJ_REAL *dat = &jt->sc_data[j * FJ_SC_DATA];
+                    const FJ_REAL acc = FJ_NAME(fj_sc_pred)(jt, x, xs, j);
+                    FJ_REAL su = dat[3] - acc;
+                    FJ_REAL sl = acc - dat[2];
+                    if (phase == 2) {
+                        su += dat[4] * xs[m];
+                        sl += dat[4] * xs[m];
+                    }
+                    if ((act[cu] == zero) && (su < best)) {
+                        best = su;
+                        p = cu;
+                    }
+                    if ((act[cu + 1] == zero) && (sl < best)) {
+                        best = sl;
+                        p = cu + 1;
+                    }
+                }
+            }
+            if (p < 0) {
+                searching = 0;
+            }
+            while ((searching != 0) && (added == 0) && (changes < jt->iterations)) {
+                FJ_REAL delta;
+                FJ_REAL qn;
+                FJ_REAL t1 = zero;
+                int blk = -1;
+                int full = 0;
+                if (p <= (2 * m)) { /* a bound; sigma >= 0 is the lower bound of variable m */
+                    int i = m;
+                    FJ_REAL sg = one;
+                    if (p < (2 * m)) {
+                        i = p / 2;
+                        if ((p % 2) == 0) {
+                            sg = -one;
+                        }
+                    }
+                    for (a = 0; a < n; ++a) {
+                        z[a] = sg * hm[(a * n1) + i];
+                    }
+                    for (j = 0; j < k; ++j) {
+                        r[j] = sg * ns[(j * n1) + i];
+                    }
+                    delta = sg * z[i];
+                    qn = (i < m) ? jt->hinv[(i * m) + i] : jt->sc_inv_rho2;
+                } else {
+                    const int kr = (p - (2 * m) - 1) / 2;
+                    const FJ_REAL *row = &jt->sc_rows[kr * m];
+                    const FJ_REAL sg = (((p - (2 * m) - 1) % 2) == 0) ? -one : one; /* upper: -row */
+                    for (b = 0; b < m; ++b) {
+                        nv[b] = sg * row[b];
+                    }
+                    if (phase == 2) {
+                        nv[m] = jt->sc_data[(kr * FJ_SC_DATA) + 4];
+                    }
+                    for (a = 0; a < n; ++a) {
+                        const FJ_REAL *hr = &hm[a * n1];
+                        FJ_REAL acc = hr[0] * nv[0];
+                        for (b = 1; b < n; ++b) {
+                            acc += hr[b] * nv[b];
+                        }
+                        z[a] = acc;
+                    }
+                    for (j = 0; j < k; ++j) {
+                        const FJ_REAL *nr = &ns[j * n1];
+                        FJ_REAL acc = nr[0] * nv[0];
+                        for (b = 1; b < n; ++b) {
+                            acc += nr[b] * nv[b];
+                        }
+                        r[j] = acc;
+                    }
+                    delta = z[0] * nv[0];
+                    for (b = 1; b < n; ++b) {
+                        delta += z[b] * nv[b];
+                    }
+                    qn = jt->sc_data[(kr * FJ_SC_DATA) + ((phase == 1) ? 5 : 6)];
+                }
+                for (j = 0; j < k; ++j) {
+                    if (r[j] > zero) {
+                        const FJ_REAL ratio = lam[j] / r[j];
+                        if ((blk < 0) || (ratio < t1)) {
+                            t1 = ratio;
+                            blk = j;
+                        }
+                    }
+                }
+                if ((k < n) && (delta > (jt->sc_rtol * qn))) {
+                    full = 1;
+                }
+                if ((full == 0) && (blk < 0)) {
+                    infeasible = 1;
+                    searching = 0;
+                } else {
+                    FJ_REAL step = t1;
+                    int add = 0;
+                    if (full != 0) {
+                        const FJ_REAL t2 = -FJ_NAME(fj_sc_slack)(jt, x, lo, hi, xs, phase, p) / delta;
+                        if ((blk < 0) || (t2 <= t1)) {
+                            step = t2;
+                            add = 1;
+                        }
+                    }
+                    ++changes;
+                    if (full != 0) {
+                        for (a = 0; a < n; ++a) {
+                            xs[a] += step * z[a];
+                        }
+                    }
+                    for (j = 0; j < k; ++j) {
+                        lam[j] -= step * r[j];
+                    }
+                    lam_p += step;
+                    if (add != 0) {
+                        /* z, r become z / delta, r / delta in place: Hm -= z z'/delta, N* rows
+                         * -= r z'/delta, a new row z'/delta, S^-1 bordered */
+                        for (b = 0; b < n; ++b) {
+                            nv[b] = z[b] / delta;
+                        }
+                        for (a = 0; a < n; ++a) {
+                            for (b = 0; b < n; ++b) {
+                                hm[(a * n1) + b] -= z[a] * nv[b];
+                            }
+                        }
+                        for (j = 0; j < k; ++j) {
+                            for (b = 0; b < n; ++b) {
+                                ns[(j * n1) + b] -= r[j] * nv[b];
+                            }
+                        }
+                        for (b = 0; b < n; ++b) {
+                            ns[(k * n1) + b] = nv[b];
+                        }
+                        for (j = 0; j < k; ++j) {
+                            z[j] = r[j] / delta;
+                        }
+                        for (a = 0; a < k; ++a) {
+                            for (b = 0; b < k; ++b) {
+                                si[(a * n1) + b] += r[a] * z[b];
+                            }
+                        }
+                        for (a = 0; a < k; ++a) {
+                            si[(a * n1) + k] = -z[a];
+                            si[(k * n1) + a] = -z[a];
+                        }
+                        si[(k * n1) + k] = one / delta;
+                        work[k] = p;
+                        lam[k] = lam_p;
+                        act[p] = one;
+                        if (p < (2 * m)) {
+                            xs[p / 2] = ((p % 2) == 0) ? hi : lo;
+                        } else if (p == (2 * m)) {
+                            xs[m] = zero;
+                        } else {
+                            /* a state row holds where the step put it */
+                        }
+                        ++k;
+                        added = 1;
+                    } else {
+                        /* drop entry blk: Hm += v v'/sig, N* rows -= S^-1_{j,blk} v/sig, S^-1
+                         * downdated; then the last entry takes its place */
+                        const FJ_REAL sig = si[(blk * n1) + blk];
+                        const int last = k - 1;
+                        for (b = 0; b < n; ++b) {
+                            nv[b] = ns[(blk * n1) + b];
+                            z[b] = nv[b] / sig;
+                        }
+                        for (a = 0; a < n; ++a) {
+                            for (b = 0; b < n; ++b) {
+                                hm[(a * n1) + b] += nv[a] * z[b];
+                            }
+                        }
+                        for (j = 0; j < k; ++j) {
+                            r[j] = si[(j * n1) + blk];
+                        }
+                        for (j = 0; j < k; ++j) {
+                            if (j != blk) {
+                                const FJ_REAL cj = r[j] / sig;
+                                for (b = 0; b < n; ++b) {
+                                    ns[(j * n1) + b] -= cj * nv[b];
+                                }
+                                for (b = 0; b < k; ++b) {
+                                    if (b != blk) {
+                                        si[(j * n1) + b] -= r[j] * (si[(blk * n1) + b] / sig);
+                                    }
+                                }
+                            }
+                        }
+                        act[work[blk]] = zero;
+                        if (blk != last) {
+                            for (b = 0; b < n; ++b) {
+                                ns[(blk * n1) + b] = ns[(last * n1) + b];
+                            }
+                            for (j = 0; j < k; ++j) {
+                                si[(blk * n1) + j] = si[(last * n1) + j];
+                            }
+                            for (j = 0; j < k; ++j) {
+                                si[(j * n1) + blk] = si[(j * n1) + last];
+                            }
+                            si[(blk * n1) + blk] = si[(last * n1) + last];
+                            work[blk] = work[last];
+                            lam[blk] = lam[last];
+                        }
+                        --k;
+                    }
+                }
+            }
+        }
+        if ((infeasible != 0) && (phase == 1)) {
+            phase = 2;
+        } else {
+            done = 1;
+            if ((infeasible == 0) && (k > 0) && (phase == 1)) {
+                /* one step of iterative refinement on the final working set, from G:
+                 * x += -N*' s_W - Hm (A x + g), s_W the slacks of the working set (in r),
+                 * A x + g in z, the step in nv */
+                for (j = 0; j < k; ++j) {
+                    r[j] = FJ_NAME(fj_sc_slack)(jt, x, lo, hi, xs, phase, work[j]);
+                }
+                for (a = 0; a < n; ++a) {
+                    FJ_REAL acc;
+                    if (a < m) {
+                        const FJ_REAL *hr = &jt->hs[a * m];
+                        acc = g[a];
+                        for (b = 0; b < m; ++b) {
+                            acc += hr[b] * xs[b];
+                        }
+                    } else {
+                        acc = jt->sc_weight + (jt->sc_rho2 * xs[m]);
+                    }
+                    z[a] = acc;
+                }
+                for (a = 0; a < n; ++a) {
+                    FJ_REAL acc = zero;
+                    for (j = 0; j < k; ++j) {
+                        acc -= ns[(j * n1) + a] * r[j];
+                    }
+                    for (b = 0; b < n; ++b) {
+                        acc -= hm[(a * n1) + b] * z[b];
+                    }
+                    nv[a] = acc;
+                }
+                for (a = 0; a < n; ++a) {
+                    xs[a] += nv[a];
+                }
+                for (j = 0; j < k; ++j) {
+                    const int c = work[j];
+                    if (c < (2 * m)) {
+                        xs[c / 2] = ((c % 2) == 0) ? hi : lo;
+                    } else if (c == (2 * m)) {
+                        xs[m] = zero;
+                    } else {
+                        /* a state row: the step above */
+                    }
+                }
+            }
+        }
+    }
+    if ((phase == 2) && (xs[m] > zero)) {
+        *relaxed = 1;
+    }
+    for (a = 0; a < m; ++a) {
+        u[a] = FJ_NAME(fj_clip)(xs[a], lo, hi);
+    }
+    return changes;
+}
+#endif /* (FJ_WITH_ACTIVE_SET || FJ_WITH_EXPLICIT) && FJ_WITH_STATE_ROWS */
+
+int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const FJ_REAL x_d[2],
+                          FJ_REAL lo, FJ_REAL hi, FJ_REAL *u, FJ_REAL *scratch, int *iterations)
+{
+    const int m = jt->n_moves;
+    FJ_REAL *y = &scratch[m];
+    int i;
+    int inside = 1;
+    int status;
+
+    /* Fast path (SPEC section 5): the unconstrained optimum, exact when it lies in the box. */
+    FJ_NAME(fj_affine)(jt, jt->ux, jt->ur, x, x_d, y);
+    for (i = 0; i < m; ++i) {
+        if (!((y[i] >= lo) && (y[i] <= hi))) {
+            inside = 0;
+        }
+    }
+#if (FJ_WITH_ACTIVE_SET || FJ_WITH_EXPLICIT) && FJ_WITH_STATE_ROWS
+    for (i = 0; (i < (2 * jt->sc_count)) && (inside != 0); ++i) { /* and the state rows */
+        if (!(FJ_NAME(fj_sc_slack)(jt, x, lo, hi, y, 1, (2 * m) + 1 + i) >= -jt->tol)) {
+            inside = 0;
+        }
+    }
+#endif
+    if (inside != 0) {
+        for (i = 0; i < m; ++i) {
+            u[i] = y[i];
+        }
+        *iterations = 0;
+        status = FJ_STATUS_UNCONSTRAINED;
+    }
+#if (FJ_WITH_ACTIVE_SET || FJ_WITH_EXPLICIT) && FJ_WITH_STATE_ROWS
+    else if (jt->sc_count > 0) { /* state rows: the general dual active-set method */
+        int relaxed;
+        for (i = 0; i < m; ++i) {
+            u[i] = y[i];
+        }
+        FJ_NAME(fj_affine)(jt, jt->gx, jt->gr, x, x_d, y); /* G, for the refinement */
+        *iterations = FJ_NAME(fj_state_das)(jt, x, lo, hi, u, y, scratch, &relaxed);
+        status = FJ_STATUS_CONSTRAINED;
+        if (relaxed != 0) {
+            status = FJ_STATUS_STATE_BOUND_RELAXED;
+        }
+    }
+#endif
+#if FJ_WITH_ACTIVE_SET || FJ_WITH_EXPLICIT
+    else if (jt->method != FJ_METHOD_FAST_GRADIENT) { /* active set (also solve_qp of the explicit law) */
+        for (i = 0; i < m; ++i) {
+            u[i] = y[i];
+        }
+        if (jt->refine != 0) { /* G, for the refinement; the unconstrained optimum is in u now */
+            FJ_NAME(fj_affine)(jt, jt->gx, jt->gr, x, x_d, y);
+        }
+        *iterations = FJ_NAME(fj_box_das)(jt, lo, hi, u, y, scratch);
+        status = FJ_STATUS_CONSTRAINED;
+    }
+#endif
+#if FJ_WITH_FAST_GRADIENT
+    else if (jt->method == FJ_METHOD_FAST_GRADIENT) {
+        /* Projected fast gradient, constant momentum, fixed budget:
+         * y = z + beta (z - z_prev);  z = clip((I - 2H/L) y - G/L). */
+        const FJ_REAL beta = jt->beta;
+        FJ_REAL *c = &scratch[0];
+        FJ_REAL *zp = &scratch[2 * m];
+        int j;
+        int k;
+        FJ_NAME(fj_affine)(jt, jt->gx, jt->gr, x, x_d, c);
+        for (i = 0; i < m; ++i) {
+            u[i] = FJ_NAME(fj_clip)(u[i], lo, hi);
+            zp[i] = u[i];
+        }
+        for (k = 0; k < jt->iterations; ++k) {
+            for (i = 0; i < m; ++i) {
+                y[i] = u[i] + (beta * (u[i] - zp[i]));
+                zp[i] = u[i];
+            }
+            for (i = 0; i < m; ++i) {
+                const FJ_REAL *row = &jt->hs[i * m];
+                FJ_REAL acc = row[0] * y[0];
+                for (j = 1; j < m; ++j) {
+                    acc += row[j] * y[j];
+                }
+                u[i] = FJ_NAME(fj_clip)(acc - c[i], lo, hi);
+            }
+        }
+        *iterations = jt->iterations;
+        status = FJ_STATUS_CONSTRAINED;
+    }
+#endif
+    else { /* a kind this build leaves out (fj_mpc_kinds.h): nothing solved */
+        for (i = 0; i < m; ++i) {
+            u[i] = (FJ_REAL)0;
+        }
+        *iterations = 0;
+        status = FJ_STATUS_BAD_ARGUMENT;
+    }
+    return status;
+}
+
+int FJ_NAME(fj_mpc_solve_cold)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2],
+                               const FJ_REAL x_d[2], FJ_REAL lo, FJ_REAL hi, FJ_REAL *u,
+                               FJ_REAL *scratch, int *iterations)
+{
+    int i;
+    int status = FJ_STATUS_BAD_ARGUMENT;
+    for (i = 0; i < jt->n_moves; ++i) {
+        u[i] = (FJ_REAL)0;
+    }
+    *iterations = 0;
+    if ((FJ_NAME(fj_finite)(lo) != 0) && (FJ_NAME(fj_finite)(hi) != 0) && (lo <= hi)) {
+        status = FJ_NAME(fj_mpc_solve)(jt, x, x_d, lo, hi, u, scratch, iterations);
+#if FJ_WITH_EXPLICIT
+        if ((jt->method == FJ_METHOD_EXPLICIT) && (status != FJ_STATUS_BAD_ARGUMENT)) {
+            /* bounds of the configured width: the first move from the law, the others stay the
+             * active set's */
+            const FJ_REAL c = lo - jt->tau_m_min;
+            if ((c + jt->tau_m_max) == hi) {
+                FJ_REAL v;
+                (void)FJ_NAME(fj_xp_eval)(jt, x, x_d, c, &v);
+                u[0] = FJ_NAME(fj_clip)(v, jt->tau_m_min, jt->tau_m_max) + c;
+            }
+        }
+#endif
+        if (status != FJ_STATUS_BAD_ARGUMENT) { /* an overflow (huge finite inputs): no moves */
+            int finite = 1;
+            for (i = 0; i < jt->n_moves; ++i) {
+                finite &= FJ_NAME(fj_finite)(u[i]);
+            }
+            if (finite == 0) {
+                for (i = 0; i < jt->n_moves; ++i) {
+                    u[i] = (FJ_REAL)0;
+                }
+                status = FJ_STATUS_NUMERIC;
+            }
+        }
+    }
+    return status;
+}
+
+void FJ_NAME(fj_mpc_reset)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm)
+{
+    int i;
+    for (i = 0; i < jt->n_moves; ++i) {
+        u_warm[i] = (FJ_REAL)0;
+    }
+}
+
+#if FJ_WITH_EXPLICIT
+/* The explicit law's step after the input check: the law (SPEC section 10), the output guard and
+ * the clamp. No warm start, no iteration. */
+static void FJ_NAME(fj_mpc_step_explicit)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const FJ_REAL x_d[2],
+                                          FJ_REAL a_q_hat, FJ_NAME(fj_result) *res)
+{
+    const FJ_REAL zero = (FJ_REAL)0;
+    FJ_REAL v;
+    const int law = FJ_NAME(fj_xp_eval)(jt, x, x_d, a_q_hat, &v);
+    res->iterations = 0;
+    if (FJ_NAME(fj_finite)(v) == 0) {
+        res->tau_m = FJ_NAME(fj_torque)(jt, zero);
+        res->u = zero;
+        res->status = FJ_STATUS_NUMERIC;
+    } else {
+        const FJ_REAL tau_m = FJ_NAME(fj_torque)(jt, v);
+        res->tau_m = tau_m;
+        res->u = tau_m + a_q_hat;
+        if ((law == jt->xp_free_law) && (tau_m == v)) {
+            res->status = FJ_STATUS_UNCONSTRAINED;
+        } else if (law >= jt->xp_relaxed_law) { /* the relaxation's law: a state bound not met */
+            res->status = FJ_STATUS_STATE_BOUND_RELAXED;
+        } else {
+            res->status = FJ_STATUS_CONSTRAINED;
+        }
+    }
+}
+
+#endif
+
+#if FJ_WITH_FAST_GRADIENT || FJ_WITH_ACTIVE_SET
+/* The step after the input check: bounds, warm start, solve, output guard. */
+static void FJ_NAME(fj_mpc_step_valid)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL *scratch,
+                                       const FJ_REAL x[2], const FJ_REAL x_d[2], FJ_REAL a_q_hat,
+                                       FJ_NAME(fj_result) *res)
+{
+    const int m = jt->n_moves;
+    const FJ_REAL zero = (FJ_REAL)0;
+    FJ_REAL *u = &scratch[3 * m];
+    /* Input bounds from the motor limits and the pre-compensation (5): tau_m = u - a_q_hat. */
+    const FJ_REAL lo = jt->tau_m_min + a_q_hat;
+    const FJ_REAL hi = jt->tau_m_max + a_q_hat;
+    FJ_REAL tau_m;
+    int finite;
+    int i;
+    int j;
+    int iterations = 0;
+    int status;
+
+    /* Start point: the previous solution advanced by one control period, or zero. */
+    for (i = 0; (i < m) && (jt->method == FJ_METHOD_FAST_GRADIENT); ++i) {
+        FJ_REAL acc = zero;
+        if (jt->warm_start != 0) {
+            const FJ_REAL *row = &jt->shift[i * m];
+            acc = row[0] * u_warm[0];
+            for (j = 1; j < m; ++j) {
+                acc += row[j] * u_warm[j];
+            }
+        }
+        u[i] = acc;
+    }
+
+    status = FJ_NAME(fj_mpc_solve)(jt, x, x_d, lo, hi, u, scratch, &iterations);
+
+    tau_m = u[0] - a_q_hat;
+    finite = FJ_NAME(fj_finite)(tau_m);
+    for (i = 0; i < m; ++i) {
+        finite &= FJ_NAME(fj_finite)(u[i]);
+    }
+    if (finite == 0) {
+        FJ_NAME(fj_mpc_reset)(jt, u_warm);
+        res->tau_m = FJ_NAME(fj_torque)(jt, zero);
+        res->u = zero;
+        res->iterations = iterations;
+        res->status = FJ_STATUS_NUMERIC;
+    } else {
+        for (i = 0; (i < m) && (jt->warm_start != 0); ++i) { /* kept only where it is read */
+            u_warm[i] = u[i];
+        }
+        res->tau_m = FJ_NAME(fj_torque)(jt, tau_m);
+        res->u = u[0];
+        res->iterations = iterations;
+        res->status = status;
+    }
+}
+
+#endif
+
+void FJ_NAME(fj_dob_reset)(FJ_REAL *dob)
+{
+    int i;
+    for (i = 0; i < FJ_DOB_STATE_LEN; ++i) {
+        dob[i] = (FJ_REAL)0;
+    }
+}
+
+/* Momentum observer, explicit Euler: r_k = L (B theta'_k - p_0 - I_k),
+ * I_k = I_{k-1} + dt (tau_m,k-1 - tau_k-1 + r_k-1). State: see FJ_DOB_STATE_LEN. */
+static FJ_REAL FJ_NAME(fj_dob_update)(const FJ_NAME(fj_joint) *jt, FJ_REAL *dob, FJ_REAL theta_dot)
+{
+    const FJ_REAL momentum = jt->motor_inertia * theta_dot;
+    if (dob[0] == (FJ_REAL)0) {
+        dob[0] = (FJ_REAL)1;
+        dob[1] = momentum;
+        dob[2] = (FJ_REAL)0;
+        dob[3] = (FJ_REAL)0;
+    } else {
+        dob[2] += jt->dt * ((dob[4] - dob[5]) + dob[3]);
+        dob[3] = jt->dob_gain * ((momentum - dob[1]) - dob[2]);
+    }
+    return dob[3];
+}
+
+#if !FJ_WITH_EXPLICIT || !(FJ_WITH_FAST_GRADIENT || FJ_WITH_ACTIVE_SET)
+/* A joint of a kind this build leaves out (fj_mpc_kinds.h; the generated source refuses to
+ * compile such a mix): the fallback torque, status BAD_ARGUMENT. */
+static void FJ_NAME(fj_mpc_step_absent)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_NAME(fj_result) *res)
+{
+    FJ_NAME(fj_mpc_reset)(jt, u_warm);
+    res->tau_m = FJ_NAME(fj_clip)((FJ_REAL)0, jt->tau_m_min, jt->tau_m_max);
+    res->u = (FJ_REAL)0;
+    res->iterations = 0;
+    res->status = FJ_STATUS_BAD_ARGUMENT;
+}
+#endif
+
+void FJ_NAME(fj_mpc_step)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL *dob, FJ_REAL *scratch,
+                          const FJ_REAL x[2], const FJ_REAL x_d[2], FJ_REAL a_q_hat,
+                          FJ_REAL theta_dot, FJ_NAME(fj_result) *res)
+{
+    int observer = 0;
+    FJ_REAL xd[2];
+    FJ_REAL tau_f_hat = (FJ_REAL)0;
+    int finite;
+
+    if ((dob != NULL) && (jt->dob_gain > (FJ_REAL)0)) {
+        observer = 1;
+    }
+    xd[0] = x_d[0];
+    xd[1] = (jt->uses_tau_d_dot != 0) ? x_d[1] : (FJ_REAL)0;
+    /* every used input checked on its bit pattern */
+    finite = ((FJ_NAME(fj_finite)(x[0]) & FJ_NAME(fj_finite)(x[1])) & (FJ_NAME(fj_finite)(xd[0]) & FJ_NAME(fj_finite)(xd[1]))) &
+             FJ_NAME(fj_finite)(a_q_hat);
+    if (observer != 0) {
+        finite &= FJ_NAME(fj_finite)(theta_dot);
+    }
+    if (finite == 0) {
+        FJ_NAME(fj_mpc_reset)(jt, u_warm);
+        res->tau_m = FJ_NAME(fj_torque)(jt, (FJ_REAL)0);
+        res->u = (FJ_REAL)0;
+        res->iterations = 0;
+        res->status = FJ_STATUS_BAD_INPUT;
+    } else {
+        if (observer != 0) {
+            tau_f_hat = FJ_NAME(fj_dob_update)(jt, dob, theta_dot);
+        }
+        if (jt->method == FJ_METHOD_EXPLICIT) {
+#if FJ_WITH_EXPLICIT
+            FJ_NAME(fj_mpc_step_explicit)(jt, x, xd, a_q_hat + tau_f_hat, res);
+#else
+            (void)scratch; /* only the iterative kinds use it */
+            FJ_NAME(fj_mpc_step_absent)(jt, u_warm, res);
+#endif
+        } else {
+#if FJ_WITH_FAST_GRADIENT || FJ_WITH_ACTIVE_SET
+            FJ_NAME(fj_mpc_step_valid)(jt, u_warm, scratch, x, xd, a_q_hat + tau_f_hat, res);
+#else
+            (void)scratch; /* only the iterative kinds use it */
+            FJ_NAME(fj_mpc_step_absent)(jt, u_warm, res);
+#endif
+        }
+    }
+    if (observer != 0) {
+        if (((res->status >= FJ_STATUS_BAD_INPUT) && (res->status <= FJ_STATUS_BAD_ARGUMENT)) ||
+            (FJ_NAME(fj_finite)(tau_f_hat) == 0)) {
+            FJ_NAME(fj_dob_reset)(dob);
+            tau_f_hat = (FJ_REAL)0;
+        } else {
+            dob[4] = res->tau_m;  /* what the motor gets this tick */
+            dob[5] = x[0];
+        }
+    }
+    res->tau_f_hat = tau_f_hat;
+}
+
+void FJ_NAME(fj_mpc_fallback)(const FJ_NAME(fj_joint) *jt, FJ_REAL *tau_hold, int *bad_ticks,
+                              FJ_NAME(fj_result) *res)
+{
+    const int hold = jt->fallback_hold;
+    const int end = hold + jt->fallback_ramp;
+    if ((res->status >= FJ_STATUS_BAD_INPUT) && (res->status <= FJ_STATUS_BAD_ARGUMENT)) { /* a bad tick */
+        int k = end + 1;
+        if (*bad_ticks <= end) {
+            k = *bad_ticks + 1;
+        }
+        FJ_REAL t = (FJ_REAL)0;
+        if (k <= hold) {
+            t = *tau_hold;
+        } else if (k <= end) { /* fallback_ramp > 0 here */
+            const int left = end - k;
+            t = *tau_hold * ((FJ_REAL)left / (FJ_REAL)jt->fallback_ramp);
+        } else {
+            /* past the ramp: 0 */
+        }
+        *bad_ticks = k;
+        res->tau_m = FJ_NAME(fj_torque)(jt, t); /* clamped into this tick's limits */
+    } else {
+        *tau_hold = res->tau_m;
+        *bad_ticks = 0;
+    }
+}
