@@ -573,12 +573,15 @@ def acceptable_laws(part: Partition, tolerance: float = LAW_TOLERANCE) -> np.nda
     return out
 
 
-def _split_score(imp_l, imp_r, nleft, nright, both):  # type: ignore[no-untyped-def]
+def _split_score(imp_l, imp_r, nleft, nright, both, balance=0.0):  # type: ignore[no-untyped-def]
     """Lower is better: the worse side's items left unserved by one law (depth), then the items
     the cut splits plus those left unserved on both sides (flash), then balance. On the testbed
     this gives 559 nodes over 337 planes at depth 12, against 590 over 376 at depth 15 with
-    balance before splits."""
-    return np.maximum(imp_l, imp_r) * 1e6 + (both + imp_l + imp_r) * 1e2 + np.maximum(nleft, nright)
+    balance before splits. ``balance`` > 0 adds that share of the larger side's items to the
+    first term (the state rows' law: depth 13 instead of 16 on testbed_gearbox_explicit, with
+    920 nodes instead of 827, at 0.1)."""
+    worse = np.maximum(imp_l, imp_r) + balance * np.maximum(nleft, nright)
+    return worse * 1e6 + (both + imp_l + imp_r) * 1e2 + np.maximum(nleft, nright)
 
 
 def _half_plane(part: Partition, tries: int = 64, seed: int = 0) -> np.ndarray:
@@ -605,11 +608,14 @@ def symmetric(part: Partition) -> bool:
     return bool(part.parameter.lo == -part.parameter.hi)
 
 
-def build_tree(part: Partition, mirror: bool | None = None, accept: np.ndarray | None = None) -> Tree:
+def build_tree(
+    part: Partition, mirror: bool | None = None, accept: np.ndarray | None = None, balance: float = 0.0
+) -> Tree:
     """Greedy tree over the facet hyperplanes of the partition (module docstring, step 4). With
     ``mirror`` (default: when the limits are symmetric) the tree covers only one half-space of a
     plane through the origin, and the step mirrors theta into it. ``accept`` (regions, laws):
-    which laws may serve which region (default :func:`acceptable_laws`)."""
+    which laws may serve which region (default :func:`acceptable_laws`); ``balance``: see
+    :func:`_split_score`."""
     r = part.basis.shape[1]
     if mirror is None:
         mirror = symmetric(part)
@@ -691,7 +697,7 @@ def build_tree(part: Partition, mirror: bool | None = None, accept: np.ndarray |
         if not useful.any():
             raise RuntimeError("explicit law: no hyperplane separates the laws of a cell")
         both = (left & right).sum(axis=0)
-        score = np.where(useful, _split_score(imp_l, imp_r, nleft, nright, both), np.inf)
+        score = np.where(useful, _split_score(imp_l, imp_r, nleft, nright, both, balance), np.inf)
         best = int(np.argmin(score))
         plane = hc[best]
         parts: list[list] = [[], []]

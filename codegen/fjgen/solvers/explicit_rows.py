@@ -250,6 +250,9 @@ def least_widening(prob: RowProblem, theta: np.ndarray) -> float:
     return float(res.x[m])
 
 
+#: The tree's preference for balanced cuts (:func:`fjgen.solvers.explicit._split_score`): the
+#: law's regions are many small cells in five dimensions, where depth pays for balance.
+TREE_BALANCE = 0.1
 #: Time given to both explorations and the tree with ``solver.method: explicit`` [s].
 TIME_LIMIT = 300.0
 #: Far sides of a facet with a least widening above this (rows' units; about one millionth of a
@@ -674,7 +677,8 @@ def law_of(
             left = time_limit - (time.perf_counter() - t0)
             ps = explore(soft, outside_starts(ph), max_regions, left, basis)
             lp = assemble(ph, ps)
-            _CACHE[key[:64]] = (lp, xp.build_tree(lp.part, mirror=symmetric(hard), accept=accept(lp)))
+            tree = xp.build_tree(lp.part, mirror=symmetric(hard), accept=accept(lp), balance=TREE_BALANCE)
+            _CACHE[key[:64]] = (lp, tree)
             key = key[:64]
         except (xp.ExplicitTooLarge, RuntimeError) as exc:
             _CACHE[key] = exc
