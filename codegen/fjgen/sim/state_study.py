@@ -36,7 +36,8 @@ def explicit_bounded(config: Config, tau: tuple[float, float]) -> Config:
     joints = []
     for j in config.joints:
         sc = StateConstraints(tau=tau, tau_dot=None, steps=(1,), weight=None)
-        joints.append(replace(j, mpc=replace(j.mpc, moves=EXPLICIT_MOVES, constraints=sc)))
+        blocking = (j.mpc.horizon // EXPLICIT_MOVES,) * EXPLICIT_MOVES
+        joints.append(replace(j, mpc=replace(j.mpc, blocking=blocking, constraints=sc)))
     return replace(
         config,
         name=f"{config.name}_bounded_explicit",
