@@ -274,21 +274,8 @@ def choose_solver(
             notes.append(f"explicit law not used: {exc}")
         else:
             xacc = accuracy_of(xt)
-            fits = cert.table_bytes <= config.solver.max_table_bytes
-            good = xacc.worst_first_move_error <= target
-            cheaper = iterative_bound is None or cert.certified_m4_instructions < iterative_bound
-            notes.append(
-                f"explicit law: {cert.regions} regions, {cert.laws} laws, tree of {cert.tree_nodes} nodes "
-                f"(depth {cert.tree_depth_max}), {cert.table_bytes} B of tables (cap "
-                f"{config.solver.max_table_bytes} B), certified {cert.certified_m4_instructions} M4 "
-                f"instructions, worst first-move error {xacc.worst_first_move_error:.3g} Nm"
-            )
-            if want == "explicit" and not fits:
-                raise ExplicitNotUsed(
-                    f"its tables need {cert.table_bytes} B, above solver.max_table_bytes = "
-                    f"{config.solver.max_table_bytes}"
-                )
-            if want == "explicit" or (fits and good and cheaper):
+            why = _weigh_explicit(cert, xacc, config, iterative_bound, notes)
+            if want == "explicit" or not why:
                 choice = SolverChoice(
                     "explicit",
                     0,
@@ -303,17 +290,36 @@ def choose_solver(
                 tables, accuracy = xt, xacc
                 notes.append("so the explicit law is used")
             else:
-                why = [
-                    w
-                    for w, bad in (
-                        ("its tables exceed the cap", not fits),
-                        ("it misses the accuracy target", not good),
-                        ("it is not cheaper", not cheaper),
-                    )
-                    if bad
-                ]
                 notes.append("so it is not used: " + ", ".join(why))
     return replace(choice, notes=tuple(notes)), tables, accuracy
+
+
+def _weigh_explicit(
+    cert: Any, acc: AccuracyReport, config: Config, iterative_bound: int | None, notes: list[str]
+) -> list[str]:
+    """The explicit law's figures as a note, and why ``auto`` would not take it (empty: it
+    would). Raises for ``method: explicit`` when its tables exceed the flash cap."""
+    cap = config.solver.max_table_bytes
+    fits = cert.table_bytes <= cap
+    good = acc.worst_first_move_error <= ACCURACY_TARGET[config.precision]
+    cheaper = iterative_bound is None or cert.certified_m4_instructions < iterative_bound
+    notes.append(
+        f"explicit law: {cert.regions} regions, {cert.laws} laws, tree of {cert.tree_nodes} nodes "
+        f"(depth {cert.tree_depth_max}), {cert.table_bytes} B of tables (cap {cap} B), certified "
+        f"{cert.certified_m4_instructions} M4 instructions, worst first-move error "
+        f"{acc.worst_first_move_error:.3g} Nm"
+    )
+    if config.solver.method == "explicit" and not fits:
+        raise ExplicitNotUsed(f"its tables need {cert.table_bytes} B, above solver.max_table_bytes = {cap}")
+    return [
+        w
+        for w, bad in (
+            ("its tables exceed the cap", not fits),
+            ("it misses the accuracy target", not good),
+            ("it is not cheaper", not cheaper),
+        )
+        if bad
+    ]
 
 
 class ExplicitNotUsed(RuntimeError):
@@ -462,21 +468,8 @@ def choose_state_solver(
         worst_first_move_error=float(xerr.max()),
         p95_first_move_error=float(np.percentile(xerr[constrained], 95)) if constrained.size else 0.0,
     )
-    fits = cert.table_bytes <= config.solver.max_table_bytes
-    good = xacc.worst_first_move_error <= ACCURACY_TARGET[config.precision]
-    cheaper = cert.certified_m4_instructions < ch.bound_estimate
-    notes.append(
-        f"explicit law: {cert.regions} regions, {cert.laws} laws, tree of {cert.tree_nodes} nodes "
-        f"(depth {cert.tree_depth_max}), {cert.table_bytes} B of tables (cap "
-        f"{config.solver.max_table_bytes} B), certified {cert.certified_m4_instructions} M4 "
-        f"instructions, worst first-move error {xacc.worst_first_move_error:.3g} Nm"
-    )
-    if want == "explicit" and not fits:
-        raise ExplicitNotUsed(
-            f"its tables need {cert.table_bytes} B, above solver.max_table_bytes = "
-            f"{config.solver.max_table_bytes}"
-        )
-    if want == "explicit" or (fits and good and cheaper):
+    why = _weigh_explicit(cert, xacc, config, ch.bound_estimate, notes)
+    if want == "explicit" or not why:
         notes.append("so the explicit law is used")
         xch = SolverChoice(
             "explicit",
@@ -491,15 +484,6 @@ def choose_state_solver(
             explicit=cert,
         )
         return xch, xt, xacc
-    why = [
-        w
-        for w, bad in (
-            ("its tables exceed the cap", not fits),
-            ("it misses the accuracy target", not good),
-            ("it is not cheaper", not cheaper),
-        )
-        if bad
-    ]
     notes.append("so it is not used: " + ", ".join(why))
     return replace(ch, notes=tuple(notes)), t, acc
 
