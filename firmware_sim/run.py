@@ -64,7 +64,8 @@ def instance_inputs(cfg: fjgen.Config) -> tuple[np.ndarray, str]:
         # the explicit law's deepest leaf: the costliest step there is (the certificate's path)
         deep = np.zeros((1, len(instances.FIELDS), 1))
         theta = des.joints[0].solver.explicit.deepest_theta
-        if des.joints[0].tables.natural:
+        t = des.joints[0].tables
+        if t.natural and not t.sc_count:  # (e_tau, e_tau', c); with state rows the state itself
             deep[0, 0, 0], deep[0, 1, 0], deep[0, 4, 0] = theta
         else:
             deep[0, :2, 0], deep[0, 2, 0], deep[0, 4, 0] = theta[:2], theta[2], theta[-1]
@@ -141,6 +142,31 @@ def state_bound_costs(workdir: Path) -> list[tuple[str, str, Any, TargetResult, 
     return out
 
 
+def explicit_state_costs(workdir: Path) -> list[tuple[str, Any, TargetResult]]:
+    """QEMU counts of the explicit law with the 80 Nm bound (testbed_gearbox_explicit) beside the
+    box-only explicit law of the same joint (five moves), on the same instances: both deepest
+    leaves (and their mirrors), 200 random ticks and the bounded law's constrained contact ticks."""
+    bounded = example_config(ROOT / "examples", "testbed_gearbox_explicit")
+    base = yaml.safe_load((ROOT / "examples" / "testbed.yaml").read_text())
+    box = variant(base, bounded.joints[0].mpc.horizon, bounded.joints[0].mpc.moves, None)
+    parts = []
+    for cfg in (bounded, box):
+        inputs, _ = instance_inputs(cfg)
+        parts.append(inputs)
+    inputs = np.concatenate(parts)
+    out = []
+    for label, cfg in (("80 Nm on step 1", bounded), ("box only", box)):
+        jd = fjgen.design(cfg).joints[0]
+        assert jd.solver.method == "explicit", (cfg.name, jd.solver.method)
+        r = build_and_run_target(cfg, workdir / "explicit_state" / cfg.name, instances=inputs)
+        print(
+            f"explicit law, {label}: {(r.instances or {}).get('instr_max')} instructions max, certified "
+            f"{jd.solver.explicit.certified_m4_instructions}"
+        )
+        out.append((label, jd, r))
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument(
@@ -153,6 +179,7 @@ def main() -> int:
             "paper_sim",
             "paper_sim@float",
             "testbed_gearbox",
+            "testbed_gearbox_explicit",
             "testbed:active_set",
             "testbed:fast_gradient:30",
             "arm7:fast_gradient:40",
@@ -219,6 +246,10 @@ def main() -> int:
             print(f"sweep N={n} M={m} iterations={it}: {r.instr_max} instructions max, flash {r.flash} B")
     state_rows = state_bound_costs(args.workdir) if args.sweep else []
     ok &= all(r.passed for _, _, _, r, _ in state_rows)
+    explicit_rows = explicit_state_costs(args.workdir) if args.sweep else []
+    for _, jd, r in explicit_rows:
+        top = (r.instances or {}).get("instr_max", 0)
+        ok &= r.passed and 0 < top <= jd.solver.explicit.certified_m4_instructions
     if args.benchmarks:
         period = 1e6 / 3000.0
         lines = [
@@ -301,6 +332,28 @@ def main() -> int:
                 lines.append(
                     f"| {label} | {steps} | {jd.tables.iterations} | {r.flash} | {counts} "
                     f"| {r.micros(top):.1f} | {box_max} | {top / box_max:.2f} |"
+                )
+        if explicit_rows:
+            lines += [
+                "",
+                "The explicit law with the state bound (`examples/testbed_gearbox_explicit.yaml`: 80 Nm on "
+                "the first prediction step, five moves; issue 14) beside the box-only explicit law of the "
+                "same joint, on the same instances (both laws' deepest leaves and their mirrors, 400 "
+                "random ticks each, the closed loops' constrained ticks). The certified figure is the "
+                "deepest path of the tree through the cost model, for every input:",
+                "",
+                "| law | regions | tree depth | tables B | flash B | instructions median / max | certified "
+                "| certified vs box-only |",
+                "|---|---|---|---|---|---|---|---|",
+            ]
+            box_cert = explicit_rows[-1][1].solver.explicit.certified_m4_instructions
+            for label, jd, r in explicit_rows:
+                inst = r.instances or {}
+                cert = jd.solver.explicit
+                lines.append(
+                    f"| {label} | {cert.regions} | {cert.tree_depth_max} | {cert.table_bytes} | {r.flash} | "
+                    f"{inst.get('instr_median')} / {inst.get('instr_max')} | "
+                    f"{cert.certified_m4_instructions} | {cert.certified_m4_instructions / box_cert:.2f} |"
                 )
         update_section(args.benchmarks, "firmware", lines)
     return 0 if ok else 1

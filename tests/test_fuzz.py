@@ -38,9 +38,12 @@ def fuzz_ok(tmp_path):
         missing_system_tool("libFuzzer runtime missing: apt-get install libclang-rt-dev (.ci/run does)")
 
 
-@pytest.mark.parametrize("name", ["testbed", "testbed_explicit", "paper_sim:fast_gradient:30"])
+@pytest.mark.parametrize(
+    "name", ["testbed", "testbed_explicit", "paper_sim:fast_gradient:30", "testbed_gearbox", "testbed_gearbox_explicit"]
+)
 def test_fuzz_step_briefly(tmp_path, fuzz_ok, name):
-    """Active set, explicit law, fast gradient: a few seconds each, every tick checked."""
+    """Active set, explicit law, fast gradient, and both with state rows: a few seconds each, every
+    tick checked."""
     target = run_fuzz.build_target(name, tmp_path)
     run = run_fuzz.run_target(target, 3)
     assert run.returncode == 0, run.log[-2000:]

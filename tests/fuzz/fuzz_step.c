@@ -86,7 +86,8 @@ static void fz_check_qp(FZ_P(_workspace) *ws, const FZ_P(_input) *in, int j)
     for (k = 0; k < FZ_U(_MAX_MOVES); ++k) { /* every answer, even NUMERIC's zeros, is finite */
         bad |= !fz_finite(u[k]);
     }
-    if (st == FZ_U(_STATUS_UNCONSTRAINED) || st == FZ_U(_STATUS_CONSTRAINED)) {
+    if (st == FZ_U(_STATUS_UNCONSTRAINED) || st == FZ_U(_STATUS_CONSTRAINED)
+        || st == FZ_U(_STATUS_STATE_BOUND_RELAXED)) {
         if (fz_moderate(x[0]) && fz_moderate(x[1]) && fz_moderate(x_d[0]) && fz_moderate(x_d[1])
             && fz_moderate(u_min) && fz_moderate(u_max)) {
             bad |= u[0] < u_min || u[0] > u_max;
@@ -170,7 +171,8 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
             const int st = out.status[i];
             if (!fz_finite(t) || t < lo[i] || t > hi[i]
                 || !(st == FZ_U(_STATUS_UNCONSTRAINED) || st == FZ_U(_STATUS_CONSTRAINED)
-                     || st == FZ_U(_STATUS_BAD_INPUT) || st == FZ_U(_STATUS_NUMERIC))) {
+                     || st == FZ_U(_STATUS_BAD_INPUT) || st == FZ_U(_STATUS_NUMERIC)
+                     || st == FZ_U(_STATUS_STATE_BOUND_RELAXED))) {
                 fprintf(stderr, "fuzz_step: tick %llu joint %d: tau_m %.9g status %d\n", fz_steps, i,
                     (double)t, st);
                 abort();
