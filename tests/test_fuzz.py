@@ -39,7 +39,14 @@ def fuzz_ok(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "name", ["testbed", "testbed_explicit", "paper_sim:fast_gradient:30", "testbed_gearbox", "testbed_gearbox_explicit"]
+    "name",
+    [
+        "testbed",
+        "testbed_explicit",
+        "paper_sim:fast_gradient:30",
+        "testbed_gearbox",
+        "testbed_gearbox_explicit",
+    ],
 )
 def test_fuzz_step_briefly(tmp_path, fuzz_ok, name):
     """Active set, explicit law, fast gradient, and both with state rows: a few seconds each, every
