@@ -235,3 +235,26 @@ def test_certificate_holds_on_qemu(tmp_path):
         assert 0 < r.instances["instr_max"] <= cert.certified_m4_instructions, (name, r.instances)
         most[name] = r.instances["instr_max"]
     assert most["deepest"] >= 0.8 * cert.certified_m4_instructions
+
+
+@pytest.mark.parametrize("precision", ["float", "double"])
+def test_solve_qp_matches_twin(build, precision):
+    """solve_qp of the explicit kind with state rows: the state-row active set for the moves,
+    the law for the first one at the configured width; moves, iterations and status equal the
+    twin's bit for bit, the relaxed status included."""
+    ctl = build(_data(precision))
+    jd = ctl.design.joints[0]
+    dt = ctl.design.dtype
+    seen = set()
+    for k, row in enumerate(draws(ctl.design, 200, 81)):
+        x, xd, a = row[0:2].astype(dt), row[2:4].astype(dt), dt.type(row[4])
+        lo_t, hi_t = twin.input_bounds(dt, jd.config.tau_m_min, jd.config.tau_m_max, a)
+        if k % 3 == 0:  # another width: the active set's first move stays
+            hi_t = dt.type(hi_t - dt.type(20.0))
+        u, iters, status = ctl.solve_qp_full(x, xd, float(lo_t), float(hi_t))
+        statuses: list[int] = []
+        tw, used = twin.solve(jd.tables, x, xd, lo_t, hi_t, np.zeros(jd.moves, dt), statuses)
+        np.testing.assert_array_equal(u[: jd.moves], tw)
+        assert (iters, status) == (int(used), statuses[0])
+        seen.add(status)
+    assert twin.STATUS_STATE_BOUND_RELAXED in seen and twin.STATUS_CONSTRAINED in seen
