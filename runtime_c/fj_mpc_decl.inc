@@ -26,7 +26,7 @@ typedef struct {
     int selection;          /**< active set: bound to add, 0 largest violation, 1 largest dual gain */
     const FJ_REAL *hinv1;   /**< active set: M blocks of M x M, (2H)^-1 with move k at its bound; or NULL */
     int refine;             /**< active set: 1 to refine the free moves once from the gradient */
-    int xp_dim;             /**< explicit law: length d of theta (3 MNR, 4 or 5 MCR); 0 without the law */
+    int xp_dim;             /**< explicit law: length d of theta (3 MNR, 4 or 5 MCR or state rows); 0: none */
     int xp_root;            /**< explicit law: code of the first node (a code >= xp_node_count is a leaf) */
     int xp_depth;           /**< explicit law: most comparisons on any path */
     int xp_free_law;        /**< explicit law: the law of the unconstrained region, -1: none */

@@ -207,7 +207,7 @@ def _scratch_len(design: Design) -> int:
 
 
 #: Fields of fj_joint (runtime_c/fj_mpc_decl.inc) in order: i int, r real, p pointer.
-_DESCRIPTOR = "iiiii" "rrr" "pppppp" "rrr" "i" "p" "r" "i" "p" "i" "iiiiiii" "pppp" "i" "rrrr" "pp" "ii"
+_DESCRIPTOR = "iiiii" "rrr" "pppppp" "rrr" "i" "p" "r" "i" "p" "i" "iiiiiiii" "pppp" "i" "rrrr" "pp" "ii"
 
 
 def _descriptor_bytes(real: int) -> int:
