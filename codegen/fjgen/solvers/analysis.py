@@ -462,7 +462,7 @@ def _state_run(
             first[i] = float(unc[0])
             continue
         g = twin.affine(t.gx, t.gr, x, xd, t.natural)
-        trace: list[tuple[str, int, int]] = []
+        trace: list[tuple[str, int, int, int]] = []
         u, changes[i], _ = twin.state_das(t, lo[i], hi[i], unc, x, g, trace)
         first[i] = float(u[0])
         costs[i] = m4.state_tick_cost(trace, m, t.sc_count)

@@ -44,19 +44,23 @@ def multiply_adds(
     if method == "explicit":  # the walk: a dot product per node; the leaf's law
         return {"fast": xp_dim, "per_iteration": xp_dim, "worst": (xp_depth + 1) * xp_dim}
     if method == "active_set" and state_rows:
-        # fj_state_das: the fast path also checks the rows; a change at its dearest (a full scan,
-        # a state row's direction, the dearer of an add and a drop, n = M + 1 = k)
+        # fj_state_das: the fast path also checks the rows; a change at its dearest (scans of the
+        # box and of every row, a row's direction with all variables free, the Schur factor of
+        # the rows, a bordering), n = M + 1
         n = moves + 1
+        k = min(state_rows, n - 1)
         fast = affine + state_rows * (moves + 2)
         per_iteration = (
-            state_macs("scan", n, state_rows, moves, state_rows)
-            + state_macs("dir_row", n, n, moves, state_rows)
-            + max(state_macs("add", n, n, moves, state_rows), state_macs("drop", n, n, moves, state_rows))
+            state_macs("bscan", n, 0, k, moves, state_rows)
+            + state_macs("rscan", n, state_rows, k, moves, state_rows)
+            + state_macs("dir_row", n, 0, k, moves, state_rows)
+            + state_macs("schur", n, 0, k, moves, state_rows)
+            + state_macs("drop_bound", n, 0, k, moves, state_rows)
         )
-        fixed = state_macs("pre", moves, state_rows, moves, state_rows) + 2 * state_macs(
-            "init", n, 0, moves, state_rows
+        fixed = state_macs("pre", moves, 0, 0, moves, state_rows) + 2 * state_macs(
+            "init", n, 0, 0, moves, state_rows
         )
-        refine = state_macs("refine", n, n, moves, state_rows)
+        refine = state_macs("refine", n, 0, k, moves, state_rows)
         return {
             "fast": fast,
             "per_iteration": per_iteration,
@@ -163,61 +167,89 @@ def explicit_table_bytes(planes: int, nodes: int, laws: int, dim: int, real_byte
     return (planes * dim + laws * (dim + 1)) * real_bytes + nodes * 4
 
 
+#: The pieces of work of the state-row active set (``fj_state_das``) its twin's trace names.
+STATE_PIECES = (
+    "pre", "init", "bscan", "rscan", "dir_bound", "dir_row", "schur",
+    "add_bound", "add_row", "drop_bound", "drop_row", "refine",
+)
+
 #: The state-row active set (``fj_state_das``): Cortex-M4F instructions per multiply-add of each
-#: piece of work and per occurrence, fitted (non-negative least squares) to QEMU -icount counts of
-#: 2,250 constrained testbed ticks (80 Nm on all ten steps, on three steps, and with a 300 Nm/s
-#: rate bound; random, near-bound and closed-loop ticks), then scaled by 1.163 so that no
-#: calibration tick exceeds it (the fit then overestimates by at most 18 %).
+#: piece of work and per occurrence (:func:`state_macs`), fitted (non-negative least squares) to
+#: QEMU -icount counts of constrained testbed ticks, then scaled so that no calibration tick
+#: exceeds the estimate (firmware_sim/fit_state_cost.py, which prints the figures).
 _M4_STATE = {
-    "pre": (5.86, 0.0),
-    "init": (24.42, 0.0),
-    "scan": (11.15, 0.0),
-    "dir_box": (40.19, 0.0),
-    "dir_row": (9.03, 479.06),
-    "add": (9.55, 332.15),
-    "drop": (9.33, 0.0),
-    "refine": (6.43, 1580.32),
+    "pre": (6.0, 0.0),
+    "init": (8.0, 60.0),
+    "bscan": (8.0, 20.0),
+    "rscan": (12.0, 30.0),
+    "dir_bound": (10.0, 80.0),
+    "dir_row": (10.0, 80.0),
+    "schur": (15.0, 50.0),
+    "add_bound": (10.0, 60.0),
+    "add_row": (8.0, 30.0),
+    "drop_bound": (10.0, 80.0),
+    "drop_row": (8.0, 30.0),
+    "refine": (10.0, 200.0),
 }
 
 
-def state_macs(kind: str, n: int, k: int, moves: int, rows: int) -> int:
-    """Multiply-adds (and comparable loop steps) of one piece of ``fj_state_das``'s work: ``n``
-    variables and ``k`` working-set entries (for ``scan`` the rows evaluated, for ``pre`` the
-    rows), ``moves`` M, ``rows`` the state rows."""
+def state_macs(kind: str, nf: int, nb: int, k: int, moves: int, rows: int) -> int:
+    """Multiply-adds (and comparable loop steps) of one piece of ``fj_state_das``'s work with
+    ``nf`` free variables, ``nb`` active bounds and ``k`` active rows (for ``rscan`` ``nb`` is the
+    rows evaluated, for ``init`` ``nf`` the variables), ``moves`` M, ``rows`` the state rows."""
     m = moves
+    # the step of a direction: z = q - W rr with delta, the bounds' rates, the updates
+    step = nf * (k + 1) + nb * (nf + k + 1) + nf + nb + k
     return {
-        "pre": 2 * n * k,
-        "init": n * n + n + 2 * m + 1 + 2 * rows,
-        "scan": 2 * m + 1 + k * (m + 2),
-        "dir_box": n + k,
-        "dir_row": 2 * n + n * n + k * n,
-        "add": n * n + k * n + 3 * n + k * k + 5 * k,
-        "drop": n * n + max(k - 1, 0) * (n + k) + 4 * n + 5 * k,
-        "refine": k * (m + 2) + n * m + n * (k + n) + 2 * n,
+        "pre": 2 * m * rows,
+        "init": (nf * (nf + 1)) // 2 + nf + 2 * m + 1 + 2 * rows,
+        "bscan": nf,
+        "rscan": nb * (m + 2),
+        "dir_bound": nf + k + step,
+        "dir_row": nf + nf * nf + k * nf + step,
+        "schur": ((k * (k + 1)) // 2) * nf + 2 * k * k,
+        "add_bound": 2 * nf + (nf * (nf + 1)) // 2 + nf * k,
+        "add_row": nf,
+        "drop_bound": 2 * nf + nf * nf + 2 * k * nf + (nf * (nf + 1)) // 2 + k,
+        "drop_row": nf,
+        "refine": nf * m + ((k * (k + 1)) // 2) * nf + 2 * k * nf + k * (m + 2) + nf * nf + 2 * k * k,
     }[kind]
 
 
-def state_tick_cost(trace: list[tuple[str, int, int]], moves: int, rows: int) -> int:
+def _state_piece(kind: str, nf: int, nb: int, k: int, moves: int, rows: int) -> float:
+    per_mac, per_event = _M4_STATE[kind]
+    return per_mac * state_macs(kind, nf, nb, k, moves, rows) + per_event
+
+
+def state_tick_cost(trace: list[tuple[str, int, int, int]], moves: int, rows: int) -> int:
     """Estimated Cortex-M4F instructions of a tick that runs the state-row active set, from the
-    twin's trace (:func:`fjgen.solvers.twin.state_das`)."""
-    total = 0.0
-    for kind, n, k in trace:
-        per_mac, per_event = _M4_STATE[kind]
-        total += per_mac * state_macs(kind, n, k, moves, rows) + per_event
+    twin's trace (:func:`fjgen.solvers.twin.state_das`), the step outside the solver included."""
+    total = float(_M4_STEP)
+    for kind, nf, nb, k in trace:
+        total += _state_piece(kind, nf, nb, k, moves, rows)
     return math.ceil(total)
 
 
 def state_bound(moves: int, rows: int, budget: int) -> int:
     """Instructions no tick of the state-row active set exceeds at ``budget`` changes (model):
-    the check, both phases' set-up, and every change at its costliest (a full scan, a state row's
-    direction and the dearer of an add and a drop, with n = M + 1 variables and k = n entries),
-    and the refinement."""
+    the step outside the solver, the check, both phases' set-up, and every change at its
+    costliest split of the n = M + 1 variables into free ones, bounds and rows (a scan of the
+    box and of every row, a direction with the Schur factor, the dearest update), then a last
+    scan and the refinement."""
     n = moves + 1
 
-    def cost(kind: str, k: int) -> float:
-        per_mac, per_event = _M4_STATE[kind]
-        return per_mac * state_macs(kind, n, k, moves, rows) + per_event
+    def piece(kind: str, nf: int, nb: int, k: int) -> float:
+        return _state_piece(kind, nf, nb, k, moves, rows)
 
-    change = cost("scan", rows) + cost("dir_row", n) + max(cost("add", n), cost("drop", n))
-    fixed = _M4_STATE["pre"][0] * state_macs("pre", moves, rows, moves, rows) + 2 * cost("init", 0)
-    return math.ceil(fixed + budget * change + cost("scan", rows) + cost("refine", n))
+    change = 0.0
+    last = 0.0
+    for nf in range(n + 1):
+        for k in range(min(nf, rows) + 1):
+            nb = n - nf
+            scan = piece("bscan", nf, nb, k) + piece("rscan", nf, rows, k)
+            direction = max(piece("dir_bound", nf, nb, k), piece("dir_row", nf, nb, k)) + piece("schur", nf, nb, k)
+            update = max(piece(u, nf, nb, k) for u in ("add_bound", "add_row", "drop_bound", "drop_row"))
+            change = max(change, scan + direction + update)
+            last = max(last, scan + piece("refine", nf, nb, k))
+    fixed = _M4_STEP + piece("pre", moves, 0, rows) + 2 * piece("init", n, 0, 0)
+    return math.ceil(fixed + budget * change + last)

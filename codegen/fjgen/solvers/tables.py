@@ -126,7 +126,7 @@ class SolverTables:
         """Reals of scratch the C solve needs (FJ_SCRATCH_LEN / FJ_SCRATCH_LEN_AS)."""
         m = self.hs.shape[0]
         if self.sc_count:
-            return 4 * m + 3 * (m + 1) ** 2 + 5 * (m + 1) + 2 * m + 1 + 2 * self.sc_count
+            return 4 * m + 3 * (m + 1) ** 2 + 8 * (m + 1) + 2 * m + 1 + 2 * self.sc_count
         return 4 * m if self.method == "fast_gradient" else 8 * m + m * m
 
     @property

@@ -426,6 +426,83 @@ def box_das(
     return clip(u, lo, hi), changes
 
 
+def _sc_normal(t: SolverTables, phase: int, c: int, i: int) -> Any:
+    """``fj_sc_normal``: component ``i`` of the normal of constraint ``c`` (form n . x >= d)."""
+    assert t.sc_rows is not None and t.sc_data is not None
+    f = t.dtype.type
+    m = t.hs.shape[0]
+    if c < 2 * m:
+        if c >> 1 == i:
+            return f(-1) if (c & 1) == 0 else f(1)
+        return f(0)
+    if c == 2 * m:
+        return f(1) if i == m else f(0)
+    k = (c - 2 * m - 1) >> 1
+    if i < m:
+        e = t.sc_rows[k, i]
+        return -e if ((c - 2 * m - 1) & 1) == 0 else e
+    return t.sc_data[k, 4] if phase == 2 else f(0)
+
+
+def _sc_hess(t: SolverTables, a: int, b: int) -> Any:
+    """``fj_sc_hess``: entry (a, b) of the Hessian of the moves and sigma."""
+    m = t.hs.shape[0]
+    if a < m and b < m:
+        return t.hs[a, b]
+    if a == m and b == m:
+        return t.dtype.type(t.sc_rho2)
+    return t.dtype.type(0)
+
+
+def _sc_symv(mi: list[list[Any]], nf: int, v: list[Any], zero: Any) -> list[Any]:
+    """``fj_sc_symv``: M v from the lower triangle of M, each sum from zero, left to right."""
+    out = []
+    for a in range(nf):
+        acc = zero
+        for b in range(a + 1):
+            acc = acc + mi[a][b] * v[b]
+        for b in range(a + 1, nf):
+            acc = acc + mi[b][a] * v[b]
+        out.append(acc)
+    return out
+
+
+def _sc_schur(t, phase, nf, k, fidx, rcon, wm, zero) -> tuple[bool, list[list[Any]]]:
+    """``fj_sc_schur``: the LDL' factor of S = E_F W (unit L below the diagonal, D on it)."""
+    sm = [[zero] * k for _ in range(k)]
+    ok = True
+    for a in range(k):
+        for b in range(a + 1):
+            acc = zero
+            for j in range(nf):
+                acc = acc + _sc_normal(t, phase, rcon[a], fidx[j]) * wm[j][b]
+            for j in range(b):
+                acc = acc - (sm[a][j] * sm[j][j]) * sm[b][j]
+            if b < a:
+                sm[a][b] = acc / sm[b][b]
+            else:
+                sm[a][a] = acc
+                if not acc > zero:
+                    ok = False
+    return ok, sm
+
+
+def _sc_solve(sm: list[list[Any]], k: int, v: list[Any]) -> None:
+    """``fj_sc_solve``: v = S^-1 v in place."""
+    for a in range(k):
+        acc = v[a]
+        for j in range(a):
+            acc = acc - sm[a][j] * v[j]
+        v[a] = acc
+    for a in range(k):
+        v[a] = v[a] / sm[a][a]
+    for a in range(k - 1, -1, -1):
+        acc = v[a]
+        for j in range(a + 1, k):
+            acc = acc - sm[j][a] * v[j]
+        v[a] = acc
+
+
 def state_das(
     t: SolverTables,
     lo: Any,
@@ -433,27 +510,31 @@ def state_das(
     u_star: np.ndarray,
     x: np.ndarray,
     g: np.ndarray,
-    trace: list[tuple[str, int, int]] | None = None,
+    trace: list[tuple[str, int, int, int]] | None = None,
 ) -> tuple[np.ndarray, int, bool]:
     """Twin of ``fj_state_das``: the dual active-set method of Goldfarb and Idnani on the box and
     the state rows, in the C code's operations, order and precision (every sum left to right).
 
-    Phase 1 solves the hard problem from the unconstrained optimum ``u_star``. When a violated
-    row cannot be added (its normal lies in the span of the working set and no multiplier can
-    give way) the hard problem is infeasible, and phase 2 solves the relaxation with the shared
-    slack sigma (SPEC section 11) from scratch, with the changes left. Once phase 1 ends, one
-    step of iterative refinement from the gradient ``g`` = G corrects the rounding of the updates
-    (not in phase 2, whose multipliers are of the order of w and would swamp it).
+    The working set is held as the box solver holds it (the free variables F and the inverse
+    Minv of A_FF, bordered and downdated) plus the active rows: W = Minv E_F' and the LDL' factor
+    of the small Schur complement S = E_F W, formed where a step needs it. A violated bound of a
+    free variable is taken before any row. Phase 1 solves the hard problem from the
+    unconstrained optimum ``u_star``. When a violated constraint cannot be added (its normal lies
+    in the span of the working set and no multiplier can give way) the hard problem is
+    infeasible, and phase 2 solves the relaxation with the shared slack sigma (SPEC section 11)
+    from scratch, with the changes left. Once phase 1 ends, one step of iterative refinement from
+    the gradient ``g`` = G puts the free variables back on the working set's optimum.
 
-    Returns (moves, changes, relaxed). With ``trace``, every piece of work appends ``(kind, n,
-    k)`` (kind one of pre, init, scan, dir_box, dir_row, add, drop, refine; n the variables, k the
-    working set, for scan the rows evaluated), which is what its cost depends on
-    (:func:`fjgen.solvers.cost.state_tick_cost`).
+    Returns (moves, changes, relaxed). With ``trace``, every piece of work appends ``(kind, nf,
+    nb, k)`` (kind one of :data:`fjgen.solvers.cost.STATE_PIECES`; nf the free variables, nb the
+    active bounds, k the active rows, for rscan the rows evaluated, for pre the rows), which is
+    what its cost depends on (:func:`fjgen.solvers.cost.state_tick_cost`).
     """
     assert t.hinv is not None and t.tol is not None and t.sc_rows is not None and t.sc_data is not None
     dt = t.dtype
     f = dt.type
     zero = f(0)
+    one = f(1)
     m = t.hinv.shape[0]
     nr = t.sc_rows.shape[0]
     lo = f(lo)
@@ -462,14 +543,12 @@ def state_das(
     rtol = f(t.sc_rtol)
     rows = t.sc_rows
     data = t.sc_data
-    # the predicted values' offsets b_k = fx . x
     off = [data[k, 0] * x[0] + data[k, 1] * x[1] for k in range(nr)]
     changes = 0
     phase = 1
-    relaxed = False
     log = trace.append if trace is not None else (lambda item: None)
     with np.errstate(all="ignore"):
-        log(("pre", m, nr))
+        log(("pre", m, 0, nr))
         for k in range(nr):  # fj_sc_row_infeasible: one row alone out of reach of the box
             vmin = rows[k, 0] * lo if rows[k, 0] >= zero else rows[k, 0] * hi
             vmax = rows[k, 0] * hi if rows[k, 0] >= zero else rows[k, 0] * lo
@@ -483,16 +562,22 @@ def state_das(
                 break
         while True:
             n = m if phase == 1 else m + 1
-            log(("init", n, 0))
+            log(("init", n, 0, 0))
             xs = [f(v) for v in u_star] + ([-(t.sc_weight / t.sc_rho2)] if phase == 2 else [])
-            hm = [[f(t.hinv[a, b]) if (a < m and b < m) else zero for b in range(n)] for a in range(n)]
+            mi = [[zero] * (m + 1) for _ in range(m + 1)]
+            for a in range(n):
+                for b in range(a + 1):
+                    mi[a][b] = f(t.hinv[a, b]) if a < m else zero
             if phase == 2:
-                hm[m][m] = f(t.sc_inv_rho2)
-            ns: list[list[Any]] = []
-            si: list[list[Any]] = [[zero] * (m + 1) for _ in range(m + 1)]
-            work: list[int] = []
-            lam: list[Any] = []
-            infeasible = False
+                mi[m][m] = f(t.sc_inv_rho2)
+            wm = [[zero] * (m + 1) for _ in range(m + 1)]
+            fidx = list(range(n))
+            bcon: list[int] = []
+            lb: list[Any] = []
+            rcon: list[int] = []
+            lr: list[Any] = []
+            active: set[int] = set()
+            infeasible = failed = False
 
             def slack(c: int, xs: list[Any] = xs, phase: int = phase) -> Any:
                 if c < 2 * m:
@@ -506,189 +591,243 @@ def state_das(
                     s = s + data[k, 4] * xs[m]
                 return s
 
-            def normal(c: int, phase: int = phase) -> list[Any]:
-                k = (c - 2 * m - 1) >> 1
-                upper = ((c - 2 * m - 1) & 1) == 0
-                nv = [(-rows[k, b] if upper else rows[k, b]) for b in range(m)]
-                if phase == 2:
-                    nv.append(data[k, 4])
-                return nv
-
             while changes < t.iterations:
-                p = -1
                 best = -tol
-                for c in range(2 * m + 1):
-                    if (c == 2 * m and phase == 1) or c in work:
-                        continue
-                    s = slack(c)
-                    if s < best:
-                        best, p = s, c
-                evaluated = 0
-                for j in range(nr):  # each state row's prediction once, both sides
-                    cu = 2 * m + 1 + 2 * j
-                    if cu in work and cu + 1 in work:
-                        continue
-                    evaluated += 1
-                    acc = state_pred(t, x, xs, j)
-                    su = data[j, 3] - acc
-                    sl = acc - data[j, 2]
-                    if phase == 2:
-                        su = su + data[j, 4] * xs[m]
-                        sl = sl + data[j, 4] * xs[m]
-                    if cu not in work and su < best:
-                        best, p = su, cu
-                    if cu + 1 not in work and sl < best:
-                        best, p = sl, cu + 1
-                log(("scan", n, evaluated))
+                lam_p = zero
+                p = kp = -1
+                added = False
+                nf = len(fidx)
+                log(("bscan", nf, len(bcon), len(rcon)))
+                for a in range(nf):  # the bounds of the free variables (and sigma >= 0) first
+                    i = fidx[a]
+                    if i < m:
+                        su = hi - xs[i]
+                        sl = xs[i] - lo
+                        if su < best:
+                            best, p, kp = su, 2 * i, a
+                        if sl < best:
+                            best, p, kp = sl, 2 * i + 1, a
+                    elif xs[m] < best:
+                        best, p, kp = xs[m], 2 * m, a
+                if p < 0:  # the box holds: each row's prediction, both sides
+                    evaluated = 0
+                    for j in range(nr):
+                        cu = 2 * m + 1 + 2 * j
+                        if cu in active or cu + 1 in active:
+                            continue
+                        evaluated += 1
+                        acc = state_pred(t, x, xs, j)
+                        su = data[j, 3] - acc
+                        sl = acc - data[j, 2]
+                        if phase == 2:
+                            su = su + data[j, 4] * xs[m]
+                            sl = sl + data[j, 4] * xs[m]
+                        if su < best:
+                            best, p = su, cu
+                        if sl < best:
+                            best, p = sl, cu + 1
+                    log(("rscan", n, evaluated, 0))
                 if p < 0:
                     break
-                lam_p = zero
-                added = False
                 while changes < t.iterations:
-                    k = len(work)
-                    if p <= 2 * m:  # a bound (sigma >= 0 is the lower bound of variable m)
-                        i = p >> 1 if p < 2 * m else m
-                        sg = f(-1) if (p < 2 * m and (p & 1) == 0) else f(1)
-                        z = [sg * hm[a][i] for a in range(n)]
-                        r = [sg * ns[j][i] for j in range(k)]
-                        delta = sg * z[i]
+                    nf, nb, k = len(fidx), len(bcon), len(rcon)
+                    if p <= 2 * m:
+                        i = fidx[kp]
+                        sg = _sc_normal(t, phase, p, i)
+                        nv = [zero] * nf
+                        q = [sg * (mi[kp][a] if kp >= a else mi[a][kp]) for a in range(nf)]
+                        nv[kp] = sg
+                        rr = [sg * wm[kp][j] for j in range(k)]
                         qn = f(t.hinv[i, i]) if i < m else f(t.sc_inv_rho2)
-                        log(("dir_box", n, k))
+                        log(("dir_bound", nf, nb, k))
                     else:
-                        nv = normal(p)
-                        z = []
-                        for a in range(n):
-                            acc = hm[a][0] * nv[0]
-                            for b in range(1, n):
-                                acc = acc + hm[a][b] * nv[b]
-                            z.append(acc)
-                        r = []
-                        for j in range(k):
-                            acc = ns[j][0] * nv[0]
-                            for b in range(1, n):
-                                acc = acc + ns[j][b] * nv[b]
-                            r.append(acc)
-                        delta = z[0] * nv[0]
-                        for b in range(1, n):
-                            delta = delta + z[b] * nv[b]
                         kr = (p - 2 * m - 1) >> 1
+                        nv = [_sc_normal(t, phase, p, fidx[a]) for a in range(nf)]
+                        q = _sc_symv(mi, nf, nv, zero)
+                        rr = []
+                        for j in range(k):
+                            acc = zero
+                            for a in range(nf):
+                                acc = acc + wm[a][j] * nv[a]
+                            rr.append(acc)
                         qn = data[kr, 5] if phase == 1 else data[kr, 6]
-                        log(("dir_row", n, k))
+                        log(("dir_row", nf, nb, k))
+                    if k:
+                        log(("schur", nf, nb, k))
+                        ok, sm = _sc_schur(t, phase, nf, k, fidx, rcon, wm, zero)
+                        if not ok:
+                            failed = True
+                        else:
+                            _sc_solve(sm, k, rr)
+                    z = []
+                    delta = zero
+                    for a in range(nf):
+                        acc = q[a]
+                        for j in range(k):
+                            acc = acc - wm[a][j] * rr[j]
+                        z.append(acc)
+                        delta = delta + nv[a] * acc
                     t1 = zero
                     blk = -1
-                    for j in range(k):
-                        if r[j] > zero:
-                            ratio = lam[j] / r[j]
+                    rb = []
+                    for b in range(nb):
+                        c = bcon[b]
+                        i = c >> 1 if c < 2 * m else m
+                        acc = _sc_normal(t, phase, p, i)
+                        for a in range(nf):
+                            acc = acc - _sc_hess(t, i, fidx[a]) * z[a]
+                        for j in range(k):
+                            acc = acc - _sc_normal(t, phase, rcon[j], i) * rr[j]
+                        rb.append(_sc_normal(t, phase, c, i) * acc)
+                        if rb[b] > zero:
+                            ratio = lb[b] / rb[b]
                             if blk < 0 or ratio < t1:
-                                t1, blk = ratio, j
-                    full = k < n and delta > rtol * qn
+                                t1, blk = ratio, b
+                    for j in range(k):
+                        if rr[j] > zero:
+                            ratio = lr[j] / rr[j]
+                            if blk < 0 or ratio < t1:
+                                t1, blk = ratio, nb + j
+                    full = k < nf and delta > rtol * qn
+                    if failed:
+                        break
                     if not full and blk < 0:
                         infeasible = True
                         break
-                    add = False
                     step = t1
+                    add = False
                     if full:
                         t2 = -slack(p) / delta
                         if blk < 0 or t2 <= t1:
                             step, add = t2, True
                     changes += 1
                     if full:
-                        for a in range(n):
-                            xs[a] = xs[a] + step * z[a]
+                        for a in range(nf):
+                            xs[fidx[a]] = xs[fidx[a]] + step * z[a]
+                    for b in range(nb):
+                        lb[b] = lb[b] - step * rb[b]
                     for j in range(k):
-                        lam[j] = lam[j] - step * r[j]
+                        lr[j] = lr[j] - step * rr[j]
                     lam_p = lam_p + step
-                    log(("add" if add else "drop", n, k))
-                    if add:
-                        zs = [z[b] / delta for b in range(n)]
-                        for a in range(n):
-                            for b in range(n):
-                                hm[a][b] = hm[a][b] - z[a] * zs[b]
-                        for j in range(k):
-                            for b in range(n):
-                                ns[j][b] = ns[j][b] - r[j] * zs[b]
-                        ns.append(zs)
-                        rs = [r[j] / delta for j in range(k)]
-                        for a in range(k):
-                            for b in range(k):
-                                si[a][b] = si[a][b] + r[a] * rs[b]
-                        for a in range(k):
-                            si[a][k] = -rs[a]
-                            si[k][a] = -rs[a]
-                        si[k][k] = f(1) / delta
-                        work.append(p)
-                        lam.append(lam_p)
+                    if add and p <= 2 * m:
+                        log(("add_bound", nf, nb, k))
+                        i = fidx[kp]
+                        w = [(mi[kp][a] if kp >= a else mi[a][kp]) for a in range(nf)]
+                        d = w[kp]
+                        c_ = [w[a] / d for a in range(nf)]
+                        wk = [wm[kp][j] for j in range(k)]
+                        ar = 0
+                        for a in range(nf):
+                            if a == kp:
+                                continue
+                            br = 0
+                            for b in range(a + 1):
+                                if b != kp:
+                                    mi[ar][br] = mi[a][b] - c_[a] * w[b]
+                                    br += 1
+                            for j in range(k):
+                                wm[ar][j] = wm[a][j] - c_[a] * wk[j]
+                            ar += 1
+                        del fidx[kp]
                         if p < 2 * m:
-                            xs[p >> 1] = hi if (p & 1) == 0 else lo
-                        elif p == 2 * m:
+                            xs[i] = hi if (p & 1) == 0 else lo
+                        else:
                             xs[m] = zero
+                        bcon.append(p)
+                        lb.append(lam_p)
+                        active.add(p)
                         added = True
                         break
-                    # drop the blocking entry blk, then move the last entry into its place
-                    sig = si[blk][blk]
-                    v = list(ns[blk])
-                    vs = [v[b] / sig for b in range(n)]
-                    for a in range(n):
-                        for b in range(n):
-                            hm[a][b] = hm[a][b] + v[a] * vs[b]
-                    col = [si[j][blk] for j in range(k)]
-                    rowv = [si[blk][j] / sig for j in range(k)]
-                    for j in range(k):
-                        if j != blk:
-                            cj = col[j] / sig
-                            for b in range(n):
-                                ns[j][b] = ns[j][b] - cj * v[b]
-                            for b in range(k):
-                                if b != blk:
-                                    si[j][b] = si[j][b] - col[j] * rowv[b]
-                    last = k - 1
-                    if blk != last:
-                        ns[blk] = ns[last]
+                    if add:
+                        log(("add_row", nf, nb, k))
+                        for a in range(nf):
+                            wm[a][k] = q[a]
+                        rcon.append(p)
+                        lr.append(lam_p)
+                        active.add(p)
+                        added = True
+                        break
+                    if blk < nb:  # a bound gives way: its variable joins F (bordering)
+                        log(("drop_bound", nf, nb, k))
+                        c = bcon[blk]
+                        iq = c >> 1 if c < 2 * m else m
+                        sig = _sc_hess(t, iq, iq)
+                        w = [_sc_hess(t, iq, fidx[a]) for a in range(nf)]
+                        y = _sc_symv(mi, nf, w, zero)
+                        for a in range(nf):
+                            sig = sig - w[a] * y[a]
+                        if not sig > zero:
+                            failed = True
+                            break
+                        v = []
                         for j in range(k):
-                            si[blk][j] = si[last][j]
+                            acc = -_sc_normal(t, phase, rcon[j], iq)
+                            for a in range(nf):
+                                acc = acc + w[a] * wm[a][j]
+                            v.append(acc / sig)
+                        cb = []
+                        for a in range(nf):
+                            cb.append(y[a] / sig)
+                            for b in range(a + 1):
+                                mi[a][b] = mi[a][b] + cb[a] * y[b]
+                            for j in range(k):
+                                wm[a][j] = wm[a][j] + y[a] * v[j]
+                        for a in range(nf):
+                            mi[nf][a] = -cb[a]
+                        mi[nf][nf] = one / sig
                         for j in range(k):
-                            si[j][blk] = si[j][last]
-                        si[blk][blk] = si[last][last]
-                        work[blk] = work[last]
-                        lam[blk] = lam[last]
-                    ns.pop()
-                    work.pop()
-                    lam.pop()
-                if infeasible or not added:
+                            wm[nf][j] = -v[j]
+                        fidx.append(iq)
+                        active.discard(c)
+                        bcon[blk] = bcon[-1]
+                        lb[blk] = lb[-1]
+                        bcon.pop()
+                        lb.pop()
+                    else:  # a row gives way: the last column of W takes its place
+                        log(("drop_row", nf, nb, k))
+                        jr = blk - nb
+                        active.discard(rcon[jr])
+                        for a in range(nf):
+                            wm[a][jr] = wm[a][k - 1]
+                        rcon[jr] = rcon[-1]
+                        lr[jr] = lr[-1]
+                        rcon.pop()
+                        lr.pop()
+                if infeasible or failed or not added:
                     break
             if infeasible and phase == 1:
                 phase = 2
                 continue
-            if not infeasible and work and phase == 1:
-                # one step of iterative refinement on the final working set, from G:
-                # x += -N*' s_W - Hm (A x + g), s_W the slacks of the working set
-                k = len(work)
-                log(("refine", n, k))
-                res = [slack(c) for c in work]
-                grad = []
-                for a in range(n):
-                    if a < m:
-                        acc = g[a]
-                        for b in range(m):
-                            acc = acc + t.hs[a, b] * xs[b]
-                    else:
-                        acc = t.sc_weight + t.sc_rho2 * xs[m]
-                    grad.append(acc)
-                dx = []
-                for a in range(n):
-                    acc = zero
+            nf, k = len(fidx), len(rcon)
+            if not infeasible and not failed and (bcon or rcon) and phase == 1:
+                # one step of iterative refinement from G: r = (A x + g)_F, s the rows' slacks,
+                # mu = S^-1 (W' r - s), x_F += W mu - Minv r
+                log(("refine", nf, len(bcon), k))
+                r = []
+                for a in range(nf):
+                    i = fidx[a]
+                    acc = g[i]
+                    for b in range(m):
+                        acc = acc + t.hs[i, b] * xs[b]
+                    r.append(acc)
+                ok = True
+                mu: list[Any] = []
+                if k:
+                    ok, sm = _sc_schur(t, phase, nf, k, fidx, rcon, wm, zero)
                     for j in range(k):
-                        acc = acc - ns[j][a] * res[j]
-                    for b in range(n):
-                        acc = acc - hm[a][b] * grad[b]
-                    dx.append(acc)
-                for a in range(n):
-                    xs[a] = xs[a] + dx[a]
-                for c in work:
-                    if c < 2 * m:
-                        xs[c >> 1] = hi if (c & 1) == 0 else lo
-                    elif c == 2 * m:
-                        xs[m] = zero
+                        acc = zero
+                        for a in range(nf):
+                            acc = acc + wm[a][j] * r[a]
+                        mu.append(acc - slack(rcon[j]))
+                    if ok:
+                        _sc_solve(sm, k, mu)
+                if ok:
+                    mr = _sc_symv(mi, nf, r, zero)
+                    for a in range(nf):
+                        acc = zero
+                        for j in range(k):
+                            acc = acc + wm[a][j] * mu[j]
+                        xs[fidx[a]] = xs[fidx[a]] + (acc - mr[a])
             break
     u = np.array(xs[:m], dt)
     relaxed = phase == 2 and bool(xs[m] > zero)
