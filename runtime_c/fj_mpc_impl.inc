@@ -638,59 +638,18 @@ static void FJ_NAME(fj_sc_symv)(const FJ_REAL *mat, int ld, int nf, const FJ_REA
     }
 }
 
-/* LDL' factor (unit L below the diagonal, D on it, stride ld) of the k x k Schur complement
- * S = E_F W of the active state rows, E_F their normals on the nf free variables, W = Minv E_F'
- * (nf x k, stride ld). Returns 0 when a pivot is not positive (rows numerically dependent). */
-static int FJ_NAME(fj_sc_schur)(const FJ_NAME(fj_joint) *jt, int phase, int nf, int k, const unsigned char *fidx,
-                                const int *rcon, const FJ_REAL *wm, FJ_REAL *sm, int ld)
+/* out = S v for the k x k matrix S (stride ld), each sum from zero, left to right. */
+static void FJ_NAME(fj_sc_kmv)(const FJ_REAL *sm, int ld, int k, const FJ_REAL *v, FJ_REAL *out)
 {
-    int ok = 1;
     int a;
     int b;
-    int j;
     for (a = 0; a < k; ++a) {
-        for (b = 0; b <= a; ++b) {
-            FJ_REAL acc = (FJ_REAL)0;
-            for (j = 0; j < nf; ++j) {
-                acc += FJ_NAME(fj_sc_normal)(jt, phase, rcon[a], (int)fidx[j]) * wm[(j * ld) + b];
-            }
-            for (j = 0; j < b; ++j) {
-                acc -= (sm[(a * ld) + j] * sm[(j * ld) + j]) * sm[(b * ld) + j];
-            }
-            if (b < a) {
-                sm[(a * ld) + b] = acc / sm[(b * ld) + b];
-            } else {
-                sm[(a * ld) + a] = acc;
-                if (!(acc > (FJ_REAL)0)) {
-                    ok = 0;
-                }
-            }
+        const FJ_REAL *row = &sm[a * ld];
+        FJ_REAL acc = (FJ_REAL)0;
+        for (b = 0; b < k; ++b) {
+            acc += row[b] * v[b];
         }
-    }
-    return ok;
-}
-
-/* v = S^-1 v with the LDL' factor of fj_sc_schur. */
-static void FJ_NAME(fj_sc_solve)(const FJ_REAL *sm, int ld, int k, FJ_REAL *v)
-{
-    int a;
-    int j;
-    for (a = 0; a < k; ++a) {
-        FJ_REAL acc = v[a];
-        for (j = 0; j < a; ++j) {
-            acc -= sm[(a * ld) + j] * v[j];
-        }
-        v[a] = acc;
-    }
-    for (a = 0; a < k; ++a) {
-        v[a] = v[a] / sm[(a * ld) + a];
-    }
-    for (a = k - 1; a >= 0; --a) {
-        FJ_REAL acc = v[a];
-        for (j = a + 1; j < k; ++j) {
-            acc -= sm[(j * ld) + a] * v[j];
-        }
-        v[a] = acc;
+        out[a] = acc;
     }
 }
 
@@ -699,11 +658,11 @@ static void FJ_NAME(fj_sc_solve)(const FJ_REAL *sm, int ld, int k, FJ_REAL *v)
  * solution on return. The working set is kept as the box solver keeps it, plus the active state
  * rows: the free variables F (those not at a bound of the working set) with the inverse Minv of
  * A_FF (lower triangle, bordered and downdated as a bound leaves or joins, O(|F|^2)), and for
- * the k active rows, normals E_F on F, W = Minv E_F' (|F| x k, a rank-one update per change,
- * O(k |F|)); the k x k Schur complement S = E_F W is factored afresh where a step needs it
- * (k is small: the rows that hold with equality). A step towards constraint p with normal n
- * moves the free variables by z = Minv n_F - W S^-1 W' n_F and the multipliers of the rows by
- * -S^-1 W' n_F, those of the bounds by what keeps A x + g in the span of the normals.
+ * the k active rows, normals E_F on F, W = Minv E_F' (|F| x k) and the inverse of the k x k
+ * Schur complement S = E_F W (k is small: the rows that hold with equality); each change is a
+ * rank-one update of the three, O(|F|^2 + k |F| + k^2). A step towards constraint p with
+ * normal n moves the free variables by z = Minv n_F - W S^-1 W' n_F and the multipliers of the
+ * rows by -S^-1 W' n_F, those of the bounds by what keeps A x + g in the span of the normals.
  * A violated bound of a free variable is taken before any row, so a tick whose rows hold at the
  * box optimum costs what the box solver costs, and the rows are scanned only once the box
  * holds. Phase 1 is the hard problem (skipped when one state row alone is out of reach of the
@@ -715,7 +674,7 @@ static void FJ_NAME(fj_sc_solve)(const FJ_REAL *sm, int ld, int k, FJ_REAL *v)
  * gradient g = G puts the free variables back on the working set's equality-constrained optimum
  * (not in phase 2, whose multipliers are of the order of w). *relaxed: 1 when phase 2 ended with
  * sigma > 0.
- * scratch from 4 m on: Minv, W, the factor of S ((m+1)^2 each), xs, z, q, nv, rr, rb, lb, lr
+ * scratch from 4 m on: Minv, W, S^-1 ((m+1)^2 each), xs, z, q, nv, rr, rb, lb, lr
  * (m+1 each), then one flag per constraint (2 m + 1 + 2 rows). Returns the number of changes. */
 static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], FJ_REAL lo, FJ_REAL hi,
                                  FJ_REAL *u, const FJ_REAL *g, FJ_REAL *scratch, int *relaxed)
@@ -835,7 +794,7 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
                 FJ_REAL t1 = zero;
                 int blk = -1;
                 int full = 0;
-                /* the candidate's normal on F in nv, q = Minv nv, rr = W' nv */
+                /* the candidate's normal on F in nv, q = Minv nv, W' nv in rb */
                 if (p <= (2 * m)) {
                     const FJ_REAL sg = FJ_NAME(fj_sc_normal)(jt, phase, p, (int)fidx[kp]);
                     const int i = (int)fidx[kp];
@@ -849,7 +808,7 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
                     }
                     nv[kp] = sg;
                     for (j = 0; j < k; ++j) {
-                        rr[j] = sg * wm[(kp * n1) + j];
+                        rb[j] = sg * wm[(kp * n1) + j];
                     }
                     qn = (i < m) ? jt->hinv[(i * m) + i] : jt->sc_inv_rho2;
                 } else {
@@ -863,17 +822,11 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
                         for (a = 0; a < nf; ++a) {
                             acc += wm[(a * n1) + j] * nv[a];
                         }
-                        rr[j] = acc;
+                        rb[j] = acc;
                     }
                     qn = jt->sc_data[(kr * FJ_SC_DATA) + ((phase == 1) ? 5 : 6)];
                 }
-                if (k > 0) {
-                    if (FJ_NAME(fj_sc_schur)(jt, phase, nf, k, fidx, rcon, wm, sm, n1) == 0) {
-                        failed = 1;
-                    } else {
-                        FJ_NAME(fj_sc_solve)(sm, n1, k, rr);
-                    }
-                }
+                FJ_NAME(fj_sc_kmv)(sm, n1, k, rb, rr); /* rr = S^-1 W' nv */
                 for (a = 0; a < nf; ++a) { /* z = q - W rr, delta = nv . z */
                     FJ_REAL acc = q[a];
                     for (j = 0; j < k; ++j) {
@@ -886,8 +839,14 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
                     const int c = (int)bcon[b];
                     const int i = (c < (2 * m)) ? (c / 2) : m;
                     FJ_REAL acc = FJ_NAME(fj_sc_normal)(jt, phase, p, i);
-                    for (a = 0; a < nf; ++a) {
-                        acc -= FJ_NAME(fj_sc_hess)(jt, i, (int)fidx[a]) * z[a];
+                    if (i < m) { /* (A z)_i: sigma (free or not) is not coupled to a move */
+                        const FJ_REAL *hr = &jt->hs[i * m];
+                        for (a = 0; a < nf; ++a) {
+                            const int ia = (int)fidx[a];
+                            if (ia < m) {
+                                acc -= hr[ia] * z[a];
+                            }
+                        }
                     }
                     for (j = 0; j < k; ++j) {
                         acc -= FJ_NAME(fj_sc_normal)(jt, phase, rcon[j], i) * rr[j];
@@ -913,9 +872,7 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
                 if ((k < nf) && (delta > (jt->sc_rtol * qn))) {
                     full = 1;
                 }
-                if (failed != 0) {
-                    searching = 0; /* numerically dependent rows: keep the current point */
-                } else if ((full == 0) && (blk < 0)) {
+                if ((full == 0) && (blk < 0)) {
                     infeasible = 1;
                     searching = 0;
                 } else {
@@ -947,6 +904,14 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
                         const int i = (int)fidx[kp];
                         FJ_REAL d;
                         int ar = 0;
+                        for (j = 0; j < k; ++j) { /* S loses W_kp W_kp' / w_kp: S^-1 += rr rr' / delta */
+                            q[j] = rr[j] / delta;
+                        }
+                        for (a = 0; a < k; ++a) {
+                            for (b = 0; b < k; ++b) {
+                                sm[(a * n1) + b] += rr[a] * q[b];
+                            }
+                        }
                         for (a = 0; a < nf; ++a) {
                             if (kp >= a) {
                                 nv[a] = mi[(kp * n1) + a];
@@ -989,11 +954,24 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
                         act[p] = one;
                         added = 1;
                     } else if (add != 0) {
-                        /* a state row joins: its column of W is q = Minv n_F; it holds where the
-                         * step put it */
+                        /* a state row joins: its column of W is q = Minv n_F, S^-1 is bordered;
+                         * it holds where the step put it */
                         for (a = 0; a < nf; ++a) {
                             wm[(a * n1) + k] = q[a];
                         }
+                        for (j = 0; j < k; ++j) { /* S^-1 bordered */
+                            q[j] = rr[j] / delta;
+                        }
+                        for (a = 0; a < k; ++a) {
+                            for (b = 0; b < k; ++b) {
+                                sm[(a * n1) + b] += rr[a] * q[b];
+                            }
+                        }
+                        for (a = 0; a < k; ++a) {
+                            sm[(a * n1) + k] = -q[a];
+                            sm[(k * n1) + a] = -q[a];
+                        }
+                        sm[(k * n1) + k] = one / delta;
                         rcon[k] = p;
                         lr[k] = lam_p;
                         ++k;
@@ -1024,6 +1002,21 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
                                 }
                                 z[j] = acc / sig;
                             }
+                            if (k > 0) { /* S gains sig z z': S^-1 -= sig s s' / (1 + sig z . s), s = S^-1 z */
+                                FJ_REAL den = one;
+                                FJ_NAME(fj_sc_kmv)(sm, n1, k, z, rr);
+                                for (j = 0; j < k; ++j) {
+                                    den += sig * (z[j] * rr[j]);
+                                }
+                                for (a = 0; a < k; ++a) {
+                                    rb[a] = (sig * rr[a]) / den;
+                                }
+                                for (a = 0; a < k; ++a) {
+                                    for (b = 0; b < k; ++b) {
+                                        sm[(a * n1) + b] -= rb[a] * rr[b];
+                                    }
+                                }
+                            }
                             for (a = 0; a < nf; ++a) {
                                 rb[a] = q[a] / sig;
                                 for (b = 0; b <= a; ++b) {
@@ -1051,7 +1044,27 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
                         /* a row gives way: its column of W leaves, the last takes its place */
                         const int jr = blk - nb;
                         const int last = k - 1;
+                        const FJ_REAL sjj = sm[(jr * n1) + jr];
                         act[rcon[jr]] = zero;
+                        for (a = 0; a < k; ++a) {
+                            z[a] = sm[(a * n1) + jr];
+                        }
+                        for (a = 0; a < k; ++a) { /* S^-1 without row and column jr */
+                            if (a != jr) {
+                                for (b = 0; b < k; ++b) {
+                                    if (b != jr) {
+                                        sm[(a * n1) + b] -= z[a] * (z[b] / sjj);
+                                    }
+                                }
+                            }
+                        }
+                        for (b = 0; b < k; ++b) {
+                            sm[(jr * n1) + b] = sm[(last * n1) + b];
+                        }
+                        for (a = 0; a < k; ++a) {
+                            sm[(a * n1) + jr] = sm[(a * n1) + last];
+                        }
+                        sm[(jr * n1) + jr] = sm[(last * n1) + last];
                         for (a = 0; a < nf; ++a) {
                             wm[(a * n1) + jr] = wm[(a * n1) + last];
                         }
@@ -1070,7 +1083,6 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
                 /* one step of iterative refinement on the final working set, from G: with
                  * r = (A x + g)_F (in z) and s the active rows' slacks, mu = S^-1 (W' r - s)
                  * (in rr) and x_F += W mu - Minv r (in q); the bounds hold exactly already */
-                int ok = 1;
                 for (a = 0; a < nf; ++a) {
                     const int i = (int)fidx[a];
                     const FJ_REAL *hr = &jt->hs[i * m];
@@ -1080,28 +1092,21 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
                     }
                     z[a] = acc;
                 }
-                if (k > 0) {
-                    ok = FJ_NAME(fj_sc_schur)(jt, phase, nf, k, fidx, rcon, wm, sm, n1);
-                    for (j = 0; j < k; ++j) {
-                        FJ_REAL acc = zero;
-                        for (a = 0; a < nf; ++a) {
-                            acc += wm[(a * n1) + j] * z[a];
-                        }
-                        rr[j] = acc - FJ_NAME(fj_sc_slack)(jt, x, lo, hi, xs, phase, rcon[j]);
-                    }
-                    if (ok != 0) {
-                        FJ_NAME(fj_sc_solve)(sm, n1, k, rr);
-                    }
-                }
-                if (ok != 0) {
-                    FJ_NAME(fj_sc_symv)(mi, n1, nf, z, q);
+                for (j = 0; j < k; ++j) {
+                    FJ_REAL acc = zero;
                     for (a = 0; a < nf; ++a) {
-                        FJ_REAL acc = zero;
-                        for (j = 0; j < k; ++j) {
-                            acc += wm[(a * n1) + j] * rr[j];
-                        }
-                        xs[fidx[a]] += acc - q[a];
+                        acc += wm[(a * n1) + j] * z[a];
                     }
+                    rb[j] = acc - FJ_NAME(fj_sc_slack)(jt, x, lo, hi, xs, phase, rcon[j]);
+                }
+                FJ_NAME(fj_sc_kmv)(sm, n1, k, rb, rr);
+                FJ_NAME(fj_sc_symv)(mi, n1, nf, z, q);
+                for (a = 0; a < nf; ++a) {
+                    FJ_REAL acc = zero;
+                    for (j = 0; j < k; ++j) {
+                        acc += wm[(a * n1) + j] * rr[j];
+                    }
+                    xs[fidx[a]] += acc - q[a];
                 }
             }
         }

@@ -45,8 +45,7 @@ def multiply_adds(
         return {"fast": xp_dim, "per_iteration": xp_dim, "worst": (xp_depth + 1) * xp_dim}
     if method == "active_set" and state_rows:
         # fj_state_das: the fast path also checks the rows; a change at its dearest (scans of the
-        # box and of every row, a row's direction with all variables free, the Schur factor of
-        # the rows, a bordering), n = M + 1
+        # box and of every row, a row's direction with all variables free, a bordering), n = M + 1
         n = moves + 1
         k = min(state_rows, n - 1)
         fast = affine + state_rows * (moves + 2)
@@ -54,7 +53,6 @@ def multiply_adds(
             state_macs("bscan", n, 0, k, moves, state_rows)
             + state_macs("rscan", n, state_rows, k, moves, state_rows)
             + state_macs("dir_row", n, 0, k, moves, state_rows)
-            + state_macs("schur", n, 0, k, moves, state_rows)
             + state_macs("drop_bound", n, 0, k, moves, state_rows)
         )
         fixed = state_macs("pre", moves, 0, 0, moves, state_rows) + 2 * state_macs(
@@ -169,7 +167,7 @@ def explicit_table_bytes(planes: int, nodes: int, laws: int, dim: int, real_byte
 
 #: The pieces of work of the state-row active set (``fj_state_das``) its twin's trace names.
 STATE_PIECES = (
-    "pre", "init", "bscan", "rscan", "dir_bound", "dir_row", "schur",
+    "pre", "init", "bscan", "rscan", "dir_bound", "dir_row",
     "add_bound", "add_row", "drop_bound", "drop_row", "refine",
 )
 
@@ -184,7 +182,6 @@ _M4_STATE = {
     "rscan": (12.0, 30.0),
     "dir_bound": (10.0, 80.0),
     "dir_row": (10.0, 80.0),
-    "schur": (15.0, 50.0),
     "add_bound": (10.0, 60.0),
     "add_row": (8.0, 30.0),
     "drop_bound": (10.0, 80.0),
@@ -205,14 +202,13 @@ def state_macs(kind: str, nf: int, nb: int, k: int, moves: int, rows: int) -> in
         "init": (nf * (nf + 1)) // 2 + nf + 2 * m + 1 + 2 * rows,
         "bscan": nf,
         "rscan": nb * (m + 2),
-        "dir_bound": nf + k + step,
-        "dir_row": nf + nf * nf + k * nf + step,
-        "schur": ((k * (k + 1)) // 2) * nf + 2 * k * k,
-        "add_bound": 2 * nf + (nf * (nf + 1)) // 2 + nf * k,
-        "add_row": nf,
-        "drop_bound": 2 * nf + nf * nf + 2 * k * nf + (nf * (nf + 1)) // 2 + k,
-        "drop_row": nf,
-        "refine": nf * m + ((k * (k + 1)) // 2) * nf + 2 * k * nf + k * (m + 2) + nf * nf + 2 * k * k,
+        "dir_bound": nf + 2 * k + k * k + step,
+        "dir_row": nf + nf * nf + k * nf + k * k + step,
+        "add_bound": 2 * nf + (nf * (nf + 1)) // 2 + nf * k + k * k,
+        "add_row": nf + k * k + 2 * k,
+        "drop_bound": 2 * nf + nf * nf + 2 * k * nf + (nf * (nf + 1)) // 2 + k + 2 * k * k,
+        "drop_row": nf + 2 * k * k,
+        "refine": nf * m + 2 * k * nf + k * (m + 2) + nf * nf + k * k,
     }[kind]
 
 
@@ -247,7 +243,7 @@ def state_bound(moves: int, rows: int, budget: int) -> int:
         for k in range(min(nf, rows) + 1):
             nb = n - nf
             scan = piece("bscan", nf, nb, k) + piece("rscan", nf, rows, k)
-            direction = max(piece("dir_bound", nf, nb, k), piece("dir_row", nf, nb, k)) + piece("schur", nf, nb, k)
+            direction = max(piece("dir_bound", nf, nb, k), piece("dir_row", nf, nb, k))
             update = max(piece(u, nf, nb, k) for u in ("add_bound", "add_row", "drop_bound", "drop_row"))
             change = max(change, scan + direction + update)
             last = max(last, scan + piece("refine", nf, nb, k))

@@ -467,40 +467,15 @@ def _sc_symv(mi: list[list[Any]], nf: int, v: list[Any], zero: Any) -> list[Any]
     return out
 
 
-def _sc_schur(t, phase, nf, k, fidx, rcon, wm, zero) -> tuple[bool, list[list[Any]]]:
-    """``fj_sc_schur``: the LDL' factor of S = E_F W (unit L below the diagonal, D on it)."""
-    sm = [[zero] * k for _ in range(k)]
-    ok = True
+def _sc_kmv(sm: list[list[Any]], k: int, v: list[Any], zero: Any) -> list[Any]:
+    """``fj_sc_kmv``: S v for the k x k matrix S, each sum from zero, left to right."""
+    out = []
     for a in range(k):
-        for b in range(a + 1):
-            acc = zero
-            for j in range(nf):
-                acc = acc + _sc_normal(t, phase, rcon[a], fidx[j]) * wm[j][b]
-            for j in range(b):
-                acc = acc - (sm[a][j] * sm[j][j]) * sm[b][j]
-            if b < a:
-                sm[a][b] = acc / sm[b][b]
-            else:
-                sm[a][a] = acc
-                if not acc > zero:
-                    ok = False
-    return ok, sm
-
-
-def _sc_solve(sm: list[list[Any]], k: int, v: list[Any]) -> None:
-    """``fj_sc_solve``: v = S^-1 v in place."""
-    for a in range(k):
-        acc = v[a]
-        for j in range(a):
-            acc = acc - sm[a][j] * v[j]
-        v[a] = acc
-    for a in range(k):
-        v[a] = v[a] / sm[a][a]
-    for a in range(k - 1, -1, -1):
-        acc = v[a]
-        for j in range(a + 1, k):
-            acc = acc - sm[j][a] * v[j]
-        v[a] = acc
+        acc = zero
+        for b in range(k):
+            acc = acc + sm[a][b] * v[b]
+        out.append(acc)
+    return out
 
 
 def state_das(
@@ -516,8 +491,8 @@ def state_das(
     the state rows, in the C code's operations, order and precision (every sum left to right).
 
     The working set is held as the box solver holds it (the free variables F and the inverse
-    Minv of A_FF, bordered and downdated) plus the active rows: W = Minv E_F' and the LDL' factor
-    of the small Schur complement S = E_F W, formed where a step needs it. A violated bound of a
+    Minv of A_FF, bordered and downdated) plus the active rows: W = Minv E_F' and the inverse of
+    the small Schur complement S = E_F W, each updated by rank one per change. A violated bound of a
     free variable is taken before any row. Phase 1 solves the hard problem from the
     unconstrained optimum ``u_star``. When a violated constraint cannot be added (its normal lies
     in the span of the working set and no multiplier can give way) the hard problem is
@@ -571,6 +546,7 @@ def state_das(
             if phase == 2:
                 mi[m][m] = f(t.sc_inv_rho2)
             wm = [[zero] * (m + 1) for _ in range(m + 1)]
+            sm = [[zero] * (m + 1) for _ in range(m + 1)]
             fidx = list(range(n))
             bcon: list[int] = []
             lb: list[Any] = []
@@ -637,28 +613,22 @@ def state_das(
                         nv = [zero] * nf
                         q = [sg * (mi[kp][a] if kp >= a else mi[a][kp]) for a in range(nf)]
                         nv[kp] = sg
-                        rr = [sg * wm[kp][j] for j in range(k)]
+                        tv = [sg * wm[kp][j] for j in range(k)]
                         qn = f(t.hinv[i, i]) if i < m else f(t.sc_inv_rho2)
                         log(("dir_bound", nf, nb, k))
                     else:
                         kr = (p - 2 * m - 1) >> 1
                         nv = [_sc_normal(t, phase, p, fidx[a]) for a in range(nf)]
                         q = _sc_symv(mi, nf, nv, zero)
-                        rr = []
+                        tv = []
                         for j in range(k):
                             acc = zero
                             for a in range(nf):
                                 acc = acc + wm[a][j] * nv[a]
-                            rr.append(acc)
+                            tv.append(acc)
                         qn = data[kr, 5] if phase == 1 else data[kr, 6]
                         log(("dir_row", nf, nb, k))
-                    if k:
-                        log(("schur", nf, nb, k))
-                        ok, sm = _sc_schur(t, phase, nf, k, fidx, rcon, wm, zero)
-                        if not ok:
-                            failed = True
-                        else:
-                            _sc_solve(sm, k, rr)
+                    rr = _sc_kmv(sm, k, tv, zero)
                     z = []
                     delta = zero
                     for a in range(nf):
@@ -674,8 +644,10 @@ def state_das(
                         c = bcon[b]
                         i = c >> 1 if c < 2 * m else m
                         acc = _sc_normal(t, phase, p, i)
-                        for a in range(nf):
-                            acc = acc - _sc_hess(t, i, fidx[a]) * z[a]
+                        if i < m:
+                            for a in range(nf):
+                                if fidx[a] < m:
+                                    acc = acc - t.hs[i, fidx[a]] * z[a]
                         for j in range(k):
                             acc = acc - _sc_normal(t, phase, rcon[j], i) * rr[j]
                         rb.append(_sc_normal(t, phase, c, i) * acc)
@@ -689,8 +661,6 @@ def state_das(
                             if blk < 0 or ratio < t1:
                                 t1, blk = ratio, nb + j
                     full = k < nf and delta > rtol * qn
-                    if failed:
-                        break
                     if not full and blk < 0:
                         infeasible = True
                         break
@@ -712,6 +682,10 @@ def state_das(
                     if add and p <= 2 * m:
                         log(("add_bound", nf, nb, k))
                         i = fidx[kp]
+                        qd = [rr[j] / delta for j in range(k)]
+                        for a in range(k):
+                            for b in range(k):
+                                sm[a][b] = sm[a][b] + rr[a] * qd[b]
                         w = [(mi[kp][a] if kp >= a else mi[a][kp]) for a in range(nf)]
                         d = w[kp]
                         c_ = [w[a] / d for a in range(nf)]
@@ -742,6 +716,14 @@ def state_das(
                         log(("add_row", nf, nb, k))
                         for a in range(nf):
                             wm[a][k] = q[a]
+                        qd = [rr[j] / delta for j in range(k)]
+                        for a in range(k):
+                            for b in range(k):
+                                sm[a][b] = sm[a][b] + rr[a] * qd[b]
+                        for a in range(k):
+                            sm[a][k] = -qd[a]
+                            sm[k][a] = -qd[a]
+                        sm[k][k] = one / delta
                         rcon.append(p)
                         lr.append(lam_p)
                         active.add(p)
@@ -765,6 +747,15 @@ def state_das(
                             for a in range(nf):
                                 acc = acc + w[a] * wm[a][j]
                             v.append(acc / sig)
+                        if k:  # S gains sig v v': Sherman-Morrison on S^-1
+                            den = one
+                            sv = _sc_kmv(sm, k, v, zero)
+                            for j in range(k):
+                                den = den + sig * (v[j] * sv[j])
+                            cs = [(sig * sv[a]) / den for a in range(k)]
+                            for a in range(k):
+                                for b in range(k):
+                                    sm[a][b] = sm[a][b] - cs[a] * sv[b]
                         cb = []
                         for a in range(nf):
                             cb.append(y[a] / sig)
@@ -786,9 +777,22 @@ def state_das(
                     else:  # a row gives way: the last column of W takes its place
                         log(("drop_row", nf, nb, k))
                         jr = blk - nb
+                        last = k - 1
+                        sjj = sm[jr][jr]
                         active.discard(rcon[jr])
+                        col = [sm[a][jr] for a in range(k)]
+                        for a in range(k):
+                            if a != jr:
+                                for b in range(k):
+                                    if b != jr:
+                                        sm[a][b] = sm[a][b] - col[a] * (col[b] / sjj)
+                        for b in range(k):
+                            sm[jr][b] = sm[last][b]
+                        for a in range(k):
+                            sm[a][jr] = sm[a][last]
+                        sm[jr][jr] = sm[last][last]
                         for a in range(nf):
-                            wm[a][jr] = wm[a][k - 1]
+                            wm[a][jr] = wm[a][last]
                         rcon[jr] = rcon[-1]
                         lr[jr] = lr[-1]
                         rcon.pop()
@@ -810,24 +814,19 @@ def state_das(
                     for b in range(m):
                         acc = acc + t.hs[i, b] * xs[b]
                     r.append(acc)
-                ok = True
-                mu: list[Any] = []
-                if k:
-                    ok, sm = _sc_schur(t, phase, nf, k, fidx, rcon, wm, zero)
-                    for j in range(k):
-                        acc = zero
-                        for a in range(nf):
-                            acc = acc + wm[a][j] * r[a]
-                        mu.append(acc - slack(rcon[j]))
-                    if ok:
-                        _sc_solve(sm, k, mu)
-                if ok:
-                    mr = _sc_symv(mi, nf, r, zero)
+                tv = []
+                for j in range(k):
+                    acc = zero
                     for a in range(nf):
-                        acc = zero
-                        for j in range(k):
-                            acc = acc + wm[a][j] * mu[j]
-                        xs[fidx[a]] = xs[fidx[a]] + (acc - mr[a])
+                        acc = acc + wm[a][j] * r[a]
+                    tv.append(acc - slack(rcon[j]))
+                mu = _sc_kmv(sm, k, tv, zero)
+                mr = _sc_symv(mi, nf, r, zero)
+                for a in range(nf):
+                    acc = zero
+                    for j in range(k):
+                        acc = acc + wm[a][j] * mu[j]
+                    xs[fidx[a]] = xs[fidx[a]] + (acc - mr[a])
             break
     u = np.array(xs[:m], dt)
     relaxed = phase == 2 and bool(xs[m] > zero)
