@@ -813,8 +813,17 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
                     qn = (i < m) ? jt->hinv[(i * m) + i] : jt->sc_inv_rho2;
                 } else {
                     const int kr = (p - (2 * m) - 1) / 2;
-                    for (a = 0; a < nf; ++a) {
-                        nv[a] = FJ_NAME(fj_sc_normal)(jt, phase, p, (int)fidx[a]);
+                    const FJ_REAL *prow = &jt->sc_rows[kr * m];
+                    const int upper = (((p - (2 * m) - 1) % 2) == 0) ? 1 : 0;
+                    for (a = 0; a < nf; ++a) { /* fj_sc_normal of p on the free variables */
+                        const int ia = (int)fidx[a];
+                        if (ia == m) {
+                            nv[a] = jt->sc_data[(kr * FJ_SC_DATA) + 4];
+                        } else if (upper != 0) {
+                            nv[a] = -prow[ia];
+                        } else {
+                            nv[a] = prow[ia];
+                        }
                     }
                     FJ_NAME(fj_sc_symv)(mi, n1, nf, nv, q);
                     for (j = 0; j < k; ++j) {
@@ -838,7 +847,10 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
                 for (b = 0; b < nb; ++b) { /* the bounds' rates: n_p - A z - E' rr on their variable */
                     const int c = (int)bcon[b];
                     const int i = (c < (2 * m)) ? (c / 2) : m;
-                    FJ_REAL acc = FJ_NAME(fj_sc_normal)(jt, phase, p, i);
+                    FJ_REAL acc = zero; /* a bound candidate's normal is zero off its own variable */
+                    if (p > (2 * m)) {
+                        acc = FJ_NAME(fj_sc_normal)(jt, phase, p, i);
+                    }
                     if (i < m) { /* (A z)_i: sigma (free or not) is not coupled to a move */
                         const FJ_REAL *hr = &jt->hs[i * m];
                         for (a = 0; a < nf; ++a) {
@@ -851,7 +863,10 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
                     for (j = 0; j < k; ++j) {
                         acc -= FJ_NAME(fj_sc_normal)(jt, phase, rcon[j], i) * rr[j];
                     }
-                    rb[b] = FJ_NAME(fj_sc_normal)(jt, phase, c, i) * acc;
+                    if ((c < (2 * m)) && ((c % 2) == 0)) { /* an upper bound's normal is -1 */
+                        acc = -acc;
+                    }
+                    rb[b] = acc;
                     if (rb[b] > zero) {
                         const FJ_REAL ratio = lb[b] / rb[b];
                         if ((blk < 0) || (ratio < t1)) {

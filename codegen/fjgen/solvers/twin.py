@@ -643,14 +643,14 @@ def state_das(
                     for b in range(nb):
                         c = bcon[b]
                         i = c >> 1 if c < 2 * m else m
-                        acc = _sc_normal(t, phase, p, i)
+                        acc = _sc_normal(t, phase, p, i) if p > 2 * m else zero
                         if i < m:
                             for a in range(nf):
                                 if fidx[a] < m:
                                     acc = acc - t.hs[i, fidx[a]] * z[a]
                         for j in range(k):
                             acc = acc - _sc_normal(t, phase, rcon[j], i) * rr[j]
-                        rb.append(_sc_normal(t, phase, c, i) * acc)
+                        rb.append(-acc if (c < 2 * m and (c & 1) == 0) else acc)
                         if rb[b] > zero:
                             ratio = lb[b] / rb[b]
                             if blk < 0 or ratio < t1:
