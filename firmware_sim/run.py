@@ -102,7 +102,7 @@ def _table(results: list[TargetResult], period_us: float) -> list[str]:
     return rows
 
 
-def state_bound_costs(workdir: Path) -> list[tuple[str, str, Any, TargetResult, int]]:
+def state_bound_costs(workdir: Path) -> list[tuple[str, str, Any, TargetResult, TargetResult]]:
     """QEMU counts of the testbed with state bounds over a growing number of bounded steps (and a
     rate bound), each beside the box-only active set on the same instances."""
     from fjgen.sim import simulate
@@ -137,8 +137,37 @@ def state_bound_costs(workdir: Path) -> list[tuple[str, str, Any, TargetResult, 
             f"state bounds {label} steps {text}: {(r.instances or {}).get('instr_max')} instructions max "
             f"(box-only {box_max}); {len(loop)} closed-loop ticks"
         )
-        out.append((label, text, fjgen.design(cfg).joints[0], r, box_max))
+        out.append((label, text, fjgen.design(cfg).joints[0], r, b))
     return out
+
+
+def state_bound_lines(state_rows: list[tuple[str, str, Any, TargetResult, TargetResult]]) -> list[str]:
+    """The BENCHMARKS table of :func:`state_bound_costs`."""
+    lines = [
+        "State bounds (`mpc.constraints`, issue 14) on the testbed, active set in float: instructions per "
+        "cold step over 200 random instances (seed 11) and every constrained tick of the bounded "
+        "controller's own closed loop (contact for the torque bound, step for the rate bound), beside the "
+        "box-only active set on the same instances. The solver keeps the box solver's free-set inverse "
+        "and only a small Schur complement for the active rows, and takes violated bounds before rows; "
+        "the aim of 1.5 times the box-only worst case is not met: the costliest ticks are relaxations "
+        "and ticks with many active rows, which need 20 to 60 changes where the box alone needs about "
+        "ten.",
+        "",
+        "| bounds | bounded steps | budget (changes) | flash B | instructions median / p99 / max "
+        "| est. us (max) | box-only median / max on the same instances | ratio of the max |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for label, steps, jd, r, b in state_rows:
+        inst = r.instances or {}
+        box = b.instances or {}
+        top = inst.get("instr_max", 0)
+        box_max = int(box.get("instr_max", 0))
+        counts = f"{inst.get('instr_median')} / {inst.get('instr_p99')} / {top}"
+        lines.append(
+            f"| {label} | {steps} | {jd.tables.iterations} | {r.flash} | {counts} "
+            f"| {r.micros(top):.1f} | {box.get('instr_median')} / {box_max} | {top / box_max:.2f} |"
+        )
+    return lines
 
 
 def main() -> int:
@@ -162,11 +191,21 @@ def main() -> int:
     ap.add_argument("--workdir", type=Path, default=ROOT / "build" / "firmware")
     ap.add_argument("--benchmarks", type=Path)
     ap.add_argument("--sweep", action="store_true")
+    ap.add_argument(
+        "--state-only",
+        action="store_true",
+        help="only the state-bound costs; with --benchmarks rewrite only their table",
+    )
     args = ap.parse_args()
     missing = missing_tools()
     if missing:
         print(f"firmware: missing {', '.join(missing)}; install with: {INSTALL_HINT}", file=sys.stderr)
         return 2
+    if args.state_only:
+        state_rows = state_bound_costs(args.workdir)
+        if args.benchmarks:
+            update_section(args.benchmarks, "firmware-state", state_bound_lines(state_rows))
+        return 0 if all(r.passed and b.passed for _, _, _, r, b in state_rows) else 1
     ok = True
     results = []
     replays = []
@@ -281,27 +320,8 @@ def main() -> int:
                     f"{jd.accuracy.worst_first_move_error:.2g} Nm |"
                 )
         if state_rows:
-            lines += [
-                "",
-                "State bounds (`mpc.constraints`, issue 14) on the testbed, active set in float: "
-                "instructions per cold step over 200 random instances (seed 11) and every constrained "
-                "tick of the bounded controller's own closed loop (contact for the torque bound, step for "
-                "the rate bound), beside the box-only active set on the same instances. The aim of 1.5 "
-                "times the box-only worst case is met only with few bounded steps: each change of the "
-                "general method updates three (M+1) x (M+1) matrices.",
-                "",
-                "| bounds | bounded steps | budget (changes) | flash B | instructions median / p99 / max "
-                "| est. us (max) | box-only max on the same instances | ratio |",
-                "|---|---|---|---|---|---|---|---|",
-            ]
-            for label, steps, jd, r, box_max in state_rows:
-                inst = r.instances or {}
-                top = inst.get("instr_max", 0)
-                counts = f"{inst.get('instr_median')} / {inst.get('instr_p99')} / {top}"
-                lines.append(
-                    f"| {label} | {steps} | {jd.tables.iterations} | {r.flash} | {counts} "
-                    f"| {r.micros(top):.1f} | {box_max} | {top / box_max:.2f} |"
-                )
+            lines += ["", "<!-- firmware-state:begin -->", *state_bound_lines(state_rows)]
+            lines.append("<!-- firmware-state:end -->")
         update_section(args.benchmarks, "firmware", lines)
     return 0 if ok else 1
 
