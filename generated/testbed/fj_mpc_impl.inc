@@ -574,22 +574,108 @@ static int FJ_NAME(fj_sc_row_infeasible)(const FJ_NAME(fj_joint) *jt, const FJ_R
     return (((dat[3] - vmin) < -jt->tol) || ((vmax - dat[2]) < -jt->tol)) ? 1 : 0;
 }
 
+/* Entry (a, b) of the Hessian of fj_state_das's variables: A = 2H on the moves, 2 rho on sigma
+ * (variable m), no coupling between them. */
+static FJ_REAL FJ_NAME(fj_sc_hess)(const FJ_NAME(fj_joint) *jt, int a, int b)
+{
+    const int m = jt->n_moves;
+    FJ_REAL v = (FJ_REAL)0;
+    if ((a < m) && (b < m)) {
+        v = jt->hs[(a * m) + b];
+    } else if ((a == m) && (b == m)) {
+        v = jt->sc_rho2;
+    } else {
+        /* a move and sigma: not coupled */
+    }
+    return v;
+}
+
+/* Component i of the normal of constraint c in the form n . x >= d (the numbering of
+ * fj_sc_slack): -1 / +1 on the variable of an upper / lower bound, +1 on sigma for sigma >= 0,
+ * -row / +row for a state row's upper / lower side and, in phase 2, its scale on sigma. */
+static FJ_REAL FJ_NAME(fj_sc_normal)(const FJ_NAME(fj_joint) *jt, int phase, int c, int i)
+{
+    const int m = jt->n_moves;
+    FJ_REAL v = (FJ_REAL)0;
+    if (c < (2 * m)) {
+        if ((c / 2) == i) {
+            v = ((c % 2) == 0) ? (FJ_REAL)-1 : (FJ_REAL)1;
+        }
+    } else if (c == (2 * m)) {
+        if (i == m) {
+            v = (FJ_REAL)1;
+        }
+    } else {
+        const int k = (c - (2 * m) - 1) / 2;
+        if (i < m) {
+            const FJ_REAL e = jt->sc_rows[(k * m) + i];
+            v = (((c - (2 * m) - 1) % 2) == 0) ? -e : e;
+        } else if (phase == 2) {
+            v = jt->sc_data[(k * FJ_SC_DATA) + 4];
+        } else {
+            /* phase 1 has no sigma */
+        }
+    }
+    return v;
+}
+
+/* out = M v for the symmetric nf x nf matrix M of which the lower triangle is kept (stride ld),
+ * each sum from zero, left to right. */
+static void FJ_NAME(fj_sc_symv)(const FJ_REAL *mat, int ld, int nf, const FJ_REAL *v, FJ_REAL *out)
+{
+    int a;
+    int b;
+    for (a = 0; a < nf; ++a) {
+        const FJ_REAL *row = &mat[a * ld];
+        FJ_REAL acc = (FJ_REAL)0;
+        for (b = 0; b <= a; ++b) {
+            acc += row[b] * v[b];
+        }
+        for (b = a + 1; b < nf; ++b) {
+            acc += mat[(b * ld) + a] * v[b];
+        }
+        out[a] = acc;
+    }
+}
+
+/* out = S v for the k x k matrix S (stride ld), each sum from zero, left to right. */
+static void FJ_NAME(fj_sc_kmv)(const FJ_REAL *sm, int ld, int k, const FJ_REAL *v, FJ_REAL *out)
+{
+    int a;
+    int b;
+    for (a = 0; a < k; ++a) {
+        const FJ_REAL *row = &sm[a * ld];
+        FJ_REAL acc = (FJ_REAL)0;
+        for (b = 0; b < k; ++b) {
+            acc += row[b] * v[b];
+        }
+        out[a] = acc;
+    }
+}
+
 /* Dual active-set method of Goldfarb and Idnani on the box and the state rows (SPEC section
- * 11), for min 1/2 u'Au + g'u, A = 2H: u holds the unconstrained optimum on entry and the
- * solution on return. It keeps, for the working set W of n_W constraints with normals N (in
- * the form n . x >= d), the reduced inverse Hessian Hm = A^-1 - A^-1 N S^-1 N' A^-1 (n x n),
- * N* = S^-1 N' A^-1 (n_W x n) and S^-1 (n_W x n_W), S = N' A^-1 N; each change is a rank-one
- * update of the three, O(n^2). Phase 1 is the hard problem (skipped when one state row alone is
- * out of reach of the box, fj_sc_row_infeasible). A violated constraint whose normal
- * lies in the span of W (Hm n = 0) while no multiplier can give way proves it infeasible; phase
- * 2 then solves the relaxation with one shared slack sigma (bounds widened by sigma times their
- * scale, cost w sigma + rho sigma^2) from scratch, n = m + 1, with the changes left. At most
+ * 11), for min 1/2 x'Ax + g'x, A = 2H: u holds the unconstrained optimum on entry and the
+ * solution on return. The working set is kept as the box solver keeps it, plus the active state
+ * rows: the free variables F (those not at a bound of the working set) with the inverse Minv of
+ * A_FF (lower triangle, bordered and downdated as a bound leaves or joins, O(|F|^2)), and for
+ * the k active rows, normals E_F on F, W = Minv E_F' (|F| x k) and the inverse of the k x k
+ * Schur complement S = E_F W (k is small: the rows that hold with equality); each change is a
+ * rank-one update of the three, O(|F|^2 + k |F| + k^2). A step towards constraint p with
+ * normal n moves the free variables by z = Minv n_F - W S^-1 W' n_F and the multipliers of the
+ * rows by -S^-1 W' n_F, those of the bounds by what keeps A x + g in the span of the normals.
+ * A violated bound of a free variable is taken before any row, so a tick whose rows hold at the
+ * box optimum costs what the box solver costs, and the rows are scanned only once the box
+ * holds. Phase 1 is the hard problem (skipped when one state row alone is out of reach of the
+ * box, fj_sc_row_infeasible). A violated constraint whose normal lies in the span of the
+ * working set (z = 0) while no multiplier can give way proves it infeasible; phase 2 then solves
+ * the relaxation with one shared slack sigma (variable m; rows widened by sigma times their
+ * scale, cost w sigma + rho sigma^2) from scratch, with the changes left. At most
  * jt->iterations changes in all. Once phase 1 ends, one step of iterative refinement from the
- * gradient g = G corrects the rounding of the updates (not in phase 2, whose multipliers are of
- * the order of w and would swamp it). *relaxed: 1 when phase 2 ended with
+ * gradient g = G puts the free variables back on the working set's equality-constrained optimum
+ * (not in phase 2, whose multipliers are of the order of w). *relaxed: 1 when phase 2 ended with
  * sigma > 0.
- * scratch from 4 m on: Hm, N*, S^-1 ((m+1)^2 each), xs, z, r, lam, nv (m+1 each), then one flag
- * per constraint (2 m + 1 + 2 rows). Returns the number of changes. */
+ * scratch from 4 m on: Minv, W, S^-1 ((m+1)^2 each), xs, z, q, nv, rr, rb, lb, lr
+ * (m+1 each), then one flag per constraint (2 m + 1 + 2 rows). Returns the number of changes. */
 static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], FJ_REAL lo, FJ_REAL hi,
                                  FJ_REAL *u, const FJ_REAL *g, FJ_REAL *scratch, int *relaxed)
 {
@@ -598,16 +684,21 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
     const int ncon = (2 * m) + 1 + (2 * jt->sc_count);
     const FJ_REAL zero = (FJ_REAL)0;
     const FJ_REAL one = (FJ_REAL)1;
-    FJ_REAL *hm = &scratch[4 * m];
-    FJ_REAL *ns = &hm[n1 * n1];
-    FJ_REAL *si = &ns[n1 * n1];
-    FJ_REAL *xs = &si[n1 * n1];
+    FJ_REAL *mi = &scratch[4 * m];
+    FJ_REAL *wm = &mi[n1 * n1];
+    FJ_REAL *sm = &wm[n1 * n1];
+    FJ_REAL *xs = &sm[n1 * n1];
     FJ_REAL *z = &xs[n1];
-    FJ_REAL *r = &z[n1];
-    FJ_REAL *lam = &r[n1];
-    FJ_REAL *nv = &lam[n1];
-    FJ_REAL *act = &nv[n1]; /* 1: constraint c is in W */
-    int work[FJ_MAX_MOVES + 1];
+    FJ_REAL *q = &z[n1];
+    FJ_REAL *nv = &q[n1];
+    FJ_REAL *rr = &nv[n1]; /* rates of the active rows' multipliers */
+    FJ_REAL *rb = &rr[n1]; /* rates of the active bounds' multipliers */
+    FJ_REAL *lb = &rb[n1]; /* multipliers of the active bounds */
+    FJ_REAL *lr = &lb[n1]; /* multipliers of the active rows */
+    FJ_REAL *act = &lr[n1]; /* 1: constraint c is in the working set */
+    unsigned char fidx[FJ_MAX_MOVES + 1]; /* free variables, in Minv order */
+    unsigned char bcon[FJ_MAX_MOVES + 1]; /* active bounds (constraint numbers) */
+    int rcon[FJ_MAX_MOVES + 1];           /* active rows (constraint numbers), in W's column order */
     int changes = 0;
     int phase = 1;
     int done = 0;
@@ -623,17 +714,21 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
     }
     while (done == 0) {
         const int n = (phase == 1) ? m : n1;
+        int nf = n;
+        int nb = 0;
         int k = 0;
         int infeasible = 0;
+        int failed = 0;
         int searching = 1;
         for (a = 0; a < n; ++a) {
+            fidx[a] = (unsigned char)a;
             xs[a] = (a < m) ? u[a] : -(jt->sc_weight / jt->sc_rho2);
-            for (b = 0; b < n; ++b) {
-                hm[(a * n1) + b] = ((a < m) && (b < m)) ? jt->hinv[(a * m) + b] : zero;
+            for (b = 0; b <= a; ++b) {
+                mi[(a * n1) + b] = (a < m) ? jt->hinv[(a * m) + b] : zero;
             }
         }
         if (phase == 2) {
-            hm[(m * n1) + m] = jt->sc_inv_rho2;
+            mi[(m * n1) + m] = jt->sc_inv_rho2;
         }
         for (a = 0; a < ncon; ++a) {
             act[a] = zero;
@@ -642,35 +737,51 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
             FJ_REAL best = -jt->tol;
             FJ_REAL lam_p = zero;
             int p = -1;
+            int kp = -1;
             int added = 0;
-            int c;
-            for (c = 0; c <= (2 * m); ++c) { /* the bounds and sigma >= 0 */
-                if (!(((c == (2 * m)) && (phase == 1)) || (act[c] != zero))) {
-                    const FJ_REAL s = FJ_NAME(fj_sc_slack)(jt, x, lo, hi, xs, phase, c);
-                    if (s < best) {
-                        best = s;
-                        p = c;
+            for (a = 0; a < nf; ++a) { /* the bounds of the free variables (and sigma >= 0) first */
+                const int i = (int)fidx[a];
+                if (i < m) {
+                    const FJ_REAL su = hi - xs[i];
+                    const FJ_REAL sl = xs[i] - lo;
+                    if (su < best) {
+                        best = su;
+                        p = 2 * i;
+                        kp = a;
                     }
+                    if (sl < best) {
+                        best = sl;
+                        p = (2 * i) + 1;
+                        kp = a;
+                    }
+                } else if (xs[m] < best) {
+                    best = xs[m];
+                    p = 2 * m;
+                    kp = a;
+                } else {
+                    /* sigma holds */
                 }
             }
-            for (j = 0; j < jt->sc_count; ++j) { /* each state row's prediction once, both sides */
-                const int cu = (2 * m) + 1 + (2 * j);
-                if ((act[cu] == zero) || (act[cu + 1] == zero)) {
-                    const FJ_REAL *dat = &jt->sc_data[j * FJ_SC_DATA];
-                    const FJ_REAL acc = FJ_NAME(fj_sc_pred)(jt, x, xs, j);
-                    FJ_REAL su = dat[3] - acc;
-                    FJ_REAL sl = acc - dat[2];
-                    if (phase == 2) {
-                        su += dat[4] * xs[m];
-                        sl += dat[4] * xs[m];
-                    }
-                    if ((act[cu] == zero) && (su < best)) {
-                        best = su;
-                        p = cu;
-                    }
-                    if ((act[cu + 1] == zero) && (sl < best)) {
-                        best = sl;
-                        p = cu + 1;
+            if (p < 0) { /* the box holds: each row's prediction, both sides */
+                for (j = 0; j < jt->sc_count; ++j) {
+                    const int cu = (2 * m) + 1 + (2 * j);
+                    if ((act[cu] == zero) && (act[cu + 1] == zero)) {
+                        const FJ_REAL *dat = &jt->sc_data[j * FJ_SC_DATA];
+                        const FJ_REAL acc = FJ_NAME(fj_sc_pred)(jt, x, xs, j);
+                        FJ_REAL su = dat[3] - acc;
+                        FJ_REAL sl = acc - dat[2];
+                        if (phase == 2) {
+                            su += dat[4] * xs[m];
+                            sl += dat[4] * xs[m];
+                        }
+                        if (su < best) {
+                            best = su;
+                            p = cu;
+                        }
+                        if (sl < best) {
+                            best = sl;
+                            p = cu + 1;
+                        }
                     }
                 }
             }
@@ -678,70 +789,102 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
                 searching = 0;
             }
             while ((searching != 0) && (added == 0) && (changes < jt->iterations)) {
-                FJ_REAL delta;
+                FJ_REAL delta = zero;
                 FJ_REAL qn;
                 FJ_REAL t1 = zero;
                 int blk = -1;
                 int full = 0;
-                if (p <= (2 * m)) { /* a bound; sigma >= 0 is the lower bound of variable m */
-                    int i = m;
-                    FJ_REAL sg = one;
-                    if (p < (2 * m)) {
-                        i = p / 2;
-                        if ((p % 2) == 0) {
-                            sg = -one;
+                /* the candidate's normal on F in nv, q = Minv nv, W' nv in rb */
+                if (p <= (2 * m)) {
+                    const FJ_REAL sg = FJ_NAME(fj_sc_normal)(jt, phase, p, (int)fidx[kp]);
+                    const int i = (int)fidx[kp];
+                    for (a = 0; a < nf; ++a) {
+                        nv[a] = zero;
+                        if (kp >= a) {
+                            q[a] = sg * mi[(kp * n1) + a];
+                        } else {
+                            q[a] = sg * mi[(a * n1) + kp];
                         }
                     }
-                    for (a = 0; a < n; ++a) {
-                        z[a] = sg * hm[(a * n1) + i];
-                    }
+                    nv[kp] = sg;
                     for (j = 0; j < k; ++j) {
-                        r[j] = sg * ns[(j * n1) + i];
+                        rb[j] = sg * wm[(kp * n1) + j];
                     }
-                    delta = sg * z[i];
                     qn = (i < m) ? jt->hinv[(i * m) + i] : jt->sc_inv_rho2;
                 } else {
                     const int kr = (p - (2 * m) - 1) / 2;
-                    const FJ_REAL *row = &jt->sc_rows[kr * m];
-                    const FJ_REAL sg = (((p - (2 * m) - 1) % 2) == 0) ? -one : one; /* upper: -row */
-                    for (b = 0; b < m; ++b) {
-                        nv[b] = sg * row[b];
-                    }
-                    if (phase == 2) {
-                        nv[m] = jt->sc_data[(kr * FJ_SC_DATA) + 4];
-                    }
-                    for (a = 0; a < n; ++a) {
-                        const FJ_REAL *hr = &hm[a * n1];
-                        FJ_REAL acc = hr[0] * nv[0];
-                        for (b = 1; b < n; ++b) {
-                            acc += hr[b] * nv[b];
+                    const FJ_REAL *prow = &jt->sc_rows[kr * m];
+                    const int upper = (((p - (2 * m) - 1) % 2) == 0) ? 1 : 0;
+                    for (a = 0; a < nf; ++a) { /* fj_sc_normal of p on the free variables */
+                        const int ia = (int)fidx[a];
+                        if (ia == m) {
+                            nv[a] = jt->sc_data[(kr * FJ_SC_DATA) + 4];
+                        } else if (upper != 0) {
+                            nv[a] = -prow[ia];
+                        } else {
+                            nv[a] = prow[ia];
                         }
-                        z[a] = acc;
                     }
+                    FJ_NAME(fj_sc_symv)(mi, n1, nf, nv, q);
                     for (j = 0; j < k; ++j) {
-                        const FJ_REAL *nr = &ns[j * n1];
-                        FJ_REAL acc = nr[0] * nv[0];
-                        for (b = 1; b < n; ++b) {
-                            acc += nr[b] * nv[b];
+                        FJ_REAL acc = zero;
+                        for (a = 0; a < nf; ++a) {
+                            acc += wm[(a * n1) + j] * nv[a];
                         }
-                        r[j] = acc;
-                    }
-                    delta = z[0] * nv[0];
-                    for (b = 1; b < n; ++b) {
-                        delta += z[b] * nv[b];
+                        rb[j] = acc;
                     }
                     qn = jt->sc_data[(kr * FJ_SC_DATA) + ((phase == 1) ? 5 : 6)];
                 }
-                for (j = 0; j < k; ++j) {
-                    if (r[j] > zero) {
-                        const FJ_REAL ratio = lam[j] / r[j];
+                FJ_NAME(fj_sc_kmv)(sm, n1, k, rb, rr); /* rr = S^-1 W' nv */
+                for (a = 0; a < nf; ++a) { /* z = q - W rr, delta = nv . z */
+                    FJ_REAL acc = q[a];
+                    for (j = 0; j < k; ++j) {
+                        acc -= wm[(a * n1) + j] * rr[j];
+                    }
+                    z[a] = acc;
+                    delta += nv[a] * z[a];
+                }
+                for (b = 0; b < nb; ++b) { /* the bounds' rates: n_p - A z - E' rr on their variable */
+                    const int c = (int)bcon[b];
+                    const int i = (c < (2 * m)) ? (c / 2) : m;
+                    FJ_REAL acc = zero; /* a bound candidate's normal is zero off its own variable */
+                    if (p > (2 * m)) {
+                        acc = FJ_NAME(fj_sc_normal)(jt, phase, p, i);
+                    }
+                    if (i < m) { /* (A z)_i: sigma (free or not) is not coupled to a move */
+                        const FJ_REAL *hr = &jt->hs[i * m];
+                        for (a = 0; a < nf; ++a) {
+                            const int ia = (int)fidx[a];
+                            if (ia < m) {
+                                acc -= hr[ia] * z[a];
+                            }
+                        }
+                    }
+                    for (j = 0; j < k; ++j) {
+                        acc -= FJ_NAME(fj_sc_normal)(jt, phase, rcon[j], i) * rr[j];
+                    }
+                    if ((c < (2 * m)) && ((c % 2) == 0)) { /* an upper bound's normal is -1 */
+                        acc = -acc;
+                    }
+                    rb[b] = acc;
+                    if (rb[b] > zero) {
+                        const FJ_REAL ratio = lb[b] / rb[b];
                         if ((blk < 0) || (ratio < t1)) {
                             t1 = ratio;
-                            blk = j;
+                            blk = b;
                         }
                     }
                 }
-                if ((k < n) && (delta > (jt->sc_rtol * qn))) {
+                for (j = 0; j < k; ++j) {
+                    if (rr[j] > zero) {
+                        const FJ_REAL ratio = lr[j] / rr[j];
+                        if ((blk < 0) || (ratio < t1)) {
+                            t1 = ratio;
+                            blk = nb + j;
+                        }
+                    }
+                }
+                if ((k < nf) && (delta > (jt->sc_rtol * qn))) {
                     full = 1;
                 }
                 if ((full == 0) && (blk < 0)) {
@@ -759,103 +902,189 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
                     }
                     ++changes;
                     if (full != 0) {
-                        for (a = 0; a < n; ++a) {
-                            xs[a] += step * z[a];
+                        for (a = 0; a < nf; ++a) {
+                            xs[fidx[a]] += step * z[a];
                         }
+                    }
+                    for (b = 0; b < nb; ++b) {
+                        lb[b] -= step * rb[b];
                     }
                     for (j = 0; j < k; ++j) {
-                        lam[j] -= step * r[j];
+                        lr[j] -= step * rr[j];
                     }
                     lam_p += step;
-                    if (add != 0) {
-                        /* z, r become z / delta, r / delta in place: Hm -= z z'/delta, N* rows
-                         * -= r z'/delta, a new row z'/delta, S^-1 bordered */
-                        for (b = 0; b < n; ++b) {
-                            nv[b] = z[b] / delta;
-                        }
-                        for (a = 0; a < n; ++a) {
-                            for (b = 0; b < n; ++b) {
-                                hm[(a * n1) + b] -= z[a] * nv[b];
-                            }
-                        }
-                        for (j = 0; j < k; ++j) {
-                            for (b = 0; b < n; ++b) {
-                                ns[(j * n1) + b] -= r[j] * nv[b];
-                            }
-                        }
-                        for (b = 0; b < n; ++b) {
-                            ns[(k * n1) + b] = nv[b];
-                        }
-                        for (j = 0; j < k; ++j) {
-                            z[j] = r[j] / delta;
+                    if ((add != 0) && (p <= (2 * m))) {
+                        /* variable fidx[kp] reaches its bound and leaves F: Minv_ab - w_a w_b / w_kp
+                         * and W_a -= (w_a / w_kp) W_kp over the others, w = Minv's column kp */
+                        const int i = (int)fidx[kp];
+                        FJ_REAL d;
+                        int ar = 0;
+                        for (j = 0; j < k; ++j) { /* S loses W_kp W_kp' / w_kp: S^-1 += rr rr' / delta */
+                            q[j] = rr[j] / delta;
                         }
                         for (a = 0; a < k; ++a) {
                             for (b = 0; b < k; ++b) {
-                                si[(a * n1) + b] += r[a] * z[b];
+                                sm[(a * n1) + b] += rr[a] * q[b];
+                            }
+                        }
+                        for (a = 0; a < nf; ++a) {
+                            if (kp >= a) {
+                                nv[a] = mi[(kp * n1) + a];
+                            } else {
+                                nv[a] = mi[(a * n1) + kp];
+                            }
+                        }
+                        d = nv[kp];
+                        for (a = 0; a < nf; ++a) {
+                            z[a] = nv[a] / d;
+                        }
+                        for (j = 0; j < k; ++j) {
+                            rr[j] = wm[(kp * n1) + j];
+                        }
+                        for (a = 0; a < nf; ++a) {
+                            if (a != kp) {
+                                int br = 0;
+                                for (b = 0; b <= a; ++b) {
+                                    if (b != kp) {
+                                        mi[(ar * n1) + br] = mi[(a * n1) + b] - (z[a] * nv[b]);
+                                        ++br;
+                                    }
+                                }
+                                for (j = 0; j < k; ++j) {
+                                    wm[(ar * n1) + j] = wm[(a * n1) + j] - (z[a] * rr[j]);
+                                }
+                                fidx[ar] = fidx[a];
+                                ++ar;
+                            }
+                        }
+                        --nf;
+                        if (p < (2 * m)) {
+                            xs[i] = ((p % 2) == 0) ? hi : lo;
+                        } else {
+                            xs[m] = zero;
+                        }
+                        bcon[nb] = (unsigned char)p;
+                        lb[nb] = lam_p;
+                        ++nb;
+                        act[p] = one;
+                        added = 1;
+                    } else if (add != 0) {
+                        /* a state row joins: its column of W is q = Minv n_F, S^-1 is bordered;
+                         * it holds where the step put it */
+                        for (a = 0; a < nf; ++a) {
+                            wm[(a * n1) + k] = q[a];
+                        }
+                        for (j = 0; j < k; ++j) { /* S^-1 bordered */
+                            q[j] = rr[j] / delta;
+                        }
+                        for (a = 0; a < k; ++a) {
+                            for (b = 0; b < k; ++b) {
+                                sm[(a * n1) + b] += rr[a] * q[b];
                             }
                         }
                         for (a = 0; a < k; ++a) {
-                            si[(a * n1) + k] = -z[a];
-                            si[(k * n1) + a] = -z[a];
+                            sm[(a * n1) + k] = -q[a];
+                            sm[(k * n1) + a] = -q[a];
                         }
-                        si[(k * n1) + k] = one / delta;
-                        work[k] = p;
-                        lam[k] = lam_p;
-                        act[p] = one;
-                        if (p < (2 * m)) {
-                            xs[p / 2] = ((p % 2) == 0) ? hi : lo;
-                        } else if (p == (2 * m)) {
-                            xs[m] = zero;
-                        } else {
-                            /* a state row holds where the step put it */
-                        }
+                        sm[(k * n1) + k] = one / delta;
+                        rcon[k] = p;
+                        lr[k] = lam_p;
                         ++k;
+                        act[p] = one;
                         added = 1;
-                    } else {
-                        /* drop entry blk: Hm += v v'/sig, N* rows -= S^-1_{j,blk} v/sig, S^-1
-                         * downdated; then the last entry takes its place */
-                        const FJ_REAL sig = si[(blk * n1) + blk];
-                        const int last = k - 1;
-                        for (b = 0; b < n; ++b) {
-                            nv[b] = ns[(blk * n1) + b];
-                            z[b] = nv[b] / sig;
+                    } else if (blk < nb) {
+                        /* a bound gives way: its variable iq joins F (Minv bordered with
+                         * w = A_F,iq, y = Minv w, sig = A_iq,iq - w . y; W bordered alike) */
+                        const int c = (int)bcon[blk];
+                        const int iq = (c < (2 * m)) ? (c / 2) : m;
+                        const int last = nb - 1;
+                        FJ_REAL sig = FJ_NAME(fj_sc_hess)(jt, iq, iq);
+                        for (a = 0; a < nf; ++a) {
+                            nv[a] = FJ_NAME(fj_sc_hess)(jt, iq, (int)fidx[a]);
                         }
-                        for (a = 0; a < n; ++a) {
-                            for (b = 0; b < n; ++b) {
-                                hm[(a * n1) + b] += nv[a] * z[b];
-                            }
+                        FJ_NAME(fj_sc_symv)(mi, n1, nf, nv, q);
+                        for (a = 0; a < nf; ++a) {
+                            sig -= nv[a] * q[a];
                         }
-                        for (j = 0; j < k; ++j) {
-                            r[j] = si[(j * n1) + blk];
-                        }
-                        for (j = 0; j < k; ++j) {
-                            if (j != blk) {
-                                const FJ_REAL cj = r[j] / sig;
-                                for (b = 0; b < n; ++b) {
-                                    ns[(j * n1) + b] -= cj * nv[b];
+                        if (!(sig > zero)) {
+                            failed = 1;
+                            searching = 0;
+                        } else {
+                            for (j = 0; j < k; ++j) { /* (w' W - E_iq) / sig */
+                                FJ_REAL acc = -FJ_NAME(fj_sc_normal)(jt, phase, rcon[j], iq);
+                                for (a = 0; a < nf; ++a) {
+                                    acc += nv[a] * wm[(a * n1) + j];
                                 }
+                                z[j] = acc / sig;
+                            }
+                            if (k > 0) { /* S gains sig z z': S^-1 -= sig s s' / (1 + sig z . s), s = S^-1 z */
+                                FJ_REAL den = one;
+                                FJ_NAME(fj_sc_kmv)(sm, n1, k, z, rr);
+                                for (j = 0; j < k; ++j) {
+                                    den += sig * (z[j] * rr[j]);
+                                }
+                                for (a = 0; a < k; ++a) {
+                                    rb[a] = (sig * rr[a]) / den;
+                                }
+                                for (a = 0; a < k; ++a) {
+                                    for (b = 0; b < k; ++b) {
+                                        sm[(a * n1) + b] -= rb[a] * rr[b];
+                                    }
+                                }
+                            }
+                            for (a = 0; a < nf; ++a) {
+                                rb[a] = q[a] / sig;
+                                for (b = 0; b <= a; ++b) {
+                                    mi[(a * n1) + b] += rb[a] * q[b];
+                                }
+                                for (j = 0; j < k; ++j) {
+                                    wm[(a * n1) + j] += q[a] * z[j];
+                                }
+                            }
+                            for (a = 0; a < nf; ++a) {
+                                mi[(nf * n1) + a] = -rb[a];
+                            }
+                            mi[(nf * n1) + nf] = one / sig;
+                            for (j = 0; j < k; ++j) {
+                                wm[(nf * n1) + j] = -z[j];
+                            }
+                            fidx[nf] = (unsigned char)iq;
+                            ++nf;
+                            act[c] = zero;
+                            bcon[blk] = bcon[last]; /* the last bound takes its place */
+                            lb[blk] = lb[last];
+                            --nb;
+                        }
+                    } else {
+                        /* a row gives way: its column of W leaves, the last takes its place */
+                        const int jr = blk - nb;
+                        const int last = k - 1;
+                        const FJ_REAL sjj = sm[(jr * n1) + jr];
+                        act[rcon[jr]] = zero;
+                        for (a = 0; a < k; ++a) {
+                            z[a] = sm[(a * n1) + jr];
+                        }
+                        for (a = 0; a < k; ++a) { /* S^-1 without row and column jr */
+                            if (a != jr) {
                                 for (b = 0; b < k; ++b) {
-                                    if (b != blk) {
-                                        si[(j * n1) + b] -= r[j] * (si[(blk * n1) + b] / sig);
+                                    if (b != jr) {
+                                        sm[(a * n1) + b] -= z[a] * (z[b] / sjj);
                                     }
                                 }
                             }
                         }
-                        act[work[blk]] = zero;
-                        if (blk != last) {
-                            for (b = 0; b < n; ++b) {
-                                ns[(blk * n1) + b] = ns[(last * n1) + b];
-                            }
-                            for (j = 0; j < k; ++j) {
-                                si[(blk * n1) + j] = si[(last * n1) + j];
-                            }
-                            for (j = 0; j < k; ++j) {
-                                si[(j * n1) + blk] = si[(j * n1) + last];
-                            }
-                            si[(blk * n1) + blk] = si[(last * n1) + last];
-                            work[blk] = work[last];
-                            lam[blk] = lam[last];
+                        for (b = 0; b < k; ++b) {
+                            sm[(jr * n1) + b] = sm[(last * n1) + b];
                         }
+                        for (a = 0; a < k; ++a) {
+                            sm[(a * n1) + jr] = sm[(a * n1) + last];
+                        }
+                        sm[(jr * n1) + jr] = sm[(last * n1) + last];
+                        for (a = 0; a < nf; ++a) {
+                            wm[(a * n1) + jr] = wm[(a * n1) + last];
+                        }
+                        rcon[jr] = rcon[last];
+                        lr[jr] = lr[last];
                         --k;
                     }
                 }
@@ -865,48 +1094,34 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2]
             phase = 2;
         } else {
             done = 1;
-            if ((infeasible == 0) && (k > 0) && (phase == 1)) {
-                /* one step of iterative refinement on the final working set, from G:
-                 * x += -N*' s_W - Hm (A x + g), s_W the slacks of the working set (in r),
-                 * A x + g in z, the step in nv */
-                for (j = 0; j < k; ++j) {
-                    r[j] = FJ_NAME(fj_sc_slack)(jt, x, lo, hi, xs, phase, work[j]);
-                }
-                for (a = 0; a < n; ++a) {
-                    FJ_REAL acc;
-                    if (a < m) {
-                        const FJ_REAL *hr = &jt->hs[a * m];
-                        acc = g[a];
-                        for (b = 0; b < m; ++b) {
-                            acc += hr[b] * xs[b];
-                        }
-                    } else {
-                        acc = jt->sc_weight + (jt->sc_rho2 * xs[m]);
+            if ((infeasible == 0) && (failed == 0) && ((nb + k) > 0) && (phase == 1)) {
+                /* one step of iterative refinement on the final working set, from G: with
+                 * r = (A x + g)_F (in z) and s the active rows' slacks, mu = S^-1 (W' r - s)
+                 * (in rr) and x_F += W mu - Minv r (in q); the bounds hold exactly already */
+                for (a = 0; a < nf; ++a) {
+                    const int i = (int)fidx[a];
+                    const FJ_REAL *hr = &jt->hs[i * m];
+                    FJ_REAL acc = g[i];
+                    for (b = 0; b < m; ++b) {
+                        acc += hr[b] * xs[b];
                     }
                     z[a] = acc;
                 }
-                for (a = 0; a < n; ++a) {
+                for (j = 0; j < k; ++j) {
+                    FJ_REAL acc = zero;
+                    for (a = 0; a < nf; ++a) {
+                        acc += wm[(a * n1) + j] * z[a];
+                    }
+                    rb[j] = acc - FJ_NAME(fj_sc_slack)(jt, x, lo, hi, xs, phase, rcon[j]);
+                }
+                FJ_NAME(fj_sc_kmv)(sm, n1, k, rb, rr);
+                FJ_NAME(fj_sc_symv)(mi, n1, nf, z, q);
+                for (a = 0; a < nf; ++a) {
                     FJ_REAL acc = zero;
                     for (j = 0; j < k; ++j) {
-                        acc -= ns[(j * n1) + a] * r[j];
+                        acc += wm[(a * n1) + j] * rr[j];
                     }
-                    for (b = 0; b < n; ++b) {
-                        acc -= hm[(a * n1) + b] * z[b];
-                    }
-                    nv[a] = acc;
-                }
-                for (a = 0; a < n; ++a) {
-                    xs[a] += nv[a];
-                }
-                for (j = 0; j < k; ++j) {
-                    const int c = work[j];
-                    if (c < (2 * m)) {
-                        xs[c / 2] = ((c % 2) == 0) ? hi : lo;
-                    } else if (c == (2 * m)) {
-                        xs[m] = zero;
-                    } else {
-                        /* a state row: the step above */
-                    }
+                    xs[fidx[a]] += acc - q[a];
                 }
             }
         }

@@ -105,7 +105,7 @@ static const testbed_gearbox_real testbed_gearbox_j1_hinv[100] = {
 static const fj_joint_f32 testbed_gearbox_joints[TESTBED_GEARBOX_NUM_JOINTS] = {
     {
         .n_moves = 10,
-        .iterations = 48,
+        .iterations = 47,
         .natural_reference = 1,
         .uses_tau_d_dot = 1,
         .warm_start = 0,
@@ -159,7 +159,7 @@ void testbed_gearbox_init(testbed_gearbox_workspace *ws)
             ws->u_warm[i][k] = (testbed_gearbox_real)0;
         }
     }
-    for (k = 0; k < 499; ++k) {
+    for (k = 0; k < 532; ++k) {
         ws->scratch[k] = (testbed_gearbox_real)0;
     }
 }

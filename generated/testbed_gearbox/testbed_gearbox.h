@@ -52,12 +52,12 @@ extern "C" {
 /* fjgen:cdef-begin */
 #define TESTBED_GEARBOX_NUM_JOINTS 1
 #define TESTBED_GEARBOX_MAX_MOVES 10
-#define TESTBED_GEARBOX_ITERATIONS 48
+#define TESTBED_GEARBOX_ITERATIONS 47
 #define TESTBED_GEARBOX_HAS_OBSERVER 0
 #define TESTBED_GEARBOX_JOINT_J1 0
 #define TESTBED_GEARBOX_J1_MOVES 10
 #define TESTBED_GEARBOX_J1_USES_TAU_D_DOT 1
-#define TESTBED_GEARBOX_J1_BUDGET 48
+#define TESTBED_GEARBOX_J1_BUDGET 47
 #define TESTBED_GEARBOX_STATUS_UNCONSTRAINED 0
 #define TESTBED_GEARBOX_STATUS_CONSTRAINED 1
 #define TESTBED_GEARBOX_STATUS_BAD_INPUT 2
@@ -85,10 +85,10 @@ typedef struct {
     int status[TESTBED_GEARBOX_NUM_JOINTS];                  /* TESTBED_GEARBOX_STATUS_* */
 } testbed_gearbox_output;
 
-/** All mutable state, owned by the caller (2036 bytes). */
+/** All mutable state, owned by the caller (2168 bytes). */
 typedef struct {
     testbed_gearbox_real u_warm[TESTBED_GEARBOX_NUM_JOINTS][TESTBED_GEARBOX_MAX_MOVES]; /* previous moves */
-    testbed_gearbox_real scratch[499];
+    testbed_gearbox_real scratch[532];
 } testbed_gearbox_workspace;
 
 /** Clear the workspace (warm starts to zero). Call before the first step. */

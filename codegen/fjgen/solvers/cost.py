@@ -173,20 +173,23 @@ STATE_PIECES = (
 
 #: The state-row active set (``fj_state_das``): Cortex-M4F instructions per multiply-add of each
 #: piece of work and per occurrence (:func:`state_macs`), fitted (non-negative least squares) to
-#: QEMU -icount counts of constrained testbed ticks, then scaled so that no calibration tick
-#: exceeds the estimate (firmware_sim/fit_state_cost.py, which prints the figures).
+#: QEMU -icount counts of 4,101 constrained testbed ticks (80 Nm on all ten steps and on steps
+#: 1-3, a 300 Nm/s rate bound on all steps; random, near-bound and closed-loop ticks), the step
+#: outside the solver (:data:`_M4_STEP`) taken off first, then scaled by 1.301 so that no
+#: calibration tick exceeds it (the fit then overestimates by at most 43 %).
+#: firmware_sim/fit_state_cost.py reruns the fit and prints this table.
 _M4_STATE = {
-    "pre": (6.0, 0.0),
-    "init": (8.0, 60.0),
-    "bscan": (8.0, 20.0),
-    "rscan": (12.0, 30.0),
-    "dir_bound": (10.0, 80.0),
-    "dir_row": (10.0, 80.0),
-    "add_bound": (10.0, 60.0),
-    "add_row": (8.0, 30.0),
-    "drop_bound": (10.0, 80.0),
-    "drop_row": (8.0, 30.0),
-    "refine": (10.0, 200.0),
+    "pre": (8.69, 0.00),
+    "init": (4.21, 0.00),
+    "bscan": (0.00, 0.00),
+    "rscan": (10.95, 0.00),
+    "dir_bound": (23.22, 42.52),
+    "dir_row": (8.93, 1636.03),
+    "add_bound": (5.83, 620.33),
+    "add_row": (24.31, 0.00),
+    "drop_bound": (9.53, 784.51),
+    "drop_row": (7.18, 33.76),
+    "refine": (0.00, 2770.40),
 }
 
 
