@@ -259,3 +259,38 @@ def test_state_rows_are_a_kind_of_their_own(tmp_path):
         text=True,
     )
     assert out.returncode != 0 and "(FJ_WITH_STATE_ROWS)" in out.stderr
+
+
+def test_many_active_rows_match_independent_solver():
+    """The rank-one updates of the rows' Schur inverse (a row joins, a row gives way, a bound
+    joins or leaves beside active rows) on the rate bound, where several rows hold at once: the
+    twin in double (bit for bit the C, test_step_matches_twin) within 1e-4 Nm of qpOASES with the
+    slack written out, with every kind of update seen beside at least one active row."""
+    data = bounded("double", tau=None, tau_dot=(-300.0, 300.0))
+    des = fjgen.design(fjgen.load_config(data))
+    jd = des.joints[0]
+    t = jd.tables
+    seen: set[str] = set()
+    worst = 0.0
+    most_rows = 0
+    for row in draws(des, 120, 61):
+        x = row[0:2].astype(float)
+        xd = np.array([row[2], row[3] if jd.uses_tau_d_dot else 0.0])
+        lo, hi = twin.input_bounds(des.dtype, jd.config.tau_m_min, jd.config.tau_m_max, row[4])
+        unc = twin.affine(t.ux, t.ur, x, xd, t.natural)
+        if np.all((unc >= lo) & (unc <= hi)) and twin.state_rows_met(t, x, lo, hi, unc):
+            continue
+        g = twin.affine(t.gx, t.gr, x, xd, t.natural)
+        trace: list = []
+        u, _, _ = twin.state_das(replace(t, iterations=1000), lo, hi, unc, x, g, trace)
+        seen |= {kind for kind, _, _, k in trace if k > 0}
+        most_rows = max([most_rows] + [k for _, _, _, k in trace])
+        rows, rhs, scales, w, rho = soft_problem(jd, x, float(lo), float(hi))
+        m = jd.moves
+        u_ref, _ = reference.solve_soft_qp(
+            jd.H, jd.G_x @ x + jd.G_r @ xd, np.full(m, float(lo)), np.full(m, float(hi)), rows, rhs, scales, w, rho
+        )
+        worst = max(worst, abs(float(u[0]) - float(u_ref[0])))
+    assert {"add_row", "drop_row", "add_bound", "drop_bound"} <= seen, seen
+    assert most_rows >= 3
+    assert worst <= TARGET["double"], worst
