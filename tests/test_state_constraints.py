@@ -287,9 +287,9 @@ def test_many_active_rows_match_independent_solver():
         most_rows = max([most_rows] + [k for _, _, _, k in trace])
         rows, rhs, scales, w, rho = soft_problem(jd, x, float(lo), float(hi))
         m = jd.moves
-        u_ref, _ = reference.solve_soft_qp(
-            jd.H, jd.G_x @ x + jd.G_r @ xd, np.full(m, float(lo)), np.full(m, float(hi)), rows, rhs, scales, w, rho
-        )
+        gv = jd.G_x @ x + jd.G_r @ xd
+        box = (np.full(m, float(lo)), np.full(m, float(hi)))
+        u_ref, _ = reference.solve_soft_qp(jd.H, gv, *box, rows, rhs, scales, w, rho)
         worst = max(worst, abs(float(u[0]) - float(u_ref[0])))
     assert {"add_row", "drop_row", "add_bound", "drop_bound"} <= seen, seen
     assert most_rows >= 3
