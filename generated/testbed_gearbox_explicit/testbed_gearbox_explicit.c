@@ -1374,7 +1374,7 @@ static const testbed_gearbox_explicit_real testbed_gearbox_explicit_j1_hinv[25] 
 static const fj_joint_f32 testbed_gearbox_explicit_joints[TESTBED_GEARBOX_EXPLICIT_NUM_JOINTS] = {
     {
         .n_moves = 5,
-        .iterations = 19,
+        .iterations = 18,
         .natural_reference = 1,
         .uses_tau_d_dot = 1,
         .warm_start = 0,
@@ -1429,7 +1429,7 @@ void testbed_gearbox_explicit_init(testbed_gearbox_explicit_workspace *ws)
             ws->u_warm[i][k] = (testbed_gearbox_explicit_real)0;
         }
     }
-    for (k = 0; k < 171; ++k) {
+    for (k = 0; k < 189; ++k) {
         ws->scratch[k] = (testbed_gearbox_explicit_real)0;
     }
 }

@@ -52,12 +52,12 @@ extern "C" {
 /* fjgen:cdef-begin */
 #define TESTBED_GEARBOX_EXPLICIT_NUM_JOINTS 1
 #define TESTBED_GEARBOX_EXPLICIT_MAX_MOVES 5
-#define TESTBED_GEARBOX_EXPLICIT_ITERATIONS 19
+#define TESTBED_GEARBOX_EXPLICIT_ITERATIONS 18
 #define TESTBED_GEARBOX_EXPLICIT_HAS_OBSERVER 0
 #define TESTBED_GEARBOX_EXPLICIT_JOINT_J1 0
 #define TESTBED_GEARBOX_EXPLICIT_J1_MOVES 5
 #define TESTBED_GEARBOX_EXPLICIT_J1_USES_TAU_D_DOT 1
-#define TESTBED_GEARBOX_EXPLICIT_J1_BUDGET 19
+#define TESTBED_GEARBOX_EXPLICIT_J1_BUDGET 18
 #define TESTBED_GEARBOX_EXPLICIT_J1_TREE_DEPTH 13
 #define TESTBED_GEARBOX_EXPLICIT_STATUS_UNCONSTRAINED 0
 #define TESTBED_GEARBOX_EXPLICIT_STATUS_CONSTRAINED 1
@@ -86,10 +86,10 @@ typedef struct {
     int status[TESTBED_GEARBOX_EXPLICIT_NUM_JOINTS];                  /* TESTBED_GEARBOX_EXPLICIT_STATUS_* */
 } testbed_gearbox_explicit_output;
 
-/** All mutable state, owned by the caller (704 bytes). */
+/** All mutable state, owned by the caller (776 bytes). */
 typedef struct {
     testbed_gearbox_explicit_real u_warm[TESTBED_GEARBOX_EXPLICIT_NUM_JOINTS][TESTBED_GEARBOX_EXPLICIT_MAX_MOVES]; /* previous moves */
-    testbed_gearbox_explicit_real scratch[171];
+    testbed_gearbox_explicit_real scratch[189];
 } testbed_gearbox_explicit_workspace;
 
 /** Clear the workspace (warm starts to zero). Call before the first step. */
