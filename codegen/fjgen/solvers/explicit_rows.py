@@ -173,12 +173,12 @@ def problems(
 
 
 def qp_solve(
-    w: np.ndarray, g: np.ndarray, c: np.ndarray, d: np.ndarray, tol: float = 1e-11
+    winv: np.ndarray, g: np.ndarray, c: np.ndarray, d: np.ndarray, tol: float = 1e-11
 ) -> tuple[np.ndarray, tuple[int, ...]] | None:
-    """``argmin 1/2 z' W z + g' z`` s.t. ``C z <= d`` by the dual method of Goldfarb and Idnani
-    in double precision, with the working set at the optimum; None when the set is empty. The
-    exploration's oracle (its answers are checked by the regions built from them)."""
-    winv = np.linalg.inv(w)
+    """``argmin 1/2 z' W z + g' z`` s.t. ``C z <= d`` (``winv`` = W^-1) by the dual method of
+    Goldfarb and Idnani in double precision, with the working set at the optimum; None when the
+    set is empty. The exploration's oracle (its answers are checked by the regions built from
+    them)."""
     z = -winv @ g
     act: list[int] = []
     lam: list[float] = []
@@ -401,7 +401,7 @@ class _RowExplorer(xp._Explorer):
 
     def signs_at(self, phi: np.ndarray) -> tuple[int, ...]:
         prob = self.prob
-        out = qp_solve(prob.w, self.gphi @ phi + prob.g0, prob.c, prob.d0 + self.dphi @ phi)
+        out = qp_solve(self.winv, self.gphi @ phi + prob.g0, prob.c, prob.d0 + self.dphi @ phi)
         if out is None:
             return (-1,)
         return out[1]
@@ -644,7 +644,10 @@ def outside_starts(hard: RowPartition) -> list[np.ndarray]:
     return starts
 
 
-_CACHE: dict[str, tuple[LawPartition, xp.Tree] | Exception] = {}
+#: Complete laws per problem (a complete partition does not depend on the caps it was found
+#: under), and failures per problem and caps.
+_DONE: dict[str, tuple[LawPartition, xp.Tree]] = {}
+_FAILED: dict[tuple[str, int, float], Exception] = {}
 
 
 def law_of(
@@ -661,28 +664,25 @@ def law_of(
         )
         + repr((hard.lo, hard.hi)).encode()
     ).hexdigest()
-    done = _CACHE.get(key)
-    if done is not None and not isinstance(done, Exception):
-        return done  # a complete partition does not depend on the caps it was found under
-    key += repr((max_regions, time_limit))
-    if key not in _CACHE:
-        if len(_CACHE) > 16:
-            _CACHE.clear()
-        try:
-            t0 = time.perf_counter()
-            basis = reduced_basis(hard)
-            start = np.zeros(hard.dim)
-            start[0] = 1e-3 * hard.scale[0]  # near rest: feasible
-            ph = explore(hard, [basis.T @ (start / hard.scale)], max_regions, time_limit, basis)
-            left = time_limit - (time.perf_counter() - t0)
-            ps = explore(soft, outside_starts(ph), max_regions, left, basis)
-            lp = assemble(ph, ps)
-            tree = xp.build_tree(lp.part, mirror=symmetric(hard), accept=accept(lp), balance=TREE_BALANCE)
-            _CACHE[key[:64]] = (lp, tree)
-            key = key[:64]
-        except (xp.ExplicitTooLarge, RuntimeError) as exc:
-            _CACHE[key] = exc
-    out = _CACHE[key]
-    if isinstance(out, Exception):
-        raise out
-    return out
+    if key in _DONE:
+        return _DONE[key]
+    if (key, max_regions, time_limit) in _FAILED:
+        raise _FAILED[(key, max_regions, time_limit)]
+    if len(_DONE) + len(_FAILED) > 16:
+        _DONE.clear()
+        _FAILED.clear()
+    try:
+        t0 = time.perf_counter()
+        basis = reduced_basis(hard)
+        start = np.zeros(hard.dim)
+        start[0] = 1e-3 * hard.scale[0]  # near rest: feasible
+        ph = explore(hard, [basis.T @ (start / hard.scale)], max_regions, time_limit, basis)
+        left = time_limit - (time.perf_counter() - t0)
+        ps = explore(soft, outside_starts(ph), max_regions, left, basis)
+        lp = assemble(ph, ps)
+        tree = xp.build_tree(lp.part, mirror=symmetric(hard), accept=accept(lp), balance=TREE_BALANCE)
+    except (xp.ExplicitTooLarge, RuntimeError) as exc:
+        _FAILED[(key, max_regions, time_limit)] = exc
+        raise
+    _DONE[key] = (lp, tree)
+    return lp, tree
