@@ -6,9 +6,11 @@
     fjgen tune --config joint.yaml (--gains K_tau=V,D_tau=V | --bandwidth-hz F --damping Z) -o tuned.yaml
     fjgen sweep --config joint.yaml --vary KEY=SPEC ... --out DIR (see fjgen/sweep.py)
 
-Exit status 0 on success, 2 for a bad config or an output folder it will not touch (one line on
-stderr, never a traceback), 3 when ``fjgen tune`` cannot reach the requested gains, 1 for an
-unexpected internal error.
+Exit status 0 on success; 2 for a bad config or an output folder it will not touch (one line on
+stderr, never a traceback), and with ``--strict`` for any warning (closed-loop checks, units,
+solver accuracy; nothing is written); 3 when ``fjgen tune`` cannot reach the requested gains, or
+when a ``fjgen simulate`` run leaves its bounds (a state that is not finite, or |q| reaching
+10 x max(1 rad, |q_d|): one line on stderr after the summary); 1 for an unexpected internal error.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from . import __version__
 from .config import ConfigError, load_config
 from .design import Design, design
 from .emit import OutputError, generate_design
+from .loop import loop_warnings, unit_warnings
 from .solvers.analysis import ACCURACY_TARGET
 
 #: First-move accuracy the fixed budget should reach (the solver issue's targets) [Nm].
@@ -72,7 +75,8 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def design_warnings(des: Design) -> list[str]:
-    """Consequences of a numerically poor design, one line each."""
+    """Consequences of a numerically poor design, one line each; then the closed-loop checks of
+    the unconstrained law (:func:`fjgen.loop.loop_warnings`)."""
     target = ACCURACY_TARGET[des.config.precision]
     out = []
     limit = CONDITION_LIMIT[des.config.precision]
@@ -97,7 +101,7 @@ def design_warnings(des: Design) -> list[str]:
                     else "; raise solver.iterations"
                 )
             )
-    return out
+    return out + loop_warnings(des.config)
 
 
 def _simulate_parser() -> argparse.ArgumentParser:
@@ -167,7 +171,7 @@ def simulate_main(argv: list[str]) -> int:
         return 2
     from .sim import simulate
     from .sim.closed_loop import print_progress
-    from .sim.metrics import metrics
+    from .sim.metrics import STATIC_FRACTION, metrics, runaway, static_window, torque_summary
 
     long_run = (args.duration or (cfg.simulation.duration if cfg.simulation else 1.0)) >= 1.0
     tr = simulate(
@@ -192,8 +196,32 @@ def simulate_main(argv: list[str]) -> int:
             return 2
     for key, value in metrics(tr).items():
         print(f"{key}: {value:.6g}" if isinstance(value, float) else f"{key}: {value}")
+    contact = cfg.simulation.contact if cfg.simulation is not None and args.scenario == "contact" else None
+    window = static_window(tr, (contact.rise_time, contact.release_time) if contact is not None else None)
+    where = (
+        "the hold at the base torque before the release"
+        if contact is not None and window[1] == contact.release_time
+        else "the run"
+    )
+    for j, name in enumerate(tr.joint_names):
+        ts = torque_summary(tr, j, window)
+        print(
+            f"joint {name}: peak joint torque {ts['tau_peak']:.6g} Nm, static error "
+            f"{ts['static_error']:.6g} Nm (mean of tau - tau_d over t in [{window[0]:.4g}, "
+            f"{window[1]:.4g}) s, the last {100 * STATIC_FRACTION:g} % of {where}), largest tracking error "
+            f"{ts['tracking_error_max']:.6g} Nm (max |tau - tau_d|)"
+        )
     if faults:
         _print_fault_responses(cfg, args, tr, faults)
+    left = [f"joint {name}: {why}" for j, name in enumerate(tr.joint_names) if (why := runaway(tr, j))]
+    if left:
+        print(
+            "fjgen: error: the run left its bounds, the closed loop is unstable or runs away ("
+            + "; ".join(left)
+            + "); see the closed-loop table of report.md",
+            file=sys.stderr,
+        )
+        return 3
     return 0
 
 
@@ -474,10 +502,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(args_list)
     try:
         cfg = load_config(args.config)
+        level = "error" if args.strict else "warning"
+        warnings = unit_warnings(cfg)  # before the design, which takes a while
+        for w in warnings:
+            print(f"fjgen: {level}: {w}", file=sys.stderr)
+        if warnings and args.strict:
+            return 2
         des = design(cfg)
         warnings = design_warnings(des)
         for w in warnings:
-            print(f"fjgen: {'error' if args.strict else 'warning'}: {w}", file=sys.stderr)
+            print(f"fjgen: {level}: {w}", file=sys.stderr)
         if warnings and args.strict:
             return 2
         outdir = Path(args.output) if args.output else Path("generated") / cfg.name

@@ -21,6 +21,7 @@ import numpy as np
 from . import __version__
 from .config import SafetySettings
 from .design import Design, JointDesign
+from .loop import analyse
 from .resources import resource_dir
 from .solvers.analysis import ACCURACY_TARGET
 from .solvers.cost import MODEL_MARGIN_PERCENT, multiply_adds
@@ -275,8 +276,9 @@ def report_data(design: Design) -> dict[str, Any]:
     """The content of ``report.json``."""
     cfg = design.config
     sizes = _sizes(design)
+    loops = analyse(cfg)
     joints = []
-    for jd in design.joints:
+    for jd, cl in zip(design.joints, loops, strict=True):
         jc = jd.config
         acc = jd.accuracy
         joints.append(
@@ -330,6 +332,7 @@ def report_data(design: Design) -> dict[str, Any]:
                 },
                 "const_bytes": sum(t.nbytes(design.dtype.itemsize) for t in _tables("x", jd).values()),
                 "multiply_adds": _macs(design, jd),
+                "closed_loop": cl.as_dict(),
             }
         )
     return {
@@ -376,6 +379,7 @@ def _template_context(design: Design) -> dict[str, Any]:
     cfg = design.config
     prefix = cfg.name
     joints = []
+    loops = analyse(cfg)
     for idx, jd in enumerate(design.joints):
         tabs = _tables(prefix, jd)
         joints.append(
@@ -421,6 +425,8 @@ def _template_context(design: Design) -> dict[str, Any]:
                 "state": _state_summary(jd),
                 "safety": jd.config.safety,
                 "fallback_text": fallback_text(jd.config.safety, cfg.control_period),
+                "closed_loop": loops[idx].table(),
+                "loop_warnings": loops[idx].warnings(),
             }
         )
     suffix = "f32" if cfg.precision == "float" else "f64"
