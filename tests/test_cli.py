@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -47,6 +48,10 @@ def test_generates_example(tmp_path):
         assert key in j, key
     assert report["workspace_bytes"] > 0 and report["const_table_bytes"] > 0
     assert "## Joint 0: `j1`" in (tmp_path / "out" / "report.md").read_text()
+    # the testbed's loop passes every closed-loop check: no warning, the table in report.md
+    assert "warning" not in proc.stderr, proc.stderr
+    assert j["closed_loop"]["warnings"] == [] and j["closed_loop"]["stable"]
+    assert "| static gain tau/tau_d at rest |" in (tmp_path / "out" / "report.md").read_text()
 
 
 def _error(tmp_path, data, *extra):
@@ -140,6 +145,81 @@ def test_strict_turns_accuracy_warning_into_error(tmp_path):
     assert proc.returncode == 0 and "warning" in proc.stderr and "first-move error" in proc.stderr
     proc = run("--config", str(write(tmp_path, data)), "-o", str(tmp_path / "s"), "--strict")
     assert proc.returncode == 2 and not (tmp_path / "s").exists()
+
+
+def _sea(tmp_path: Path, **joint) -> Path:
+    """Issue 20's datasheet series-elastic joint with the testbed example's weights."""
+    data = example_dict("testbed")
+    data.update(name="sea", precision="double", control_rate_hz=4000)
+    data["solver"] = {"method": "fast_gradient", "iterations": 50}
+    data["joints"] = [
+        {"name": "sea", "motor_inertia": 0.15, "stiffness": 1200.0, "link_inertia": 0.8, "tau_m_max": 40.0}
+        | joint
+    ]
+    return write(tmp_path, data)
+
+
+def test_closed_loop_warning_and_strict(tmp_path):
+    """The SEA joint's law inverts a constant torque command: a one-line warning naming the joint
+    and the static gain, in report.md too; --strict makes it an error, exit 2, nothing written."""
+    cfg = _sea(tmp_path)
+    proc = run("--config", str(cfg), "-o", str(tmp_path / "w"))
+    assert proc.returncode == 0, proc.stderr
+    (line,) = [ln for ln in proc.stderr.splitlines() if "static gain" in ln]
+    assert line.startswith("fjgen: warning: joints[0] (sea): ") and "-0.769" in line and "offset_free" in line
+    md = (tmp_path / "w" / "report.md").read_text()
+    assert "| static gain tau/tau_d at rest | -0.7692 |" in md and "- warning: joints[0] (sea)" in md
+    proc = run("--config", str(cfg), "-o", str(tmp_path / "s"), "--strict")
+    assert proc.returncode == 2 and not (tmp_path / "s").exists()
+    assert proc.stderr.startswith("fjgen: error: joints[0] (sea): ") and "-0.769" in proc.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cfg.yaml", "w"]
+
+
+def test_unit_warning_and_strict(tmp_path):
+    """Stiffness in Nm/deg: a one-line warning naming the slip; --strict stops before the design."""
+    cfg = _sea(tmp_path, stiffness=1200.0 / 57.3, motor_inertia=1.5)
+    proc = run("--config", str(cfg), "-o", str(tmp_path / "s"), "--strict")
+    assert proc.returncode == 2 and not (tmp_path / "s").exists(), proc.stderr
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("fjgen: error: joints[0] (sea): natural frequency")
+    assert "Nm/deg" in lines[0]
+
+
+def test_simulate_exits_3_when_the_run_leaves_its_bounds(tmp_path):
+    """The SEA joint's step runs away (its torque loop inverts the outer loop's command): the
+    summary and the torque line print, then one error line, exit 3."""
+    proc = run("simulate", "--config", str(_sea(tmp_path)), "--workdir", str(tmp_path / "b"))
+    assert proc.returncode == 3, proc.stdout + proc.stderr
+    err = proc.stderr.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("fjgen: error: the run left its bounds"), proc.stderr
+    assert "joint sea: q reached -19.3 rad" in err[0]
+    assert "bounded: False" in proc.stdout and "final_q: -19.3" in proc.stdout
+    (summary,) = [ln for ln in proc.stdout.splitlines() if ln.startswith("joint sea: ")]
+    for what in ("peak joint torque", "static error", "largest tracking error"):
+        assert what in summary
+
+
+def test_simulate_torque_summary_against_the_trajectory(tmp_path):
+    """The printed peak torque, static error (mean of e over the last 10 % of the run) and largest
+    tracking error are those of the run's CSV (to its 10 digits)."""
+    import numpy as np
+
+    csv = tmp_path / "run.csv"
+    args = ("--config", str(EXAMPLES / "testbed.yaml"), "--duration", "0.2", "--workdir", str(tmp_path / "b"))
+    proc = run("simulate", *args, "--csv", str(csv))
+    assert proc.returncode == 0, proc.stderr
+    data = np.loadtxt(csv, delimiter=",", skiprows=1)
+    header = csv.read_text().splitlines()[0].split(",")
+    tau, e, t = (data[:, header.index(k)] for k in ("tau", "e", "t"))
+    (line,) = [ln for ln in proc.stdout.splitlines() if ln.startswith("joint j1: ")]
+    pattern = r"peak joint torque (\S+) Nm, static error (\S+) Nm .*largest tracking error (\S+) Nm"
+    found = re.search(pattern, line)
+    assert found, line
+    peak, static, largest = (float(v) for v in found.groups())
+    assert peak == pytest.approx(tau[np.argmax(np.abs(tau))], rel=1e-5)
+    assert static == pytest.approx(e[t >= 0.18 - 1e-9].mean(), rel=1e-5, abs=1e-9)
+    assert largest == pytest.approx(np.abs(e).max(), rel=1e-5)
+    assert "over t in [0.18, 0.2) s, the last 10 % of the run" in line
 
 
 # ---- the rest of the config cases of the input-validation issue -----------------------------

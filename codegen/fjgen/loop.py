@@ -88,8 +88,11 @@ NATURAL_FREQUENCY_HZ = (1.0, 1000.0)
 INERTIA_RATIO = (1e-3, 1e4)
 
 
-def _inf_json(x: float) -> float | str:
-    """A float for report.json: infinities as the strings "inf" and "-inf" (JSON has none)."""
+def _inf_json(x: float) -> float | str | None:
+    """A float for report.json: infinities as the strings "inf" and "-inf", NaN as null (JSON has
+    neither)."""
+    if math.isnan(x):
+        return None
     if math.isinf(x):
         return "inf" if x > 0 else "-inf"
     return x
@@ -171,16 +174,17 @@ class ClosedLoop:
         return w
 
     def as_dict(self) -> dict[str, Any]:
-        """``report.json`` ``joints[i].closed_loop``: infinite margins are the strings "inf"/"-inf";
-        ``bandwidth_hz`` and the ranges are null where undefined (unstable loop, no -3 dB point
-        below Nyquist); a range end equal to ``range_searched`` means "at least"."""
+        """``report.json`` ``joints[i].closed_loop``: infinite values (margins without a crossover)
+        are the strings "inf"/"-inf"; ``bandwidth_hz`` and the ranges are null where undefined
+        (unstable loop, no -3 dB point below Nyquist), ``static_gain`` where a pole sits at z = 1;
+        a range end equal to ``range_searched`` means "at least"."""
         return {
             "model": "unconstrained law, locked link, ZOH at the control period, one tick of delay"
             + (", disturbance observer" if self.observer else ""),
             "stable": self.stable,
             "spectral_radius": self.spectral_radius,
-            "static_gain": self.static_gain,
-            "damping": self.damping,
+            "static_gain": _inf_json(self.static_gain),
+            "damping": _inf_json(self.damping),
             "bandwidth_hz": self.bandwidth_hz,
             "gain_margin_db": _inf_json(self.gain_margin_db),
             "phase_margin_deg": _inf_json(self.phase_margin_deg),
@@ -335,7 +339,12 @@ def _crossings(f: Any, theta: np.ndarray, values: np.ndarray) -> list[float]:
     out = []
     s = np.sign(values)
     for i in np.flatnonzero(s[:-1] * s[1:] < 0):
-        out.append(float(scipy.optimize.brentq(f, theta[i], theta[i + 1], xtol=1e-15, rtol=1e-13)))
+        lo, hi = float(theta[i]), float(theta[i + 1])
+        f_lo, f_hi = f(lo), f(hi)
+        if f_lo == 0.0 or f_hi == 0.0:
+            out.append(lo if f_lo == 0.0 else hi)
+        elif (f_lo < 0) != (f_hi < 0):  # else a sign change within rounding: no crossing
+            out.append(float(scipy.optimize.brentq(f, lo, hi, xtol=1e-15, rtol=1e-13)))
     out += [float(t) for t in theta[s == 0]]
     return out
 
@@ -365,7 +374,7 @@ def margins(
     crit = []
     for t in _crossings(phase, theta, (n_ * np.conj(d_)).imag) + [0.0, math.pi]:
         n1, d1 = _at1(tf1, t)
-        if abs(d1) <= 1e-9 * abs(n1):  # the undamped plant pole: |L| -> inf, k -> 0
+        if abs(d1) <= 1e-9 * abs(n1) or d1 == 0:  # the undamped plant pole: |L| -> inf, k -> 0
             continue
         val = n1 / d1
         if val.real < 0:
@@ -393,7 +402,8 @@ def margins(
     pm = math.inf
     for t in _crossings(gain, theta, np.abs(n_) ** 2 - np.abs(d_) ** 2):
         n1, d1 = _at1(tf1, t)
-        pm = min(pm, abs(math.degrees(cmath.phase(-n1 / d1))))
+        if d1 != 0:  # (|N| = |D| = 0 only where rounding swamps both)
+            pm = min(pm, abs(math.degrees(cmath.phase(-n1 / d1))))
     if not stable and math.isfinite(pm):
         pm = -pm
     return gm, pm
@@ -490,7 +500,11 @@ def analyse_joint(joint: JointConfig, index: int, control_period: float, observe
         below = np.flatnonzero(mag2 < 0)
         if below.size:
             i = int(below[0])
-            t = float(theta[0]) if i == 0 else float(scipy.optimize.brentq(rel, theta[i - 1], theta[i]))
+            t = float(theta[0])
+            if i > 0 and rel(float(theta[i - 1])) > 0 > rel(float(theta[i])):
+                t = float(scipy.optimize.brentq(rel, theta[i - 1], theta[i]))
+            elif i > 0:
+                t = float(theta[i])
             bandwidth = t / ts / (2 * math.pi)
     gm, pm = margins(a, b, c, w_n * ts, stable)
     return ClosedLoop(
