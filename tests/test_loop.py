@@ -333,6 +333,23 @@ def test_unstable_loop_warns_once_with_negative_margins():
     assert "unstable" in msg and f"{cl.spectral_radius:.4g}" in msg
 
 
+@pytest.mark.parametrize("name", ["sea_10000", "unstable"])
+def test_the_remedy_named_helps(name):
+    """The SEA joint with K = 10000 is short of gain (k_tau < 0), the unstable paper_sim variant
+    too fast for its tick of delay: the change each warning names (q_tau four times larger, or
+    four times smaller) raises both margins, the opposite change lowers them."""
+    data = CASES[name]
+    cl = loop.analyse(fjgen.load_config(data))[0]
+    more = "raise the bandwidth" in cl.remedy
+    assert more == (name == "sea_10000") and any(cl.remedy in w for w in cl.warnings())
+    for factor, better in ((4.0, more), (0.25, not more)):
+        changed = json.loads(json.dumps(data))
+        changed["mpc"]["q_tau"] *= factor
+        new = loop.analyse(fjgen.load_config(changed))[0]
+        assert (new.gain_margin_db > cl.gain_margin_db) == better, (factor, new.gain_margin_db)
+        assert (new.phase_margin_deg > cl.phase_margin_deg) == better, (factor, new.phase_margin_deg)
+
+
 def test_margin_and_range_warnings():
     """The SEA joint with K = 10000, B = 0.5 fails the margins too; a ClosedLoop narrowed by hand
     fails the range check (the interval must contain 0.75..1.25)."""

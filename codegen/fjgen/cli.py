@@ -63,7 +63,12 @@ def _parser() -> argparse.ArgumentParser:
         help="output folder (default: generated/<name>); replaced atomically",
     )
     p.add_argument("--force", action="store_true", help="replace an output folder that holds other files")
-    p.add_argument("--strict", action="store_true", help="treat design warnings as errors")
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="treat every warning (closed-loop checks, units, solver accuracy) as an error: exit 2, "
+        "nothing written",
+    )
     p.add_argument(
         "--measure-target",
         action="store_true",

@@ -73,6 +73,9 @@ MIN_GAIN_MARGIN_DB = 6.0
 MIN_PHASE_MARGIN_DEG = 30.0
 #: The stable factor range of K and of B must contain this interval (plus or minus 25 % of nominal).
 REQUIRED_RANGE = (0.75, 1.25)
+#: Below this k_tau a failing loop is short of gain (raise the bandwidth), above it too fast for the
+#: sampling and the delay (lower it): with k_tau = 1 an MNR law holds half of a constant command.
+LOW_GAIN_K_TAU = 1.0
 #: Factor range searched for the stable K and B ranges, and grid points per decade.
 RANGE_SEARCH = (0.01, 100.0)
 RANGE_GRID = 16
@@ -116,6 +119,7 @@ class ClosedLoop:
     stable_k_range: tuple[float, float] | None
     stable_b_range: tuple[float, float] | None
     natural_frequency_hz: float  #: sqrt(K/B) / 2 pi of the nominal plant
+    k_tau: float  #: the law's torque gain (first entry of K_x)
 
     @property
     def stable(self) -> bool:
@@ -131,6 +135,19 @@ class ClosedLoop:
             complex(-math.inf, 0.0) if z == 0 else cmath.log(z) / self.control_period for z in self.poles
         )
 
+    @property
+    def remedy(self) -> str:
+        """What to change when the loop is unstable or short of margin or damping. A law with
+        ``k_tau`` below :data:`LOW_GAIN_K_TAU` is short of loop gain (with ``k_tau < 0`` it feeds
+        the torque back positively at low frequency): more gain helps. Otherwise the law is too
+        fast for the sampling and the tick of delay: less gain helps."""
+        if self.k_tau < LOW_GAIN_K_TAU:
+            return (
+                f"k_tau = {self.k_tau:.3g} is below {LOW_GAIN_K_TAU:g}: raise the bandwidth (larger q_tau/r "
+                "or a shorter prediction_dt), or use mpc.offset_free: true"
+            )
+        return "lower the bandwidth (smaller q_tau/r or a longer prediction_dt)"
+
     def warnings(self) -> list[str]:
         """The checks this loop fails, one line each, naming the joint, the number and what to change."""
         w = []
@@ -138,7 +155,7 @@ class ClosedLoop:
             return [
                 f"{self.label}: the linear torque loop of the unconstrained law (one tick of delay at "
                 f"{1 / self.control_period:g} Hz) is unstable (spectral radius {self.spectral_radius:.4g}): "
-                "lower the bandwidth (smaller q_tau/r or a longer prediction_dt) or raise q_tau_dot"
+                + self.remedy
             ]
         if self.static_gain < MIN_STATIC_GAIN:
             what = "inverts" if self.static_gain < 0 else "holds only part of"
@@ -150,26 +167,25 @@ class ClosedLoop:
         if self.damping < MIN_DAMPING:
             w.append(
                 f"{self.label}: the torque loop is nearly unstable: damping ratio {self.damping:.3g} (below "
-                f"{MIN_DAMPING:g}): raise q_tau_dot or lower the bandwidth (smaller q_tau/r)"
+                f"{MIN_DAMPING:g}): {self.remedy}"
             )
         if self.gain_margin_db < MIN_GAIN_MARGIN_DB:
             w.append(
                 f"{self.label}: gain margin {self.gain_margin_db:.3g} dB at the plant input (below "
-                f"{MIN_GAIN_MARGIN_DB:g} dB): lower the bandwidth (smaller q_tau/r) or raise q_tau_dot"
+                f"{MIN_GAIN_MARGIN_DB:g} dB): {self.remedy}"
             )
         if self.phase_margin_deg < MIN_PHASE_MARGIN_DEG:
             w.append(
                 f"{self.label}: phase margin {self.phase_margin_deg:.3g} deg at the plant input (below "
-                f"{MIN_PHASE_MARGIN_DEG:g} deg, one tick of delay included): raise q_tau_dot or lower "
-                "the bandwidth (smaller q_tau/r)"
+                f"{MIN_PHASE_MARGIN_DEG:g} deg, one tick of delay included): {self.remedy}"
             )
         lo, hi = REQUIRED_RANGE
         for name, rng in (("K", self.stable_k_range), ("B", self.stable_b_range)):
             if rng is not None and not (rng[0] <= lo and rng[1] >= hi):
                 w.append(
                     f"{self.label}: the loop stays stable only for {name} within {_range_text(rng)} of "
-                    f"nominal (required: {lo:g}..{hi:g}x, i.e. +-25 %): measure {name} more exactly or "
-                    "lower the bandwidth (smaller q_tau/r)"
+                    f"nominal (required: {lo:g}..{hi:g}x, i.e. +-25 %): measure {name} more exactly, or "
+                    + self.remedy
                 )
         return w
 
@@ -522,6 +538,7 @@ def analyse_joint(joint: JointConfig, index: int, control_period: float, observe
         stable_k_range=stable_range(k_x, k_c, joint, ts, observer_gain, "K"),
         stable_b_range=stable_range(k_x, k_c, joint, ts, observer_gain, "B"),
         natural_frequency_hz=w_n / (2 * math.pi),
+        k_tau=float(k_x[0]),
     )
 
 
