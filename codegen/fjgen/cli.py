@@ -114,7 +114,11 @@ def _simulate_parser() -> argparse.ArgumentParser:
     from .sim.closed_loop import ENGINES
 
     p = argparse.ArgumentParser(
-        prog="fjgen simulate", description="Run the generated controller in closed loop."
+        prog="fjgen simulate",
+        description="Run the generated controller in closed loop.",
+        epilog="Prints the metrics of joint 0, then per joint the peak joint torque, the static error and "
+        "the largest tracking error. Exit status 0; 2 for bad input; 3 when the run leaves its bounds "
+        "(a state that is not finite, or |q| reaching 10 x max(1 rad, |q_d|)), with one line on stderr.",
     )
     p.add_argument("--config", required=True, metavar="FILE")
     p.add_argument("--scenario", choices=SCENARIOS, default="step")

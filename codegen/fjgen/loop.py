@@ -120,6 +120,7 @@ class ClosedLoop:
     stable_b_range: tuple[float, float] | None
     natural_frequency_hz: float  #: sqrt(K/B) / 2 pi of the nominal plant
     k_tau: float  #: the law's torque gain (first entry of K_x)
+    offset_free: bool = False  #: the joint's law already has zero static error (``mpc.offset_free``)
 
     @property
     def stable(self) -> bool:
@@ -144,7 +145,7 @@ class ClosedLoop:
         if self.k_tau < LOW_GAIN_K_TAU:
             return (
                 f"k_tau = {self.k_tau:.3g} is below {LOW_GAIN_K_TAU:g}: raise the bandwidth (larger q_tau/r "
-                "or a shorter prediction_dt), or use mpc.offset_free: true"
+                "or a shorter prediction_dt)" + ("" if self.offset_free else ", or use mpc.offset_free: true")
             )
         return "lower the bandwidth (smaller q_tau/r or a longer prediction_dt)"
 
@@ -539,6 +540,7 @@ def analyse_joint(joint: JointConfig, index: int, control_period: float, observe
         stable_b_range=stable_range(k_x, k_c, joint, ts, observer_gain, "B"),
         natural_frequency_hz=w_n / (2 * math.pi),
         k_tau=float(k_x[0]),
+        offset_free=bool(getattr(joint.mpc, "offset_free", False)),
     )
 
 
