@@ -386,6 +386,16 @@ def test_report_json_stays_valid_with_infinite_margins():
     assert got["stable_k_range"] is None and got["bandwidth_hz"] is None and not got["stable"]
 
 
+def test_extreme_numbers_give_a_warning_not_an_exception():
+    """K/B = 1e600 overflows the discretisation: the analysis says so in a warning."""
+    data = sea(1e300, 1e-300)
+    cl = loop.analyse(fjgen.load_config(data))[0]
+    (msg,) = cl.warnings()
+    assert cl.failure is not None and "could not be analysed" in msg and "joints[0] (sea)" in msg
+    json.dumps(cl.as_dict(), allow_nan=False)
+    assert dict(cl.table())  # report.md still renders
+
+
 # --------------------------------------------------------------------------------------------
 # plausibility of units
 

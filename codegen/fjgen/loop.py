@@ -121,6 +121,7 @@ class ClosedLoop:
     natural_frequency_hz: float  #: sqrt(K/B) / 2 pi of the nominal plant
     k_tau: float  #: the law's torque gain (first entry of K_x)
     offset_free: bool = False  #: the joint's law already has zero static error (``mpc.offset_free``)
+    failure: str | None = None  #: why the analysis could not be done (non-finite numbers), or None
 
     @property
     def stable(self) -> bool:
@@ -152,6 +153,11 @@ class ClosedLoop:
     def warnings(self) -> list[str]:
         """The checks this loop fails, one line each, naming the joint, the number and what to change."""
         w = []
+        if self.failure is not None:
+            return [
+                f"{self.label}: the closed loop of the unconstrained law could not be analysed "
+                f"({self.failure}): check the joint's numbers and weights"
+            ]
         if not self.stable:
             return [
                 f"{self.label}: the linear torque loop of the unconstrained law (one tick of delay at "
@@ -199,7 +205,8 @@ class ClosedLoop:
             "model": "unconstrained law, locked link, ZOH at the control period, one tick of delay"
             + (", disturbance observer" if self.observer else ""),
             "stable": self.stable,
-            "spectral_radius": self.spectral_radius,
+            "failure": self.failure,
+            "spectral_radius": _inf_json(self.spectral_radius),
             "static_gain": _inf_json(self.static_gain),
             "damping": _inf_json(self.damping),
             "bandwidth_hz": self.bandwidth_hz,
@@ -271,7 +278,8 @@ def plant_zoh(motor_inertia: float, stiffness: float, ts: float) -> tuple[np.nda
     """ZOH of ``B K^-1 tau'' + tau = tau_m`` at ``ts``: closed form of eqs. (7)-(8)."""
     w = math.sqrt(stiffness / motor_inertia)
     c, s = math.cos(w * ts), math.sin(w * ts)
-    return np.array([[c, s / w], [-w * s, c]]), np.array([1.0 - c, w * s])
+    s_w = s / w if w > 0 else ts  # sin(w ts) / w -> ts as w -> 0
+    return np.array([[c, s_w], [-w * s, c]]), np.array([1.0 - c, w * s])
 
 
 def loop_matrices(
@@ -394,7 +402,7 @@ def margins(
         if abs(d1) <= 1e-9 * abs(n1) or d1 == 0:  # the undamped plant pole: |L| -> inf, k -> 0
             continue
         val = n1 / d1
-        if val.real < 0:
+        if val.real < 0 and math.isfinite(-1.0 / val.real):
             crit.append(-1.0 / val.real)
     crit = sorted(set(crit))
     if stable:
@@ -448,7 +456,9 @@ def stable_range(
         w = np.sqrt(k_true / b_true) * np.ones_like(factors)
         cw, sw = np.cos(w * ts), np.sin(w * ts)
         mats = np.repeat(base[None], len(factors), axis=0)
-        mats[:, 0, 0], mats[:, 0, 1], mats[:, 0, 2] = cw, sw / w, 1.0 - cw
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s_w = np.where(w > 0, sw / w, ts)
+        mats[:, 0, 0], mats[:, 0, 1], mats[:, 0, 2] = cw, s_w, 1.0 - cw
         mats[:, 1, 0], mats[:, 1, 1], mats[:, 1, 2] = -w * sw, cw, w * sw
         if observer_gain > 0:
             p = observer_gain * joint.motor_inertia / k_true  # r_k's coefficient of tau'_k
@@ -477,7 +487,23 @@ def stable_range(
 
 
 def analyse_joint(joint: JointConfig, index: int, control_period: float, observer_gain: float) -> ClosedLoop:
-    """Closed-loop figures of one joint's unconstrained law (module docstring)."""
+    """Closed-loop figures of one joint's unconstrained law (module docstring). Numbers so extreme
+    that the analysis overflows give a :class:`ClosedLoop` whose ``failure`` says so (a warning)."""
+    try:
+        with np.errstate(all="ignore"):
+            return _analyse_joint(joint, index, control_period, observer_gain)
+    except (ArithmeticError, ValueError, np.linalg.LinAlgError) as exc:
+        nan = math.nan
+        return ClosedLoop(
+            joint=joint.name, index=index, control_period=control_period, observer=observer_gain > 0,
+            poles=(), spectral_radius=nan, static_gain=nan, damping=nan, bandwidth_hz=None,
+            gain_margin_db=nan, phase_margin_deg=nan, stable_k_range=None, stable_b_range=None,
+            natural_frequency_hz=math.sqrt(joint.stiffness / joint.motor_inertia) / (2 * math.pi),
+            k_tau=nan, failure=str(exc).splitlines()[0] if str(exc) else type(exc).__name__,
+        )
+
+
+def _analyse_joint(joint: JointConfig, index: int, control_period: float, observer_gain: float) -> ClosedLoop:
     law = unconstrained_law(joint)
     k_x, k_c = np.asarray(law.K_x, float), np.asarray(law.K_c, float)
     ts = control_period
