@@ -50,6 +50,15 @@ What is computed
   radius of ``A_cl`` stays below 1; searched over ``[1/100, 100]`` (a log grid of
   :data:`RANGE_GRID` points per decade outward from 1, then bisection); an end of the search
   means "at least". None when the loop is unstable at nominal.
+
+Numerics: the frequency responses are ratios of the characteristic polynomials
+(``det(zI - A - b c) = det(zI - A) (1 - G)``), sampled on a log grid in [1e-6, pi] (plus a cluster
+at the plant resonance, where the undamped plant puts the loop's poles on the unit circle); sign
+changes of ``Im(N conj(D))`` (phase crossings) and ``|N|^2 - |D|^2`` (gain crossovers), which have
+no poles, are refined by Brent's method. Numbers so extreme that this overflows give ``failure``
+and a warning instead of figures. ``tests/test_loop.py`` checks every figure against a loop built
+independently (scipy's ZOH, eigenvalues, gain scaling until the spectral radius crosses 1, a
+dense frequency grid) and a step of the generated controller's twin.
 """
 
 from __future__ import annotations
