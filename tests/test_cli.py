@@ -183,6 +183,9 @@ def test_unit_warning_and_strict(tmp_path):
     lines = proc.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith("fjgen: error: joints[0] (sea): natural frequency")
     assert "Nm/deg" in lines[0]
+    proc = run("--config", str(cfg), "-o", str(tmp_path / "w"))
+    assert proc.returncode == 0 and (tmp_path / "w" / "report.md").is_file(), proc.stderr
+    assert proc.stderr.startswith("fjgen: warning: joints[0] (sea): natural frequency")
 
 
 def test_simulate_exits_3_when_the_run_leaves_its_bounds(tmp_path):

@@ -512,13 +512,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         cfg = load_config(args.config)
         level = "error" if args.strict else "warning"
-        warnings = unit_warnings(cfg)  # before the design, which takes a while
-        for w in warnings:
-            print(f"fjgen: {level}: {w}", file=sys.stderr)
-        if warnings and args.strict:
+        units = unit_warnings(cfg)
+        if units and args.strict:  # before the design, which takes a while
+            for w in units:
+                print(f"fjgen: error: {w}", file=sys.stderr)
             return 2
-        des = design(cfg)
-        warnings = design_warnings(des)
+        des = design(cfg)  # (a design error stays the only line on stderr)
+        warnings = units + design_warnings(des)
         for w in warnings:
             print(f"fjgen: {level}: {w}", file=sys.stderr)
         if warnings and args.strict:
