@@ -305,6 +305,13 @@ def _tune_requests(args: argparse.Namespace, cfg: Any) -> dict[str, Any]:
     for name in args.joint or ():
         if name not in names:
             raise ConfigError("--joint", f"unknown joint {name!r}; joints: {', '.join(names)}")
+    for joint in cfg.joints:
+        if joint.mpc.design is not None and (not args.joint or joint.name in args.joint):
+            raise ConfigError(
+                "--config",
+                f"joint {joint.name!r} takes its weights from mpc.design (or the default design); change its "
+                "bandwidth_hz and damping there, or give weights to tune",
+            )
     if args.joint and len(set(args.joint)) != len(args.joint):
         raise ConfigError("--joint", "a joint is named twice")
     if args.gains and args.bandwidth_hz is not None:
@@ -371,7 +378,13 @@ def tune_main(argv: list[str]) -> int:
         if joint.name in requests:
             results.append(
                 tune.tune_joint(
-                    joint, requests[joint.name], cfg.control_period, args.tolerance, args.keep_horizon, note
+                    joint,
+                    requests[joint.name],
+                    cfg.control_period,
+                    args.tolerance,
+                    args.keep_horizon,
+                    note,
+                    offset_free_where_needed=True,
                 )
             )
     failed = [r for r in results if not r.reached]
@@ -389,6 +402,13 @@ def tune_main(argv: list[str]) -> int:
             print(
                 f"fjgen: warning: {r.joint.name}: the tuned H has condition number {r.condition_number:.3g} "
                 f"(limit {limit:g} in {cfg.precision}); the solver may lose accuracy",
+                file=sys.stderr,
+            )
+        if r.joint.mpc.offset_free and not r.original.mpc.offset_free:
+            print(
+                f"fjgen: note: {r.joint.name}: offset_free: true written, since the paper's formulation with "
+                f"these gains holds only {tune.paper_static_gain(r.joint):.0%} of a constant tau_d (the "
+                "offset-free variant has the same error dynamics and holds all of it; SPEC section 12)",
                 file=sys.stderr,
             )
         if r.joint.mpc.reference == "mcr" and r.original.mpc.q_tau_dot == 0 < r.joint.mpc.q_tau_dot:
@@ -474,6 +494,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(args_list)
     try:
         cfg = load_config(args.config)
+        if not args.quiet:
+            for joint in cfg.joints:
+                if joint.mpc.design is not None:
+                    print(f"fjgen: {joint.name}: {joint.mpc.design.note}")
         des = design(cfg)
         warnings = design_warnings(des)
         for w in warnings:

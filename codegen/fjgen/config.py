@@ -71,6 +71,22 @@ class StateConstraints:
 
 
 @dataclass(frozen=True)
+class DesignRequest:
+    """Closed-loop behaviour a joint's weights are designed for (``mpc.design``; issue 20).
+
+    The torque-error dynamics ``e'' + D_tau e' + K_tau e = 0`` of the unconstrained law with natural
+    frequency ``2 pi bandwidth_hz`` and damping ratio ``damping`` (the equivalent convention of SPEC
+    section 5); ``fjgen.tune.resolve_design`` finds the prediction step, the weights and, where
+    needed, the horizon whose law has them.
+    """
+
+    bandwidth_hz: float  #: natural frequency of the torque-error dynamics [Hz]
+    damping: float  #: damping ratio of the torque-error dynamics
+    origin: str = "config"  #: "config" (written as mpc.design) or "default" (no weights given)
+    note: str = ""  #: what the resolution chose and why (report.md), filled in by the resolution
+
+
+@dataclass(frozen=True)
 class MpcSettings:
     """MPC design of one joint (paper section 3)."""
 
@@ -83,6 +99,10 @@ class MpcSettings:
     r: float  #: input weight R [1/(Nm)^2]
     #: bounds on the predicted torque and rate (``mpc.constraints``); None: only the input box
     constraints: StateConstraints | None = None
+    #: weigh the input's deviation from the steady-state input (SPEC section 12, ``mpc.offset_free``)
+    offset_free: bool = False
+    #: the closed-loop request the weights were designed for (``mpc.design``); None: weights as written
+    design: DesignRequest | None = None
 
     @property
     def moves(self) -> int:
@@ -219,6 +239,12 @@ class Config:
             joint.pop("plant")
             if joint["mpc"]["constraints"] is None:  # configs without state bounds hash as before them
                 joint["mpc"].pop("constraints")
+            if not joint["mpc"]["offset_free"]:  # the paper's formulation hashes as before the variant
+                joint["mpc"].pop("offset_free")
+            if joint["mpc"]["design"] is None:  # weights as written hash as before design requests
+                joint["mpc"].pop("design")
+            else:  # the note is derived from the request, not part of it
+                joint["mpc"]["design"].pop("note")
             if joint["safety"] == asdict(SafetySettings()):  # the default policy hashes as before it existed
                 joint.pop("safety")
         return data
@@ -383,7 +409,19 @@ _MPC_KEYS = (
     "q_tau_dot",
     "r",
     "constraints",
+    "offset_free",
+    "design",
 )
+_DESIGN_KEYS = ("bandwidth_hz", "damping")
+#: Damping ratio of the default design (a joint with neither weights nor ``mpc.design``).
+DEFAULT_DESIGN_DAMPING = 0.9
+#: Bandwidth of the default design in multiples of the joint's natural frequency sqrt(K/B) ...
+DEFAULT_DESIGN_BANDWIDTH_RATIO = 2.0
+#: ... and at most this share of the control rate, so sampling and the computation delay stay small.
+DEFAULT_DESIGN_RATE_SHARE = 1.0 / 40.0
+#: Prediction horizon and input weight of a design request that does not give them.
+DEFAULT_DESIGN_HORIZON = 10
+DEFAULT_DESIGN_R = 1.0e-3
 _CONSTRAINT_KEYS = ("tau", "tau_dot", "steps", "weight")
 _SOLVER_KEYS = ("iterations", "warm_start", "method", "max_table_bytes")
 _JOINT_KEYS = (
@@ -415,21 +453,39 @@ def _mpc(
     where: str,
     control_period: float,
     constraints: tuple[Mapping[str, Any], Mapping[str, str]] | None = None,
+    natural_hz: float = 1.0,
 ) -> MpcSettings:
     """The MPC settings of one joint; ``constraints`` is the merged ``constraints`` mapping and,
-    per key, where it was written (see :func:`_merge_constraints`)."""
+    per key, where it was written (see :func:`_merge_constraints`); ``natural_hz`` is the joint's
+    sqrt(K/B) / (2 pi), the scale of its default design.
+
+    A joint with ``mpc.design``, or with none of ``prediction_dt``, ``q_tau``, ``q_tau_dot`` and ``r``,
+    gets a :class:`DesignRequest` and provisional weights that :func:`fjgen.tune.resolve_design`
+    replaces (:func:`config_from_mapping` calls it)."""
     reference = merged.get("reference", _MPC_DEFAULTS["reference"])
     if reference not in ("mcr", "mnr"):
         raise ConfigError(_join(where, "reference"), f"must be 'mcr' or 'mnr', got {_describe(reference)}")
-    dt = _number(_require(merged, "prediction_dt", where), _join(where, "prediction_dt"), positive=True)
+    request = _design_request(merged, where, control_period, natural_hz)
+    # designed weights default to the offset-free variant (SPEC section 12), written ones to the paper's
+    offset_free = merged.get("offset_free", request is not None)
+    if not isinstance(offset_free, bool):
+        raise ConfigError(_join(where, "offset_free"), f"must be true or false, got {_describe(offset_free)}")
+    if request is not None:
+        # provisional values, the search's start: T near the requested time constant
+        dt = max(control_period, 0.6 / (2.0 * math.pi * request.bandwidth_hz))
+    else:
+        dt = _number(_require(merged, "prediction_dt", where), _join(where, "prediction_dt"), positive=True)
     if dt < control_period * (1.0 - 1e-12):
         raise ConfigError(
             _join(where, "prediction_dt"),
             f"must be >= the control period 1/control_rate_hz = {control_period:.6g} s, got {dt!r}",
         )
-    horizon = _integer(
-        _require(merged, "horizon", where), _join(where, "horizon"), 1, MAX_HORIZON, _memory_cost
-    )
+    if "horizon" in merged or request is None:
+        horizon = _integer(
+            _require(merged, "horizon", where), _join(where, "horizon"), 1, MAX_HORIZON, _memory_cost
+        )
+    else:
+        horizon = DEFAULT_DESIGN_HORIZON
     if "blocking" in merged and "moves" in merged:
         raise ConfigError(_join(where, "blocking"), "give either 'moves' or 'blocking', not both")
     if "blocking" in merged:
@@ -450,15 +506,62 @@ def _mpc(
         if horizon % moves:
             raise ConfigError(key, f"horizon = {horizon} must be a multiple of moves, got {moves}")
         blocking = (horizon // moves,) * moves
-    q_tau = _number(_require(merged, "q_tau", where), _join(where, "q_tau"), nonnegative=True)
-    q_tau_dot = _number(
-        merged.get("q_tau_dot", _MPC_DEFAULTS["q_tau_dot"]), _join(where, "q_tau_dot"), nonnegative=True
-    )
-    if q_tau == 0.0 and q_tau_dot == 0.0:
-        raise ConfigError(_join(where, "q_tau"), "q_tau and q_tau_dot must not both be 0")
-    r = _number(_require(merged, "r", where), _join(where, "r"), positive=True)
+    if request is not None:
+        r = _number(merged.get("r", DEFAULT_DESIGN_R), _join(where, "r"), positive=True)
+        q_tau, q_tau_dot = 1e5 * r, 1e5 * r * dt * dt
+    else:
+        q_tau = _number(_require(merged, "q_tau", where), _join(where, "q_tau"), nonnegative=True)
+        q_tau_dot = _number(
+            merged.get("q_tau_dot", _MPC_DEFAULTS["q_tau_dot"]), _join(where, "q_tau_dot"), nonnegative=True
+        )
+        if q_tau == 0.0 and q_tau_dot == 0.0:
+            raise ConfigError(_join(where, "q_tau"), "q_tau and q_tau_dot must not both be 0")
+        r = _number(_require(merged, "r", where), _join(where, "r"), positive=True)
     bounds = None if constraints is None else _state_constraints(*constraints, horizon)
-    return MpcSettings(str(reference), dt, horizon, blocking, q_tau, q_tau_dot, r, bounds)
+    return MpcSettings(
+        str(reference), dt, horizon, blocking, q_tau, q_tau_dot, r, bounds, offset_free, request
+    )
+
+
+def default_design(natural_hz: float, control_period: float) -> DesignRequest:
+    """The design of a joint that gives neither weights nor ``mpc.design``: a torque loop at
+    :data:`DEFAULT_DESIGN_BANDWIDTH_RATIO` times its natural frequency (at most
+    :data:`DEFAULT_DESIGN_RATE_SHARE` of the control rate) with damping :data:`DEFAULT_DESIGN_DAMPING`."""
+    bandwidth = min(DEFAULT_DESIGN_BANDWIDTH_RATIO * natural_hz, DEFAULT_DESIGN_RATE_SHARE / control_period)
+    return DesignRequest(float(f"{bandwidth:.4g}"), DEFAULT_DESIGN_DAMPING, "default")
+
+
+def _design_request(
+    merged: Mapping[str, Any], where: str, control_period: float, natural_hz: float
+) -> DesignRequest | None:
+    """``mpc.design`` of one joint, the default design when no weight is given, or None."""
+    weights = [k for k in ("prediction_dt", "q_tau", "q_tau_dot") if k in merged]
+    raw = merged.get("design")
+    if raw is None:
+        if weights or "r" in merged:
+            return None
+        return default_design(natural_hz, control_period)
+    key = _join(where, "design")
+    if weights:
+        raise ConfigError(
+            key,
+            f"sets prediction_dt, q_tau and q_tau_dot from the joint; drop {', '.join(weights)} "
+            "or drop design (design: null in a joint opts out of a shared one)",
+        )
+    dm = _mapping(raw, key)
+    _check_keys(dm, _DESIGN_KEYS, key)
+    bandwidth = _number(_require(dm, "bandwidth_hz", key), _join(key, "bandwidth_hz"), positive=True)
+    nyquist = 0.5 / control_period
+    if bandwidth > 0.1 * nyquist:
+        raise ConfigError(
+            _join(key, "bandwidth_hz"),
+            f"must be below a tenth of the Nyquist rate ({0.1 * nyquist:.4g} Hz at control_rate_hz "
+            f"{1 / control_period:g}), got {bandwidth!r}",
+        )
+    damping = _number(dm.get("damping", DEFAULT_DESIGN_DAMPING), _join(key, "damping"), positive=True)
+    if damping > 5.0:
+        raise ConfigError(_join(key, "damping"), f"must be in (0, 5], got {damping!r}")
+    return DesignRequest(bandwidth, damping, "config")
 
 
 def _merge_constraints(
@@ -662,7 +765,7 @@ def config_from_mapping(data: Any) -> Config:
             merged.pop("blocking", None)
         merged.update(override)
         origin = f"{where}.mpc" if override else "mpc"
-        mpc = _mpc(merged, origin, 1.0 / rate, bounds)
+        mpc = _mpc(merged, origin, 1.0 / rate, bounds, math.sqrt(k / b) / (2.0 * math.pi))
         plant = _plant(jm.get("plant"), f"{where}.plant", b, k, m)
         safety_own = _mapping(jm.get("safety", {}), f"{where}.safety")
         _check_keys(safety_own, _SAFETY_KEYS, f"{where}.safety")
@@ -670,7 +773,10 @@ def config_from_mapping(data: Any) -> Config:
         if safety_own.get("fallback") == "zero":  # a joint that opts out drops the shared hold settings
             safety_merged = dict(safety_own)
         safety = _safety(safety_merged, f"{where}.safety" if safety_own else "safety")
-        joints.append(JointConfig(jname, b, k, m, lo, hi, mpc, plant, safety))
+        joint = JointConfig(jname, b, k, m, lo, hi, mpc, plant, safety)
+        if mpc.design is not None:
+            joint = _resolve_design(joint, 1.0 / rate, f"{origin}.design")
+        joints.append(joint)
 
     bounded = [j for j in joints if j.mpc.constraints is not None]
     if method == "fast_gradient" and bounded:
@@ -703,6 +809,17 @@ def config_from_mapping(data: Any) -> Config:
         simulation,
         observer,
     )
+
+
+def _resolve_design(joint: JointConfig, control_period: float, where: str) -> JointConfig:
+    """The joint with the weights of its design request (``fjgen.tune.resolve_design``).
+
+    The search lives with ``fjgen tune`` (it inverts the generator's own eq. 23), which imports
+    this module; hence the import at call time, taken only by configs with a design request.
+    """
+    from .tune import resolve_design
+
+    return resolve_design(joint, control_period, where)
 
 
 def _plant(raw: Any, where: str, b: float, k: float, m: float) -> PlantSettings:

@@ -286,6 +286,14 @@ def report_data(design: Design) -> dict[str, Any]:
                 "prediction_dt": jc.mpc.prediction_dt,
                 "horizon": jc.mpc.horizon,
                 "blocking": list(jc.mpc.blocking),
+                "design": None
+                if jc.mpc.design is None
+                else {
+                    "bandwidth_hz": jc.mpc.design.bandwidth_hz,
+                    "damping": jc.mpc.design.damping,
+                    "origin": jc.mpc.design.origin,
+                    "note": jc.mpc.design.note,
+                },
                 "A_d": jd.A_d.tolist(),
                 "B_d": jd.B_d[:, 0].tolist(),
                 "H_eigenvalues": [float(jd.fgm.eigenvalues[0]), float(jd.fgm.eigenvalues[-1])],

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import functools
 import math
 import os
 import tempfile
@@ -37,7 +38,15 @@ import numpy as np
 import scipy.optimize
 import yaml
 
-from .config import MAX_HORIZON, MAX_MOVES, Config, ConfigError, JointConfig, MpcSettings, config_from_mapping
+from .config import (
+    MAX_HORIZON,
+    MAX_MOVES,
+    Config,
+    ConfigError,
+    JointConfig,
+    MpcSettings,
+    config_from_mapping,
+)
 from .config import _BoundedLoader as _Loader
 from .design import unconstrained_law
 
@@ -305,6 +314,7 @@ def tune_joint(
     tolerance: float = DEFAULT_TOLERANCE,
     keep_horizon: bool = False,
     progress: Callable[[str], None] | None = None,
+    offset_free_where_needed: bool = False,
 ) -> Result:
     """Weights, prediction step (and, where needed, horizon) of ``joint`` for ``target``.
 
@@ -316,6 +326,9 @@ def tune_joint(
     tolerance : largest relative error of each gain that counts as reached.
     keep_horizon : only the config's horizon and blocking (always so for a joint with
         ``mpc.constraints``, whose bounded steps refer to its horizon).
+    offset_free_where_needed : switch the tuned joint to the offset-free variant (SPEC section 12)
+        when the paper's formulation would hold less than :data:`STATIC_GAIN_MIN` of a constant
+        command (the equivalent gains, and so the error dynamics, stay those found).
 
     Returns the tuned joint if some candidate reaches ``target`` within ``tolerance``, else the
     nearest found (``reached`` False).
@@ -357,6 +370,9 @@ def tune_joint(
     assert nearest is not None
     fit = chosen if chosen is not None else nearest
     tuned = replace(joint, mpc=fit.mpc)
+    if offset_free_where_needed and not tuned.mpc.offset_free and paper_static_gain(tuned) < STATIC_GAIN_MIN:
+        # the same gains in the offset-free variant: identical error dynamics, static gain 1
+        tuned = replace(tuned, mpc=replace(tuned.mpc, offset_free=True))
     return Result(
         original=joint,
         joint=tuned,
@@ -367,6 +383,59 @@ def tune_joint(
         condition_number=float(np.linalg.cond(unconstrained_law(tuned).H)),
         horizons_tried=tuple(tried),
     )
+
+
+#: Static gain tau / tau_d at rest below which the paper's formulation fails the closed-loop checks.
+STATIC_GAIN_MIN = 0.5
+
+
+def paper_static_gain(joint: JointConfig) -> float:
+    """``tau / tau_d`` at rest of ``joint``'s weights in the paper's formulation (no offset-free
+    term): the locked torque model ``tau = u`` under ``u = -K_x x + K_c x_d`` with ``x = (tau, 0)``,
+    ``x_d = (tau_d, 0)``, so ``K_c[0] / (1 + k_tau)`` (SPEC section 12; MNR: ``k_tau / (1 + k_tau)``)."""
+    law = unconstrained_law(replace(joint, mpc=replace(joint.mpc, offset_free=False)))
+    k_tau = float(np.ravel(law.K_x)[0])
+    return float(np.ravel(law.K_c)[0]) / (1.0 + k_tau)
+
+
+@functools.lru_cache(maxsize=256)
+def resolve_design(joint: JointConfig, control_period: float, where: str) -> JointConfig:
+    """``joint`` with the prediction step, weights and (where needed) horizon of its design
+    request ``joint.mpc.design`` (issue 20: weights from the joint).
+
+    The request is a bandwidth and damping of the torque-error dynamics; :func:`tune_joint` finds
+    the law (eq. 23) with those equivalent gains (:func:`target_from_bandwidth`), keeping ``r``,
+    the reference model and the blocking pattern. The note on the request says what was chosen,
+    and how much of a constant command the paper's formulation would hold (offset-free or not,
+    as the config says; design requests default to offset-free). Raises ConfigError (key
+    ``where``) when nothing reaches the request.
+    """
+    req = joint.mpc.design
+    assert req is not None
+    target = target_from_bandwidth(req.bandwidth_hz, req.damping)
+    res = tune_joint(joint, target, control_period)
+    if not res.reached:
+        e_k, e_d = res.rel_errors
+        raise ConfigError(
+            where,
+            f"no prediction step, weights and horizon reach a torque loop of {req.bandwidth_hz:g} Hz with "
+            f"damping {req.damping:g} (nearest: gains off by {e_k:+.1e} and {e_d:+.1e}); lower bandwidth_hz "
+            "or raise the damping",
+        )
+    mpc = res.joint.mpc
+    static = paper_static_gain(res.joint)
+    origin = "mpc.design" if req.origin == "config" else "default design (no weights given)"
+    parts = [
+        f"{origin}: {req.bandwidth_hz:g} Hz, damping {req.damping:g} -> prediction_dt "
+        f"{mpc.prediction_dt:.4g} s, q_tau {mpc.q_tau:.4g}, q_tau_dot {mpc.q_tau_dot:.4g}, r {mpc.r:g}, "
+        f"horizon {mpc.horizon} ({mpc.moves} moves)"
+    ]
+    if mpc.offset_free:
+        parts.append(f"offset_free (the paper's formulation would hold {static:.0%} of a constant tau_d)")
+    else:
+        parts.append(f"the paper's formulation (holds {static:.0%} of a constant tau_d)")
+    note = "; ".join(parts)
+    return replace(res.joint, mpc=replace(mpc, design=replace(req, note=note)))
 
 
 #: How OpenBLAS builds name their thread-count functions: prefix, suffix (64-bit-integer builds).
@@ -575,7 +644,7 @@ def _config_edits(
         return ("joints", index, "mpc", key)
 
     edits: list[tuple[Path_, Any]] = []
-    for key in ("prediction_dt", "q_tau", "q_tau_dot"):
+    for key in ("prediction_dt", "q_tau", "q_tau_dot", "offset_free"):
         if getattr(new, key) != getattr(old, key):
             edits.append((place(key, (key,)), getattr(new, key)))
     if new.blocking != old.blocking:
