@@ -251,6 +251,18 @@ def test_stable_ranges_by_spectral_radius(case):
                 assert outside >= 1.0, (name, which, end)
 
 
+@pytest.mark.parametrize("observer", [0.0, 2 * math.pi * 40.0])
+def test_offset_free_law_has_static_gain_one(observer):
+    """The offset-free law u = tau_d - K_x (x - x_d) (SPEC section 12) is K_c = K_x + (1, 0) in
+    absolute coordinates: the same analysis gives a static gain of 1 (to 1e-12), nothing special."""
+    law = unconstrained_law(fjgen.load_config(sea()).joints[0])
+    k_c = np.asarray(law.K_x) + np.array([1.0, 0.0])
+    a, b, c, e = loop.loop_matrices(law.K_x, k_c, 0.15, 1200.0, 1 / 4000, observer)
+    n = len(e)
+    static = np.linalg.solve(np.eye(n) - (a + np.outer(b, c)), e)[0]
+    assert static == pytest.approx(1.0, abs=1e-12)
+
+
 def test_without_observer_k_and_b_ranges_mirror():
     """Without the observer only K/B enters the plant: the B range is the reciprocal K range."""
     cl = loop.analyse(fjgen.load_config(sea()))[0]

@@ -575,7 +575,7 @@ def _analyse_joint(joint: JointConfig, index: int, control_period: float, observ
         stable_b_range=stable_range(k_x, k_c, joint, ts, observer_gain, "B"),
         natural_frequency_hz=w_n / (2 * math.pi),
         k_tau=float(k_x[0]),
-        offset_free=bool(getattr(joint.mpc, "offset_free", False)),
+        offset_free=joint.mpc.offset_free,
     )
 
 
