@@ -427,6 +427,7 @@ def tune_main(argv: list[str]) -> int:
     failed = [r for r in results if not r.reached]
     for r in failed:
         print(f"fjgen: error: {_tune_unreached(r)}", file=sys.stderr)
+    failed += _tune_failing_checks(cfg, results)
     if failed:
         return 3
     text = Path(args.config).read_text(encoding="utf-8")
@@ -466,6 +467,47 @@ def tune_main(argv: list[str]) -> int:
     if not args.quiet:
         print(f"fjgen: wrote {out} ({len(results)} of {len(tuned.joints)} joints tuned)")
     return 0
+
+
+def _tune_failing_checks(cfg: Any, results: list[Any]) -> list[Any]:
+    """The reached results whose law fails the closed-loop checks (loop.py), each reported with
+    the nearest bandwidth request that passes; ``fjgen tune`` writes nothing then."""
+    from . import loop, tune
+
+    gain = 2.0 * math.pi * cfg.observer_bandwidth_hz if cfg.observer_bandwidth_hz else 0.0
+    index = {j.name: i for i, j in enumerate(cfg.joints)}
+
+    def analysed(joint: Any) -> Any:
+        return loop.analyse_joint(joint, index[joint.name], cfg.control_period, gain)
+
+    bad = []
+    for r in results:
+        if not r.reached:
+            continue
+        cl = analysed(r.joint)
+        found = cl.warnings()
+        if not found:
+            continue
+        bad.append(r)
+        near = tune.nearest_passing(
+            r.original,
+            r.target,
+            cfg.control_period,
+            lambda j: not analysed(j).warnings(),
+            +1 if cl.k_tau < loop.LOW_GAIN_K_TAU else -1,
+        )
+        hint = (
+            f"the nearest request that passes: --bandwidth-hz {near[0]:g} --damping {near[1]:g}"
+            if near is not None
+            else "no bandwidth within a factor "
+            f"{tune.NEAREST_STEP ** tune.NEAREST_TRIES:.3g} of the request passes"
+        )
+        print(
+            f"fjgen: error: {r.joint.name}: the gains are reached, but the tuned law fails "
+            f"{len(found)} closed-loop check(s), so nothing is written: {found[0]}; {hint}",
+            file=sys.stderr,
+        )
+    return bad
 
 
 def _tune_settings(r: Any) -> str:

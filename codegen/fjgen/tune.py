@@ -438,6 +438,66 @@ def resolve_design(joint: JointConfig, control_period: float, where: str) -> Joi
     return replace(res.joint, mpc=replace(mpc, design=replace(req, note=note)))
 
 
+#: Factor between the bandwidths :func:`nearest_passing` tries, and how many it tries each way.
+NEAREST_STEP, NEAREST_TRIES = 1.15, 16
+
+
+def equivalent_request(target: Target, joint: JointConfig) -> tuple[float, float]:
+    """``(bandwidth_hz, damping)`` of the torque-error dynamics ``e'' + D e' + K e = 0`` that
+    ``target`` asks for (its gains in the equivalent convention of SPEC section 5)."""
+    k_eq = target.k_tau + (joint.stiffness / joint.motor_inertia if target.convention == "table2" else 0.0)
+    if k_eq <= 0.0:
+        return math.nan, math.nan
+    w = math.sqrt(k_eq)
+    return w / (2.0 * math.pi), target.d_tau / (2.0 * w)
+
+
+def nearest_passing(
+    joint: JointConfig,
+    target: Target,
+    control_period: float,
+    passes: Callable[[JointConfig], bool],
+    direction: int,
+) -> tuple[float, float] | None:
+    """The request ``(bandwidth_hz, damping)`` nearest to ``target`` whose tuned law ``passes``
+    (the closed-loop checks): the target's own damping, bandwidths :data:`NEAREST_STEP` apart in
+    ``direction`` (+1 up: a law short of gain; -1 down: too fast for the sampling and the delay),
+    at most :data:`NEAREST_TRIES` steps (counted, not timed), each at the config's horizon; None
+    when even the last step fails."""
+    bandwidth, damping = equivalent_request(target, joint)
+    if not math.isfinite(bandwidth):  # K_tau at or below -(K/B): start from the joint's natural frequency
+        bandwidth = math.sqrt(joint.stiffness / joint.motor_inertia) / (2.0 * math.pi)
+        damping = 1.0 if not math.isfinite(damping) or damping <= 0 else damping
+    damping = min(max(damping, 0.05), 5.0)
+    nyquist = 0.5 / control_period
+    sign = 1 if direction > 0 else -1
+
+    def at(k: int) -> float:
+        return bandwidth * NEAREST_STEP ** (sign * k)
+
+    def ok(k: int) -> bool:
+        if at(k) >= 0.1 * nyquist:
+            return False
+        res = tune_joint(
+            joint, target_from_bandwidth(at(k), damping), control_period, keep_horizon=True,
+            offset_free_where_needed=True,
+        )
+        return res.reached and passes(res.joint)
+
+    # the checks fail at step 0 (the request); bisect for the first step that passes, taking the
+    # pass/fail boundary along one direction as single (log2 of NEAREST_TRIES tunings, not 16)
+    lo, hi = 0, NEAREST_TRIES
+    if not ok(hi):
+        return None
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if ok(mid):
+            hi = mid
+        else:
+            lo = mid
+    return float(f"{at(hi):.3g}"), float(f"{damping:.3g}")
+
+
 #: How OpenBLAS builds name their thread-count functions: prefix, suffix (64-bit-integer builds).
 _OPENBLAS_NAMES = (
     ("scipy_openblas_", "64_"),
