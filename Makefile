@@ -4,6 +4,9 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.fjgen-installed
 EXAMPLES := paper_sim testbed arm7 testbed_explicit testbed_gearbox testbed_gearbox_explicit
+#: The order `make generate` starts them in, longest first (two at a time: GENERATE_JOBS).
+GENERATE_ORDER := arm7 paper_sim testbed testbed_gearbox_explicit testbed_explicit testbed_gearbox
+GENERATE_JOBS ?= 2
 
 .PHONY: all run test generate fuzz firmware paper robustness bench lint clean
 FUZZ_SECONDS ?= 60
@@ -24,9 +27,11 @@ $(STAMP): pyproject.toml
 run: generate
 	@for n in $(EXAMPLES); do sed -n '1,12p' generated/$$n/report.md | grep -E '^(#|Generated|\| (constant|workspace))'; echo; done
 
-## generate: refresh the committed output in generated/ (a test compares it byte for byte)
+## generate: refresh the committed output in generated/ (a test compares it byte for byte), the
+## examples GENERATE_JOBS at a time; designs come from the cache (fjgen.cache) when unchanged
 generate: $(STAMP)
-	@for n in $(EXAMPLES); do $(VENV)/bin/fjgen --config examples/$$n.yaml -o generated/$$n --force || exit 1; done
+	@printf '%s\n' $(GENERATE_ORDER) | xargs -P $(GENERATE_JOBS) -I{} \
+	  $(VENV)/bin/fjgen --config examples/{}.yaml -o generated/{} --force
 
 ## test: lint (ruff, mypy), then all tests
 test: lint

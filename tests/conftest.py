@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import os
 import shutil
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -71,3 +72,13 @@ def require_tool(name: str) -> str:
         missing_system_tool(f"{name} is not installed; .ci/run installs it with apt-get")
     assert path is not None
     return path
+
+
+#: The design and build cache (fjgen.cache) of this test session only, never the user's: set at
+#: import, before any test is collected, and inherited by the fjgen processes the tests start.
+_CACHE_DIR = tempfile.mkdtemp(prefix="fjgen-test-cache-")
+os.environ["FJGEN_CACHE_DIR"] = _CACHE_DIR
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    shutil.rmtree(_CACHE_DIR, ignore_errors=True)

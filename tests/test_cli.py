@@ -316,3 +316,129 @@ def test_help_lists_every_subcommand():
     swp = run("sweep", "--help")
     assert swp.returncode == 0 and swp.stdout.startswith("usage: fjgen sweep")
     assert "the --vary grammar" in swp.stdout and "--scheduler ADDR" in swp.stdout
+
+
+def _quick(tmp_path: Path) -> Path:
+    """The testbed with a fixed fast-gradient budget: designed in a second."""
+    data = example_dict("testbed")
+    data["solver"] = {"method": "fast_gradient", "iterations": 30}
+    return write(tmp_path, data)
+
+
+def test_force_keeps_files_fjgen_did_not_write(tmp_path):
+    """--force replaces fjgen's own files and keeps the user's (content, mode, subfolders); the
+    refusal without it says so; a file of the user's with the name of one fjgen writes is refused
+    even with --force."""
+    import stat
+
+    cfg = str(_quick(tmp_path))
+    out = tmp_path / "out"
+    (out / "sub" / "deeper").mkdir(parents=True)
+    (out / "main.c").write_text("int main(void) { return 0; }\n")
+    (out / "main.c").chmod(0o750)
+    (out / "notes.txt").write_text("mine")
+    (out / "sub" / "deeper" / "x.bin").write_bytes(b"\x00\x01")
+    (out / "sub").chmod(0o700)
+
+    def mine() -> dict[str, tuple[bytes | None, int]]:
+        paths = [out / "main.c", out / "notes.txt", out / "sub", out / "sub" / "deeper" / "x.bin"]
+        return {
+            str(p.relative_to(out)): (p.read_bytes() if p.is_file() else None, stat.S_IMODE(p.stat().st_mode))
+            for p in paths
+        }
+
+    before = mine()
+    proc = run("--config", cfg, "-o", str(out))
+    assert proc.returncode == 2 and "--force" in proc.stderr and "keep these" in proc.stderr
+    assert mine() == before and len(list(out.iterdir())) == 3
+    for _ in range(2):  # into the folder, then over fjgen's own files there
+        proc = run("--config", cfg, "-o", str(out), "--force")
+        assert proc.returncode == 0, proc.stderr
+        assert mine() == before
+        listed = set((out / ".fjgen-manifest").read_text().split())
+        assert "testbed.c" in listed and not listed & {"main.c", "notes.txt", "sub"}
+        assert {p.name for p in out.iterdir()} == listed | {".fjgen-manifest", "main.c", "notes.txt", "sub"}
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out.")]
+    # a name clash: the user's report.md would be overwritten
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "report.md").write_text("my report")
+    proc = run("--config", cfg, "-o", str(other), "--force")
+    assert proc.returncode == 2 and "report.md" in proc.stderr and "would overwrite" in proc.stderr
+    assert [p.name for p in other.iterdir()] == ["report.md"]
+    assert (other / "report.md").read_text() == "my report"
+
+
+def test_every_refusal_comes_before_the_design(tmp_path, monkeypatch, capsys):
+    """A foreign output folder, a bad config and a missing --measure-target toolchain are refused
+    (exit 2, one line) before any design work: the design here fails if it is reached."""
+    from fjgen import cli, target
+
+    def no_design(*_: object, **__: object) -> None:
+        raise AssertionError("the design ran before the refusal")
+
+    monkeypatch.setattr(cli, "design", no_design)
+    cfg = str(_quick(tmp_path))
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    assert cli.main(["--config", cfg, "-o", str(out)]) == 2
+    assert "did not write (notes.txt)" in capsys.readouterr().err
+    (tmp_path / "bad.yaml").write_text("name: x\n")
+    assert cli.main(["--config", str(tmp_path / "bad.yaml"), "-o", str(tmp_path / "new")]) == 2
+    assert capsys.readouterr().err.startswith("fjgen: error: ")
+    monkeypatch.setattr(target, "missing_tools", lambda: ["qemu-system-arm"])
+    assert cli.main(["--config", cfg, "-o", str(tmp_path / "new"), "--measure-target"]) == 2
+    assert "--measure-target needs qemu-system-arm" in capsys.readouterr().err
+    assert cli.main(["simulate", "--config", cfg, "--csv", str(tmp_path / "no" / "such.csv")]) == 2
+    assert "--csv" in capsys.readouterr().err
+    assert not (tmp_path / "new").exists()
+    with pytest.raises(AssertionError, match="before the refusal"):  # the same calls do reach it
+        cli.main(["--config", cfg, "-o", str(tmp_path / "new")])
+
+
+def _arm_tools() -> None:
+    from conftest import missing_system_tool
+
+    from fjgen import target
+
+    missing = target.missing_tools()
+    if missing:
+        missing_system_tool(f"not run: {', '.join(missing)} missing; install with: {target.INSTALL_HINT}")
+
+
+def test_measure_target_with_a_relative_output(tmp_path):
+    """--measure-target with -o relative to the current directory (the compiler runs elsewhere)."""
+    _arm_tools()
+    cfg = _quick(tmp_path)
+    proc = run("--config", cfg.name, "-o", "rel/out", "--measure-target", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    fig = json.loads((tmp_path / "rel" / "out" / "report.json").read_text())["target_cortex_m4f"]
+    assert fig["max_tau_m_deviation_from_host"] == 0.0 and fig["flash_bytes"] > 0
+
+
+def test_failing_compiler_shows_its_own_messages(tmp_path, monkeypatch, capsys):
+    """A compiler failure: its own error lines, one per problem, after the tool and exit status
+    (not its command line). Host gcc on a file with two errors; then the target build through
+    the command line, with a flag that makes arm-none-eabi-gcc fail."""
+    from conftest import require_tool
+
+    from fjgen import cli, target
+
+    gcc = require_tool("gcc")
+    src = tmp_path / "bad.c"
+    src.write_text("int f(void) { return undeclared_a; }\nint g(void) { return undeclared_b; }\n")
+    with pytest.raises(target.ToolError) as info:
+        target._run([gcc, "-c", str(src), "-o", str(tmp_path / "bad.o")])
+    lines = info.value.problems()
+    assert lines[0] == "gcc failed (exit status 1):"
+    assert len(lines) == 3 and "undeclared_a" in lines[1] and "undeclared_b" in lines[2]
+    assert all("error" in ln for ln in lines[1:])
+
+    _arm_tools()
+    monkeypatch.setattr(target, "CFLAGS", [*target.CFLAGS, "-include", "no_such_header_fjgen.h"])
+    rc = cli.main(["--config", str(_quick(tmp_path)), "-o", str(tmp_path / "out"), "--measure-target", "-q"])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if not ln.startswith("fjgen: warning: ")]
+    assert rc == 1
+    assert err[0] == "fjgen: error: --measure-target: arm-none-eabi-gcc failed (exit status 1):"
+    assert len(err) >= 2 and all("no_such_header_fjgen.h" in ln and "error" in ln for ln in err[1:])

@@ -8,10 +8,16 @@ the controller's own precision.
 from __future__ import annotations
 
 import fcntl
+import functools
 import hashlib
 import importlib.util
+import os
 import re
+import shutil
+import subprocess
 import sys
+import sysconfig
+import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,8 +25,9 @@ from typing import Any
 
 import numpy as np
 
+from . import cache
 from .config import Config
-from .design import Design, controller_part, design
+from .design import Design, ProgressFn, controller_part, design
 from .emit import RUNTIME_SOURCE, render, write_files
 
 #: Flags for the host build: ISO C (no FMA contraction, so the numpy twin matches bit for bit).
@@ -175,14 +182,20 @@ def cdef_of(header_text: str) -> str:
     return match.group(1)
 
 
-def build_controller(config: Config, workdir: Path, compiler_args: tuple[str, ...] = ()) -> Controller:
+def build_controller(
+    config: Config,
+    workdir: Path,
+    compiler_args: tuple[str, ...] = (),
+    progress: ProgressFn | None = None,
+) -> Controller:
     """Generate ``config`` into ``workdir/src``, compile it with cffi and load it.
 
     Content-addressed: the module name carries a hash of the generated sources and compiler
-    arguments, and a build already in ``workdir`` (by this or another process) is loaded, not
-    compiled again.
+    arguments, and a build already in ``workdir`` (by this or another process) or in the disk
+    cache (:mod:`fjgen.cache`, with the compiler's identity in its key) is loaded, not compiled
+    again. ``progress`` is told about the design and the compilation.
     """
-    des = design(config)
+    des = design(config, progress)
     loaded = _LOADED.get((controller_part(config), compiler_args))
     if loaded is not None and loaded in sys.modules:  # neither render nor hash again
         return Controller(sys.modules[loaded], des)
@@ -199,16 +212,58 @@ def build_controller(config: Config, workdir: Path, compiler_args: tuple[str, ..
     _LOADED[(controller_part(config), compiler_args)] = modname
     if modname in sys.modules:
         return Controller(sys.modules[modname], des)
-    module = _load_once(
-        modname,
-        workdir,
-        lambda: _compile(config, files, modname, srcdir, workdir / f"build_{prefix}_{tag}", compiler_args),
-    )
-    return Controller(module, des)
+
+    def compile_module() -> str:
+        if progress is not None:
+            progress(f"{prefix}: compiling the controller")
+        return _compile(config, files, modname, srcdir, workdir / f"build_{prefix}_{tag}", compiler_args)
+
+    return Controller(_load_once(modname, workdir, compile_module), des)
+
+
+@functools.lru_cache(maxsize=8)
+def _compiler_version(cc: str) -> str:
+    try:
+        out = subprocess.run(
+            [*cc.split()[:1], "--version"], capture_output=True, text=True, timeout=30, check=False
+        ).stdout
+    except (OSError, subprocess.SubprocessError):
+        return ""
+    return out.splitlines()[0] if out else ""
+
+
+def compiler_identity() -> tuple[str, ...]:
+    """What a compiled module depends on besides its sources and flags: the C compiler (the
+    command setuptools runs, ``$CC`` or Python's, the first line of its ``--version``, and
+    ``$CFLAGS``), cffi's version, the Python ABI."""
+    import cffi
+
+    cc = os.environ.get("CC") or str(sysconfig.get_config_var("CC") or "cc")
+    suffix = str(sysconfig.get_config_var("EXT_SUFFIX") or "")
+    flags = os.environ.get("CFLAGS", "")
+    return (cc, _compiler_version(cc), flags, cffi.__version__, sys.version, suffix, sys.platform)
+
+
+def _from_cache(entry: Path | None, workdir: Path, modname: str) -> str | None:
+    """Copy a cached build of ``modname`` into ``workdir``; its path there, or None."""
+    if entry is None or not entry.is_file():
+        return None
+    target = workdir / f"{modname}{sysconfig.get_config_var('EXT_SUFFIX') or '.so'}"
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{modname}.", dir=workdir)
+        os.close(fd)
+        shutil.copyfile(entry, tmp)
+        os.chmod(tmp, 0o755)
+        os.replace(tmp, target)
+    except OSError:
+        return None
+    cache.touch(entry)
+    return str(target)
 
 
 def _load_once(modname: str, workdir: Path, compile_module: Callable[[], str]) -> Any:
-    """Load the extension ``modname`` from ``workdir``, compiling it first when it is not there.
+    """Load the extension ``modname`` from ``workdir``, compiling it first when it is neither
+    there nor in the disk cache (:mod:`fjgen.cache`; a fresh build is added to it).
 
     Built once per folder: processes sharing ``workdir`` (the workers of a sweep) load the first
     one's build; the lock keeps two of them from compiling into the same folder at once.
@@ -219,7 +274,13 @@ def _load_once(modname: str, workdir: Path, compile_module: Callable[[], str]) -
         fcntl.flock(lock, fcntl.LOCK_EX)
         built = ready.read_text() if ready.exists() else None
         if built is None or not Path(built).exists():
-            built = compile_module()
+            name = cache.key("build", modname, compiler_identity())
+            entry = cache.entry("build", name + str(sysconfig.get_config_var("EXT_SUFFIX") or ".so"))
+            built = _from_cache(entry, workdir, modname)
+            if built is None:
+                built = compile_module()
+                if entry is not None:
+                    cache.store_bytes(entry, Path(built))
             tmp = ready.with_suffix(".tmp")
             tmp.write_text(built)
             tmp.replace(ready)

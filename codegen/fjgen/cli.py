@@ -1,14 +1,24 @@
 """Stage 7: the ``fjgen`` command line.
 
-    fjgen [generate] --config joint.yaml [-o DIR] [--force] [--strict] [--measure-target]
+    fjgen [generate] --config joint.yaml [-o DIR] [--force] [--strict] [--measure-target] [-q]
+                     [--cache-dir DIR | --no-cache]
     fjgen simulate --config joint.yaml [--scenario S] [--controller C] [--faults FILE] [--csv FILE]
-                   [--plot PNG]
+                   [--plot PNG] [-q] [--cache-dir DIR | --no-cache]
     fjgen tune --config joint.yaml (--gains K_tau=V,D_tau=V | --bandwidth-hz F --damping Z) -o tuned.yaml
-    fjgen sweep --config joint.yaml --vary KEY=SPEC ... --out DIR (see fjgen/sweep.py)
+    fjgen sweep --config joint.yaml --vary KEY=SPEC ... --out DIR [--cache-dir DIR | --no-cache]
+                (see fjgen/sweep.py)
+
+Every check that can refuse (the config, the output folder, the toolchain of --measure-target, the
+folders of --csv and --plot) runs before the design work. ``--force`` replaces only the files of
+an earlier fjgen run (the folder's manifest lists them); any other file or folder stays as it
+was. The design and the host build are cached on disk (:mod:`fjgen.cache`: ``--cache-dir``,
+``--no-cache``, ``FJGEN_CACHE_DIR``); long steps report on stderr (:mod:`fjgen.progress`, silent
+with ``-q``). Relative paths are relative to the current directory.
 
 Exit status 0 on success, 2 for a bad config or an output folder it will not touch (one line on
 stderr, never a traceback), 3 when ``fjgen tune`` cannot reach the requested gains, 1 for an
-unexpected internal error.
+unexpected internal error or a failed --measure-target build (the compiler's own messages, one
+line each).
 """
 
 from __future__ import annotations
@@ -20,10 +30,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
-from . import __version__
+from . import __version__, cache
 from .config import ConfigError, load_config
 from .design import Design, design
-from .emit import OutputError, generate_design
+from .emit import OutputError, check_output, generate_design, output_names
+from .progress import Progress
 from .solvers.analysis import ACCURACY_TARGET
 
 #: First-move accuracy the fixed budget should reach (the solver issue's targets) [Nm].
@@ -59,7 +70,12 @@ def _parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="output folder (default: generated/<name>); replaced atomically",
     )
-    p.add_argument("--force", action="store_true", help="replace an output folder that holds other files")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="write into a folder that holds other files: fjgen's own files there (its manifest lists "
+        "them) are replaced, every other file and folder is kept",
+    )
     p.add_argument("--strict", action="store_true", help="treat design warnings as errors")
     p.add_argument(
         "--measure-target",
@@ -68,7 +84,26 @@ def _parser() -> argparse.ArgumentParser:
         "to report.md/json (needs arm-none-eabi-gcc, newlib, qemu-system-arm)",
     )
     p.add_argument("-q", "--quiet", action="store_true", help="print only warnings and errors")
+    add_cache_arguments(p)
     return p
+
+
+def add_cache_arguments(p: argparse.ArgumentParser) -> None:
+    """``--cache-dir DIR`` and ``--no-cache`` (see :mod:`fjgen.cache`)."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument(
+        "--cache-dir",
+        metavar="DIR",
+        help=f"cache of designs and builds (default: ${cache.ENV_DIR}, else $XDG_CACHE_HOME/fjgen, "
+        "i.e. ~/.cache/fjgen; at most $FJGEN_CACHE_MAX_BYTES bytes, default 1 GiB)",
+    )
+    g.add_argument("--no-cache", action="store_true", help="design and build afresh, cache nothing")
+
+
+def _check_writable_file(option: str, path: str | None) -> None:
+    """ConfigError when the file ``path`` of ``option`` cannot be created (no such folder)."""
+    if path is not None and not Path(path).absolute().parent.is_dir():
+        raise ConfigError(option, f"{Path(path).parent}: no such folder")
 
 
 def design_warnings(des: Design) -> list[str]:
@@ -143,11 +178,40 @@ def _simulate_parser() -> argparse.ArgumentParser:
         help="auto (default): the whole run in one C call; python: the tick loop in Python (the "
         "reference the C loop is tested against); c: the C loop only",
     )
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress on stderr")
+    add_cache_arguments(p)
     return p
 
 
 def simulate_main(argv: list[str]) -> int:
+    import tempfile
+
     args = _simulate_parser().parse_args(argv)
+    with (
+        cache.configured(args.cache_dir, args.no_cache),
+        Progress(enabled=not args.quiet) as progress,
+        tempfile.TemporaryDirectory(prefix="fjgen-sim-") as tmp,
+    ):
+        if args.workdir is None:
+            args.workdir = tmp
+        return _simulate_main(args, progress)
+
+
+def _prepare(cfg: Any, args: argparse.Namespace, progress: Progress) -> None:
+    """Design (and for the C backend build) the controller of a simulation up front, so its
+    long steps report progress; :func:`fjgen.sim.simulate` then finds both in this process."""
+    from .sweep import controller_config
+
+    cc = controller_config(cfg, args.controller)
+    design(cc or cfg, progress)
+    if cc is not None:
+        from .cffi_build import build_controller
+
+        build_controller(cc, Path(args.workdir), progress=progress)
+    progress.close()
+
+
+def _simulate_main(args: argparse.Namespace, progress: Progress) -> int:
     from .sim.faults import Fault, load_faults
 
     faults: tuple[Fault, ...] = ()
@@ -161,9 +225,16 @@ def simulate_main(argv: list[str]) -> int:
                     "--faults", f"faults are injected into the generated MPC, not {args.controller}"
                 )
             faults = load_faults(args.faults, cfg)
+        _check_writable_file("--csv", args.csv)
+        _check_writable_file("--plot", args.plot)
     except ConfigError as exc:
         where = f"{args.faults}: " if args.faults is not None and str(exc).startswith("faults") else ""
         print(f"fjgen: error: {where}{exc}", file=sys.stderr)
+        return 2
+    try:
+        _prepare(cfg, args, progress)
+    except ConfigError as exc:
+        print(f"fjgen: error: {exc}", file=sys.stderr)
         return 2
     from .sim import simulate
     from .sim.closed_loop import print_progress
@@ -457,7 +528,10 @@ def sweep_main(argv: list[str]) -> int:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sweep.add_arguments(p)
-    return sweep.main(p.parse_args(argv))
+    add_cache_arguments(p)
+    args = p.parse_args(argv)
+    with cache.configured(args.cache_dir, args.no_cache):
+        return sweep.main(args)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -472,15 +546,32 @@ def main(argv: Sequence[str] | None = None) -> int:
         args_list = args_list[1:]
     parser = _parser()
     args = parser.parse_args(args_list)
+    with cache.configured(args.cache_dir, args.no_cache), Progress(enabled=not args.quiet) as progress:
+        return _generate_main(args, progress)
+
+
+def _generate_main(args: argparse.Namespace, progress: Progress) -> int:
+    """``fjgen [generate]``: every refusal first, then the design, the files, the target run."""
+    from . import target
+
     try:
         cfg = load_config(args.config)
-        des = design(cfg)
+        outdir = Path(args.output) if args.output else Path("generated") / cfg.name
+        check_output(outdir, output_names(cfg), args.force)
+        missing = target.missing_tools() if args.measure_target else []
+        if missing:
+            print(
+                f"fjgen: error: --measure-target needs {', '.join(missing)}; install: {target.INSTALL_HINT}",
+                file=sys.stderr,
+            )
+            return 2
+        des = design(cfg, progress)
+        progress.close()
         warnings = design_warnings(des)
         for w in warnings:
             print(f"fjgen: {'error' if args.strict else 'warning'}: {w}", file=sys.stderr)
         if warnings and args.strict:
             return 2
-        outdir = Path(args.output) if args.output else Path("generated") / cfg.name
         paths = generate_design(des, outdir, force=args.force)
     except ConfigError as exc:
         print(f"fjgen: error: {exc}", file=sys.stderr)
@@ -491,21 +582,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.measure_target:
         import tempfile
 
-        from . import target
-
-        missing = target.missing_tools()
-        if missing:
-            print(
-                f"fjgen: error: --measure-target needs {', '.join(missing)}; install: {target.INSTALL_HINT}",
-                file=sys.stderr,
-            )
-            return 2
         with tempfile.TemporaryDirectory(prefix="fjgen-target-") as tmp:
             try:
+                progress("Cortex-M4F: building and running on QEMU")
                 r = target.add_to_report(cfg, outdir, Path(tmp))
+            except target.ToolError as exc:
+                progress.close()
+                for line in exc.problems():
+                    print(f"fjgen: error: --measure-target: {line}", file=sys.stderr)
+                return 1
             except RuntimeError as exc:
+                progress.close()
                 print(f"fjgen: error: {str(exc).splitlines()[0]}", file=sys.stderr)
                 return 1
+            progress.close()
         if not args.quiet:
             print(
                 f"fjgen: Cortex-M4F: {r.instr_max} instructions per step at most, flash {r.flash} B, "

@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-import functools
-from collections.abc import Mapping
-from dataclasses import dataclass, field, fields, is_dataclass, replace
+from collections import OrderedDict
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
 from types import MappingProxyType
 from typing import Any
 
 import numpy as np
 
-from . import model, qp
+from . import cache, model, qp
 from .config import Config, ConfigError, JointConfig, SafetySettings
 from .solvers import analysis, cost, explicit, explicit_rows, reference
 from .solvers import tables as tab
@@ -255,9 +255,19 @@ def state_law_problems(
     )
 
 
-def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDesign:
-    """Run stages 2-4 for one joint."""
+#: A callback that is told, in a few words, what a long computation is doing now
+#: (:class:`fjgen.progress.Progress` prints it on stderr).
+ProgressFn = Callable[[str], None]
+
+
+def design_joint(
+    joint: JointConfig, config: Config, dtype: np.dtype, progress: ProgressFn | None = None
+) -> JointDesign:
+    """Run stages 2-4 for one joint; ``progress`` is told each long step (the solver analysis,
+    the explicit law's partition and tree)."""
     mpc = joint.mpc
+    if progress is not None:
+        progress("solver analysis")
     law = unconstrained_law(joint)
     a_c, b_c, a_d, b_d = law.A_c, law.B_c, law.A_d, law.B_d
     f_x, f_u, p, qbar, h = law.F_x, law.F_u, law.P, law.Qbar, law.H
@@ -312,6 +322,7 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
                 par,
                 analysis.AUTO_MAX_REGIONS if auto else explicit.MAX_REGIONS,
                 float("inf") if auto else 120.0,
+                progress=progress,
             )
         except explicit.ExplicitTooLarge as exc:
             more = " (auto stops there; solver.method: explicit goes on)" if auto else ""
@@ -356,6 +367,7 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
                 soft,
                 analysis.AUTO_MAX_REGIONS if auto else explicit.MAX_REGIONS,
                 float("inf") if auto else explicit_rows.TIME_LIMIT,
+                progress=progress,
             )
         except explicit.ExplicitTooLarge as exc:
             more = " (auto stops there; solver.method: explicit goes on)" if auto else ""
@@ -414,19 +426,20 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
     )
 
 
-def design(config: Config) -> Design:
+def design(config: Config, progress: ProgressFn | None = None) -> Design:
     """Compute the numerics of every joint of a validated config.
 
     The offline solver analysis takes a second or more per joint, so designs are cached per
     controller (the config without its simulation and plant settings, which do not change the
-    generated code: a sweep over plant mismatch designs each controller once); their arrays are
-    read-only, so a cached design cannot be changed under another caller. ``design(c).config``
-    is ``c`` itself.
+    generated code: a sweep over plant mismatch designs each controller once): in this process,
+    and on disk (:mod:`fjgen.cache`) for the next one. Their arrays are read-only, so a cached
+    design cannot be changed under another caller. ``design(c).config`` is ``c`` itself.
+    ``progress`` is told each long step of a design that is computed (see :func:`design_joint`).
     """
     core = controller_part(config)
     # the fallback policy changes no numbers: configs that differ only in it share one design
     numerics = replace(core, joints=tuple(replace(j, safety=SafetySettings()) for j in core.joints))
-    out = _design(numerics)
+    out = _design(numerics, progress)
     if numerics != core:
         out = replace(
             out, joints=tuple(replace(jd, config=jc) for jd, jc in zip(out.joints, core.joints, strict=True))
@@ -439,16 +452,53 @@ def controller_part(config: Config) -> Config:
     return replace(config, simulation=None, joints=tuple(replace(j, plant=None) for j in config.joints))
 
 
-def _compute(config: Config) -> Design:
-    """The design of ``config`` computed afresh (``design.__wrapped__``: the cache bypassed)."""
+def _compute(config: Config, progress: ProgressFn | None = None) -> Design:
+    """The design of ``config`` computed afresh (``design.__wrapped__``: every cache bypassed)."""
     dtype = np.dtype(np.float32 if config.precision == "float" else np.float64)
-    out = Design(config, tuple(design_joint(j, config, dtype) for j in config.joints))
+    joints = []
+    for i, j in enumerate(config.joints):
+        label = f"{config.name}: joint {i + 1}/{len(config.joints)} ({j.name})"
+        say = None if progress is None else (lambda text, label=label: progress(f"{label}: {text}"))
+        joints.append(design_joint(j, config, dtype, say))
+    out = Design(config, tuple(joints))
     _freeze(out)
     return out
 
 
-_design = functools.lru_cache(maxsize=64)(_compute)
-functools.update_wrapper(design, _compute, assigned=(), updated=())
+#: Designs of this process, most recently used last (at most :data:`_MEMO_SIZE`).
+_MEMO: OrderedDict[Config, Design] = OrderedDict()
+_MEMO_SIZE = 64
+
+
+def disk_key(config: Config) -> str:
+    """The cache key of the design of ``config`` (a controller part): the whole config as JSON,
+    fjgen's code and the numerical libraries' versions (:func:`fjgen.cache.key`)."""
+    import scipy
+
+    return cache.key("design", asdict(config), np.__version__, scipy.__version__)
+
+
+def _design(config: Config, progress: ProgressFn | None = None) -> Design:
+    """The design of a controller part: from this process's memo, the disk cache, or computed."""
+    out = _MEMO.get(config)
+    if out is None:
+        name = disk_key(config)
+        path = cache.entry("design", f"{name}.pickle")
+        out = cache.load_object(path, name)
+        if not isinstance(out, Design) or out.config != config:
+            out = _compute(config, progress)
+            cache.store_object(path, name, out)
+        else:
+            _freeze(out)
+        _MEMO[config] = out
+        while len(_MEMO) > _MEMO_SIZE:
+            _MEMO.popitem(last=False)
+    else:
+        _MEMO.move_to_end(config)
+    return out
+
+
+design.__wrapped__ = _compute  # type: ignore[attr-defined]
 
 
 def _freeze(obj: Any) -> None:

@@ -19,7 +19,7 @@ import jinja2
 import numpy as np
 
 from . import __version__
-from .config import SafetySettings
+from .config import Config, SafetySettings
 from .design import Design, JointDesign
 from .resources import resource_dir
 from .solvers.analysis import ACCURACY_TARGET
@@ -543,39 +543,79 @@ def _owned_files(outdir: Path) -> set[str] | None:
     return {line.strip() for line in manifest.read_text(encoding="utf-8").splitlines() if line.strip()}
 
 
-def _check_replaceable(outdir: Path, force: bool) -> None:
+def output_names(config: Config) -> list[str]:
+    """The names of the files :func:`render` writes for ``config`` (without rendering it)."""
+    names = [target.format(prefix=config.name) for _, target in TEMPLATES] + ["report.json"]
+    return names + list(RUNTIME_COMMON) + [RUNTIME_SOURCE[config.precision]]
+
+
+def foreign_entries(outdir: Path) -> list[str]:
+    """The entries of ``outdir`` that fjgen did not write (not in its manifest): files and
+    folders of the user's, which a write keeps. Empty when ``outdir`` does not exist."""
+    if not outdir.is_dir():
+        return []
+    owned = (_owned_files(outdir) or set()) | {MANIFEST}
+    return sorted(
+        p.name for p in outdir.iterdir() if p.name not in owned or p.is_dir() or p.is_symlink()
+    )
+
+
+def check_output(outdir: Path, names: list[str] | set[str], force: bool) -> None:
+    """Raise :class:`OutputError` when writing the files ``names`` into ``outdir`` would touch
+    anything fjgen did not write: without ``force`` when the folder holds other files at all, and
+    even with ``force`` when one of them has the name of a file fjgen writes (it would be lost).
+
+    Cheap (no rendering): the command line calls it before the design work, and
+    :func:`write_files` once more just before writing.
+    """
+    outdir = Path(outdir)
     if not outdir.exists():
         return
     if not outdir.is_dir():
         raise OutputError(f"{outdir}: exists and is not a directory")
-    present = {p.name for p in outdir.iterdir()}
-    if not present or force:
-        return
-    owned = (_owned_files(outdir) or set()) | {MANIFEST}
-    foreign = sorted(present - owned)
-    if foreign:
+    foreign = foreign_entries(outdir)
+    clash = sorted(set(foreign) & (set(names) | {MANIFEST}))
+    if clash:
+        raise OutputError(
+            f"{outdir}: holds {', '.join(clash)}, which fjgen did not write and would overwrite; move "
+            "it away or choose another folder"
+        )
+    if foreign and not force:
         shown = ", ".join(foreign[:3]) + (" ..." if len(foreign) > 3 else "")
         raise OutputError(
-            f"{outdir}: holds files fjgen did not write ({shown}); choose an empty folder or pass --force"
+            f"{outdir}: holds files fjgen did not write ({shown}); choose an empty folder, or pass --force "
+            "to replace fjgen's own files there and keep these"
         )
 
 
 def write_files(files: dict[str, str], outdir: Path, force: bool = False) -> list[Path]:
-    """Write ``files`` into ``outdir`` atomically (all or nothing); return the written paths."""
+    """Write ``files`` into ``outdir`` atomically (all or nothing); return the written paths.
+
+    fjgen's own files (those of the folder's manifest) are replaced as a whole: the new files are
+    written into a sibling temporary folder, which then takes the old folder's place by rename.
+    Entries fjgen did not write (allowed with ``force``, see :func:`check_output`) are moved
+    into the new folder before the swap, by rename: their content, mode and subfolders stay as
+    they were, and a failed swap moves them back.
+    """
     outdir = Path(outdir)
-    _check_replaceable(outdir, force)
+    check_output(outdir, set(files), force)
     parent = outdir.parent
     parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.", dir=parent))
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(tmp, 0o777 & ~umask)
+    kept: list[str] = []
     try:
         for name, text in files.items():
             with open(tmp / name, "w", encoding="utf-8", newline="\n") as fh:
                 fh.write(text)
         (tmp / MANIFEST).write_text("\n".join(sorted(files)) + "\n", encoding="utf-8")
         if outdir.exists():
+            os.chmod(tmp, outdir.stat().st_mode & 0o7777)  # the folder keeps its own mode
+            for name in foreign_entries(outdir):
+                os.rename(outdir / name, tmp / name)
+                kept.append(name)
             old = Path(tempfile.mkdtemp(prefix=f".{outdir.name}.old.", dir=parent))
             os.rmdir(old)
             os.rename(outdir, old)
@@ -584,10 +624,13 @@ def write_files(files: dict[str, str], outdir: Path, force: bool = False) -> lis
             except OSError:
                 os.rename(old, outdir)
                 raise
+            kept.clear()  # they are in outdir now
             shutil.rmtree(old, ignore_errors=True)
         else:
             os.rename(tmp, outdir)
     except BaseException:
+        for name in kept:  # back where they were, before the temporary folder goes
+            os.rename(tmp / name, outdir / name)
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return [outdir / name for name in files]

@@ -75,10 +75,36 @@ class TargetResult:
         return instr * CYCLES_PER_INSTRUCTION / CLOCK_MHZ
 
 
+class ToolError(RuntimeError):
+    """A tool of the target build (compiler, linker, size) failed: its command line, exit status
+    and own messages."""
+
+    def __init__(self, cmd: list[str], returncode: int, stdout: str, stderr: str):
+        super().__init__(f"{' '.join(cmd)}\n{stdout}\n{stderr}")
+        self.cmd, self.returncode, self.stdout, self.stderr = cmd, returncode, stdout, stderr
+
+    #: Lines of a compiler's output that name a problem (gcc and clang: ``file:line:col: error: ...``).
+    _PROBLEM = re.compile(r"(?:^|: )(?:fatal error|error|undefined reference)\b|collect2: error|cannot find")
+    #: Most problem lines :meth:`problems` gives.
+    MAX_LINES = 10
+
+    def problems(self) -> list[str]:
+        """One line per problem the tool reported (its error lines, else the first lines of its
+        stderr), after a line naming the tool and its exit status."""
+        text = (self.stderr or self.stdout).splitlines()
+        lines = [ln.strip() for ln in text if self._PROBLEM.search(ln)]
+        if not lines:
+            lines = [ln.strip() for ln in text if ln.strip()][:5]
+        head = f"{Path(self.cmd[0]).name} failed (exit status {self.returncode})"
+        if len(lines) > self.MAX_LINES:
+            lines = lines[: self.MAX_LINES] + [f"... and {len(lines) - self.MAX_LINES} more"]
+        return [head + (":" if lines else ", without a message")] + lines
+
+
 def _run(cmd: list[str], **kw) -> subprocess.CompletedProcess[str]:
     proc = subprocess.run(cmd, capture_output=True, text=True, **kw)
     if proc.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)}\n{proc.stdout}\n{proc.stderr}")
+        raise ToolError(cmd, proc.returncode, proc.stdout, proc.stderr)
     return proc
 
 
@@ -190,7 +216,10 @@ def build_and_run_target(
 ) -> TargetResult:
     """Generate ``cfg`` into ``workdir/src`` (unless ``regenerate`` is false, or ``gen`` names an
     already generated folder), build it for the target and run it on QEMU. ``instances``
-    (k, fields, joints) adds a replay of k cold-started steps (see :func:`write_instances`)."""
+    (k, fields, joints) adds a replay of k cold-started steps (see :func:`write_instances`).
+    Relative paths are taken relative to the current directory (the compiler runs elsewhere)."""
+    workdir = Path(workdir).resolve()
+    gen = None if gen is None else Path(gen).resolve()
     if gen is None:
         gen = workdir / "src"
     else:
@@ -343,6 +372,7 @@ def _step_only_flash(prefix: str, gen: Path, objdir: Path, controller: list[Path
 
 def build_and_run_host(cfg: Config, workdir: Path, compiler: str) -> tuple[bool, str]:
     """The same harness on the host, under AddressSanitizer and UndefinedBehaviorSanitizer."""
+    workdir = Path(workdir).resolve()
     gen = workdir / "src"
     _generate(cfg, gen, force=True)
     exe = workdir / f"host_{compiler}"
@@ -398,6 +428,7 @@ def add_to_report(cfg: Config, outdir: Path, workdir: Path) -> TargetResult:
     import json
     import os
 
+    outdir = Path(outdir).resolve()
     r = build_and_run_target(cfg, workdir, gen=outdir)
     if not r.passed:
         raise RuntimeError(f"the target replay did not match the host:\n{r.output}")

@@ -35,6 +35,7 @@ from __future__ import annotations
 import itertools
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -43,6 +44,8 @@ from .reference import solve_box_qp
 
 #: Stop the exploration past this many regions (the law would not fit any drive's flash anyway).
 MAX_REGIONS = 6000
+#: The exploration tells its progress callback the regions found every this many regions.
+PROGRESS_EVERY = 50
 sys.setrecursionlimit(max(sys.getrecursionlimit(), 4000))
 #: Relative tolerance of the geometry in the scaled coordinates.
 _TOL = 1e-9
@@ -381,24 +384,36 @@ class Partition:
 
 
 def partition(
-    par: Parameter, seed: int = 0, time_limit: float = 120.0, max_regions: int = MAX_REGIONS
+    par: Parameter,
+    seed: int = 0,
+    time_limit: float = 120.0,
+    max_regions: int = MAX_REGIONS,
+    progress: Callable[[str], None] | None = None,
 ) -> Partition:
     """Explore every critical region of the shifted box QP (module docstring, steps 1-3); where
-    the exploration does not close in orthonormal coordinates, once more in whitened ones."""
+    the exploration does not close in orthonormal coordinates, once more in whitened ones.
+    ``progress`` is told the regions found so far, now and then."""
     try:
-        return _partition(par, seed, time_limit, max_regions, whiten=False)
+        return _partition(par, seed, time_limit, max_regions, whiten=False, progress=progress)
     except ExplicitTooLarge:
         raise
     except RuntimeError as first:
         try:
-            return _partition(par, seed, time_limit, max_regions, whiten=True)
+            return _partition(par, seed, time_limit, max_regions, whiten=True, progress=progress)
         except ExplicitTooLarge:
             raise
         except RuntimeError as second:
             raise RuntimeError(f"{first}; in whitened coordinates: {second}") from second
 
 
-def _partition(par: Parameter, seed: int, time_limit: float, max_regions: int, whiten: bool) -> Partition:
+def _partition(
+    par: Parameter,
+    seed: int,
+    time_limit: float,
+    max_regions: int,
+    whiten: bool,
+    progress: Callable[[str], None] | None = None,
+) -> Partition:
     start = time.perf_counter()
     ex = _Explorer(par, max_regions, whiten)
     rng = np.random.default_rng(seed)
@@ -416,6 +431,8 @@ def _partition(par: Parameter, seed: int, time_limit: float, max_regions: int, w
         if key in done:
             continue
         done.add(key)
+        if progress is not None and len(done) % PROGRESS_EVERY == 0:
+            progress(f"explicit law: partition, {len(done)} regions so far")
         reg = ex.regions[key]
         assert reg is not None
         for row in np.flatnonzero(reg.facets):
@@ -790,10 +807,14 @@ _CACHE: dict[str, tuple[Partition, Tree] | Exception] = {}
 
 
 def law_of(
-    par: Parameter, max_regions: int = MAX_REGIONS, time_limit: float = 120.0
+    par: Parameter,
+    max_regions: int = MAX_REGIONS,
+    time_limit: float = 120.0,
+    progress: Callable[[str], None] | None = None,
 ) -> tuple[Partition, Tree]:
     """The partition and its tree, computed once per QP (H, gradient map, box, region cap) in a
-    process: configs that differ only in name, precision or simulation settings share them."""
+    process: configs that differ only in name, precision or simulation settings share them.
+    ``progress`` is told each step (and the regions found so far)."""
     import hashlib
 
     key = hashlib.sha256(
@@ -804,7 +825,11 @@ def law_of(
         if len(_CACHE) > 64:
             _CACHE.clear()
         try:
-            part = partition(par, max_regions=max_regions, time_limit=time_limit)
+            if progress is not None:
+                progress("explicit law: partition")
+            part = partition(par, max_regions=max_regions, time_limit=time_limit, progress=progress)
+            if progress is not None:
+                progress(f"explicit law: search tree over {len(part.regions)} regions")
             _CACHE[key] = (part, build_tree(part))
         except (ExplicitTooLarge, RuntimeError) as exc:
             _CACHE[key] = exc

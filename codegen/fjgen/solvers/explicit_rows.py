@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import hashlib
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -451,10 +452,16 @@ def reduced_basis(prob: RowProblem) -> np.ndarray:
 
 
 def explore(
-    prob: RowProblem, starts: list[np.ndarray], max_regions: int, time_limit: float, basis: np.ndarray
+    prob: RowProblem,
+    starts: list[np.ndarray],
+    max_regions: int,
+    time_limit: float,
+    basis: np.ndarray,
+    progress: Callable[[str], None] | None = None,
 ) -> RowPartition:
     """Every region of ``prob`` reachable from the ones at ``starts`` (phi) without crossing a
-    left-out facet (module docstring, steps 1 and 2), in the coordinates of ``basis``."""
+    left-out facet (module docstring, steps 1 and 2), in the coordinates of ``basis``;
+    ``progress`` is told the regions found so far, now and then."""
     t0 = time.perf_counter()
     ex = _RowExplorer(prob, max_regions, basis)
     queue = []
@@ -473,6 +480,8 @@ def explore(
         if k in done:
             continue
         done.add(k)
+        if progress is not None and len(done) % xp.PROGRESS_EVERY == 0:
+            progress(f"explicit law: partition, {len(done)} regions so far")
         reg = ex.regions[k]
         assert reg is not None
         for row in np.flatnonzero(reg.facets):
@@ -651,7 +660,11 @@ _FAILED: dict[tuple[str, int, float], Exception] = {}
 
 
 def law_of(
-    hard: RowProblem, soft: RowProblem, max_regions: int, time_limit: float
+    hard: RowProblem,
+    soft: RowProblem,
+    max_regions: int,
+    time_limit: float,
+    progress: Callable[[str], None] | None = None,
 ) -> tuple[LawPartition, xp.Tree]:
     """Both partitions, the law's regions and their tree, computed once per problem in a
     process (as :func:`fjgen.solvers.explicit.law_of`). ``max_regions`` caps each exploration,
@@ -676,10 +689,16 @@ def law_of(
         basis = reduced_basis(hard)
         start = np.zeros(hard.dim)
         start[0] = 1e-3 * hard.scale[0]  # near rest: feasible
-        ph = explore(hard, [basis.T @ (start / hard.scale)], max_regions, time_limit, basis)
+        if progress is not None:
+            progress("explicit law: partition of the hard problem")
+        ph = explore(hard, [basis.T @ (start / hard.scale)], max_regions, time_limit, basis, progress)
         left = time_limit - (time.perf_counter() - t0)
-        ps = explore(soft, outside_starts(ph), max_regions, left, basis)
+        if progress is not None:
+            progress("explicit law: partition of the relaxation")
+        ps = explore(soft, outside_starts(ph), max_regions, left, basis, progress)
         lp = assemble(ph, ps)
+        if progress is not None:
+            progress(f"explicit law: search tree over {len(lp.part.regions)} regions")
         tree = xp.build_tree(lp.part, mirror=symmetric(hard), accept=accept(lp), balance=TREE_BALANCE)
     except (xp.ExplicitTooLarge, RuntimeError) as exc:
         _FAILED[(key, max_regions, time_limit)] = exc
