@@ -258,3 +258,12 @@ def test_progress_terminal_and_log():
     p("x")
     p.close()
     assert quiet.getvalue() == ""
+
+
+@pytest.mark.parametrize("command", [[], ["simulate"], ["sweep"]])
+def test_cache_options_on_every_command_that_designs(command, capsys):
+    with pytest.raises(SystemExit) as done:
+        cli.main([*command, "--help"])
+    assert done.value.code == 0
+    text = capsys.readouterr().out
+    assert "--cache-dir DIR" in text and "--no-cache" in text

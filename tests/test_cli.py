@@ -442,3 +442,16 @@ def test_failing_compiler_shows_its_own_messages(tmp_path, monkeypatch, capsys):
     assert rc == 1
     assert err[0] == "fjgen: error: --measure-target: arm-none-eabi-gcc failed (exit status 1):"
     assert len(err) >= 2 and all("no_such_header_fjgen.h" in ln and "error" in ln for ln in err[1:])
+
+
+@pytest.mark.parametrize("precision", ["float", "double"])
+def test_output_names_are_the_rendered_files(tmp_path, precision):
+    """The names the early folder check uses (no rendering) are those the write then writes."""
+    import fjgen
+    from fjgen.emit import output_names, render
+
+    data = yaml.safe_load(_quick(tmp_path).read_text())
+    data["precision"] = precision
+    cfg = fjgen.load_config(data)
+    names = output_names(cfg)
+    assert sorted(names) == sorted(render(fjgen.design(cfg))) and len(set(names)) == len(names)

@@ -530,6 +530,8 @@ def sweep_main(argv: list[str]) -> int:
     sweep.add_arguments(p)
     add_cache_arguments(p)
     args = p.parse_args(argv)
+    if args.cache:  # the workers may run elsewhere: the folder as seen from here
+        args.cache = str(Path(args.cache).resolve())
     with cache.configured(args.cache_dir, args.no_cache):
         return sweep.main(args)
 

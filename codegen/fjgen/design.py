@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from collections import OrderedDict
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
@@ -468,6 +469,7 @@ def _compute(config: Config, progress: ProgressFn | None = None) -> Design:
 #: Designs of this process, most recently used last (at most :data:`_MEMO_SIZE`).
 _MEMO: OrderedDict[Config, Design] = OrderedDict()
 _MEMO_SIZE = 64
+_MEMO_LOCK = threading.Lock()
 
 
 def disk_key(config: Config) -> str:
@@ -480,21 +482,23 @@ def disk_key(config: Config) -> str:
 
 def _design(config: Config, progress: ProgressFn | None = None) -> Design:
     """The design of a controller part: from this process's memo, the disk cache, or computed."""
-    out = _MEMO.get(config)
-    if out is None:
-        name = disk_key(config)
-        path = cache.entry("design", f"{name}.pickle")
-        out = cache.load_object(path, name)
-        if not isinstance(out, Design) or out.config != config:
-            out = _compute(config, progress)
-            cache.store_object(path, name, out)
-        else:
-            _freeze(out)
+    with _MEMO_LOCK:
+        out = _MEMO.get(config)
+        if out is not None:
+            _MEMO.move_to_end(config)
+            return out
+    name = disk_key(config)
+    path = cache.entry("design", f"{name}.pickle")
+    out = cache.load_object(path, name)
+    if not isinstance(out, Design) or out.config != config:
+        out = _compute(config, progress)
+        cache.store_object(path, name, out)
+    else:
+        _freeze(out)
+    with _MEMO_LOCK:
         _MEMO[config] = out
         while len(_MEMO) > _MEMO_SIZE:
             _MEMO.popitem(last=False)
-    else:
-        _MEMO.move_to_end(config)
     return out
 
 
