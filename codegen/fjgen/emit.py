@@ -2,7 +2,9 @@
 
 Templates only place values computed here; floats go through :func:`c_real`, which round-trips
 exactly. Output is deterministic (no timestamps) and written atomically: everything is rendered
-into a sibling temporary folder first, and only a complete result replaces the old folder.
+into a sibling temporary folder first, and only a complete result replaces the old folder. Only
+fjgen's own files (the folder's manifest, :data:`MANIFEST`) are replaced; anything else in the
+folder is kept (see :func:`write_files`).
 """
 
 from __future__ import annotations
@@ -597,7 +599,9 @@ def write_files(files: dict[str, str], outdir: Path, force: bool = False) -> lis
     into the new folder before the swap, by rename: their content, mode and subfolders stay as
     they were, and a failed swap moves them back.
     """
-    outdir = Path(outdir)
+    given = Path(outdir)
+    # the real folder: "." or a symbolic link is replaced where it is, not next to itself
+    outdir = given.resolve()
     check_output(outdir, set(files), force)
     parent = outdir.parent
     parent.mkdir(parents=True, exist_ok=True)
@@ -633,7 +637,7 @@ def write_files(files: dict[str, str], outdir: Path, force: bool = False) -> lis
             os.rename(tmp / name, outdir / name)
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return [outdir / name for name in files]
+    return [given / name for name in files]
 
 
 def generate_design(design: Design, outdir: str | os.PathLike[str], force: bool = False) -> list[Path]:
