@@ -221,19 +221,22 @@ class _Tty(io.StringIO):
 
 
 def test_progress_terminal_and_log():
-    """On a terminal: each message replaces the line (\\r, padded over a longer one), close
-    clears it. In a log: nothing in the first seconds, then each new step as a line and a
-    running count at most every log_interval seconds. Disabled (-q): nothing."""
+    """On a terminal: each message replaces the line (\\r, padded over a longer one; a running
+    count at most every tty_interval), close clears it. In a log: nothing in the first seconds,
+    then each new step as a line and a running count at most every log_interval seconds.
+    Disabled (-q): nothing."""
     now = [0.0]
     tty = _Tty()
     p = Progress(stream=tty, clock=lambda: now[0])
-    p("design, long message")
-    now[0] += 1
-    p("tree")
+    p("partition, 50 regions so far")
     now[0] += 0.01
-    p("dropped: too soon")
+    p("partition, 100 regions so far")  # the same step's count, too soon: dropped
+    now[0] += 0.01
+    p("tree")  # a new step: at once
     p.close()
-    assert tty.getvalue() == "\rfjgen: design, long message\rfjgen: tree" + " " * 16 + "\r" + " " * 27 + "\r"
+    first = "fjgen: partition, 50 regions so far"
+    pad = " " * (len(first) - len("fjgen: tree"))
+    assert tty.getvalue() == f"\r{first}\rfjgen: tree{pad}\r{' ' * len(first)}\r"
 
     log = io.StringIO()
     now[0] = 0.0

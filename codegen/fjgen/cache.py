@@ -14,7 +14,8 @@ a use) go until the cache holds at most ``FJGEN_CACHE_MAX_BYTES`` bytes (default
 Safe when several processes fill it at once: an entry is written to a temporary file in its own
 folder and renamed into place (``os.replace``), so a reader sees a whole entry or none; a
 missing, truncated or foreign entry is ignored and recomputed. Nothing here ever makes a command
-fail: an unwritable cache folder only costs the time it would have saved.
+fail: an unwritable cache folder only costs the time it would have saved. Entries are pickles
+and shared libraries that fjgen loads: the folder is trusted as the user's own files are.
 """
 
 from __future__ import annotations

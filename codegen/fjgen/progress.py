@@ -3,8 +3,9 @@ in a log.
 
 A :class:`Progress` is the callback the design and the build are given (``progress(text)``); it
 holds its own state, so two commands in one process each have theirs. On a terminal every
-message replaces the previous one (``\\r``, at most :attr:`Progress.tty_interval` apart) and
-:meth:`Progress.close` clears the line; elsewhere (a log, a pipe) a message is printed as a line
+message replaces the previous one (``\\r``; a step's running count, the digits of a message, at
+most every :attr:`Progress.tty_interval` seconds) and :meth:`Progress.close` clears the line;
+elsewhere (a log, a pipe) a message is printed as a line
 once the command has run :attr:`Progress.log_after` seconds (so quick commands print nothing):
 each new step, and a step's running count (the digits of a message) at most every
 :attr:`Progress.log_interval` seconds.
@@ -13,6 +14,7 @@ each new step, and a step's running count (the digits of a message) at most ever
 from __future__ import annotations
 
 import re
+import shutil
 import sys
 import time
 from collections.abc import Callable
@@ -49,21 +51,21 @@ class Progress:
             return
         now = self.clock()
         line = self.prefix + text
+        step = re.sub(r"\d+", "#", text)
+        same = step == self._step
         if self.tty:
-            if now - self._shown < self.tty_interval:
+            if same and now - self._shown < self.tty_interval:
                 return
+            line = line[: max(20, shutil.get_terminal_size().columns - 1)]  # a wrapped line stays
             pad = max(0, self._width - len(line))
             self.stream.write("\r" + line + " " * pad)
             self._width = len(line) + pad
         else:
-            step = re.sub(r"\d+", "#", text)
-            if now - self.started < self.log_after or (
-                step == self._step and now - self._shown < self.log_interval
-            ):
+            if now - self.started < self.log_after or (same and now - self._shown < self.log_interval):
                 return
-            self._step = step
             self.stream.write(f"{line} ({now - self.started:.0f} s)\n")
         self.stream.flush()
+        self._step = step
         self._shown = now
 
     def close(self) -> None:
