@@ -360,8 +360,10 @@ def test_local_cluster_equals_serial(
     assert _key(res.rows) == _key(serial[0].rows)  # deterministic runs: bit-equal metrics
     # two distinct generated controllers, each compiled once for 4 runs on 2 processes, and the
     # closed loop without a controller (fbl-sat's runs) once
-    assert len(list(cache.glob("build_sw_*"))) == 2 and len(list(cache.glob("build_fjsim_*"))) == 1
+    # each module once in the folder: compiled there, or copied from the design and build cache
+    # (fjgen.cache) when an earlier test of the session built it
     assert len(list(cache.glob("*.ready"))) == 3
+    assert len(list(cache.glob("build_sw_*"))) <= 2 and len(list(cache.glob("build_fjsim_*"))) <= 1
     err = capsys.readouterr().err
     assert "sweep: 12/12 runs (100 %), 4 failed" in err and "ETA" in err
     print(
@@ -470,8 +472,10 @@ def test_dask_cli_cluster_equals_serial(
     rows = pq.read_table(tmp_path / "out" / "runs.parquet").to_pylist()
     assert _key(rows) == _key(serial[0].rows)
     # the two controllers and the controller-less closed loop (fbl-sat), each built once
-    assert len(list((tmp_path / "cache").glob("build_sw_*"))) == 2
-    assert len(list((tmp_path / "cache").glob("build_fjsim_*"))) == 1
+    # (compiled there, or copied from the design and build cache that earlier tests filled)
+    cache = tmp_path / "cache"
+    assert len(list(cache.glob("*.ready"))) == 3
+    assert len(list(cache.glob("build_sw_*"))) <= 2 and len(list(cache.glob("build_fjsim_*"))) <= 1
 
 
 def test_unreachable_scheduler(
