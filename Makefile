@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.fjgen-installed
 EXAMPLES := paper_sim testbed arm7 testbed_explicit testbed_gearbox testbed_gearbox_explicit
 
-.PHONY: all run test generate fuzz firmware paper robustness bench lint clean
+.PHONY: all run test generate config-reference fuzz firmware paper robustness bench lint clean
 FUZZ_SECONDS ?= 60
 FUZZ_MIN_STEPS ?= 10000000
 ROBUSTNESS_POINTS ?= 9
@@ -27,6 +27,10 @@ run: generate
 ## generate: refresh the committed output in generated/ (a test compares it byte for byte)
 generate: $(STAMP)
 	@for n in $(EXAMPLES); do $(VENV)/bin/fjgen --config examples/$$n.yaml -o generated/$$n --force || exit 1; done
+
+## config-reference: docs/config-reference.md from the schema the validator uses (a test compares it)
+config-reference: $(STAMP)
+	$(PY) -m fjgen.config_reference --out docs/config-reference.md
 
 ## test: lint (ruff, mypy), then all tests
 test: lint

@@ -92,6 +92,19 @@ CASES = {
         },
         substeps=3,
     ),
+    # a torque sensor (low-pass, resolution, noise) on a mismatched plant, filtered differences
+    "testbed-torque-sensor": lambda: _variant(
+        "testbed",
+        sensors={"torque": {"noise": 0.05, "resolution": 0.01, "bandwidth_hz": 400.0}},
+        plant={"stiffness": 340.0},
+    ),
+    # the sensor without noise and filter, exact rates (tau' from the plant's K), model derivatives
+    "testbed-torque-sensor-ideal": lambda: _variant(
+        "testbed",
+        sensors={"torque": {"resolution": 0.02}, "tau_dot_cutoff_hz": 0.0},
+        plant={"stiffness": 340.0},
+        derivatives="model",
+    ),
     "paper_sim": lambda: _variant("paper_sim"),  # double, ideal sensors, model derivatives
     "arm7": lambda: _variant("arm7"),  # seven joints, observer, MNR and MCR joints
     "two-link": lambda: _variant("arm7", two_link=True),  # Coriolis, M(q) solved
@@ -123,13 +136,15 @@ def test_other_controllers(tmp_path, controller):
 
 def test_comparison_detects_a_changed_input(tmp_path):
     """The check above can fail: runs that differ in one input (the noise seed, the delay, a
-    friction term) are far outside the tolerance."""
+    friction term, the torque sensor) are far outside the tolerance."""
     base = _variant("testbed", sensors={"torque_noise": 0.5})
     ref = simulate(base, "step", "mpc", 0.3, tmp_path, engine="python")
     for other in (
         _variant("testbed", sensors={"torque_noise": 0.5, "seed": 2}),
         _variant("testbed", sensors={"torque_noise": 0.5}, delay_ticks=0),
         _variant("testbed", sensors={"torque_noise": 0.5}, plant={"viscous_friction": 0.5}),
+        # the same noise from a torque sensor instead of the encoder deflection
+        _variant("testbed", sensors={"torque": {"noise": 0.5}}),
     ):
         key, d = _worst(ref, simulate(other, "step", "mpc", 0.3, tmp_path, engine="c"))
         assert d > 1e3 * REL_TOL, (key, d)

@@ -12,11 +12,13 @@ import json
 import math
 import re
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import yaml
+
+from .config_schema import keys_of
 
 #: Largest prediction horizon N, number of moves M and iteration budget the generator accepts.
 MAX_HORIZON = 100
@@ -144,6 +146,16 @@ class JointConfig:
 
 
 @dataclass(frozen=True)
+class TorqueSensorSettings:
+    """A joint-torque sensor (``simulation.sensors.torque``): the true joint torque through a
+    first-order low-pass, quantised, plus white noise."""
+
+    noise: float  #: white noise on the reading [Nm rms]
+    resolution: float  #: quantisation step [Nm]; 0: not quantised
+    bandwidth_hz: float  #: cutoff of the low-pass [Hz]; 0: no filter
+
+
+@dataclass(frozen=True)
 class SensorSettings:
     """Sensors of the simulated drive (``simulation.sensors``)."""
 
@@ -152,6 +164,13 @@ class SensorSettings:
     torque_noise: float  #: white noise on the measured torque [Nm rms]
     tau_dot_cutoff_hz: float  #: tau' by a filtered difference with this cutoff; 0: exact
     seed: int
+    #: a torque sensor; None: the torque is the model's K times the encoder deflection
+    torque: TorqueSensorSettings | None = None
+
+    @property
+    def noise_rms(self) -> float:
+        """RMS of the white noise on the measured torque [Nm], from whichever model is in use."""
+        return self.torque.noise if self.torque is not None else self.torque_noise
 
 
 @dataclass(frozen=True)
@@ -328,75 +347,21 @@ def _identifier(value: Any, key: str, prefix: bool = True) -> str:
 # --------------------------------------------------------------------------------------------
 # schema
 
-_TOP_KEYS = (
-    "name",
-    "precision",
-    "control_rate_hz",
-    "mpc",
-    "solver",
-    "observer",
-    "safety",
-    "joints",
-    "simulation",
-)
-_SAFETY_KEYS = ("fallback", "hold_ticks", "ramp_ticks")
-_PLANT_KEYS = (
-    "motor_inertia",
-    "stiffness",
-    "link_inertia",
-    "gravity_torque",
-    "viscous_friction",
-    "coulomb_friction",
-)
-_SIM_KEYS = (
-    "duration",
-    "substeps",
-    "delay_ticks",
-    "derivatives",
-    "link_model",
-    "link_lengths",
-    "link_masses",
-    "q_d",
-    "k_d",
-    "d_d",
-    "fbl",
-    "sensors",
-    "contact",
-)
-_SENSOR_KEYS = ("link_encoder_bits", "motor_encoder_bits", "torque_noise", "tau_dot_cutoff_hz", "seed")
-_CONTACT_KEYS = (
-    "stop_angle",
-    "stiffness",
-    "damping",
-    "base_torque",
-    "peak_torque",
-    "rise_time",
-    "release_time",
-)
-_MPC_KEYS = (
-    "reference",
-    "prediction_dt",
-    "horizon",
-    "moves",
-    "blocking",
-    "q_tau",
-    "q_tau_dot",
-    "r",
-    "constraints",
-)
-_CONSTRAINT_KEYS = ("tau", "tau_dot", "steps", "weight")
-_SOLVER_KEYS = ("iterations", "warm_start", "method", "max_table_bytes")
-_JOINT_KEYS = (
-    "name",
-    "motor_inertia",
-    "stiffness",
-    "link_inertia",
-    "tau_m_max",
-    "tau_m_min",
-    "mpc",
-    "plant",
-    "safety",
-)
+# the allowed keys of each section come from the documented schema (config_schema.KEYS), so a
+# key cannot be accepted without being documented in docs/config-reference.md
+_TOP_KEYS = keys_of("")
+_SAFETY_KEYS = keys_of("safety")
+_PLANT_KEYS = keys_of("joints[].plant")
+_SIM_KEYS = keys_of("simulation")
+_SENSOR_KEYS = keys_of("simulation.sensors")
+_TORQUE_SENSOR_KEYS = keys_of("simulation.sensors.torque")
+_CONTACT_KEYS = keys_of("simulation.contact")
+_FBL_KEYS = keys_of("simulation.fbl")
+_OBSERVER_KEYS = keys_of("observer")
+_MPC_KEYS = keys_of("mpc")
+_CONSTRAINT_KEYS = keys_of("mpc.constraints")
+_SOLVER_KEYS = keys_of("solver")
+_JOINT_KEYS = keys_of("joints[]")
 _MPC_DEFAULTS: dict[str, Any] = {
     "reference": "mnr",
     "q_tau_dot": 0.0,
@@ -686,7 +651,7 @@ def config_from_mapping(data: Any) -> Config:
     observer = None
     if "observer" in top:
         om = _mapping(top["observer"], "observer")
-        _check_keys(om, ("bandwidth_hz",), "observer")
+        _check_keys(om, _OBSERVER_KEYS, "observer")
         observer = _number(_require(om, "bandwidth_hz", "observer"), "observer.bandwidth_hz", positive=True)
         if observer * 2.0 * math.pi / rate >= 0.5:
             raise ConfigError(
@@ -765,7 +730,7 @@ def _simulation(raw: Any, rate: float, n_joints: int) -> SimulationSettings:
             else:
                 masses = vals
     fbl = _mapping(sm.get("fbl", {}), f"{where}.fbl")
-    _check_keys(fbl, ("k_tau", "d_tau"), f"{where}.fbl")
+    _check_keys(fbl, _FBL_KEYS, f"{where}.fbl")
     fk = None if fbl.get("k_tau") is None else _number(fbl["k_tau"], f"{where}.fbl.k_tau", positive=True)
     fd = None if fbl.get("d_tau") is None else _number(fbl["d_tau"], f"{where}.fbl.d_tau", positive=True)
     sen = _mapping(sm.get("sensors", {}), f"{where}.sensors")
@@ -783,6 +748,26 @@ def _simulation(raw: Any, rate: float, n_joints: int) -> SimulationSettings:
             f"{ws}.tau_dot_cutoff_hz",
             f"must be below half the control rate ({rate / 2:g} Hz), got {sensors.tau_dot_cutoff_hz!r}",
         )
+    if "torque" in sen:
+        wt = f"{ws}.torque"
+        tm = _mapping(sen["torque"], wt)
+        _check_keys(tm, _TORQUE_SENSOR_KEYS, wt)
+        if "torque_noise" in sen:
+            raise ConfigError(
+                f"{ws}.torque_noise",
+                f"is the noise of the encoder-deflection torque; with a torque sensor give {wt}.noise",
+            )
+        torque = TorqueSensorSettings(
+            num(tm, wt, "noise", 0.0, nonnegative=True),
+            num(tm, wt, "resolution", 0.0, nonnegative=True),
+            num(tm, wt, "bandwidth_hz", 0.0, nonnegative=True),
+        )
+        if torque.bandwidth_hz >= rate / 2:
+            raise ConfigError(
+                f"{wt}.bandwidth_hz",
+                f"must be below half the control rate ({rate / 2:g} Hz), got {torque.bandwidth_hz!r}",
+            )
+        sensors = replace(sensors, torque=torque)
     con = _mapping(sm.get("contact", {}), f"{where}.contact")
     _check_keys(con, _CONTACT_KEYS, f"{where}.contact")
     wc = f"{where}.contact"
@@ -832,6 +817,26 @@ _BoundedLoader.add_implicit_resolver(
 )
 
 
+def _yaml_where(exc: yaml.YAMLError) -> str:
+    """`` at line L: problem (context from line C)`` of a YAML syntax error, L the line the user
+    must fix. A key without its ':' is noticed by the scanner only on the next line (its
+    problem mark); the key's own line is the context mark's, so that one is reported."""
+    mark = getattr(exc, "problem_mark", None)
+    problem = getattr(exc, "problem", None) or "invalid syntax"
+    if mark is None:
+        return f": {problem}"
+    context = getattr(exc, "context", None)
+    cmark = getattr(exc, "context_mark", None)
+    line = mark.line
+    if cmark is not None and context is not None and "simple key" in context:
+        line = cmark.line
+        return f" at line {line + 1}: {problem} (a key without its ':'?)"
+    extra = ""
+    if cmark is not None and context is not None and cmark.line != line:
+        extra = f" ({context} started at line {cmark.line + 1})"
+    return f" at line {line + 1}: {problem}{extra}"
+
+
 def load_config(source: str | Path | Mapping[str, Any]) -> Config:
     """Load and validate a configuration from a YAML file path or from a mapping.
 
@@ -865,10 +870,7 @@ def load_config(source: str | Path | Mapping[str, Any]) -> Config:
     except RecursionError:
         raise ConfigError("config", f"{path}: YAML nested too deeply") from None
     except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        problem = getattr(exc, "problem", None) or "invalid syntax"
-        raise ConfigError("config", f"{path}: not valid YAML{where}: {problem}") from None
+        raise ConfigError("config", f"{path}: not valid YAML{_yaml_where(exc)}") from None
     if data is None:
         raise ConfigError("config", f"{path}: file is empty, expected a mapping")
     return config_from_mapping(data)

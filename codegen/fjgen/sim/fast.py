@@ -20,6 +20,7 @@ import numpy as np
 from ..config import Config
 from ..design import design
 from .plant import COULOMB_SMOOTHING, Plant
+from .sensors import torque_alpha
 
 #: Column names of :class:`fjgen.sim.Trajectory` that the C loop fills (ticks, joints).
 ROWS = ("q", "q_dot", "theta", "tau", "tau_d", "tau_m", "u", "status", "iterations")
@@ -106,6 +107,10 @@ def run(
     s.motor_lsb = 2.0 * np.pi / 2.0**sen.motor_encoder_bits if sen.motor_encoder_bits else 0.0
     s.sensor_alpha = 1.0 - np.exp(-2.0 * np.pi * sen.tau_dot_cutoff_hz * dt)
     s.numeric_alpha = 1.0 - np.exp(-2.0 * np.pi * NUMERIC_CUTOFF_HZ * dt)
+    if sen.torque is not None:
+        s.torque_sensor = 1
+        s.torque_alpha = torque_alpha(sen.torque.bandwidth_hz, dt)
+        s.torque_lsb = sen.torque.resolution
     if contact is not None:
         s.stop_angle, s.stop_stiffness, s.stop_damping = (
             contact.stop_angle,
@@ -135,10 +140,10 @@ def run(
         s.phi, s.gamma = _doubles(ffi, keep, plant._phi), _doubles(ffi, keep, plant._gamma)
     # the clock starts here: what numpy computes per tick for the C loop counts as the loop's time
     started = time.perf_counter()
-    if sen.torque_noise > 0.0:
+    if sen.noise_rms > 0.0:
         # the stream Sensors.measure draws from, one row of n per tick
         rng = np.random.default_rng(sen.seed)
-        s.noise = _doubles(ffi, keep, rng.normal(scale=sen.torque_noise, size=(ticks, n)))
+        s.noise = _doubles(ffi, keep, rng.normal(scale=sen.noise_rms, size=(ticks, n)))
     if scenario == "contact":
         profile = contact_profiles(np.arange(ticks) * dt, sim.contact)
     else:

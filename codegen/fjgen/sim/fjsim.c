@@ -195,15 +195,27 @@ int fjs_run(const fjs_setup *s, fjs_state *st, void *ws, int end, const fjs_traj
         for (int i = 0; i < n; ++i) {
             qm[i] = fjs_quantize(x[i], s->link_lsb);
             thm[i] = fjs_quantize(x[2 * n + i], s->motor_lsb);
-            tau_meas[i] = s->K_nom[i] * (thm[i] - qm[i]);
+            if (s->torque_sensor) {
+                /* Sensors.torque_reading: low-pass from the first sample, then the resolution */
+                double true_tau = s->K[i] * (x[2 * n + i] - x[i]);
+                double y = true_tau;
+                if (s->torque_alpha != 0.0 && st->torque_primed) {
+                    y = st->torque_y[i] + s->torque_alpha * (true_tau - st->torque_y[i]);
+                }
+                st->torque_y[i] = y;
+                tau_meas[i] = fjs_quantize(y, s->torque_lsb);
+            } else {
+                tau_meas[i] = s->K_nom[i] * (thm[i] - qm[i]);
+            }
             if (s->noise != NULL) {
                 tau_meas[i] = tau_meas[i] + s->noise[k * n + i];
             }
         }
+        st->torque_primed = 1;
         if (s->ideal_rates) {
             for (int i = 0; i < n; ++i) {
                 q_dot[i] = x[n + i];
-                tau_dot[i] = s->K_nom[i] * (x[3 * n + i] - x[n + i]);
+                tau_dot[i] = (s->torque_sensor ? s->K[i] : s->K_nom[i]) * (x[3 * n + i] - x[n + i]);
                 theta_dot[i] = x[3 * n + i];
             }
         } else {

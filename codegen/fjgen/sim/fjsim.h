@@ -3,7 +3,8 @@
  *
  * Plant (independent links with gravity, viscous and smooth Coulomb friction and the end stop,
  * or the planar two-link arm; exact discrete maps for a linear plant, RK4 substeps otherwise),
- * sensors (quantised encoders, torque noise drawn in numpy, filtered differences), the outer
+ * sensors (quantised encoders or a torque sensor, torque noise drawn in numpy, filtered
+ * differences), the outer
  * loop (compliance law (21) or a torque profile computed in numpy per tick), the
  * pre-compensation (5), the computation delay and the torque controller (the generated step,
  * or feedback linearisation (4)). Every operation follows the order of the numpy loop in
@@ -28,11 +29,14 @@ typedef struct {
     int has_contact;     /* 1: the end stop acts on every link */
     int ideal_rates;     /* 1: the sensors pass q', tau', theta' through */
     int controller;      /* 0: the generated step; 1: FBL; 2: FBL clipped to the limits */
+    int torque_sensor;   /* 1: tau from a torque sensor on the true K (theta - q); 0: K_nom deflection */
     double dt;           /* control period [s] */
     double link_lsb;     /* link encoder step [rad], 0: ideal */
     double motor_lsb;    /* motor encoder step [rad], 0: ideal */
     double sensor_alpha; /* gain of the sensors' filtered difference */
     double numeric_alpha; /* gain of the filtered differences of the numeric derivatives */
+    double torque_alpha; /* gain of the torque sensor's low-pass, 0: no filter */
+    double torque_lsb;   /* torque sensor resolution [Nm], 0: not quantised */
     double stop_angle, stop_stiffness, stop_damping;
     double coulomb_smoothing; /* velocity scale of tanh in the Coulomb friction [rad/s] */
     double link_lengths[2], link_masses[2];
@@ -58,6 +62,8 @@ typedef struct {
     double num1_prev[128], num1_y[128]; /* [tau_d, q'] -> [tau_d', q''] */
     double num2_prev[64], num2_y[64];   /* tau_d' -> tau_d'' */
     double dob[384];          /* FBL's observer, 6 per joint as in fjgen.solvers.twin.DobTwin */
+    int torque_primed;
+    double torque_y[64];      /* the torque sensor's low-pass */
 } fjs_state;
 
 /** One row per tick (ticks x n, row-major), as the columns of fjgen.sim.Trajectory. */

@@ -1,0 +1,99 @@
+"""docs/config-reference.md is generated from the schema the validator uses, and the two agree:
+the committed page equals the generator's output, every documented key is accepted, and in
+every section a key the schema does not document is refused."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any
+
+import pytest
+from conftest import EXAMPLES, example_dict
+
+import fjgen
+from fjgen import config_reference
+from fjgen.config import ConfigError
+from fjgen.config_schema import ALIASES, KEYS, keys_of, sections
+
+DOC = Path(__file__).resolve().parent.parent / "docs" / "config-reference.md"
+
+
+def test_committed_reference_is_the_generated_one():
+    assert DOC.read_text() == config_reference.render(), "run: make config-reference"
+
+
+def test_generator_writes_the_page(tmp_path):
+    out = tmp_path / "ref.md"
+    assert config_reference.main(["--out", str(out)]) == 0
+    text = out.read_text()
+    for k in KEYS:
+        assert f"| `{k.path}` |" in text
+    assert len(KEYS) == len({k.path for k in KEYS})  # a key documented once
+
+
+def _base() -> dict[str, Any]:
+    """The testbed with every optional section present, so each section can take a probe key."""
+    data = example_dict("testbed")
+    data["mpc"]["constraints"] = {"tau": [-80.0, 80.0]}
+    data["observer"] = {"bandwidth_hz": 20.0}
+    data["safety"] = {"fallback": "zero"}
+    data["joints"][0].update(mpc={}, plant={}, safety={})
+    data["simulation"]["sensors"]["torque"] = {}
+    return data
+
+
+def _node(data: dict[str, Any], section: str) -> dict[str, Any]:
+    node: Any = data
+    for seg in section.split(".") if section else ():
+        node = node["joints"][0] if seg == "joints[]" else node[seg]
+    return node
+
+
+def _error(data: dict[str, Any]) -> str:
+    try:
+        fjgen.load_config(data)
+    except ConfigError as exc:
+        return str(exc)
+    return ""
+
+
+SECTIONS = [s for s in sections() if s not in ("simulation.link_lengths",)] + list(ALIASES)
+
+
+@pytest.mark.parametrize("section", SECTIONS)
+def test_every_section_accepts_exactly_its_documented_keys(section):
+    base = _base()
+    assert _error(base) == ""
+    documented = keys_of(section)
+    assert documented
+    for key in documented:  # a documented key may have a bad value here, but it is never unknown
+        data = copy.deepcopy(base)
+        node = _node(data, section)
+        node.setdefault(key, node.get(key, 1.0))
+        assert "unknown key" not in _error(data), (section, key)
+    data = copy.deepcopy(base)
+    _node(data, section)["undocumented_key"] = 1.0
+    where = section.replace("joints[]", "joints[0]")
+    assert _error(data).startswith(f"{where + '.' if where else ''}undocumented_key: unknown key")
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in EXAMPLES.glob("*.yaml")))
+def test_every_key_of_the_examples_is_documented(name):
+    def walk(node: Any, path: str) -> Any:
+        if isinstance(node, dict):
+            for k, v in node.items():
+                p = f"{path}.{k}" if path else k
+                section = path
+                for alias, target in ALIASES.items():
+                    if section == alias:
+                        section = target
+                assert k in keys_of(section), p
+                if isinstance(v, dict):
+                    yield from walk(v, p)
+                elif isinstance(v, list) and v and isinstance(v[0], dict):
+                    for item in v:
+                        yield from walk(item, f"{p}[]")
+                yield p
+
+    assert list(walk(example_dict(name), ""))
