@@ -148,7 +148,8 @@ def _tables(prefix: str, jd: JointDesign) -> dict[str, _Table]:
         out["sc_rows"] = table(
             "sc_rows",
             t.sc_rows,
-            f"state rows: move coefficients of {t.sc_count} bounded predictions, unit norm",
+            f"state rows: move coefficients of {t.sc_count} bounded "
+            f"prediction{'' if t.sc_count == 1 else 's'}, unit norm",
         )
         out["sc_data"] = table(
             "sc_data",
@@ -193,6 +194,7 @@ def _state_summary(jd: JointDesign) -> dict[str, str] | None:
         "tau_dot": box(sc.tau_dot, "Nm/s"),
         "steps": f"{steps[0]}..{steps[-1]}" if consecutive and len(steps) > 2 else ", ".join(map(str, steps)),
         "rows": str(jd.tables.sc_count),
+        "rows_text": f"{jd.tables.sc_count} bounded prediction{'' if jd.tables.sc_count == 1 else 's'}",
         "weight": f"{float(jd.tables.sc_weight):.6g}" + (" (auto)" if sc.weight is None else ""),
         "rho": f"{float(jd.tables.sc_rho2) / 2:.6g}",
     }

@@ -447,7 +447,8 @@ def choose_state_solver(
         m4.certified(m4.state_bound(m, rows, budget) + observer),
         STATE_SET,
         notes=(
-            f"state rows: {rows} bounded predictions; at most {most} changes on the instances"
+            f"state rows: {rows} bounded prediction{'' if rows == 1 else 's'}; at most {most} changes on "
+            "the instances"
             + (f" (cap {cap})" if fixed is None else ""),
         ),
     )
