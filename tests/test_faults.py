@@ -226,9 +226,12 @@ def test_cli_faults(tmp_path, build_dir, capsys):
     bad.write_text("faults:\n  - {kind: nan, signal: tau, start: 0.1}\n")
     cfg = EXAMPLES / "testbed.yaml"
     args = ["simulate", "--config", str(cfg), "--duration", "0.3", "--workdir", str(build_dir)]
-    assert main([*args, "--faults", str(good)]) == 0
-    lines = [x for x in capsys.readouterr().out.splitlines() if x.startswith("fault 0")]
+    png = tmp_path / "f.png"  # with the fault-free run beside the faulted one (tests/test_plots.py)
+    assert main([*args, "--faults", str(good), "--plot", str(png)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    lines = [x for x in out if x.startswith("fault 0")]
     assert len(lines) == 1 and "statuses [-1], tau_m within limits True" in lines[0]
+    assert png.stat().st_size > 10000 and any(x.startswith("peak_tau: ") for x in out)
     assert main([*args, "--faults", str(bad)]) == 2
     err = capsys.readouterr().err
     assert err == f"fjgen: error: {bad}: faults[0].ticks: must be an integer in [1, 10000000], got None\n"

@@ -186,7 +186,12 @@ def simulate_main(argv: list[str]) -> int:
         from .sim.plots import overview
 
         try:
-            overview(tr, args.plot)
+            # beside a faulted run the same run without the faults; the joint-torque bound drawn
+            base = None
+            if faults:
+                base = simulate(cfg, args.scenario, args.controller, args.duration, args.workdir)
+            bound = cfg.joints[0].mpc.constraints
+            overview(tr, args.plot, base, bound.tau if bound is not None else None)
         except RuntimeError as exc:
             print(f"fjgen: error: {exc}", file=sys.stderr)
             return 2

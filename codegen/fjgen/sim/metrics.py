@@ -8,6 +8,8 @@ from .closed_loop import Trajectory
 
 #: Motor-torque noise: RMS of tau_m minus its moving average over this window [s].
 NOISE_WINDOW = 0.005
+#: The static torque error is the mean of e over this last fraction of the run.
+STATIC_FRACTION = 0.1
 
 
 def _rise_time(t: np.ndarray, y: np.ndarray, target: float) -> float:
@@ -34,7 +36,9 @@ def _settling_time(t: np.ndarray, y: np.ndarray, target: float, band: float = 0.
 
 
 def metrics(tr: Trajectory, joint: int = 0) -> dict[str, float]:
-    """Rise time, overshoots, settling time, torque-error peak and RMS, saturation, noise."""
+    """Rise time, overshoots, settling time, torque-error peak and RMS, saturation, noise; the peak
+    joint torque max |tau| (what a gearbox bound is about), the static torque error (mean of e
+    over the last :data:`STATIC_FRACTION` of the run) and the RMS of tau_d (the error's scale)."""
     t = tr.t
     q = tr.q[:, joint]
     e = tr.e[:, joint]
@@ -49,6 +53,7 @@ def metrics(tr: Trajectory, joint: int = 0) -> dict[str, float]:
     win = max(1, int(round(NOISE_WINDOW / dt)))
     smooth = np.convolve(tau_m, np.ones(win) / win, mode="same")
     core = slice(win, len(tau_m) - win) if len(tau_m) > 2 * win else slice(None)
+    tail = e[-max(1, int(round(STATIC_FRACTION * len(e)))) :]
     return {
         "rise_time": _rise_time(t, q, target),
         "overshoot_q_percent": float(100.0 * (q.max() - target) / abs(target)) if target else float("nan"),
@@ -60,5 +65,8 @@ def metrics(tr: Trajectory, joint: int = 0) -> dict[str, float]:
         "tau_m_peak": float(tau_m[np.argmax(np.abs(tau_m))]),
         "tau_m_noise_rms": float(np.sqrt(np.mean((tau_m - smooth)[core] ** 2))),
         "final_q": float(q[-1]),
+        "peak_tau": float(np.abs(tr.tau[:, joint]).max()),
+        "static_torque_error": float(np.mean(tail)),
+        "tau_d_rms": float(np.sqrt(np.mean(tr.tau_d[:, joint] ** 2))),
         "bounded": bool(np.all(np.isfinite(q)) and np.abs(q).max() < 10 * max(1.0, abs(target))),
     }
