@@ -73,8 +73,8 @@ def _nan_safe(d: dict[str, Any]) -> dict[str, Any]:
 
 
 def _key(rows: list[dict[str, Any]]) -> list[tuple[Any, ...]]:
-    """Everything of a row but its wall time, comparable with == (NaN as a string)."""
-    cols = [c for c in sw.columns(_axes()) if c != "seconds"]
+    """Everything of a row but its wall times, comparable with == (NaN as a string)."""
+    cols = [c for c in sw.columns(_axes()) if c != "seconds" and c not in sw.COSTS]
     return [
         tuple("nan" if isinstance(r[c], float) and math.isnan(r[c]) else r[c] for c in cols) for r in rows
     ]
@@ -258,9 +258,10 @@ def test_outputs(serial: tuple[sw.SweepResult, Path]) -> None:
     table = pq.read_table(out / "runs.parquet").to_pylist()
     assert _key(table) == _key(res.rows)
     lines = (out / "runs.csv").read_text().splitlines()
-    assert lines[0].split(",")[:7] == [
+    assert lines[0].split(",")[:8] == [
         "run_id",
         "status",
+        "verdict",
         "reason",
         "scenario",
         "controller",
@@ -527,13 +528,130 @@ def test_interrupted_cli_sweep_resumes(config_file: Path, tmp_path: Path) -> Non
 
 
 def test_a_build_that_fails_is_a_row(config_file: Path, tmp_path: Path) -> None:
-    """The build task never raises (on Dask its runs would be lost to the engine); the run meets
-    the same failure and stores it as its row."""
+    """A build that fails never raises out of the run (on Dask it would be lost to the engine):
+    the run stores the failure as its row."""
     blocker = tmp_path / "not_a_folder"
     blocker.write_text("")
     # a controller no other test loads into this process (a loaded one needs no build folder)
     axes = [sw.parse_vary("mpc.r=0.00123")]
     spec = sw.plan(yaml.safe_load(config_file.read_text()), axes, ["step"], ["mnr"], None)[0]
-    assert sw.build_task(spec.data, "mnr", str(blocker)).startswith("not built: FileExistsError")
     row = sw.run_task(spec, str(blocker))
     assert row["status"] == "error" and row["reason"].startswith("FileExistsError: ")
+
+
+# -- the ETA, the verdicts, the cost summary, the Pareto colour scale ------------------------
+
+
+class _FakeClock:
+    def __init__(self) -> None:
+        self.now = 100.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def test_eta_from_the_runs_measured_so_far() -> None:
+    """50 runs of one controller: the first pays a 30 s design and build and 0.5 s of closed
+    loop, the others 0.5 s each. The ETA after the first run is the 49 runs left at 0.5 s
+    (scaled by wall time over work: 1 here), not 49 times the first run's 30.5 s."""
+    import io
+
+    clock = _FakeClock()
+    prog = sw.Progress(50, stream=io.StringIO(), controllers={"c1"}, clock=clock)
+    assert prog.eta() is None
+    clock.now += 30.5
+    prog.update(False, {"controller_hash": "c1", "design_seconds": 20.0, "build_seconds": 10.0,
+                        "run_seconds": 0.5})  # fmt: skip
+    assert prog.eta() == pytest.approx(49 * 0.5)
+    assert "ETA 0:24" in prog.line()  # 24.5 s, rounded half to even
+    # two workers: the next two runs end 0.5 s of wall time later; wall / work = 31 / 31.5
+    clock.now += 0.5
+    for _ in range(2):
+        prog.update(False, {"controller_hash": "c1", "design_seconds": 0.0, "build_seconds": 0.0,
+                            "run_seconds": 0.5})  # fmt: skip
+    assert prog.eta() == pytest.approx(31.0 * 47 * 0.5 / 31.5)
+
+
+def test_eta_counts_the_controllers_not_met_yet() -> None:
+    import io
+
+    clock = _FakeClock()
+    prog = sw.Progress(4, stream=io.StringIO(), controllers={"a", "b"}, clock=clock)
+    clock.now += 12.0
+    prog.update(False, {"controller_hash": "a", "design_seconds": 9.0, "build_seconds": 2.0,
+                        "run_seconds": 1.0})  # fmt: skip
+    # left: 3 runs at 1 s and controller b at 11 s; wall per work 12 / 12
+    assert prog.eta() == pytest.approx(3 * 1.0 + 11.0)
+    prog.done = prog.total
+    assert prog.eta() == 0.0
+
+
+def _row(**kw: Any) -> dict[str, Any]:
+    row = {"status": "ok", "static_torque_error": 0.01, "torque_error_rms": 0.5, "tau_bound_excess": math.nan}
+    row.update(kw)
+    return row
+
+
+def test_verdicts_against_the_stated_criteria() -> None:
+    crit = sw.Criteria(static_error=1.0, rms_error=5.0, bound_tolerance=0.01)
+    assert sw.verdict(_row(), crit) == "ok"
+    assert sw.verdict(_row(torque_error_rms=10.0), crit) == "rms_error"  # the contact runs of issue 21
+    assert sw.verdict(_row(static_torque_error=-1.5), crit) == "static_error"
+    assert sw.verdict(_row(tau_bound_excess=0.05), crit) == "tau_over_bound"
+    assert sw.verdict(_row(tau_bound_excess=0.005), crit) == "ok"
+    assert sw.verdict(_row(static_torque_error=2.0, torque_error_rms=6.0), crit) == "static_error, rms_error"
+    assert sw.verdict(_row(status="unstable", torque_error_rms=math.nan), crit) == "unstable"
+    assert sw.verdict(_row(status="config_error"), crit) == "config_error"
+    # the bound excess: the joint torque against mpc.constraints.tau, as a fraction of the bound
+    assert sw.tau_bound_excess(np.array([-10.0, 84.0, 20.0]), (-80.0, 80.0)) == pytest.approx(0.05)
+    assert sw.tau_bound_excess(np.array([-88.0, 0.0]), (-80.0, 80.0)) == pytest.approx(0.1)
+    assert sw.tau_bound_excess(np.array([-79.0, 79.0]), (-80.0, 80.0)) == 0.0
+
+
+def test_serial_sweep_rows_have_verdicts_and_costs(serial: tuple[sw.SweepResult, Path]) -> None:
+    res, out = serial
+    page = (out / "index.html").read_text()
+    for line in sw.Criteria().lines():
+        assert html_escape(line) in page
+    for r in res.rows:
+        assert r["verdict"] == sw.verdict(r)
+        if r["status"] == "ok":
+            assert r["run_seconds"] > 0 and r["design_seconds"] >= 0 and r["build_seconds"] >= 0
+    mnr = [r for r in res.rows if r["controller"] == "mnr" and r["status"] == "ok"]
+    # each distinct controller paid its design once in this process: one run per hash has a cost
+    for h in {r["controller_hash"] for r in mnr}:
+        paid = [r for r in mnr if r["controller_hash"] == h and r["design_seconds"] > 0.05]
+        assert len(paid) <= 1
+    lines = dict((line[0], line) for line in sw.cost_summary(res.rows))
+    assert lines["mnr"][1] == "2" and lines["mnr"][4] == str(len(mnr))
+    assert "What the runs cost" in page
+
+
+def html_escape(text: str) -> str:
+    import html
+
+    return html.escape(text)
+
+
+def test_pareto_colour_scale_of_one_value(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every run costs 785 instructions: no colour bar (it would span an invented 710-860), the
+    value in the legend instead."""
+    import matplotlib.figure
+
+    from fjgen import sweep_plots
+
+    assert sweep_plots.cost_norm([785.0, 785.0]) is None and sweep_plots.cost_norm([]) is None
+    norm = sweep_plots.cost_norm([700.0, 785.0, 900.0])
+    assert norm is not None and (norm.vmin, norm.vmax) == (700.0, 900.0)
+    bars: list[Any] = []
+    real = matplotlib.figure.Figure.colorbar
+    monkeypatch.setattr(
+        matplotlib.figure.Figure, "colorbar", lambda self, *a, **k: bars.append(a) or real(self, *a, **k)
+    )
+    rows = [{"status": "ok", "scenario": "step", "torque_error_rms": 1.0 + i, "tau_m_noise_rms": 0.1 * i,
+             "m4_instructions": 785.0} for i in range(3)]  # fmt: skip
+    assert sweep_plots.pareto(rows, tmp_path) == "pareto.png"
+    assert bars == []
+    rows[0]["m4_instructions"] = 700.0
+    sweep_plots.pareto(rows, tmp_path)
+    assert len(bars) == 1

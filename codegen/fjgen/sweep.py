@@ -34,10 +34,13 @@ A run that fails (config error for that combination, unstable, an exception) is 
 status and reason. Runs lost to the engine (a worker that died) are rows too, but are not
 stored, so the next sweep into the folder tries them again.
 
-Controllers are built once per distinct generated code: each is compiled by one task into a
-cache folder shared by the workers of a machine (``--cache``; default a folder in the
-worker's temp directory), and the runs that use it load it from there (cffi_build's
-content-addressed build). On a cluster of several machines each machine compiles each
+Controllers are designed and built once per distinct generated code: the first run of each
+distinct controller designs it and compiles it into a cache folder shared by the workers of a
+machine (``--cache``; default a folder in the worker's temp directory; cffi_build's
+content-addressed build), and the controller's other runs are then sent to that worker, whose
+process holds the design and the loaded module. Each row says what its run paid (design, build,
+closed loop: the ``*_seconds`` columns), and the summary says it per distinct controller.
+On a cluster of several machines each machine compiles each
 controller it runs once, into its own cache folder (the path must be writable there); the
 workers need fjgen installed at the same version.
 """
@@ -75,6 +78,7 @@ from .config import (
     _SENSOR_KEYS,
     _SIM_KEYS,
     _SOLVER_KEYS,
+    _TORQUE_SENSOR_KEYS,
     Config,
     ConfigError,
     config_from_mapping,
@@ -107,9 +111,62 @@ METRICS = (
     "tau_m_peak",
     "tau_m_noise_rms",
     "final_q",
+    "peak_tau",
+    "static_torque_error",
+    "tau_d_rms",
     "bounded",
 )
 STATUSES = ("ok", "unstable", "config_error", "error")
+#: What a run spent, in seconds: the design of its controller and its build (render, compile or
+#: load; 0 when this process had it already: each distinct controller is paid for once per
+#: process), and the closed loop itself. ``seconds`` is the whole run.
+COSTS = ("design_seconds", "build_seconds", "run_seconds")
+
+
+@dataclass(frozen=True)
+class Criteria:
+    """What the ``verdict`` column judges a finished run by (joint 0): it is ``ok`` only when
+    none of these applies, else the names of those that do, comma-separated."""
+
+    #: ``static_error``: |mean of e over the last 10 % of the run| above this [Nm]
+    static_error: float = 1.0
+    #: ``rms_error``: RMS of e = tau - tau_d over the run above this [Nm]
+    rms_error: float = 5.0
+    #: ``tau_over_bound``: the joint torque left the bound of mpc.constraints by more than this
+    #: fraction of the bound (the bound is soft: the relaxation may cross it)
+    bound_tolerance: float = 0.01
+
+    def lines(self) -> list[str]:
+        """The criteria in words (index.html, the summary line)."""
+        return [
+            "unstable: |q| ran away (above 10 x max(1, |q_d|)) or the state left the floating-point range",
+            "static_error: |mean of e = tau - tau_d over the last 10 % of the run| > "
+            f"{self.static_error:g} Nm",
+            f"rms_error: RMS of e over the run > {self.rms_error:g} Nm",
+            "tau_over_bound: the joint torque tau left the bound mpc.constraints.tau (when configured) "
+            f"by more than {100 * self.bound_tolerance:g} % of it",
+            "ok: none of these; config_error / error: the run did not finish (see reason)",
+        ]
+
+
+def verdict(row: Mapping[str, Any], criteria: Criteria = Criteria()) -> str:
+    """The ``verdict`` of a row: ``ok``, or what :class:`Criteria` finds wrong with it."""
+    status = row.get("status")
+    if status != "ok":
+        return str(status)
+    bad = []
+
+    def num(key: str) -> float:
+        v = row.get(key)
+        return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan
+
+    if abs(num("static_torque_error")) > criteria.static_error:
+        bad.append("static_error")
+    if num("torque_error_rms") > criteria.rms_error:
+        bad.append("rms_error")
+    if num("tau_bound_excess") > criteria.bound_tolerance:
+        bad.append("tau_over_bound")
+    return ", ".join(bad) or "ok"
 
 _SCALAR_SIM_KEYS = tuple(
     k for k in _SIM_KEYS if k not in ("fbl", "sensors", "contact", "link_lengths", "link_masses")
@@ -125,7 +182,8 @@ _SCHEMA: dict[tuple[str, ...], tuple[str, ...]] = {
     ("joints", "plant"): _PLANT_KEYS,
     ("simulation",): _SCALAR_SIM_KEYS,
     ("simulation", "fbl"): ("k_tau", "d_tau"),
-    ("simulation", "sensors"): _SENSOR_KEYS,
+    ("simulation", "sensors"): tuple(k for k in _SENSOR_KEYS if k != "torque"),
+    ("simulation", "sensors", "torque"): _TORQUE_SENSOR_KEYS,
     ("simulation", "contact"): _CONTACT_KEYS,
 }
 _SEG = re.compile(r"[a-z_][a-z0-9_]*\Z")
@@ -376,6 +434,10 @@ def _base_value(raw: Mapping[str, Any], cfg: Config, path: tuple[Any, ...]) -> A
         sim = cfg.simulation
         if path[1] == "fbl":
             return getattr(sim, f"fbl_{path[2]}")
+        if path[1] == "sensors" and len(path) == 4:
+            assert sim is not None
+            sensor = sim.sensors.torque
+            return None if sensor is None else getattr(sensor, path[3])
         if path[1] in ("sensors", "contact"):
             return getattr(getattr(sim, path[1]), path[2])
         return getattr(sim, path[1])
@@ -508,19 +570,18 @@ def default_cache() -> Path:
     return Path(tempfile.gettempdir()) / f"fjgen-controllers-{os.getuid()}"
 
 
-def build_task(data: dict[str, Any], controller: str, cache: str | None) -> str:
-    """Compile the controller of a run into the cache (a no-op when it is there); its hash, or
-    the reason it could not be built. Never raises: the runs that wait for it then meet the same
-    failure themselves and become rows with that reason."""
+def design_for_sweep(cc: Config) -> Any:
+    """The design of the controller a run simulates (cached in this process)."""
+    from .design import design
+
+    return design(cc)
+
+
+def build_for_sweep(cc: Config, workdir: Path) -> Any:
+    """The controller a run simulates, compiled into ``workdir`` or loaded from there."""
     from .cffi_build import build_controller
 
-    try:
-        cc = controller_config(config_from_mapping(data), controller)
-        assert cc is not None
-        build_controller(cc, Path(cache) if cache else default_cache())
-        return cc.digest()
-    except Exception as exc:
-        return f"not built: {_one_line(exc)}"
+    return build_controller(cc, workdir)
 
 
 def m4_cost(cc: Config) -> float:
@@ -536,6 +597,15 @@ def m4_cost(cc: Config) -> float:
 def _one_line(exc: BaseException) -> str:
     text = str(exc).strip().splitlines()
     return f"{type(exc).__name__}: {text[0] if text else ''}".rstrip(": ")
+
+
+def tau_bound_excess(tau: np.ndarray, bound: tuple[float, float]) -> float:
+    """How far the joint torque left ``bound`` = (lo, hi), as a fraction of the bound on that
+    side (0 within it)."""
+    lo, hi = bound
+    over = max(float(np.max(tau)) - hi, 0.0) / abs(hi)
+    under = max(lo - float(np.min(tau)), 0.0) / abs(lo)
+    return max(over, under)
 
 
 def run_task(
@@ -561,8 +631,10 @@ def run_task(
         "controller": spec.controller,
         **dict(spec.labels),
         **{k: (False if k == "bounded" else math.nan) for k in METRICS},
+        "tau_bound_excess": math.nan,
         "m4_instructions": math.nan,
         "controller_hash": "",
+        **{k: math.nan for k in COSTS},
         "seconds": math.nan,
     }
     try:
@@ -574,17 +646,30 @@ def run_task(
         from .sim import simulate
         from .sim.metrics import metrics
 
+        workdir = Path(cache) if cache else default_cache()
         cc = controller_config(cfg, spec.controller)
+        row.update(design_seconds=0.0, build_seconds=0.0)
         if cc is not None:
             row["controller_hash"] = cc.digest()
+            # the design and the build, timed apart (simulate below finds both in this process)
+            t0 = time.perf_counter()
+            with warnings.catch_warnings(), np.errstate(all="ignore"):
+                warnings.simplefilter("ignore", RuntimeWarning)
+                design_for_sweep(cc)
+            t1 = time.perf_counter()
+            build_for_sweep(cc, workdir)
+            row.update(design_seconds=t1 - t0, build_seconds=time.perf_counter() - t1)
             row["m4_instructions"] = m4_cost(cc)
+        bound = cfg.joints[0].mpc.constraints
+        t2 = time.perf_counter()
         with warnings.catch_warnings(), np.errstate(all="ignore"):
             warnings.simplefilter("ignore", RuntimeWarning)
-            tr = simulate(
-                cfg, spec.scenario, spec.controller, spec.duration, Path(cache) if cache else default_cache()
-            )
+            tr = simulate(cfg, spec.scenario, spec.controller, spec.duration, workdir)
             m = metrics(tr)
+        row["run_seconds"] = time.perf_counter() - t2
         row.update({k: (bool(m[k]) if k == "bounded" else float(m[k])) for k in METRICS})
+        if bound is not None and bound.tau is not None:
+            row["tau_bound_excess"] = tau_bound_excess(tr.tau[:, 0], bound.tau)
         finite = bool(np.all(np.isfinite(tr.tau)) and np.all(np.isfinite(tr.q)))
         if not (m["bounded"] and finite):
             peak = float(np.nanmax(np.abs(tr.q))) if np.any(np.isfinite(tr.q)) else math.inf
@@ -656,31 +741,72 @@ class PartWriter:
 
 class Progress:
     """``sweep: 12/40 runs (30 %), 1 failed, 2.1 runs/s, ETA 0:13`` on stderr: rewritten in
-    place on a terminal, a line every 10 % (and at the end) otherwise."""
+    place on a terminal, a line every 10 % (and at the end) otherwise.
 
-    def __init__(self, total: int, done: int = 0, stream: Any = None):
+    The ETA comes from the runs measured so far, split by what they paid for: each distinct
+    controller is designed and built once (``design_seconds + build_seconds`` of the first row
+    that met it), each run then costs its ``run_seconds``. The remaining work is the runs left
+    times their mean run cost plus the controllers not met yet times their mean cost; it is
+    turned into wall time by the ratio of the wall time so far to the work measured so far
+    (which accounts for the workers running in parallel). So a sweep whose first run paid a
+    30 s build is not predicted to pay it again for each of the runs that share that build.
+    ``clock`` is the time source (a fake one in tests).
+    """
+
+    def __init__(
+        self,
+        total: int,
+        done: int = 0,
+        stream: Any = None,
+        *,
+        controllers: Iterable[str] = (),
+        clock: Callable[[], float] = time.monotonic,
+    ):
         self.total, self.done, self.failed = total, done, 0
         self.start_done = done
         self.stream = stream if stream is not None else sys.stderr
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
-        self.started = time.monotonic()
+        self.clock = clock
+        self.started = clock()
         self._last_decile = -1
+        #: controllers the runs still to do need (by controller hash), and those met so far
+        self.pending_controllers = set(controllers)
+        self.controller_seconds: list[float] = []
+        self.run_seconds: list[float] = []
+        self.work = 0.0  #: every second the rows measured (runs, designs and builds)
+
+    def eta(self) -> float | None:
+        """Seconds left by the cost model above; None before anything was measured."""
+        left = self.total - self.done
+        if left <= 0:
+            return 0.0
+        if not self.run_seconds:
+            return None
+        elapsed = self.clock() - self.started
+        work_done = self.work
+        if not (work_done > 0 and elapsed > 0):
+            return None
+        mean_ctl = float(np.mean(self.controller_seconds)) if self.controller_seconds else 0.0
+        work_left = left * float(np.mean(self.run_seconds)) + len(self.pending_controllers) * mean_ctl
+        return elapsed * work_left / work_done
 
     def line(self) -> str:
-        elapsed = time.monotonic() - self.started
+        elapsed = self.clock() - self.started
         new = self.done - self.start_done
         rate = new / elapsed if elapsed > 0 else 0.0
-        left = self.total - self.done
-        eta = _clock(left / rate) if rate > 0 else "?"
+        eta = self.eta()
         pct = 100.0 * self.done / self.total if self.total else 100.0
         return (
             f"sweep: {self.done}/{self.total} runs ({pct:.0f} %), {self.failed} failed, "
-            f"{rate:.2f} runs/s, ETA {eta if left else '0:00'}"
+            f"{rate:.2f} runs/s, ETA {'?' if eta is None else _clock(eta)}"
         )
 
-    def update(self, failed: bool) -> None:
+    def update(self, failed: bool, row: Mapping[str, Any] | None = None) -> None:
+        """Count one finished run; ``row`` (its costs, :func:`run_task`) feeds the ETA."""
         self.done += 1
         self.failed += int(failed)
+        if row is not None:
+            self._measure(row)
         decile = int(10 * self.done / max(1, self.total))
         if self.tty:
             print(
@@ -689,6 +815,22 @@ class Progress:
         elif decile != self._last_decile or self.done == self.total:
             self._last_decile = decile
             print(self.line(), file=self.stream, flush=True)
+
+    def _measure(self, row: Mapping[str, Any]) -> None:
+        def sec(key: str) -> float:
+            v = row.get(key)
+            return float(v) if isinstance(v, (int, float)) and math.isfinite(v) else 0.0
+
+        run = sec("run_seconds")
+        if not run and "run_seconds" not in row:  # a row without the split: all of it is the run
+            run = sec("seconds")
+        self.run_seconds.append(run)
+        paid = sec("design_seconds") + sec("build_seconds")
+        self.work += run + paid
+        key = row.get("controller_hash") or ""
+        if key in self.pending_controllers:
+            self.pending_controllers.discard(key)
+            self.controller_seconds.append(paid)
 
 
 def _clock(seconds: float) -> str:
@@ -709,19 +851,6 @@ def require_engine(serial: bool = False) -> None:
             __import__(mod)
         except ImportError as exc:
             raise SweepError(f"fjgen sweep needs {mod}, which is not installed: {INSTALL_HINT}") from exc
-
-
-def _builds(todo: Sequence[RunSpec]) -> dict[str, tuple[dict[str, Any], str]]:
-    """One run per distinct generated controller (by config hash): what to build first."""
-    out: dict[str, tuple[dict[str, Any], str]] = {}
-    for spec in todo:
-        try:
-            cc = controller_config(config_from_mapping(spec.data), spec.controller)
-        except ConfigError:
-            continue
-        if cc is not None:
-            out.setdefault(cc.digest(), (spec.data, spec.controller))
-    return out
 
 
 def _build_key(spec: RunSpec) -> str | None:
@@ -750,7 +879,8 @@ def run_dask(
     task: Task = run_task,
 ) -> Iterator[dict[str, Any]]:
     """The runs on a Dask cluster: a LocalCluster of ``workers`` processes, or the scheduler at
-    ``scheduler``. Each distinct controller is built by one task; its runs wait for it. ``task``
+    ``scheduler``. The first run of each distinct controller builds it; its other runs wait for
+    that one and go to its worker. ``task``
     runs one spec (picklable: a module-level function or a ``functools.partial`` of one)."""
     import logging
 
@@ -775,21 +905,39 @@ def run_dask(
         if not client.scheduler_info().get("workers"):
             print(f"sweep: the scheduler at {scheduler} has no workers yet; waiting", file=sys.stderr)
     try:
-        builds = {
-            key: client.submit(build_task, data, ctl, cache, key=f"build-{key}", pure=False)
-            for key, (data, ctl) in _builds(todo).items()
-        }
-        futures = {}
+        # The first run of each distinct controller designs and builds it; the controller's other
+        # runs wait for it and are then sent to the worker that ran it, whose process has the
+        # design and the module already (loosely: an idle worker may still take one, and then
+        # pays for the controller once itself). So each run's row says what it paid.
+        waiting: dict[str, list[RunSpec]] = {}
+        first_of: dict[Any, str] = {}
+        futures: dict[Any, RunSpec] = {}
+        pending = as_completed()
         for spec in todo:
             bkey = _build_key(spec)
-            dep = builds.get(bkey) if bkey is not None else None
-            fut = client.submit(task, spec, cache, dep, key=f"run-{spec.run_id}", pure=False)
+            if bkey is not None and bkey in waiting:
+                waiting[bkey].append(spec)
+                continue
+            fut = client.submit(task, spec, cache, None, key=f"run-{spec.run_id}", pure=False)
             futures[fut] = spec
-        for fut in as_completed(list(futures)):
+            pending.add(fut)
+            if bkey is not None:
+                waiting[bkey] = []
+                first_of[fut] = bkey
+        for fut in pending:
+            if fut in first_of:
+                where = sorted(client.who_has([fut]).get(fut.key, ()))
+                for spec in waiting.pop(first_of[fut]):
+                    run = client.submit(
+                        task, spec, cache, None, key=f"run-{spec.run_id}", pure=False,
+                        workers=where or None, allow_other_workers=True,
+                    )  # fmt: skip
+                    futures[run] = spec
+                    pending.add(run)
             spec = futures[fut]
             try:
                 yield fut.result()
-            except Exception as exc:  # the engine lost the run (or its build failed)
+            except Exception as exc:  # the engine lost the run
                 row = run_task_failed(spec, exc)
                 yield row
     finally:
@@ -808,8 +956,10 @@ def run_task_failed(spec: RunSpec, exc: BaseException) -> dict[str, Any]:
         "controller": spec.controller,
         **dict(spec.labels),
         **{k: (False if k == "bounded" else math.nan) for k in METRICS},
+        "tau_bound_excess": math.nan,
         "m4_instructions": math.nan,
         "controller_hash": "",
+        **{k: math.nan for k in COSTS},
         "seconds": math.nan,
         "_transient": True,
     }
@@ -845,6 +995,7 @@ def sweep(
     stream: Any = None,
     runner: Callable[[Sequence[RunSpec]], Iterable[dict[str, Any]]] | None = None,
     task: Task = run_task,
+    criteria: Criteria = Criteria(),
 ) -> SweepResult:
     """Run the sweep into ``out`` (table, plots, index.html); resumes from ``out``'s part file.
 
@@ -860,7 +1011,9 @@ def sweep(
     done = read_part(part)
     todo = [s for s in specs if s.run_id not in done]
     unique_todo = list({s.run_id: s for s in todo}.values())
-    prog = Progress(len({s.run_id for s in specs}), len({s.run_id for s in specs}) - len(unique_todo), stream)
+    total = len({s.run_id for s in specs})
+    pending = {key for key in (_build_key(s) for s in unique_todo) if key is not None}
+    prog = Progress(total, total - len(unique_todo), stream, controllers=pending)
     if progress and done:
         print(f"sweep: resuming, {prog.done} of {prog.total} runs already in {part}", file=prog.stream)
     writer = PartWriter(part)
@@ -879,7 +1032,7 @@ def sweep(
                 writer.write(row)
             fresh[row["run_id"]] = row
             if progress:
-                prog.update(row["status"] != "ok")
+                prog.update(row["status"] != "ok", row)
     finally:
         writer.close()
         close = getattr(results, "close", None)
@@ -888,7 +1041,10 @@ def sweep(
     seconds = time.perf_counter() - started
     allrows = {**done, **fresh}
     rows = [_with_labels(allrows[s.run_id], s) for s in specs]
-    paths = write_outputs(rows, axes, out, plots=plots, meta=_meta(config_path, axes, scenarios, controllers))
+    for r in rows:  # judged now, so a resumed sweep judges its old runs by today's criteria
+        r["verdict"] = verdict(r, criteria)
+    meta = _meta(config_path, axes, scenarios, controllers)
+    paths = write_outputs(rows, axes, out, plots=plots, meta=meta, criteria=criteria)
     return SweepResult(rows, len(fresh), seconds, paths)
 
 
@@ -900,7 +1056,10 @@ def _with_labels(row: Mapping[str, Any], spec: RunSpec) -> dict[str, Any]:
 
 
 def _fixed_columns() -> tuple[str, ...]:
-    return ("run_id", "status", "reason", *METRICS, "m4_instructions", "controller_hash", "seconds")
+    return (
+        "run_id", "status", "verdict", "reason", *METRICS, "tau_bound_excess", "m4_instructions",
+        "controller_hash", *COSTS, "seconds",
+    )  # fmt: skip
 
 
 def columns(axes: Sequence[Vary]) -> list[str]:
@@ -908,13 +1067,16 @@ def columns(axes: Sequence[Vary]) -> list[str]:
     return [
         "run_id",
         "status",
+        "verdict",
         "reason",
         "scenario",
         "controller",
         *(a.column for a in axes),
         *METRICS,
+        "tau_bound_excess",
         "m4_instructions",
         "controller_hash",
+        *COSTS,
         "seconds",
     ]
 
@@ -982,6 +1144,7 @@ def write_outputs(
     out: Path,
     plots: bool = True,
     meta: dict | None = None,
+    criteria: Criteria = Criteria(),
 ) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     paths = write_table(rows, axes, out)
@@ -995,8 +1158,56 @@ def write_outputs(
         else:
             figures, more = sweep_plots.plot_all(rows, axes, out)
             notes.extend(more)
-    paths.append(write_index(rows, axes, out, figures, notes, meta or {}))
+    paths.append(write_index(rows, axes, out, figures, notes, meta or {}, criteria))
     return paths + [out / name for name, _ in figures]
+
+
+def verdict_counts(rows: Sequence[Mapping[str, Any]]) -> dict[str, int]:
+    """How many rows have each verdict, ``ok`` first, then by count."""
+    counts: dict[str, int] = {}
+    for r in rows:
+        v = str(r.get("verdict") or r["status"])
+        counts[v] = counts.get(v, 0) + 1
+    return dict(sorted(counts.items(), key=lambda kv: (kv[0] != "ok", -kv[1], kv[0])))
+
+
+COST_HEADER = ("controller", "distinct controllers", "design s", "build s", "runs", "run s (mean)")
+
+
+def cost_summary(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, ...]]:
+    """One line per controller kind: how many distinct controllers, the design and build seconds
+    each paid the first time (mean over them), how many runs, their mean closed-loop seconds."""
+    out: list[tuple[str, ...]] = []
+    for ctl in dict.fromkeys(r["controller"] for r in rows):
+        sub = [r for r in rows if r["controller"] == ctl and _finite(r.get("run_seconds"))]
+        if not sub:
+            continue
+        first: dict[str, Mapping[str, Any]] = {}
+        for r in sub:  # the run that paid for its controller: the costliest of that controller
+            key = str(r.get("controller_hash") or "")
+            paid = float(r.get("design_seconds") or 0.0) + float(r.get("build_seconds") or 0.0)
+            if key not in first or paid > float(first[key].get("design_seconds") or 0.0) + float(
+                first[key].get("build_seconds") or 0.0
+            ):
+                first[key] = r
+        n = len([k for k in first if k])
+        design_s = [float(r.get("design_seconds") or 0.0) for k, r in first.items() if k]
+        build_s = [float(r.get("build_seconds") or 0.0) for k, r in first.items() if k]
+        out.append(
+            (
+                str(ctl),
+                str(n) if n else "- (no generated C)",
+                f"{np.mean(design_s):.3g}" if design_s else "-",
+                f"{np.mean(build_s):.3g}" if build_s else "-",
+                str(len(sub)),
+                f"{np.mean([float(r['run_seconds']) for r in sub]):.3g}",
+            )
+        )
+    return out
+
+
+def _finite(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def _best_runs(rows: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
@@ -1018,8 +1229,10 @@ def write_index(
     figures: Sequence[tuple[str, str]],
     notes: Sequence[str],
     meta: Mapping[str, Any],
+    criteria: Criteria = Criteria(),
 ) -> Path:
-    """``index.html``: what was swept, run counts by status, the figures, the failed runs."""
+    """``index.html``: what was swept, run counts by status and verdict with the criteria, what
+    the runs cost, the figures, the runs that are not ok."""
     esc = html.escape
     counts = {s: sum(r["status"] == s for r in rows) for s in STATUSES}
     parts = [
@@ -1037,6 +1250,25 @@ def write_index(
         "(metrics of joint 0; m4_instructions: Cortex-M4F instructions of the costliest tick, "
         "from the controller's report).</p>",
     ]
+    verdicts = verdict_counts(rows)
+    parts.append(
+        "<h2>Verdicts</h2><p>"
+        + ", ".join(f"{n} {esc(v)}" for v, n in verdicts.items())
+        + ". A run is <b>ok</b> only when no criterion applies (joint 0):</p><ul>"
+        + "".join(f"<li>{esc(line)}</li>" for line in criteria.lines())
+        + "</ul>"
+    )
+    costs = cost_summary(rows)
+    if costs:
+        parts.append(
+            "<h2>What the runs cost</h2><p>Seconds per distinct controller (design, build) and per "
+            "run (closed loop), as measured by the runs of this folder; a controller is designed and "
+            "built once per worker process and shared by its runs.</p><table><tr>"
+            + "".join(f"<th>{esc(h)}</th>" for h in COST_HEADER)
+            + "</tr>"
+            + "".join("<tr>" + "".join(f"<td>{esc(c)}</td>" for c in line) + "</tr>" for line in costs)
+            + "</table>"
+        )
     for note in notes:
         parts.append(f"<p><em>{esc(note)}</em></p>")
     best = _best_runs(rows)
@@ -1054,10 +1286,10 @@ def write_index(
         parts.append("</table>")
     for name, caption in figures:
         parts.append(f"<h2>{esc(caption)}</h2><img src='{esc(name)}' alt='{esc(caption)}'>")
-    failed = [r for r in rows if r["status"] != "ok"]
+    failed = [r for r in rows if r.get("verdict", r["status"]) != "ok"]
     if failed:
         parts.append(
-            f"<h2>Runs that failed ({len(failed)})</h2><table><tr><th>status</th>"
+            f"<h2>Runs that are not ok ({len(failed)})</h2><table><tr><th>status</th><th>verdict</th>"
             "<th>scenario</th><th>controller</th>"
             + "".join(f"<th>{esc(a.column)}</th>" for a in axes)
             + "<th>reason</th></tr>"
@@ -1067,7 +1299,8 @@ def write_index(
                 "<tr>"
                 + "".join(
                     f"<td>{esc(str(r.get(c)))}</td>"
-                    for c in ("status", "scenario", "controller", *(a.column for a in axes), "reason")
+                    for c in ("status", "verdict", "scenario", "controller", *(a.column for a in axes),
+                              "reason")  # fmt: skip
                 )
                 + "</tr>"
             )
@@ -1108,6 +1341,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="where workers build the controllers (default: fjgen-controllers-UID in each worker's "
         "temp folder)",
     )
+    p.add_argument(
+        "--max-static-error",
+        type=float,
+        default=Criteria.static_error,
+        metavar="NM",
+        help="verdict static_error above this |mean torque error| over the last 10%% of a run "
+        "(default %(default)s Nm)",
+    )
+    p.add_argument(
+        "--max-rms-error",
+        type=float,
+        default=Criteria.rms_error,
+        metavar="NM",
+        help="verdict rms_error above this RMS torque error (default %(default)s Nm)",
+    )
     p.add_argument("--no-plots", action="store_true", help="table and index.html only")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
 
@@ -1135,6 +1383,11 @@ def main(args: argparse.Namespace) -> int:
             raise SweepError(
                 "--workers: a positive count, for the LocalCluster only (not with --scheduler or --serial)"
             )
+        limits = (("--max-static-error", args.max_static_error), ("--max-rms-error", args.max_rms_error))
+        for flag, value in limits:
+            if not (math.isfinite(value) and value > 0):
+                raise SweepError(f"{flag}: must be a number > 0 [Nm], got {value}")
+        criteria = Criteria(static_error=args.max_static_error, rms_error=args.max_rms_error)
         res = sweep(
             args.config,
             axes,
@@ -1148,6 +1401,7 @@ def main(args: argparse.Namespace) -> int:
             cache=args.cache,
             progress=not args.quiet,
             plots=not args.no_plots,
+            criteria=criteria,
         )
     except (SweepError, ConfigError) as exc:
         print(f"fjgen: error: {exc}", file=sys.stderr)
@@ -1166,4 +1420,15 @@ def main(args: argparse.Namespace) -> int:
             f"fjgen: {len(res.rows)} runs ({', '.join(f'{n} {s}' for s, n in counts.items())}); "
             f"{res.ran} ran now{rate}; wrote {Path(args.out) / 'index.html'}"
         )
+        print(
+            "fjgen: verdicts: " + ", ".join(f"{n} {v}" for v, n in verdict_counts(res.rows).items())
+            + f" (static_error above {criteria.static_error:g} Nm, rms_error above {criteria.rms_error:g} Nm,"
+            " "
+            f"tau_over_bound beyond mpc.constraints.tau by {100 * criteria.bound_tolerance:g} %, unstable: "
+            "runaway; see index.html)"
+        )
+        for line in cost_summary(res.rows):
+            ctl, n, d, b, runs, r = line
+            print(f"fjgen: cost of {ctl}: {n} distinct controllers, design {d} s and build {b} s each; "
+                  f"{runs} runs, {r} s each in closed loop")  # fmt: skip
     return 0

@@ -36,6 +36,15 @@ def pareto_front(points: Sequence[tuple[float, float]]) -> list[tuple[float, flo
     return front
 
 
+def cost_norm(costs: Sequence[float]) -> matplotlib.colors.Normalize | None:
+    """The colour scale of the Pareto plot's costs: from the least to the largest; None when
+    there is nothing to span (no cost, or every run costs the same: a colour bar would then
+    invent a range around the one value)."""
+    if not costs or min(costs) == max(costs):
+        return None
+    return matplotlib.colors.Normalize(min(costs), max(costs))
+
+
 def pareto(rows: Sequence[Mapping[str, Any]], out: Path) -> str | None:
     ok = _ok(rows)
     if not ok:
@@ -43,13 +52,14 @@ def pareto(rows: Sequence[Mapping[str, Any]], out: Path) -> str | None:
     scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
     fig, axs = plt.subplots(1, len(scenarios), figsize=(5.5 * len(scenarios), 4.2), squeeze=False)
     costs = [r["m4_instructions"] for r in ok if math.isfinite(r["m4_instructions"])]
-    norm = matplotlib.colors.Normalize(min(costs), max(costs)) if costs else None
+    norm = cost_norm(costs)
+    single = f"Cortex-M4F: {costs[0]:.6g} instructions, every run" if costs and norm is None else None
     sc = None
     for ax, scen in zip(axs[0], scenarios, strict=True):
         sub = [r for r in ok if r["scenario"] == scen]
         mpc = [r for r in sub if math.isfinite(r["m4_instructions"])]
         other = [r for r in sub if not math.isfinite(r["m4_instructions"])]
-        if mpc:
+        if mpc and norm is not None:
             sc = ax.scatter(
                 [r["tau_m_noise_rms"] for r in mpc],
                 [r["torque_error_rms"] for r in mpc],
@@ -57,6 +67,14 @@ def pareto(rows: Sequence[Mapping[str, Any]], out: Path) -> str | None:
                 cmap="viridis",
                 norm=norm,
                 s=22,
+            )
+        elif mpc:  # one cost for every run: no colour scale to span, the value in the legend
+            ax.scatter(
+                [r["tau_m_noise_rms"] for r in mpc],
+                [r["torque_error_rms"] for r in mpc],
+                color="C0",
+                s=22,
+                label=single,
             )
         if other:
             ax.scatter(
@@ -67,6 +85,7 @@ def pareto(rows: Sequence[Mapping[str, Any]], out: Path) -> str | None:
                 s=22,
                 label="FBL (no M4F cost)",
             )
+        if other or (mpc and single):
             ax.legend(loc="best", fontsize=8)
         front = pareto_front([(r["tau_m_noise_rms"], r["torque_error_rms"]) for r in sub])
         if front:
