@@ -5,6 +5,7 @@ every section a key the schema does not document is refused."""
 from __future__ import annotations
 
 import copy
+import re
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +47,8 @@ def _base() -> dict[str, Any]:
 def _node(data: dict[str, Any], section: str) -> dict[str, Any]:
     node: Any = data
     for seg in section.split(".") if section else ():
-        node = node["joints"][0] if seg == "joints[]" else node[seg]
+        # a section the base leaves out is added empty (its key check comes before its required keys)
+        node = node["joints"][0] if seg == "joints[]" else node.setdefault(seg, {})
     return node
 
 
@@ -58,7 +60,7 @@ def _error(data: dict[str, Any]) -> str:
     return ""
 
 
-SECTIONS = [s for s in sections() if s not in ("simulation.link_lengths",)] + list(ALIASES)
+SECTIONS = [*sections(), *ALIASES]
 
 
 @pytest.mark.parametrize("section", SECTIONS)
@@ -97,3 +99,53 @@ def test_every_key_of_the_examples_is_documented(name):
                 yield p
 
     assert list(walk(example_dict(name), ""))
+
+
+def _default_value(path: str, text: str) -> Any:
+    """A documented default as a value, or None when it is not a plain one (``required``, another
+    key's value, a formula)."""
+    if text in ("true", "false"):
+        return text == "true"
+    try:
+        return float(text)
+    except ValueError:
+        pass
+    word = re.fullmatch(r"`([a-z_]+)`", text)
+    section = path.rsplit(".", 1)[0] if "." in path else ""
+    if word and word.group(1) not in keys_of(section):
+        return word.group(1)
+    return None
+
+
+def test_documented_defaults_are_the_validators() -> None:
+    """Every plain default on the page is what a config that leaves the key out gets."""
+    cfg = fjgen.load_config(
+        {
+            "name": "minimal",
+            "control_rate_hz": 1000,
+            "mpc": {"prediction_dt": 0.005, "horizon": 10, "q_tau": 500.0, "r": 1e-3},
+            "joints": [{"name": "j1", "motor_inertia": 1.6, "stiffness": 600.0, "link_inertia": 2.0,
+                        "tau_m_max": 200.0}],  # fmt: skip
+            "simulation": {"sensors": {"torque": {}}},
+        }
+    )
+    checked = []
+    for k in KEYS:
+        want = _default_value(k.path, k.default)
+        if want is None or k.path.startswith("mpc.constraints."):  # words there are stored otherwise
+            continue
+        if k.path == "solver.iterations":  # `auto` is stored as None: chosen offline
+            want = None
+        segs = k.path.split(".")
+        node: Any = cfg
+        if segs[0] in ("mpc", "safety"):
+            node = getattr(cfg.joints[0], segs[0])
+            segs = segs[1:]
+        elif segs[0] == "joints[]":
+            node = cfg.joints[0]
+            segs = segs[1:]
+        for seg in segs:
+            node = getattr(node, seg)
+        assert node == want, (k.path, node, want)
+        checked.append(k.path)
+    assert len(checked) >= 30, checked
