@@ -586,6 +586,21 @@ def test_eta_counts_the_controllers_not_met_yet() -> None:
     assert prog.eta() == 0.0
 
 
+def test_eta_prices_a_controller_by_its_kind() -> None:
+    """MNR designs measured at 10 s, one MCR at 100 s: a pending MCR is priced at 100 s, a
+    pending MNR at 10 s (not at the mean of all, 40 s)."""
+    import io
+
+    clock = _FakeClock()
+    kinds = {"n1": "mnr", "n2": "mnr", "c1": "mcr", "n3": "mnr", "c2": "mcr"}
+    prog = sw.Progress(5, stream=io.StringIO(), controllers=kinds, clock=clock)
+    for key, paid in (("n1", 10.0), ("n2", 10.0), ("c1", 100.0)):
+        clock.now += paid + 1.0
+        prog.update(False, {"controller_hash": key, "design_seconds": paid, "build_seconds": 0.0,
+                            "run_seconds": 1.0})  # fmt: skip
+    assert prog.eta() == pytest.approx(2 * 1.0 + 10.0 + 100.0)
+
+
 def _row(**kw: Any) -> dict[str, Any]:
     row = {"status": "ok", "static_torque_error": 0.01, "torque_error_rms": 0.5, "tau_bound_excess": math.nan}
     row.update(kw)

@@ -746,7 +746,8 @@ class Progress:
     The ETA comes from the runs measured so far, split by what they paid for: each distinct
     controller is designed and built once (``design_seconds + build_seconds`` of the first row
     that met it), each run then costs its ``run_seconds``. The remaining work is the runs left
-    times their mean run cost plus the controllers not met yet times their mean cost; it is
+    times their mean run cost plus the controllers not met yet at the mean cost of those of their
+    kind (``--controller``: an MCR design costs more than an MNR one) met so far, or of all; it is
     turned into wall time by the ratio of the wall time so far to the work measured so far
     (which accounts for the workers running in parallel). So a sweep whose first run paid a
     30 s build is not predicted to pay it again for each of the runs that share that build.
@@ -759,7 +760,7 @@ class Progress:
         done: int = 0,
         stream: Any = None,
         *,
-        controllers: Iterable[str] = (),
+        controllers: Mapping[str, str] | Iterable[str] = (),
         clock: Callable[[], float] = time.monotonic,
     ):
         self.total, self.done, self.failed = total, done, 0
@@ -769,9 +770,12 @@ class Progress:
         self.clock = clock
         self.started = clock()
         self._last_decile = -1
-        #: controllers the runs still to do need (by controller hash), and those met so far
-        self.pending_controllers = set(controllers)
+        #: controllers the runs still to do need: controller hash -> its kind (mnr, mcr, ...)
+        self.pending_controllers = (
+            dict(controllers) if isinstance(controllers, Mapping) else dict.fromkeys(controllers, "")
+        )
         self.controller_seconds: list[float] = []
+        self.kind_seconds: dict[str, list[float]] = {}
         self.run_seconds: list[float] = []
         self.work = 0.0  #: every second the rows measured (runs, designs and builds)
 
@@ -787,7 +791,10 @@ class Progress:
         if not (work_done > 0 and elapsed > 0):
             return None
         mean_ctl = float(np.mean(self.controller_seconds)) if self.controller_seconds else 0.0
-        work_left = left * float(np.mean(self.run_seconds)) + len(self.pending_controllers) * mean_ctl
+        work_left = left * float(np.mean(self.run_seconds)) + sum(
+            float(np.mean(self.kind_seconds[kind])) if kind in self.kind_seconds else mean_ctl
+            for kind in self.pending_controllers.values()
+        )
         return elapsed * work_left / work_done
 
     def line(self) -> str:
@@ -829,8 +836,9 @@ class Progress:
         self.work += run + paid
         key = row.get("controller_hash") or ""
         if key in self.pending_controllers:
-            self.pending_controllers.discard(key)
+            kind = self.pending_controllers.pop(key)
             self.controller_seconds.append(paid)
+            self.kind_seconds.setdefault(kind, []).append(paid)
 
 
 def _clock(seconds: float) -> str:
@@ -1012,7 +1020,7 @@ def sweep(
     todo = [s for s in specs if s.run_id not in done]
     unique_todo = list({s.run_id: s for s in todo}.values())
     total = len({s.run_id for s in specs})
-    pending = {key for key in (_build_key(s) for s in unique_todo) if key is not None}
+    pending = {key: s.controller for s in unique_todo if (key := _build_key(s)) is not None}
     prog = Progress(total, total - len(unique_todo), stream, controllers=pending)
     if progress and done:
         print(f"sweep: resuming, {prog.done} of {prog.total} runs already in {part}", file=prog.stream)
