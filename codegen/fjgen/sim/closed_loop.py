@@ -268,7 +268,7 @@ def simulate(
     started = time.perf_counter()
     for k in range(ticks):
         t = k * dt
-        meas = sensors.measure(x if injector is None else injector.encoders(x, k), n, plant.K)
+        meas = sensors.measure(x if injector is None else injector.encoders(x, k), n, plant.K, x)
         # desired torque and its derivatives
         if scenario == "step":
             tau_d = -k_d * (meas.q - q_d) - d_d * meas.q_dot

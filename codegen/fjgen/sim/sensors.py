@@ -94,15 +94,18 @@ class Sensors:
         self._torque_y = y
         return quantize_step(y, self.torque.resolution)
 
-    def measure(self, x: np.ndarray, n: int, k_plant: np.ndarray | None = None) -> Measurement:
-        """The measurements of state ``x``; ``k_plant`` the plant's stiffness now (default: the
-        config's plant), which a torque sensor reads."""
+    def measure(
+        self, x: np.ndarray, n: int, k_plant: np.ndarray | None = None, x_true: np.ndarray | None = None
+    ) -> Measurement:
+        """The measurements of state ``x`` (as the encoders see it); ``k_plant`` the plant's
+        stiffness now (default: the config's plant) and ``x_true`` the true state (default ``x``),
+        which a torque sensor reads: an encoder fault does not reach it."""
         q, qd, th, thd = x[:n], x[n : 2 * n], x[2 * n : 3 * n], x[3 * n :]
         qm = quantize(q, self.s.link_encoder_bits)
         thm = quantize(th, self.s.motor_encoder_bits)
         kp = self.K_plant if k_plant is None else k_plant
         if self.torque is not None:
-            tau = self.torque_reading(x, n, kp)
+            tau = self.torque_reading(x if x_true is None else x_true, n, kp)
         else:
             tau = self.K * (thm - qm)
         if self.s.noise_rms > 0.0:
