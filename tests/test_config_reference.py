@@ -66,6 +66,10 @@ SECTIONS = [*sections(), *ALIASES]
 @pytest.mark.parametrize("section", SECTIONS)
 def test_every_section_accepts_exactly_its_documented_keys(section):
     base = _base()
+    if section == "mpc.design":  # a design request replaces the written weights
+        for key in ("prediction_dt", "q_tau", "q_tau_dot"):
+            base["mpc"].pop(key)
+        base["mpc"]["design"] = {"bandwidth_hz": 20.0}
     assert _error(base) == ""
     documented = keys_of(section)
     assert documented
@@ -118,7 +122,8 @@ def _default_value(path: str, text: str) -> Any:
 
 
 def test_documented_defaults_are_the_validators() -> None:
-    """Every plain default on the page is what a config that leaves the key out gets."""
+    """Every plain default on the page is what a config that leaves the key out gets (the keys of
+    mpc.design from a config that asks for a design)."""
     cfg = fjgen.load_config(
         {
             "name": "minimal",
@@ -129,6 +134,15 @@ def test_documented_defaults_are_the_validators() -> None:
             "simulation": {"sensors": {"torque": {}}},
         }
     )
+    designed = fjgen.load_config(
+        {
+            "name": "designed",
+            "control_rate_hz": 1000,
+            "mpc": {"design": {"bandwidth_hz": 20.0}},
+            "joints": [{"name": "j1", "motor_inertia": 1.6, "stiffness": 600.0, "link_inertia": 2.0,
+                        "tau_m_max": 200.0}],  # fmt: skip
+        }
+    )
     checked = []
     for k in KEYS:
         want = _default_value(k.path, k.default)
@@ -137,12 +151,12 @@ def test_documented_defaults_are_the_validators() -> None:
         if k.path == "solver.iterations":  # `auto` is stored as None: chosen offline
             want = None
         segs = k.path.split(".")
-        node: Any = cfg
+        node: Any = designed if k.path.startswith("mpc.design.") else cfg
         if segs[0] in ("mpc", "safety"):
-            node = getattr(cfg.joints[0], segs[0])
+            node = getattr(node.joints[0], segs[0])
             segs = segs[1:]
         elif segs[0] == "joints[]":
-            node = cfg.joints[0]
+            node = node.joints[0]
             segs = segs[1:]
         for seg in segs:
             node = getattr(node, seg)

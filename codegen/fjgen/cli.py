@@ -6,9 +6,11 @@
     fjgen tune --config joint.yaml (--gains K_tau=V,D_tau=V | --bandwidth-hz F --damping Z) -o tuned.yaml
     fjgen sweep --config joint.yaml --vary KEY=SPEC ... --out DIR (see fjgen/sweep.py)
 
-Exit status 0 on success, 2 for a bad config or an output folder it will not touch (one line on
-stderr, never a traceback), 3 when ``fjgen tune`` cannot reach the requested gains, 1 for an
-unexpected internal error.
+Exit status 0 on success; 2 for a bad config or an output folder it will not touch (one line on
+stderr, never a traceback), and with ``--strict`` for any warning (closed-loop checks, units,
+solver accuracy; nothing is written); 3 when ``fjgen tune`` cannot reach the requested gains, or
+when a ``fjgen simulate`` run leaves its bounds (a state that is not finite, or |q| reaching
+10 x max(1 rad, |q_d|): one line on stderr after the summary); 1 for an unexpected internal error.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from . import __version__
 from .config import ConfigError, load_config
 from .design import Design, design
 from .emit import OutputError, generate_design
+from .loop import loop_warnings, unit_warnings
 from .solvers.analysis import ACCURACY_TARGET
 
 #: First-move accuracy the fixed budget should reach (the solver issue's targets) [Nm].
@@ -60,7 +63,12 @@ def _parser() -> argparse.ArgumentParser:
         help="output folder (default: generated/<name>); replaced atomically",
     )
     p.add_argument("--force", action="store_true", help="replace an output folder that holds other files")
-    p.add_argument("--strict", action="store_true", help="treat design warnings as errors")
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="treat every warning (closed-loop checks, units, solver accuracy) as an error: exit 2, "
+        "nothing written",
+    )
     p.add_argument(
         "--measure-target",
         action="store_true",
@@ -72,7 +80,8 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def design_warnings(des: Design) -> list[str]:
-    """Consequences of a numerically poor design, one line each."""
+    """Consequences of a numerically poor design, one line each; then the closed-loop checks of
+    the unconstrained law (:func:`fjgen.loop.loop_warnings`)."""
     target = ACCURACY_TARGET[des.config.precision]
     out = []
     limit = CONDITION_LIMIT[des.config.precision]
@@ -97,7 +106,7 @@ def design_warnings(des: Design) -> list[str]:
                     else "; raise solver.iterations"
                 )
             )
-    return out
+    return out + loop_warnings(des.config)
 
 
 def _simulate_parser() -> argparse.ArgumentParser:
@@ -105,7 +114,11 @@ def _simulate_parser() -> argparse.ArgumentParser:
     from .sim.closed_loop import ENGINES
 
     p = argparse.ArgumentParser(
-        prog="fjgen simulate", description="Run the generated controller in closed loop."
+        prog="fjgen simulate",
+        description="Run the generated controller in closed loop.",
+        epilog="Prints the metrics of joint 0, then per joint the peak joint torque, the static error and "
+        "the largest tracking error. Exit status 0; 2 for bad input; 3 when the run leaves its bounds "
+        "(a state that is not finite, or |q| reaching 10 x max(1 rad, |q_d|)), with one line on stderr.",
     )
     p.add_argument("--config", required=True, metavar="FILE")
     p.add_argument("--scenario", choices=SCENARIOS, default="step")
@@ -167,7 +180,7 @@ def simulate_main(argv: list[str]) -> int:
         return 2
     from .sim import simulate
     from .sim.closed_loop import print_progress
-    from .sim.metrics import metrics
+    from .sim.metrics import STATIC_FRACTION, metrics, runaway, static_window, torque_summary
 
     long_run = (args.duration or (cfg.simulation.duration if cfg.simulation else 1.0)) >= 1.0
     tr = simulate(
@@ -197,8 +210,32 @@ def simulate_main(argv: list[str]) -> int:
             return 2
     for key, value in metrics(tr).items():
         print(f"{key}: {value:.6g}" if isinstance(value, float) else f"{key}: {value}")
+    contact = cfg.simulation.contact if cfg.simulation is not None and args.scenario == "contact" else None
+    window = static_window(tr, (contact.rise_time, contact.release_time) if contact is not None else None)
+    where = (
+        "the hold at the base torque before the release"
+        if contact is not None and window[1] == contact.release_time
+        else "the run"
+    )
+    for j, name in enumerate(tr.joint_names):
+        ts = torque_summary(tr, j, window)
+        print(
+            f"joint {name}: peak joint torque {ts['tau_peak']:.6g} Nm, static error "
+            f"{ts['static_error']:.6g} Nm (mean of tau - tau_d over t in [{window[0]:.4g}, "
+            f"{window[1]:.4g}) s, the last {100 * STATIC_FRACTION:g} % of {where}), largest tracking error "
+            f"{ts['tracking_error_max']:.6g} Nm (max |tau - tau_d|)"
+        )
     if faults:
         _print_fault_responses(cfg, args, tr, faults)
+    left = [f"joint {name}: {why}" for j, name in enumerate(tr.joint_names) if (why := runaway(tr, j))]
+    if left:
+        print(
+            "fjgen: error: the run left its bounds, the closed loop is unstable or runs away ("
+            + "; ".join(left)
+            + "); see the closed-loop table of report.md",
+            file=sys.stderr,
+        )
+        return 3
     return 0
 
 
@@ -310,6 +347,13 @@ def _tune_requests(args: argparse.Namespace, cfg: Any) -> dict[str, Any]:
     for name in args.joint or ():
         if name not in names:
             raise ConfigError("--joint", f"unknown joint {name!r}; joints: {', '.join(names)}")
+    for joint in cfg.joints:
+        if joint.mpc.design is not None and (not args.joint or joint.name in args.joint):
+            raise ConfigError(
+                "--config",
+                f"joint {joint.name!r} takes its weights from mpc.design (or the default design); change its "
+                "bandwidth_hz and damping there, or give weights to tune",
+            )
     if args.joint and len(set(args.joint)) != len(args.joint):
         raise ConfigError("--joint", "a joint is named twice")
     if args.gains and args.bandwidth_hz is not None:
@@ -376,12 +420,19 @@ def tune_main(argv: list[str]) -> int:
         if joint.name in requests:
             results.append(
                 tune.tune_joint(
-                    joint, requests[joint.name], cfg.control_period, args.tolerance, args.keep_horizon, note
+                    joint,
+                    requests[joint.name],
+                    cfg.control_period,
+                    args.tolerance,
+                    args.keep_horizon,
+                    note,
+                    offset_free_where_needed=True,
                 )
             )
     failed = [r for r in results if not r.reached]
     for r in failed:
         print(f"fjgen: error: {_tune_unreached(r)}", file=sys.stderr)
+    failed += _tune_failing_checks(cfg, results)
     if failed:
         return 3
     text = Path(args.config).read_text(encoding="utf-8")
@@ -394,6 +445,13 @@ def tune_main(argv: list[str]) -> int:
             print(
                 f"fjgen: warning: {r.joint.name}: the tuned H has condition number {r.condition_number:.3g} "
                 f"(limit {limit:g} in {cfg.precision}); the solver may lose accuracy",
+                file=sys.stderr,
+            )
+        if r.joint.mpc.offset_free and not r.original.mpc.offset_free:
+            print(
+                f"fjgen: note: {r.joint.name}: offset_free: true written, since the paper's formulation with "
+                f"these gains holds only {tune.paper_static_gain(r.joint):.0%} of a constant tau_d (the "
+                "offset-free variant has the same error dynamics and holds all of it; SPEC section 12)",
                 file=sys.stderr,
             )
         if r.joint.mpc.reference == "mcr" and r.original.mpc.q_tau_dot == 0 < r.joint.mpc.q_tau_dot:
@@ -414,6 +472,47 @@ def tune_main(argv: list[str]) -> int:
     if not args.quiet:
         print(f"fjgen: wrote {out} ({len(results)} of {len(tuned.joints)} joints tuned)")
     return 0
+
+
+def _tune_failing_checks(cfg: Any, results: list[Any]) -> list[Any]:
+    """The reached results whose law fails the closed-loop checks (loop.py), each reported with
+    the nearest bandwidth request that passes; ``fjgen tune`` writes nothing then."""
+    from . import loop, tune
+
+    gain = 2.0 * math.pi * cfg.observer_bandwidth_hz if cfg.observer_bandwidth_hz else 0.0
+    index = {j.name: i for i, j in enumerate(cfg.joints)}
+
+    def analysed(joint: Any) -> Any:
+        return loop.analyse_joint(joint, index[joint.name], cfg.control_period, gain)
+
+    bad = []
+    for r in results:
+        if not r.reached:
+            continue
+        cl = analysed(r.joint)
+        found = cl.warnings()
+        if not found:
+            continue
+        bad.append(r)
+        near = tune.nearest_passing(
+            r.original,
+            r.target,
+            cfg.control_period,
+            lambda j: not analysed(j).warnings(),
+            +1 if cl.k_tau < loop.LOW_GAIN_K_TAU else -1,
+        )
+        hint = (
+            f"the nearest request that passes: --bandwidth-hz {near[0]:g} --damping {near[1]:g}"
+            if near is not None
+            else "no bandwidth within a factor "
+            f"{tune.NEAREST_STEP ** tune.NEAREST_TRIES:.3g} of the request passes"
+        )
+        print(
+            f"fjgen: error: {r.joint.name}: the gains are reached, but the tuned law fails "
+            f"{len(found)} closed-loop check(s), so nothing is written: {found[0]}; {hint}",
+            file=sys.stderr,
+        )
+    return bad
 
 
 def _tune_settings(r: Any) -> str:
@@ -479,10 +578,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(args_list)
     try:
         cfg = load_config(args.config)
-        des = design(cfg)
-        warnings = design_warnings(des)
+        level = "error" if args.strict else "warning"
+        units = unit_warnings(cfg)
+        if units and args.strict:  # before the design, which takes a while
+            for w in units:
+                print(f"fjgen: error: {w}", file=sys.stderr)
+            return 2
+        if not args.quiet:
+            for joint in cfg.joints:
+                if joint.mpc.design is not None:
+                    print(f"fjgen: {joint.name}: {joint.mpc.design.note}")
+        des = design(cfg)  # (a design error stays the only line on stderr)
+        warnings = units + design_warnings(des)
         for w in warnings:
-            print(f"fjgen: {'error' if args.strict else 'warning'}: {w}", file=sys.stderr)
+            print(f"fjgen: {level}: {w}", file=sys.stderr)
         if warnings and args.strict:
             return 2
         outdir = Path(args.output) if args.output else Path("generated") / cfg.name

@@ -51,17 +51,37 @@ KEYS: tuple[Key, ...] = (
     Key("mpc.reference", "`mnr` or `mcr`", "", "`mnr`",
         "Reference model of the prediction: `mnr` natural reference (eq. 20), `mcr` constant "
         "reference (section 3.2)."),
-    Key("mpc.prediction_dt", "number > 0", "s", "required",
-        "Prediction sample time T; at least the control period."),
-    Key("mpc.horizon", "integer 1..100", "", "required", "Prediction horizon N (steps of T)."),
+    Key("mpc.prediction_dt", "number > 0", "s", "required with written weights; else designed",
+        "Prediction sample time T; at least the control period. Written weights: a joint that gives "
+        "any of prediction_dt, q_tau, q_tau_dot or r and no `design` (then prediction_dt, horizon, "
+        "q_tau and r are required); otherwise the weights and T come from `design`."),
+    Key("mpc.horizon", "integer 1..100", "", "required with written weights; 10 with a design",
+        "Prediction horizon N (steps of T)."),
     Key("mpc.moves", "integer 1..50", "", "`horizon`",
         "Number of free moves M, each held for horizon/moves steps (a divisor of the horizon)."),
     Key("mpc.blocking", "list of integers", "", "equal blocks of `moves`",
         "Steps each free move is held (eq. 15); sums to the horizon. Give `moves` or `blocking`."),
-    Key("mpc.q_tau", "number >= 0", "1/Nm^2", "required", "Weight Q_tau of the torque error."),
-    Key("mpc.q_tau_dot", "number >= 0", "s^2/Nm^2", "0",
+    Key("mpc.q_tau", "number >= 0", "1/Nm^2", "required with written weights; else designed",
+        "Weight Q_tau of the torque error."),
+    Key("mpc.q_tau_dot", "number >= 0", "s^2/Nm^2", "0 with written weights; else designed",
         "Weight Q_tau_dot of the torque-rate error (q_tau and q_tau_dot not both 0)."),
-    Key("mpc.r", "number > 0", "1/Nm^2", "required", "Weight R of the input u."),
+    Key("mpc.r", "number > 0", "1/Nm^2", "required with written weights; 0.001 with a design",
+        "Weight R of the input u (with a design: the scale the designed weights are relative to)."),
+    Key("mpc.offset_free", "bool", "", "true with designed weights, false with written ones",
+        "The offset-free variant (SPEC section 12): the cost weighs the input's deviation from the "
+        "steady-state input tau_d, so a constant reference is held with static gain 1 whatever the "
+        "weights; false: the paper's R u^2, which holds it only to k_tau / (1 + k_tau) of itself."),
+    Key("mpc.design", "mapping or null", "", "the default design when no weight is written",
+        "Closed-loop behaviour to design the weights for: the unconstrained law's torque-error "
+        "dynamics e'' + D_tau e' + K_tau e = 0 with the given natural frequency and damping (the "
+        "equivalent convention of SPEC section 5); fjgen finds T, the weights and where needed the "
+        "horizon (report.md says what it chose). Not together with prediction_dt, q_tau, q_tau_dot. "
+        "The default design: bandwidth 2 sqrt(K/B) / (2 pi), at most control_rate_hz / 40, damping 0.9. "
+        "`null` in a joint: that joint's weights as written."),
+    Key("mpc.design.bandwidth_hz", "number > 0", "Hz", "required",
+        "Natural frequency of the torque-error dynamics; below a tenth of the Nyquist rate "
+        "control_rate_hz / 2."),
+    Key("mpc.design.damping", "number in (0, 5]", "", "0.9", "Damping ratio of the torque-error dynamics."),
     Key("mpc.constraints", "mapping or null", "", "none",
         "Bounds on the predicted joint torque and its rate (eq. 14, SPEC section 11); needs solver "
         "method `active_set`, `explicit` or `auto`. `null` in a joint: that joint has none."),

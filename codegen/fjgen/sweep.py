@@ -71,6 +71,7 @@ import yaml
 from . import __version__
 from .config import (
     _CONTACT_KEYS,
+    _DESIGN_KEYS,
     _JOINT_KEYS,
     _MPC_DEFAULTS,
     _MPC_KEYS,
@@ -178,7 +179,9 @@ _SCHEMA: dict[tuple[str, ...], tuple[str, ...]] = {
     ("solver",): _SOLVER_KEYS,
     ("observer",): ("bandwidth_hz",),
     ("joints",): tuple(k for k in _JOINT_KEYS if k not in ("name", "mpc", "plant", "safety")),
+    ("mpc", "design"): _DESIGN_KEYS,
     ("joints", "mpc"): tuple(k for k in _MPC_KEYS if k != "blocking"),
+    ("joints", "mpc", "design"): _DESIGN_KEYS,
     ("joints", "plant"): _PLANT_KEYS,
     ("simulation",): _SCALAR_SIM_KEYS,
     ("simulation", "fbl"): ("k_tau", "d_tau"),

@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .closed_loop import Trajectory
 
 #: Motor-torque noise: RMS of tau_m minus its moving average over this window [s].
 NOISE_WINDOW = 0.005
-#: The static torque error is the mean of e over this last fraction of the run.
+#: Static error: the mean of tau - tau_d over this last fraction of the run (or of the window given).
 STATIC_FRACTION = 0.1
+#: A run leaves its bounds where |q| reaches this many times max(1 rad, |q_d|), or the state stops
+#: being finite.
+Q_BOUND_FACTOR = 10.0
 
 
 def _rise_time(t: np.ndarray, y: np.ndarray, target: float) -> float:
@@ -35,10 +40,60 @@ def _settling_time(t: np.ndarray, y: np.ndarray, target: float, band: float = 0.
     return float(t[outside[-1] + 1])
 
 
+def static_window(tr: Trajectory, release: tuple[float, float] | None = None) -> tuple[float, float]:
+    """The settled window the static error is averaged over: the last :data:`STATIC_FRACTION` of
+    the run; with ``release = (rise_time, release_time)`` (the contact scenario, whose reference
+    is constant at its base torque between the two and then steps to zero) the last
+    :data:`STATIC_FRACTION` of that hold, where the run reaches it."""
+    t_end = float(tr.t[-1]) + float(tr.t[1] - tr.t[0])
+    lo, hi = 0.0, t_end
+    if release is not None and release[1] <= t_end:
+        lo, hi = release
+    return hi - STATIC_FRACTION * (hi - lo), hi
+
+
+def runaway(tr: Trajectory, joint: int = 0) -> str | None:
+    """Why the run of ``joint`` left its bounds (one phrase), or None when it stayed within them:
+    a state that is no longer finite, or |q| reaching :data:`Q_BOUND_FACTOR` x max(1 rad, |q_d|)."""
+    q, tau = tr.q[:, joint], tr.tau[:, joint]
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(tau))):
+        return "the state left the floating-point range"
+    limit = Q_BOUND_FACTOR * max(1.0, abs(float(tr.q_d[joint])))
+    peak = int(np.argmax(np.abs(q)))
+    if abs(q[peak]) >= limit:
+        return (
+            f"q reached {q[peak]:.3g} rad at t = {tr.t[peak]:.3g} s (bound {limit:g} rad, "
+            f"{Q_BOUND_FACTOR:g} x max(1, |q_d|)); final q {q[-1]:.3g} rad"
+        )
+    return None
+
+
+def torque_summary(
+    tr: Trajectory, joint: int = 0, window: tuple[float, float] | None = None
+) -> dict[str, float]:
+    """The joint torque's peak (signed, at the largest |tau|), the static error (mean of tau - tau_d
+    over ``window``, default :func:`static_window`) and the largest tracking error max |tau - tau_d|."""
+    t = tr.t
+    e = tr.e[:, joint]
+    tau = tr.tau[:, joint]
+    dt = float(t[1] - t[0])
+    w0, w1 = window if window is not None else static_window(tr)
+    settled = (t >= w0 - 1e-9 * dt) & (t < w1 - 1e-9 * dt)
+    if not np.any(settled):
+        settled[-1] = True
+    with np.errstate(invalid="ignore"):
+        return {
+            "tau_peak": float(tau[np.nanargmax(np.abs(tau))]) if np.any(np.isfinite(tau)) else math.nan,
+            "static_error": float(np.mean(e[settled])),
+            "tracking_error_max": float(np.nanmax(np.abs(e))) if np.any(np.isfinite(e)) else math.nan,
+        }
+
+
 def metrics(tr: Trajectory, joint: int = 0) -> dict[str, float]:
-    """Rise time, overshoots, settling time, torque-error peak and RMS, saturation, noise; the peak
-    joint torque max |tau| (what a gearbox bound is about), the static torque error (mean of e
-    over the last :data:`STATIC_FRACTION` of the run) and the RMS of tau_d (the error's scale)."""
+    """Rise time, overshoots, settling time, torque-error peak and RMS, saturation, noise, and
+    whether the run stayed within its bounds (:func:`runaway`); the peak joint torque max |tau|
+    (what a gearbox bound is about), the static torque error (:func:`torque_summary` over the
+    last :data:`STATIC_FRACTION` of the run) and the RMS of tau_d (the error's scale)."""
     t = tr.t
     q = tr.q[:, joint]
     e = tr.e[:, joint]
@@ -53,7 +108,6 @@ def metrics(tr: Trajectory, joint: int = 0) -> dict[str, float]:
     win = max(1, int(round(NOISE_WINDOW / dt)))
     smooth = np.convolve(tau_m, np.ones(win) / win, mode="same")
     core = slice(win, len(tau_m) - win) if len(tau_m) > 2 * win else slice(None)
-    tail = e[-max(1, int(round(STATIC_FRACTION * len(e)))) :]
     return {
         "rise_time": _rise_time(t, q, target),
         "overshoot_q_percent": float(100.0 * (q.max() - target) / abs(target)) if target else float("nan"),
@@ -66,7 +120,7 @@ def metrics(tr: Trajectory, joint: int = 0) -> dict[str, float]:
         "tau_m_noise_rms": float(np.sqrt(np.mean((tau_m - smooth)[core] ** 2))),
         "final_q": float(q[-1]),
         "peak_tau": float(np.abs(tr.tau[:, joint]).max()),
-        "static_torque_error": float(np.mean(tail)),
+        "static_torque_error": torque_summary(tr, joint)["static_error"],
         "tau_d_rms": float(np.sqrt(np.mean(tr.tau_d[:, joint] ** 2))),
-        "bounded": bool(np.all(np.isfinite(q)) and np.abs(q).max() < 10 * max(1.0, abs(target))),
+        "bounded": runaway(tr, joint) is None,
     }
