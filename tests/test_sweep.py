@@ -670,3 +670,20 @@ def test_pareto_colour_scale_of_one_value(tmp_path: Path, monkeypatch: pytest.Mo
     rows[0]["m4_instructions"] = 700.0
     sweep_plots.pareto(rows, tmp_path)
     assert len(bars) == 1
+
+
+def test_contact_static_error_over_the_hold_before_the_release(tmp_path: Path) -> None:
+    """A contact row's static error is the one fjgen simulate states: the mean of tau - tau_d
+    over the last 10 % of the hold at the base torque before the release."""
+    from fjgen.sim.metrics import static_window, torque_summary
+
+    data = json.loads(json.dumps(BASE))
+    data["simulation"]["contact"] = {"rise_time": 0.1, "release_time": 0.2, "base_torque": 20.0,
+                                     "peak_torque": 60.0}  # fmt: skip
+    spec = sw.plan(data, [], ["contact"], ["mnr"], 0.3)[0]
+    row = sw.run_task(spec, str(tmp_path / "cache"))
+    assert row["status"] == "ok", row["reason"]
+    tr = simulate(config_from_mapping(data), "contact", "mnr", 0.3, tmp_path / "cache")
+    assert static_window(tr, (0.1, 0.2)) == pytest.approx((0.19, 0.2))
+    want = torque_summary(tr, 0, (0.19, 0.2))["static_error"]
+    assert row["static_torque_error"] == want != metrics(tr)["static_torque_error"]

@@ -129,7 +129,8 @@ class Criteria:
     """What the ``verdict`` column judges a finished run by (joint 0): it is ``ok`` only when
     none of these applies, else the names of those that do, comma-separated."""
 
-    #: ``static_error``: |mean of e over the last 10 % of the run| above this [Nm]
+    #: ``static_error``: |mean of e over the last 10 % of the run (contact: of the hold at the base
+    #: torque before the release, as ``fjgen simulate`` states it)| above this [Nm]
     static_error: float = 1.0
     #: ``rms_error``: RMS of e = tau - tau_d over the run above this [Nm]
     rms_error: float = 5.0
@@ -141,8 +142,8 @@ class Criteria:
         """The criteria in words (index.html, the summary line)."""
         return [
             "unstable: |q| ran away (above 10 x max(1, |q_d|)) or the state left the floating-point range",
-            "static_error: |mean of e = tau - tau_d over the last 10 % of the run| > "
-            f"{self.static_error:g} Nm",
+            "static_error: |mean of e = tau - tau_d over the last 10 % of the run (contact: of the hold "
+            f"at the base torque before the release)| > {self.static_error:g} Nm",
             f"rms_error: RMS of e over the run > {self.rms_error:g} Nm",
             "tau_over_bound: the joint torque tau left the bound mpc.constraints.tau (when configured) "
             f"by more than {100 * self.bound_tolerance:g} % of it",
@@ -647,7 +648,7 @@ def run_task(
         return row
     try:
         from .sim import simulate
-        from .sim.metrics import metrics
+        from .sim.metrics import metrics, static_window, torque_summary
 
         workdir = Path(cache) if cache else default_cache()
         cc = controller_config(cfg, spec.controller)
@@ -671,6 +672,11 @@ def run_task(
             m = metrics(tr)
         row["run_seconds"] = time.perf_counter() - t2
         row.update({k: (bool(m[k]) if k == "bounded" else float(m[k])) for k in METRICS})
+        if spec.scenario == "contact" and cfg.simulation is not None:
+            # as fjgen simulate states it: over the hold at the base torque before the release
+            c = cfg.simulation.contact
+            window = static_window(tr, (c.rise_time, c.release_time))
+            row["static_torque_error"] = float(torque_summary(tr, 0, window)["static_error"])
         if bound is not None and bound.tau is not None:
             row["tau_bound_excess"] = tau_bound_excess(tr.tau[:, 0], bound.tau)
         finite = bool(np.all(np.isfinite(tr.tau)) and np.all(np.isfinite(tr.q)))
