@@ -8,7 +8,7 @@ EXAMPLES := paper_sim testbed arm7 testbed_explicit testbed_gearbox testbed_gear
 GENERATE_ORDER := arm7 paper_sim testbed testbed_gearbox_explicit testbed_explicit testbed_gearbox
 GENERATE_JOBS ?= 2
 
-.PHONY: all run test generate fuzz firmware paper robustness bench lint clean
+.PHONY: all run test generate config-reference fuzz firmware paper robustness bench lint clean
 FUZZ_SECONDS ?= 60
 FUZZ_MIN_STEPS ?= 10000000
 ROBUSTNESS_POINTS ?= 9
@@ -32,6 +32,10 @@ run: generate
 generate: $(STAMP)
 	@printf '%s\n' $(GENERATE_ORDER) | xargs -P $(GENERATE_JOBS) -I{} \
 	  $(VENV)/bin/fjgen --config examples/{}.yaml -o generated/{} --force
+
+## config-reference: docs/config-reference.md from the schema the validator uses (a test compares it)
+config-reference: $(STAMP)
+	$(PY) -m fjgen.config_reference --out docs/config-reference.md
 
 ## test: lint (ruff, mypy), then all tests
 test: lint

@@ -91,7 +91,9 @@ def torque_summary(
 
 def metrics(tr: Trajectory, joint: int = 0) -> dict[str, float]:
     """Rise time, overshoots, settling time, torque-error peak and RMS, saturation, noise, and
-    whether the run stayed within its bounds (:func:`runaway`)."""
+    whether the run stayed within its bounds (:func:`runaway`); the peak joint torque max |tau|
+    (what a gearbox bound is about), the static torque error (:func:`torque_summary` over the
+    last :data:`STATIC_FRACTION` of the run) and the RMS of tau_d (the error's scale)."""
     t = tr.t
     q = tr.q[:, joint]
     e = tr.e[:, joint]
@@ -117,5 +119,8 @@ def metrics(tr: Trajectory, joint: int = 0) -> dict[str, float]:
         "tau_m_peak": float(tau_m[np.argmax(np.abs(tau_m))]),
         "tau_m_noise_rms": float(np.sqrt(np.mean((tau_m - smooth)[core] ** 2))),
         "final_q": float(q[-1]),
+        "peak_tau": float(np.abs(tr.tau[:, joint]).max()),
+        "static_torque_error": torque_summary(tr, joint)["static_error"],
+        "tau_d_rms": float(np.sqrt(np.mean(tr.tau_d[:, joint] ** 2))),
         "bounded": runaway(tr, joint) is None,
     }
