@@ -691,3 +691,38 @@ def test_contact_static_error_over_the_hold_before_the_release(tmp_path: Path) -
     assert static_window(tr, (0.1, 0.2)) == pytest.approx((0.19, 0.2))
     want = torque_summary(tr, 0, (0.19, 0.2))["static_error"]
     assert row["static_torque_error"] == want != metrics(tr)["static_torque_error"]
+
+
+def test_law_only_where_the_controller_varies() -> None:
+    """--solver law takes the active set only where the sweep varies the controller and auto chooses."""
+    q_tau = sw.parse_vary("mpc.q_tau=100,200")
+    plant = sw.parse_vary("joints.*.plant.stiffness=300,400")
+    k_d = sw.parse_vary("simulation.k_d=50,100")
+    auto = config_from_mapping(yaml.safe_load(Path("examples/testbed.yaml").read_text()))
+    fixed = config_from_mapping(yaml.safe_load(Path("examples/paper_sim.yaml").read_text()))
+    assert sw.law_only(auto, [q_tau], ["mpc"], "law")
+    assert sw.law_only(auto, [plant], ["mnr", "mcr"], "law")  # two controllers
+    assert not sw.law_only(auto, [plant, k_d], ["mpc", "fbl"], "law")  # one controller: as generated
+    assert not sw.law_only(auto, [q_tau], ["mpc"], "configured")
+    assert fixed.solver.method == "auto" or not sw.law_only(fixed, [q_tau], ["mpc"], "law")
+    raw = yaml.safe_load(Path("examples/testbed.yaml").read_text())
+    specs = sw.plan(raw, [q_tau], ["step"], ["mnr"], 0.1, "law")
+    assert {config_from_mapping(s.data).solver.method for s in specs} == {"active_set"}
+    specs = sw.plan(raw, [q_tau], ["step"], ["mnr"], 0.1, "configured")
+    assert {config_from_mapping(s.data).solver.method for s in specs} == {"auto"}
+
+
+def test_law_only_simulates_the_same_law() -> None:
+    """The active set and the explicit law solve the same QP: in double the closed loops through a
+    step with active bounds agree to 1e-9 Nm on the explicit example (M = 5). (In float the two
+    kinds differ per tick by their rounding, which the encoders' quantisation can amplify in the
+    closed loop: the sweep's metrics, not its ticks, are what they share there.)"""
+    raw = yaml.safe_load(Path("examples/testbed_explicit.yaml").read_text())
+    raw["simulation"]["q_d"] = 2.0  # a step large enough for active bounds
+    raw["precision"] = "double"
+    explicit = config_from_mapping({**raw, "solver": {"method": "explicit"}})
+    active = config_from_mapping({**raw, "solver": {"method": "active_set"}})
+    a = simulate(explicit, "step", "mpc", 0.3)
+    b = simulate(active, "step", "mpc", 0.3)
+    assert np.count_nonzero(a.status == 1) > 10  # CONSTRAINED ticks: bounds active in the QP
+    assert np.max(np.abs(a.tau_m - b.tau_m)) < 1e-9

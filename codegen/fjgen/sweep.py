@@ -535,22 +535,54 @@ def run_id(data: Mapping[str, Any], scenario: str, controller: str, duration: fl
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
+#: ``--solver`` of a sweep: ``law`` solves each varied controller's QP with the active set (the
+#: solution map the explicit law tabulates, without its partition), ``configured`` builds the kind
+#: ``fjgen generate`` would choose.
+SOLVER_MODES = ("law", "configured")
+#: Top-level sections whose keys change the generated controller.
+_CONTROLLER_SECTIONS = ("mpc", "solver", "observer", "safety", "precision", "control_rate_hz")
+
+
+def varies_controller(axes: Sequence[Vary], controllers: Sequence[str]) -> bool:
+    """Whether the sweep has more than one generated controller: an axis on a controller key, or
+    more than one of the MPC controllers."""
+    mpcs = {c for c in controllers if c in ("mpc", "mcr", "mnr")}
+    keys = any(
+        a.path[0] in _CONTROLLER_SECTIONS or (a.path[0] == "joints" and not a.is_plant) for a in axes
+    )
+    return keys or len(mpcs) > 1
+
+
+def law_only(cfg: Config, axes: Sequence[Vary], controllers: Sequence[str], solver: str) -> bool:
+    """Whether the runs solve their QPs with the active set instead of the kind ``auto`` chooses:
+    ``solver == "law"``, the config leaves the kind to ``auto``, and the sweep varies the controller.
+    The closed loop depends on the QP's solution only, which both kinds compute exactly (to the
+    rounding of the precision); what ``auto`` adds is the explicit law's partition and certificate,
+    most of a controller's design time."""
+    return solver == "law" and cfg.solver.method == "auto" and varies_controller(axes, controllers)
+
+
 def plan(
     raw: Mapping[str, Any],
     axes: Sequence[Vary],
     scenarios: Sequence[str],
     controllers: Sequence[str],
     duration: float | None,
+    solver: str = "configured",
 ) -> list[RunSpec]:
-    """Every combination, axes outermost (in the order given), then scenario, then controller."""
+    """Every combination, axes outermost (in the order given), then scenario, then controller;
+    with :func:`law_only` each combination's ``solver.method`` is ``active_set``."""
     cfg = config_from_mapping(raw)
     check_axes(axes, raw, cfg)
+    active_set = law_only(cfg, axes, controllers, solver)
     total = math.prod(len(a.levels) for a in axes) * len(scenarios) * len(controllers)
     if total > MAX_RUNS:
         raise SweepError(f"the sweep has {total} runs, at most {MAX_RUNS}; give fewer levels")
     out = []
     for combo in itertools.product(*(a.levels for a in axes)):
         data = apply_levels(raw, cfg, axes, combo)
+        if active_set:
+            data = {**data, "solver": {**(data.get("solver") or {}), "method": "active_set"}}
         labels = tuple((a.column, lv.label) for a, lv in zip(axes, combo, strict=True))
         for sc in scenarios:
             for ctl in controllers:
@@ -993,6 +1025,7 @@ class SweepResult:
     ran: int  #: runs executed now (the others were found in the part file)
     seconds: float  #: wall time of the runs executed now
     paths: list[Path]
+    law_only: bool = False  #: the runs solved their QPs with the active set (:func:`law_only`)
 
 
 def sweep(
@@ -1013,6 +1046,7 @@ def sweep(
     runner: Callable[[Sequence[RunSpec]], Iterable[dict[str, Any]]] | None = None,
     task: Task = run_task,
     criteria: Criteria = Criteria(),
+    solver: str = "configured",
 ) -> SweepResult:
     """Run the sweep into ``out`` (table, plots, index.html); resumes from ``out``'s part file.
 
@@ -1022,7 +1056,7 @@ def sweep(
     require_engine(serial=engine == "serial")
     raw = _raw_config(config_path)
     load_config(config_path)  # the base config must be valid itself
-    specs = plan(raw, axes, scenarios, controllers, duration)
+    specs = plan(raw, axes, scenarios, controllers, duration, solver)
     out = Path(out)
     part = out / PART_FILE
     done = read_part(part)
@@ -1062,7 +1096,9 @@ def sweep(
         r["verdict"] = verdict(r, criteria)
     meta = _meta(config_path, axes, scenarios, controllers)
     paths = write_outputs(rows, axes, out, plots=plots, meta=meta, criteria=criteria)
-    return SweepResult(rows, len(fresh), seconds, paths)
+    return SweepResult(
+        rows, len(fresh), seconds, paths, law_only(load_config(config_path), axes, controllers, solver)
+    )
 
 
 def _with_labels(row: Mapping[str, Any], spec: RunSpec) -> dict[str, Any]:
@@ -1373,6 +1409,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="NM",
         help="verdict rms_error above this RMS torque error (default %(default)s Nm)",
     )
+    p.add_argument(
+        "--solver",
+        choices=SOLVER_MODES,
+        default="law",
+        help="law (default): where the sweep varies the controller and the config leaves solver.method "
+        "to auto, each controller solves its QP with the active set, the exact solution the explicit "
+        "law would tabulate, without the partition (most of a design's time; the m4 cost column is then "
+        "the active set's); configured: the kind fjgen generate chooses",
+    )
     p.add_argument("--no-plots", action="store_true", help="table and index.html only")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
 
@@ -1419,6 +1464,7 @@ def main(args: argparse.Namespace) -> int:
             progress=not args.quiet,
             plots=not args.no_plots,
             criteria=criteria,
+            solver=args.solver,
         )
     except (SweepError, ConfigError) as exc:
         print(f"fjgen: error: {exc}", file=sys.stderr)
@@ -1444,6 +1490,12 @@ def main(args: argparse.Namespace) -> int:
             f"tau_over_bound beyond mpc.constraints.tau by {100 * criteria.bound_tolerance:g} %, unstable: "
             "runaway; see index.html)"
         )
+        if res.law_only:
+            print(
+                "fjgen: the controllers solved their QPs with the active set (--solver law): the same "
+                "law as the explicit kind that solver.method auto may choose, without its partition; "
+                "--solver configured simulates exactly what fjgen generate builds"
+            )
         for line in cost_summary(res.rows):
             ctl, n, d, b, runs, r = line
             print(f"fjgen: cost of {ctl}: {n} distinct controllers, design {d} s and build {b} s each; "
