@@ -83,6 +83,9 @@ class MpcSettings:
     r: float  #: input weight R [1/(Nm)^2]
     #: bounds on the predicted torque and rate (``mpc.constraints``); None: only the input box
     constraints: StateConstraints | None = None
+    #: ``mpc.offset_free``: the QP weighs ``R (u - tau_d)^2`` about the steady state that holds the
+    #: reference (SPEC section 12), so a constant tau_d is held exactly; False: the paper's ``R u^2``
+    offset_free: bool = False
 
     @property
     def moves(self) -> int:
@@ -219,6 +222,8 @@ class Config:
             joint.pop("plant")
             if joint["mpc"]["constraints"] is None:  # configs without state bounds hash as before them
                 joint["mpc"].pop("constraints")
+            if not joint["mpc"]["offset_free"]:  # the paper's formulation hashes as before the option
+                joint["mpc"].pop("offset_free")
             if joint["safety"] == asdict(SafetySettings()):  # the default policy hashes as before it existed
                 joint.pop("safety")
         return data
@@ -383,6 +388,7 @@ _MPC_KEYS = (
     "q_tau_dot",
     "r",
     "constraints",
+    "offset_free",
 )
 _CONSTRAINT_KEYS = ("tau", "tau_dot", "steps", "weight")
 _SOLVER_KEYS = ("iterations", "warm_start", "method", "max_table_bytes")
@@ -400,6 +406,7 @@ _JOINT_KEYS = (
 _MPC_DEFAULTS: dict[str, Any] = {
     "reference": "mnr",
     "q_tau_dot": 0.0,
+    "offset_free": False,
 }
 _SOLVER_DEFAULTS: dict[str, Any] = {"warm_start": True}
 
@@ -458,7 +465,10 @@ def _mpc(
         raise ConfigError(_join(where, "q_tau"), "q_tau and q_tau_dot must not both be 0")
     r = _number(_require(merged, "r", where), _join(where, "r"), positive=True)
     bounds = None if constraints is None else _state_constraints(*constraints, horizon)
-    return MpcSettings(str(reference), dt, horizon, blocking, q_tau, q_tau_dot, r, bounds)
+    offset_free = merged.get("offset_free", _MPC_DEFAULTS["offset_free"])
+    if not isinstance(offset_free, bool):
+        raise ConfigError(_join(where, "offset_free"), f"must be true or false, got {_describe(offset_free)}")
+    return MpcSettings(str(reference), dt, horizon, blocking, q_tau, q_tau_dot, r, bounds, offset_free)
 
 
 def _merge_constraints(

@@ -70,23 +70,36 @@ class JointDesign:
         """Whether the controller reads tau_d' (SPEC section 4: MCR with Q_tau_dot = 0 does not)."""
         return bool(np.any(self.G_r[:, 1] != 0.0))
 
+    @property
+    def offset_free(self) -> bool:
+        """Whether the QP is written in deviations from the input that holds tau_d (SPEC 12)."""
+        return self.config.mpc.offset_free
+
     def solve_exact(self, x: Any, x_d: Any, u_min: float, u_max: float) -> np.ndarray:
         """Exact move vector of the QP for state ``x`` and reference ``x_d``: the box QP, or with
-        ``mpc.constraints`` the soft one of SPEC section 11 (the tables' weight and rho)."""
+        ``mpc.constraints`` the soft one of SPEC section 11 (the tables' weight and rho).
+
+        ``u_min``, ``u_max`` bound the absolute input u and the moves returned are absolute; with
+        ``mpc.offset_free`` the QP is solved in ``U~ = U - tau_d 1`` (box shifted by -tau_d) and
+        tau_d added back (SPEC section 12)."""
         x = np.asarray(x, float)
-        g = self.G_x @ x + self.G_r @ np.asarray(x_d, float)
+        x_d = np.asarray(x_d, float)
+        td = float(x_d[0]) if self.offset_free else 0.0
+        g = self.G_x @ x + self.G_r @ x_d
         m = self.moves
+        lo, hi = u_min - td, u_max - td
         if self.config.mpc.constraints is None:
-            return reference.solve_box_qp(self.H, g, np.full(m, u_min), np.full(m, u_max))
-        rows, rhs, scales = self.state_rows(x)
+            return reference.solve_box_qp(self.H, g, np.full(m, lo), np.full(m, hi)) + td
+        rows, rhs, scales = self.state_rows(x, td)
         t = self.tables
         return reference.solve_soft_qp(
-            self.H, g, u_min, u_max, rows, rhs, scales, float(t.sc_weight), float(t.sc_rho2) / 2.0
-        )[0]
+            self.H, g, lo, hi, rows, rhs, scales, float(t.sc_weight), float(t.sc_rho2) / 2.0
+        )[0] + td
 
-    def state_rows(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def state_rows(self, x: np.ndarray, tau_d: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The state bounds at ``x`` as rows ``E U <= e`` with the slack scale of each (the
-        half-width of its bound), unnormalised, in double (SPEC section 11)."""
+        half-width of its bound), unnormalised, in double (SPEC section 11). ``tau_d``: the moves
+        are ``U~ = U - tau_d 1`` (offset-free), so each prediction gains ``tau_d (F_u P 1)_j``."""
         sc = self.config.mpc.constraints
         assert sc is not None
         fup = self.F_u @ self.P
@@ -95,7 +108,7 @@ class JointDesign:
             for comp, bound in ((0, sc.tau), (1, sc.tau_dot)):
                 if bound is not None:
                     r = 2 * (j - 1) + comp
-                    pred = float(self.F_x[r] @ x)
+                    pred = float(self.F_x[r] @ x) + tau_d * float(fup[r].sum())
                     half = 0.5 * (bound[1] - bound[0])
                     rows += [fup[r], -fup[r]]
                     rhs += [bound[1] - pred, pred - bound[0]]
@@ -179,7 +192,9 @@ def unconstrained_law(joint: JointConfig) -> UnconstrainedLaw:
     """The discrete model, condensed QP and unconstrained law of one joint, as the generator uses them.
 
     This is the part of :func:`design_joint` that needs no solver analysis; ``fjgen tune`` inverts
-    its ``gains`` (eq. 23) through this very function.
+    its ``gains`` (eq. 23) through this very function. With ``mpc.offset_free`` (SPEC section 12)
+    ``G_r``, ``U_x``, ``U_r`` are the maps of the deviations ``U~ = U - tau_d 1`` the C tables
+    hold, while ``K_x``, ``K_c`` give the absolute first move ``u_0 = -K_x x + K_c x_d``.
     """
     mpc = joint.mpc
     a_c, b_c = model.torque_dynamics(joint.motor_inertia, joint.stiffness)
@@ -188,9 +203,9 @@ def unconstrained_law(joint: JointConfig) -> UnconstrainedLaw:
     p = qp.blocking_matrix(mpc.blocking)
     qbar = qp.state_weights(mpc.q_tau, mpc.q_tau_dot, mpc.horizon)
     h = qp.hessian(f_u, qbar, p, mpc.r)
-    g_x, g_r = qp.gradient_maps(f_x, f_u, qbar, p, mpc.reference)
+    g_x, g_r = qp.gradient_maps(f_x, f_u, qbar, p, mpc.reference, mpc.offset_free)
     u_x, u_r = qp.unconstrained_maps(h, g_x, g_r)
-    k_x, k_c = qp.feedback_gains(u_x, u_r)
+    k_x, k_c = qp.feedback_gains(u_x, u_r, mpc.offset_free)
     gains = qp.equivalent_fbl_gains(k_x, joint.motor_inertia, joint.stiffness)
     return UnconstrainedLaw(a_c, b_c, a_d, b_d, f_x, f_u, p, qbar, h, g_x, g_r, u_x, u_r, k_x, k_c, gains)
 
@@ -251,7 +266,7 @@ def state_law_problems(
     return explicit_rows.problems(
         h, g_x, g_r, joint.mpc.reference == "mnr", bool(np.any(g_r[:, 1] != 0.0)), joint.tau_m_min,
         joint.tau_m_max, float(np.sqrt(joint.stiffness / joint.motor_inertia)), dbl.sc_rows, dbl.sc_data,
-        float(dbl.sc_weight), float(dbl.sc_rho2),
+        float(dbl.sc_weight), float(dbl.sc_rho2), dbl.sc_td,
     )
 
 
@@ -285,6 +300,7 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
             selection,
             first_table,
             refine,
+            mpc.offset_free,
         )
 
     def accuracy_of(tables: tab.SolverTables) -> analysis.AccuracyReport:
@@ -331,7 +347,7 @@ def design_joint(joint: JointConfig, config: Config, dtype: np.dtype) -> JointDe
         assert sc is not None
         base = tab.make_tables(
             fgm, g_x, g_r, u_x, u_r, shift, mpc.reference == "mnr", iterations, dt.type, "active_set", h,
-            max(abs(joint.tau_m_min), abs(joint.tau_m_max)), 0, False, False,
+            max(abs(joint.tau_m_min), abs(joint.tau_m_max)), 0, False, False, mpc.offset_free,
         )
         return tab.state_row_tables(
             base, f_x, f_u, p, h, sc.tau, sc.tau_dot, sc.steps, sc.weight, joint.tau_m_max - joint.tau_m_min

@@ -155,6 +155,12 @@ def _tables(prefix: str, jd: JointDesign) -> dict[str, _Table]:
             t.sc_data,
             "state rows: fx (2), lo, hi, slack scale, n' (2H)^-1 n in phase 1 and 2, per row over its norm",
         )
+    if t.sc_td is not None:
+        out["sc_td"] = table(
+            "sc_td",
+            t.sc_td[:, None],
+            "state rows, offset-free: the tau_d coefficient (F_u P 1)_j of each prediction, over its norm",
+        )
     if t.method in ("active_set", "explicit"):
         assert t.hinv is not None
         out["gx"] = table("gx", t.gx, f"G_x, {m} x 2 (eq. 19)")
@@ -207,7 +213,7 @@ def _scratch_len(design: Design) -> int:
 
 
 #: Fields of fj_joint (runtime_c/fj_mpc_decl.inc) in order: i int, r real, p pointer.
-_DESCRIPTOR = "iiiii" "rrr" "pppppp" "rrr" "i" "p" "r" "i" "p" "i" "iiiiiiii" "pppp" "i" "rrrr" "pp" "ii"
+_DESCRIPTOR = "iiiii" "rrr" "pppppp" "rrr" "i" "p" "r" "i" "p" "i" "iiiiiiii" "pppp" "i" "rrrr" "pp" "ii" "ip"
 
 
 def _descriptor_bytes(real: int) -> int:

@@ -55,12 +55,23 @@ def hessian(f_u: np.ndarray, qbar: np.ndarray, p: np.ndarray, r: float) -> np.nd
 
 
 def gradient_maps(
-    f_x: np.ndarray, f_u: np.ndarray, qbar: np.ndarray, p: np.ndarray, reference: str
+    f_x: np.ndarray,
+    f_u: np.ndarray,
+    qbar: np.ndarray,
+    p: np.ndarray,
+    reference: str,
+    offset_free: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Affine maps of eq. (19): ``G = 2 P' F_u' Qbar (F_x x_k - Rref) = G_x x_k + G_r x_d``.
 
     MCR: ``Rref = (1_N kron I_2) x_d`` (section 3.2); MNR: ``Rref = F_x x_d``, eq. (20), so
     ``G_r = -G_x``.
+
+    ``offset_free`` (SPEC section 12): the gradient in the deviations ``U~ = U - tau_d 1_M`` of the
+    moves from the input that holds tau_d at rest. Then ``X = F_x x + F_u P U~ + tau_d F_u 1_N``, so
+    MCR's ``G_r`` gains ``2 P' F_u' Qbar F_u 1_N`` in its tau_d column. MNR's reference becomes
+    ``r_j = x_ss + A_d^j (x_d - x_ss)``; since ``F_x x_ss + F_u 1_N tau_d = 1_N kron x_ss`` (x_ss is
+    the steady state of u = tau_d) the extra terms cancel and ``G = G_x (x - x_d)`` is unchanged.
     """
     w = 2.0 * p.T @ f_u.T @ qbar
     g_x = w @ f_x
@@ -69,6 +80,8 @@ def gradient_maps(
     else:
         horizon = f_u.shape[1]
         g_r = -w @ np.kron(np.ones((horizon, 1)), np.eye(2))
+        if offset_free:
+            g_r[:, 0] += w @ f_u @ np.ones(horizon)
     return g_x, g_r
 
 
@@ -79,13 +92,22 @@ def unconstrained_maps(h: np.ndarray, g_x: np.ndarray, g_r: np.ndarray) -> tuple
     return u_x, u_r
 
 
-def feedback_gains(u_x: np.ndarray, u_r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def feedback_gains(
+    u_x: np.ndarray, u_r: np.ndarray, offset_free: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """First move of the unconstrained law, eq. (23): ``u_k = -K_x x_k + K_c x_d``.
 
     ``K_x = e_1' H^-1 P' F_u' Qbar F_x = [k_tau, k_tau_dot]``; for MCR
     ``K_c = e_1' H^-1 P' F_u' Qbar (1_N kron I_2)``, for MNR ``K_c = K_x`` (SPEC section 5).
+
+    ``offset_free``: ``u_x``, ``u_r`` map to the deviations ``U~ = U - tau_d 1``, and ``K_c`` is
+    returned for the absolute input ``u_0 = u~_0 + tau_d``: it gains ``[1, 0]`` (MNR:
+    ``K_c = K_x + [1, 0]``, SPEC section 12).
     """
-    return -u_x[0].copy(), u_r[0].copy()
+    k_c = u_r[0].copy()
+    if offset_free:
+        k_c[0] += 1.0
+    return -u_x[0].copy(), k_c
 
 
 def equivalent_fbl_gains(k_x: np.ndarray, motor_inertia: float, stiffness: float) -> dict[str, float]:

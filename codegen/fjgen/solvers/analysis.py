@@ -49,12 +49,15 @@ def first_move_accuracy(
     interior (fast path, exact) and saturated instances occur. The solver is the twin of the C
     code in the target precision, data path included; the reference is :func:`solve_box_qp` on
     the double-precision QP (bounds ``tau_m_min + a``, ``tau_m_max + a`` in double).
-    Instances from :func:`fjgen.solvers.instances.random_inputs`.
+    Instances from :func:`fjgen.solvers.instances.random_inputs`. An offset-free joint (SPEC
+    section 12) is judged in the coordinates it is solved in, ``U~ = U - tau_d 1`` (bounds shifted
+    by -tau_d on both sides).
     """
     x, xd, a = _draw([joint], samples, seed)
-    lo = joint.tau_m_min + a
-    hi = joint.tau_m_max + a
-    lo_t, hi_t = twin.input_bounds(tables.dtype, joint.tau_m_min, joint.tau_m_max, a)
+    td = xd[:, 0] if joint.mpc.offset_free else None
+    lo = joint.tau_m_min + a - (0.0 if td is None else td)
+    hi = joint.tau_m_max + a - (0.0 if td is None else td)
+    lo_t, hi_t = twin.input_bounds(tables.dtype, joint.tau_m_min, joint.tau_m_max, a, 0.0, td)
     m = h.shape[0]
     approx, used = twin.solve(tables, x.T, xd.T, lo_t, hi_t, np.zeros((m, samples)))
     g = x @ g_x.T + xd @ g_r.T
@@ -114,6 +117,12 @@ ANALYSIS_SET = (
 )
 
 
+def _tau_d(joint: JointConfig, inputs: np.ndarray) -> np.ndarray | None:
+    """tau_d of each instance (k, 6) where the joint is offset-free (its box moves by -tau_d,
+    SPEC section 12), else None."""
+    return inputs[:, 2] if joint.mpc.offset_free else None
+
+
 def das_estimates(
     tables: SolverTables, joint: JointConfig, inputs: np.ndarray, cap: int | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -122,7 +131,7 @@ def das_estimates(
     (:func:`fjgen.solvers.cost.das_tick_cost`) of each instance, 0 for both on the fast path."""
     dt = tables.dtype
     xt, xdt = inputs[:, 0:2].astype(dt), inputs[:, 2:4].astype(dt)
-    lo, hi = twin.input_bounds(dt, joint.tau_m_min, joint.tau_m_max, inputs[:, 4])
+    lo, hi = twin.input_bounds(dt, joint.tau_m_min, joint.tau_m_max, inputs[:, 4], 0.0, _tau_d(joint, inputs))
     unc = twin.affine(tables.ux, tables.ur, xt.T, xdt.T, tables.natural)
     g = twin.affine(tables.gx, tables.gr, xt.T, xdt.T, tables.natural)
     inside = np.all((unc >= lo) & (unc <= hi), axis=0)
@@ -498,7 +507,7 @@ def _explicit_state_first(t: SolverTables, joint: JointConfig, inputs: np.ndarra
     for i, row in enumerate(inputs):
         x = row[0:2].astype(dt)
         xd = row[2:4].astype(dt)
-        c = dt.type(row[4])
+        c = twin.shift(dt, row[4], 0.0, row[2] if joint.mpc.offset_free else None)
         v, _ = twin.explicit_law(t, twin.explicit_theta(t, x, xd, c))
         out[i] = float(twin.clip(np.array(v), lo_m, hi_m)[()] + c)
     return out
@@ -512,20 +521,21 @@ def _state_run(
     ``twin.solve``, with the solver's trace)."""
     dt = t.dtype
     m = t.hs.shape[0]
-    lo, hi = twin.input_bounds(dt, joint.tau_m_min, joint.tau_m_max, inputs[:, 4])
+    lo, hi = twin.input_bounds(dt, joint.tau_m_min, joint.tau_m_max, inputs[:, 4], 0.0, _tau_d(joint, inputs))
     changes = np.zeros(len(inputs), dtype=int)
     first = np.zeros(len(inputs))
     costs = np.zeros(len(inputs), dtype=int)
     for i, row in enumerate(inputs):
         x = row[0:2].astype(dt)
         xd = row[2:4].astype(dt)
+        xr = twin.row_state(t, x, xd)
         unc = twin.affine(t.ux, t.ur, x, xd, t.natural)
-        if np.all((unc >= lo[i]) & (unc <= hi[i])) and twin.state_rows_met(t, x, lo[i], hi[i], unc):
+        if np.all((unc >= lo[i]) & (unc <= hi[i])) and twin.state_rows_met(t, xr, lo[i], hi[i], unc):
             first[i] = float(unc[0])
             continue
         g = twin.affine(t.gx, t.gr, x, xd, t.natural)
         trace: list[tuple[str, int, int, int]] = []
-        u, changes[i], _ = twin.state_das(t, lo[i], hi[i], unc, x, g, trace)
+        u, changes[i], _ = twin.state_das(t, lo[i], hi[i], unc, xr, g, trace)
         first[i] = float(u[0])
         costs[i] = m4.state_tick_cost(trace, m, t.sc_count)
     return changes, first, costs

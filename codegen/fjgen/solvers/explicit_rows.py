@@ -88,10 +88,15 @@ def problems(
     sc_data: np.ndarray,
     weight: float,
     rho2: float,
+    sc_td: np.ndarray | None = None,
 ) -> tuple[RowProblem, RowProblem]:
     """The hard problem and the relaxation of one joint, from its H, G_x, G_r and the state
     rows as the C code reads them (``tables.state_row_tables`` in double: unit move coefficients
-    ``sc_rows``, and per row fx (2), lo, hi and the slack's scale in ``sc_data``)."""
+    ``sc_rows``, and per row fx (2), lo, hi and the slack's scale in ``sc_data``).
+
+    ``sc_td`` (an offset-free joint, SPEC section 12): the moves are ``U~ = U - tau_d 1`` and c the
+    shifted ``a - tau_d``, and each row's prediction gains ``sc_td[k] tau_d``, linear in theta's
+    tau_d entry."""
     m = h.shape[0]
     span = max(abs(tau_m_min), abs(tau_m_max))
     shift = 2.0 * h @ np.ones(m)
@@ -124,6 +129,8 @@ def problems(
         e = sc_rows[k]
         off = np.zeros(d)  # f_k(theta) = fx . x + (e . 1) c
         off[0], off[1], off[-1] = sc_data[k, 0], sc_data[k, 1], float(e.sum())
+        if sc_td is not None:  # f_k gains td_k tau_d (theta's third entry)
+            off[2] = float(sc_td[k])
         rows_c += [e, -e]
         rows_d0 += [sc_data[k, 3], -sc_data[k, 2]]
         rows_map += [-off, off]

@@ -107,18 +107,23 @@ def first_move_errors(
     des: Design, j: int, inputs: np.ndarray, tables: SolverTables | None = None
 ) -> Errors:
     """The twin of the C solver (cold start, target precision) against the exact box-QP solution
-    of the double-precision QP, for joint ``j`` on every instance of ``inputs``."""
+    of the double-precision QP, for joint ``j`` on every instance of ``inputs``. An offset-free
+    joint (SPEC section 12) is solved in ``U~ = U - tau_d 1``: its box there is shifted by -tau_d
+    (the C's shift ``c - tau_d``), and the exact first move is compared as ``u_0 - tau_d``."""
     jd = des.joints[j]
     t = tables if tables is not None else jd.tables
     x, xd, lo, hi = qp_data(jd, inputs, j)
     dt = t.dtype
-    lo_t, hi_t = twin.input_bounds(dt, jd.config.tau_m_min, jd.config.tau_m_max, inputs[:, 4, j])
+    td = xd[:, 0] if jd.offset_free else np.zeros(len(x))
+    shift_td = xd[:, 0] if jd.offset_free else None
+    c = jd.config
+    lo_t, hi_t = twin.input_bounds(dt, c.tau_m_min, c.tau_m_max, inputs[:, 4, j], 0.0, shift_td)
     m = jd.moves
     approx, used = twin.solve(t, x.T.astype(dt), xd.T.astype(dt), lo_t, hi_t, np.zeros((m, len(x)), dt))
     unc = x @ jd.U_x.T + xd @ jd.U_r.T
-    constrained = ~np.all((unc >= lo[:, None]) & (unc <= hi[:, None]), axis=1) | (used > 0)
+    constrained = ~np.all((unc >= (lo - td)[:, None]) & (unc <= (hi - td)[:, None]), axis=1) | (used > 0)
     errors = np.zeros(len(x))
     for k in np.flatnonzero(constrained):
         exact = jd.solve_exact(x[k], xd[k], lo[k], hi[k])
-        errors[k] = abs(float(approx[0, k]) - exact[0])
+        errors[k] = abs(float(approx[0, k]) - (exact[0] - td[k]))
     return Errors(errors, np.asarray(used), constrained)

@@ -122,6 +122,12 @@ class SolverTables:
     sc_rho2: Any = 1.0  #: 2 rho, the Hessian entry of sigma
     sc_inv_rho2: Any = 1.0  #: 1 / (2 rho)
     sc_rtol: Any = 0.0  #: H n . n below sc_rtol n' A^-1 n counts as zero (a dependent row)
+    #: offset-free joint (SPEC section 12): the moves are ``U~ = U - tau_d 1``, the step's shift
+    #: ``c - tau_d``; ``gr``/``ur`` (MCR) already hold the maps in those coordinates
+    offset_free: bool = False
+    #: offset-free state rows: (rows,) the tau_d coefficient of each normalised prediction,
+    #: ``(F_u P 1)_j`` over the row's norm (None otherwise)
+    sc_td: np.ndarray | None = None
 
     @property
     def scratch_len(self) -> int:
@@ -162,6 +168,7 @@ def make_tables(
     selection: int = 1,
     first_table: bool = False,
     refine: bool = True,
+    offset_free: bool = False,
 ) -> SolverTables:
     """Cast the solver data to the target precision (the values the C tables hold).
 
@@ -198,6 +205,7 @@ def make_tables(
         selection=selection,
         hinv1=hinv1,
         refine=refine if method == "active_set" else True,
+        offset_free=offset_free,
     )
 
 
@@ -309,8 +317,10 @@ def state_row_tables(
 
     One row per bounded quantity and step j (predicted tau is row 2 (j - 1) of ``F_x x + F_u P U``,
     tau' the next), divided by the norm of its move coefficients so every constraint normal has
-    unit length. The slack's scale is the bound's half-width. ``weight`` None: AUTO_WEIGHT_FACTOR
-    times lambda_max(2H) times the square of ``input_span`` (tau_m_max - tau_m_min).
+    unit length. The slack's scale is the bound's half-width. For an offset-free joint
+    (``tables.offset_free``) the moves are ``U~ = U - tau_d 1``, so each prediction gains
+    ``tau_d (F_u P 1)_j``: ``sc_td`` holds that coefficient over the row's norm. ``weight`` None:
+    AUTO_WEIGHT_FACTOR times lambda_max(2H) times the square of ``input_span`` (tau_m_max - tau_m_min).
     """
     dt = tables.dtype
     fup = f_u @ p
@@ -319,7 +329,7 @@ def state_row_tables(
     if weight is None:
         weight = AUTO_WEIGHT_FACTOR * float(np.max(np.linalg.eigvalsh(a))) * input_span**2
     rho2 = 2.0 * RHO_OF_WEIGHT * weight
-    rows, data = [], []
+    rows, data, td = [], [], []
     for j in steps:
         for comp, bound in ((0, tau), (1, tau_dot)):
             if bound is None:
@@ -332,6 +342,7 @@ def state_row_tables(
             q1 = float(en @ ainv @ en)
             scale = half / nrm
             rows.append(en)
+            td.append(float(e.sum()) / nrm)
             data.append([f_x[r, 0] / nrm, f_x[r, 1] / nrm, bound[0] / nrm, bound[1] / nrm, scale, q1,
                          q1 + scale * scale / rho2])
     eps = float(np.finfo(dt).eps)
@@ -339,6 +350,7 @@ def state_row_tables(
         tables,
         sc_rows=np.array(rows).astype(dt),
         sc_data=np.array(data).astype(dt),
+        sc_td=np.array(td).astype(dt) if tables.offset_free else None,
         sc_weight=dt.type(weight),
         sc_rho2=dt.type(rho2),
         sc_inv_rho2=dt.type(1.0 / rho2),

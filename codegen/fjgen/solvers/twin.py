@@ -80,6 +80,7 @@ def input_bounds(
     tau_m_max: float,
     a_q_hat: Any,
     tau_f_hat: Any = 0.0,
+    tau_d: Any = None,
 ) -> tuple[Any, Any]:
     """The box of the QP for U as ``fj_mpc_step`` forms it in the target precision (SPEC eq. (5):
     tau_m = u - a): ``a = f(a_q_hat) + f(tau_f_hat)``, ``lo = f(tau_m_min) + a``,
@@ -87,12 +88,44 @@ def input_bounds(
 
     The only place the Python side forms these bounds; ``tau_f_hat`` is the observer's estimate
     (0 without an observer, still added as the C adds it). Scalars or arrays of any shape.
+    ``tau_d`` given (an offset-free joint, SPEC section 12): the box of ``U~ = U - tau_d 1``, the
+    shift ``a = (f(a_q_hat) + f(tau_f_hat)) - f(tau_d)`` (:func:`shift`).
     """
     dt = np.dtype(dtype)
     f = dt.type
     with np.errstate(all="ignore"):
-        a = np.asarray(a_q_hat).astype(dt) + np.asarray(tau_f_hat).astype(dt)
+        a = shift(dt, a_q_hat, tau_f_hat, tau_d)
         return f(tau_m_min) + a, f(tau_m_max) + a
+
+
+def shift(dtype: np.dtype | type, a_q_hat: Any, tau_f_hat: Any = 0.0, tau_d: Any = None) -> Any:
+    """The shift c of the box, ``tau_m = u_0 - c`` (SPEC section 10), as ``fj_mpc_step`` forms it:
+    ``f(a_q_hat) + f(tau_f_hat)``, minus ``f(tau_d)`` for an offset-free joint (``tau_d`` given)."""
+    dt = np.dtype(dtype)
+    with np.errstate(all="ignore"):
+        a = np.asarray(a_q_hat).astype(dt) + np.asarray(tau_f_hat).astype(dt)
+        if tau_d is not None:
+            a = a - np.asarray(tau_d).astype(dt)
+        return a[()] if a.ndim == 0 else a
+
+
+def row_state(t: SolverTables, x: np.ndarray, xd: np.ndarray) -> np.ndarray:
+    """What the state-row code reads of the state: ``x`` itself, or ``(tau, tau', tau_d)`` where
+    the rows have a tau_d coefficient (``sc_td``, an offset-free joint), as ``fj_mpc_solve`` forms it."""
+    if t.sc_td is None:
+        return x
+    return np.array([x[0], x[1], xd[0]], dtype=t.dtype)
+
+
+def state_offset(t: SolverTables, x: Any, k: int) -> Any:
+    """The state part of state row ``k``'s normalised prediction, ``fx . x`` (``+ td tau_d`` with
+    ``sc_td``, x then from :func:`row_state`), summed as ``fj_sc_offset`` does."""
+    assert t.sc_data is not None
+    data = t.sc_data
+    off = data[k, 0] * x[0] + data[k, 1] * x[1]
+    if t.sc_td is not None:
+        off = off + t.sc_td[k] * x[2]
+    return off
 
 
 def explicit_theta(t: SolverTables, x: np.ndarray, xd: np.ndarray, c: Any) -> list[Any]:
@@ -202,15 +235,36 @@ def solve(
     return out, used
 
 
+def solve_cold(
+    t: SolverTables, x: np.ndarray, xd: np.ndarray, lo: Any, hi: Any
+) -> tuple[np.ndarray, np.ndarray]:
+    """Twin of ``fj_mpc_solve_cold`` on valid bounds (one QP): ``lo``, ``hi`` bound the absolute
+    input and the moves are absolute. For an offset-free joint (SPEC section 12) the QP is solved
+    in ``U~ = U - tau_d 1``: bounds ``lo - tau_d``, ``hi - tau_d``, tau_d added to every move."""
+    dt = t.dtype
+    x = np.asarray(x, dt)
+    xd = np.asarray(xd, dt)
+    lo_t, hi_t = dt.type(lo), dt.type(hi)
+    with np.errstate(all="ignore"):
+        if t.offset_free:
+            lo_t, hi_t = lo_t - xd[0], hi_t - xd[0]
+        u, used = solve(t, x, xd, lo_t, hi_t, np.zeros(t.hs.shape[0], dt))
+        if t.offset_free:
+            u = u + xd[0]
+    if not np.all(np.isfinite(u)):
+        u = np.zeros_like(u)
+    return u, used
+
+
 def state_pred(t: SolverTables, x: Any, u: Any, k: int) -> Any:
     """``fj_sc_pred``: the normalised prediction of state row ``k`` at the moves ``u``,
     rows[k] . u + fx . x, summed as the C code does."""
     assert t.sc_rows is not None and t.sc_data is not None
-    rows, data = t.sc_rows, t.sc_data
+    rows = t.sc_rows
     acc = rows[k, 0] * u[0]
     for b in range(1, t.hs.shape[0]):
         acc = acc + rows[k, b] * u[b]
-    return acc + (data[k, 0] * x[0] + data[k, 1] * x[1])
+    return acc + state_offset(t, x, k)
 
 
 def state_rows_met(t: SolverTables, x: np.ndarray, lo: Any, hi: Any, u: np.ndarray) -> bool:
@@ -236,11 +290,13 @@ def _solve_state(t: SolverTables, x, xd, lo_t, hi_t, unc, inside, statuses):
     ins = np.broadcast_to(inside, (count,))
     for n in range(count):
         xc = x[:, n] if batch else x
+        xdc = xd[:, n] if batch else xd
+        xr = row_state(t, xc, xdc)
         uc = out[:, n] if batch else out
         status = STATUS_UNCONSTRAINED
-        if not (ins[n] and state_rows_met(t, xc, lo_b[n], hi_b[n], uc)):
-            gc = affine(t.gx, t.gr, xc, xd[:, n] if batch else xd, t.natural)
-            sol, used[n], relaxed = state_das(t, lo_b[n], hi_b[n], uc, xc, gc)
+        if not (ins[n] and state_rows_met(t, xr, lo_b[n], hi_b[n], uc)):
+            gc = affine(t.gx, t.gr, xc, xdc, t.natural)
+            sol, used[n], relaxed = state_das(t, lo_b[n], hi_b[n], uc, xr, gc)
             if batch:
                 out[:, n] = sol
             else:
@@ -519,7 +575,7 @@ def state_das(
     rtol = f(t.sc_rtol)
     rows = t.sc_rows
     data = t.sc_data
-    off = [data[k, 0] * x[0] + data[k, 1] * x[1] for k in range(nr)]
+    off = [state_offset(t, x, k) for k in range(nr)]
     changes = 0
     phase = 1
     log = trace.append if trace is not None else (lambda item: None)
@@ -971,8 +1027,13 @@ class StepTwin:
     def _valid(
         self, x: np.ndarray, xd: np.ndarray, a_q_hat: Any, tau_f_hat: Any
     ) -> tuple[Any, Any, int, int]:
-        """``fj_mpc_step_valid``: bounds, warm start, solve, output guard."""
+        """``fj_mpc_step_valid``: bounds, warm start, solve, output guard. An offset-free joint
+        (SPEC section 12) solves for ``U~ = U - tau_d 1``: the shift is ``a - tau_d`` and ``u``
+        reports ``u~_0 + tau_d``; the warm start stays in ``U~``."""
         a = a_q_hat + tau_f_hat
+        tau_d = xd[0] if self.t.offset_free else None
+        if tau_d is not None:
+            a = a - tau_d
         if self.t.method == "explicit":
             v, law = explicit_law(self.t, explicit_theta(self.t, x, xd, a))
             if not np.isfinite(v):
@@ -984,8 +1045,9 @@ class StepTwin:
                 status = STATUS_STATE_BOUND_RELAXED
             else:
                 status = STATUS_CONSTRAINED
-            return tau_m, tau_m + a, 0, status
-        lo, hi = input_bounds(self.t.dtype, self.lo_m, self.hi_m, a_q_hat, tau_f_hat)
+            u_abs = tau_m + a
+            return tau_m, (u_abs if tau_d is None else u_abs + tau_d), 0, status
+        lo, hi = input_bounds(self.t.dtype, self.lo_m, self.hi_m, a_q_hat, tau_f_hat, tau_d)
         u0 = matvec(self.t.shift, self.u_warm) if self.warm_start else np.zeros_like(self.u_warm)
         statuses: list[int] = []
         u, used = solve(self.t, x, xd, lo, hi, u0, statuses)
@@ -996,4 +1058,5 @@ class StepTwin:
         if self.warm_start:
             self.u_warm[:] = u
         status = statuses[0] if statuses else (STATUS_UNCONSTRAINED if used == 0 else STATUS_CONSTRAINED)
-        return clip(np.array(tau_m), self.lo_m, self.hi_m)[()], u[0], int(used), status
+        u_abs = u[0] if tau_d is None else u[0] + tau_d
+        return clip(np.array(tau_m), self.lo_m, self.hi_m)[()], u_abs, int(used), status
