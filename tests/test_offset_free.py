@@ -129,7 +129,9 @@ def _kind_config(kind: str, ref: str, precision: str) -> dict[str, Any]:
     if kind in ("state_rows", "state_explicit"):
         data = example_dict("testbed_gearbox_explicit")  # one bounded step, five moves
         data["mpc"]["constraints"]["tau"] = [-60.0, 60.0]
-        solver: dict[str, Any] = {"method": "explicit" if kind == "state_explicit" else "active_set"}
+        solver: dict[str, Any] = {"method": "active_set"}
+        if kind == "state_explicit":  # double tables are twice the float ones
+            solver = {"method": "explicit", "max_table_bytes": 65536}
     else:
         data = example_dict("testbed_explicit" if kind == "explicit" else "testbed")
         solver = {"method": kind}  # the fast gradient's budget chosen offline
@@ -265,3 +267,52 @@ def test_first_move_against_exact_qp(build, kind, ref):
             exact = _exact_absolute(jd, row[0:2], xd, float(row[4]))
             worst = max(worst, abs(float(res.u[0]) - exact))
         assert worst <= tol, (precision, worst)
+
+
+# ---- closed loop -------------------------------------------------------------------------------
+
+
+def test_contact_holds_the_reference(tmp_path):
+    """The testbed's contact scenario (fjgen.sim.simulate, the generated C in float): offset-free
+    MCR and MNR hold tau_d = base_torque (below the motor limit) within 2 % at the end of the rise
+    and just before the release; the paper's MNR falls short there by more than 10 %, its static
+    gain k_tau / (1 + k_tau)."""
+    from fjgen.sim import simulate
+    from fjgen.sim.offset_study import offset_free
+
+    config = fjgen.load_config(example_dict("testbed"))
+    contact = config.simulation.contact
+    assert contact.base_torque < config.joints[0].tau_m_max
+
+    def held(tr) -> tuple[float, float]:
+        k_rise = int(np.searchsorted(tr.t, contact.rise_time))
+        k_hold = int(np.searchsorted(tr.t, contact.release_time)) - 1
+        for k in (k_rise, k_hold):
+            assert tr.tau_d[k, 0] == pytest.approx(contact.base_torque, rel=1e-9)
+        return tr.tau[k_rise, 0] / contact.base_torque, tr.tau[k_hold, 0] / contact.base_torque
+
+    for ref in ("mcr", "mnr"):
+        tr = simulate(offset_free(config), "contact", ref, workdir=tmp_path / ref)
+        for ratio in held(tr):
+            assert abs(ratio - 1.0) <= 0.02, (ref, ratio)
+    paper = simulate(config, "contact", "mnr", workdir=tmp_path / "paper")
+    k_tau = unconstrained_law(config.joints[0]).K_x[0]
+    rise, hold = held(paper)
+    assert hold < 0.9 and rise < 0.9
+    assert hold == pytest.approx(k_tau / (1.0 + k_tau), abs=0.01)
+
+
+def test_qemu_replay(tmp_path):
+    """An offset-free state-row joint (MCR, float: rows with a tau_d coefficient) on the emulated
+    Cortex-M4F replays the host's vectors (tests/test_firmware.py's harness)."""
+    from test_firmware import fw
+
+    missing = fw.missing_tools()
+    if missing:
+        pytest.skip(f"not run: {', '.join(missing)} missing; install with: {fw.INSTALL_HINT}")
+    cfg = fjgen.load_config(_kind_config("state_rows", "mcr", "float"))
+    r = fw.build_and_run_target(cfg, tmp_path / "fw")
+    assert r.passed, r.output
+    assert r.selftest == 0
+    for s in r.sets:
+        assert s["max_dev"] <= s["tol"] and s["over"] == 0 and s["status_mismatch"] == 0

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ..config import Config, load_config
-from . import state_study
+from . import offset_study, state_study
 from .closed_loop import Trajectory, simulate
 from .metrics import metrics
 from .plots import overlay
@@ -585,11 +585,13 @@ def report(n: Numbers) -> str:
         "motor-torque noise: RMS of tau_m minus its 5 ms moving average.",
         "",
         *state_study.section(n, _fmt),
+        *offset_study.section(n, _fmt),
         NUMBERS_HEADING,
         "",
         "Every number the verdicts and tables above are computed from, at full precision "
         "(`fjgen.sim.paper.measure`): s4 the simulated step, s5 the testbed step, s6 the contact, s7 "
-        "the state bounds (`fjgen.sim.state_study.measure`).",
+        "the state bounds (`fjgen.sim.state_study.measure`), s8 the contact with and without zero static "
+        "error (`fjgen.sim.offset_study.measure`).",
         "",
         "| number | value |",
         "|---|---|",
@@ -623,6 +625,9 @@ def run_studies(workdir: Path) -> tuple[dict[str, dict[str, Trajectory]], dict[s
     state_runs = state_study.run(bed_cfg, workdir)
     numbers.update(state_study.measure(state_runs))
     runs.update({f"s7.{scenario}": by for scenario, by in state_runs.items()})
+    offset_runs = offset_study.run(bed_cfg, workdir, runs["s6"])
+    numbers.update(offset_study.measure(offset_runs, bed_cfg.simulation.contact))  # type: ignore[union-attr]
+    runs.update({f"s8.{variant}": by for variant, by in offset_runs.items()})
     return runs, numbers
 
 
