@@ -71,6 +71,8 @@ def instance_inputs(cfg: fjgen.Config) -> tuple[np.ndarray, str]:
             deep[0, :2, 0], deep[0, 2, 0], deep[0, 4, 0] = theta[:2], theta[2], theta[-1]
             if len(theta) == 5:
                 deep[0, 3, 0] = theta[3]
+            if t.offset_free:  # theta's c is a_q_hat - tau_d there (SPEC section 12)
+                deep[0, 4, 0] += theta[2]
         parts.insert(0, np.concatenate([deep, -deep]))  # and its mirror image
         text = "the deepest leaf (and its mirror) + " + text
     if len(cfg.joints) == 1:

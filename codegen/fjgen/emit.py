@@ -289,6 +289,7 @@ def report_data(design: Design) -> dict[str, Any]:
             {
                 "name": jc.name,
                 "reference": jc.mpc.reference,
+                "offset_free": jc.mpc.offset_free,
                 "prediction_dt": jc.mpc.prediction_dt,
                 "horizon": jc.mpc.horizon,
                 "blocking": list(jc.mpc.blocking),
