@@ -250,8 +250,8 @@ EXACT_TOL["state_explicit"] = EXACT_TOL["explicit"]
 
 @pytest.mark.parametrize(("kind", "ref"), CASES)
 def test_first_move_against_exact_qp(build, kind, ref):
-    """The C's first move (cold, float) against the offset-free QP solved exactly in absolute
-    coordinates; double within 1e-6 for the exact kinds."""
+    """The C's first move (a cold step, and solve_qp with the step's bounds on u) against the
+    offset-free QP solved exactly in absolute coordinates; double within 1e-6 for the exact kinds."""
     for precision in ("float", "double"):
         ctl = build(_kind_config(kind, ref, precision))
         jd = ctl.design.joints[0]
@@ -265,7 +265,10 @@ def test_first_move_against_exact_qp(build, kind, ref):
                 xd[1] = 0.0
             res = ctl.step(*row)
             exact = _exact_absolute(jd, row[0:2], xd, float(row[4]))
-            worst = max(worst, abs(float(res.u[0]) - exact))
+            # solve_qp keeps its meaning: bounds on u itself, absolute moves
+            lo = jd.config.tau_m_min + float(row[4])
+            moves = ctl.solve_qp(row[0:2], xd, lo, lo + (jd.config.tau_m_max - jd.config.tau_m_min))
+            worst = max(worst, abs(float(res.u[0]) - exact), abs(float(moves[0]) - exact))
         assert worst <= tol, (precision, worst)
 
 
