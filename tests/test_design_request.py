@@ -162,3 +162,26 @@ def test_tune_refuses_a_designed_joint(tmp_path: Path, capsys) -> None:
     assert code == 2
     assert "takes its weights from mpc.design" in capsys.readouterr().err
     assert not (tmp_path / "t.yaml").exists()
+
+
+@pytest.mark.parametrize(("b", "k"), JOINTS)
+def test_designed_law_passes_the_closed_loop_checks(b: float, k: float) -> None:
+    """Issue 20's targets, on the closed-loop analysis at generation (sampling and one tick of
+    delay): a design request gives a positive static gain (1 with the offset-free default), the
+    requested damping within 10 %, margins of at least 6 dB and 30 degrees, and no warning; the
+    testbed's weights copied onto the same joint warn wherever they invert or halve the command."""
+    from fjgen import loop
+
+    rate = 4000.0
+    f_n = math.sqrt(k / b) / (2 * math.pi)
+    request = {"design": {"bandwidth_hz": 2.0 * f_n, "damping": 0.9}}
+    joint = config_from_mapping(joint_config(b, k, request, rate)).joints[0]
+    cl = loop.analyse_joint(joint, 0, 1.0 / rate, 0.0)
+    assert cl.static_gain == pytest.approx(1.0, abs=1e-6)
+    assert abs(cl.damping - 0.9) <= 0.09
+    assert cl.gain_margin_db >= 6.0 and cl.phase_margin_deg >= 30.0
+    assert cl.warnings() == []
+    copied = config_from_mapping(joint_config(b, k, dict(TESTBED_WEIGHTS), rate)).joints[0]
+    held = tune.paper_static_gain(copied)
+    warned = loop.analyse_joint(copied, 0, 1.0 / rate, 0.0).warnings()
+    assert (held < 0.5) == any("static gain" in w for w in warned)

@@ -101,7 +101,8 @@ class MpcSettings:
     r: float  #: input weight R [1/(Nm)^2]
     #: bounds on the predicted torque and rate (``mpc.constraints``); None: only the input box
     constraints: StateConstraints | None = None
-    #: weigh the input's deviation from the steady-state input (SPEC section 12, ``mpc.offset_free``)
+    #: ``mpc.offset_free``: the QP weighs ``R (u - tau_d)^2`` about the steady state that holds the
+    #: reference (SPEC section 12), so a constant tau_d is held exactly; False: the paper's ``R u^2``
     offset_free: bool = False
     #: the closed-loop request the weights were designed for (``mpc.design``); None: weights as written
     design: DesignRequest | None = None
