@@ -3,9 +3,9 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.fjgen-installed
-EXAMPLES := paper_sim testbed arm7 testbed_explicit testbed_gearbox testbed_gearbox_explicit
+EXAMPLES := sea paper_sim testbed arm7 testbed_explicit testbed_gearbox testbed_gearbox_explicit
 #: The order `make generate` starts them in, longest first (two at a time: GENERATE_JOBS).
-GENERATE_ORDER := arm7 paper_sim testbed testbed_gearbox_explicit testbed_explicit testbed_gearbox
+GENERATE_ORDER := arm7 sea paper_sim testbed testbed_gearbox_explicit testbed_explicit testbed_gearbox
 GENERATE_JOBS ?= 2
 
 .PHONY: all run test generate config-reference fuzz firmware paper robustness bench lint clean

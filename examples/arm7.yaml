@@ -12,6 +12,10 @@ mpc:
   q_tau: 250.0
   q_tau_dot: 0.05
   r: 1.0e-3
+  # zero static error (SPEC section 12): with these weights the paper's formulation would hold only
+  # 27-29 % of a constant command on the stiff joints and invert it on the forearm (report.md,
+  # closed loop); the MNR joints' tables are the paper's, the shift by tau_d is the only change
+  offset_free: true
 solver:                     # kind, selection rule and budget chosen offline (see report.md)
   method: auto
 observer:                 # motor-side disturbance observer (gear friction): the step adds tau_f_hat
@@ -32,10 +36,10 @@ joints:
     stiffness: 2500.0
     link_inertia: 0.20
     tau_m_max: 40.0
-    mpc: {reference: mcr, q_tau_dot: 0.0, blocking: [1, 1, 2, 2, 4]}
+    mpc: {reference: mcr, q_tau_dot: 0.0, blocking: [1, 1, 2, 2, 4], offset_free: false}
   - name: wrist_2
     motor_inertia: 0.25
     stiffness: 2500.0
     link_inertia: 0.10
     tau_m_max: 40.0
-    mpc: {reference: mcr, q_tau_dot: 0.0, blocking: [1, 1, 2, 2, 4]}
+    mpc: {reference: mcr, q_tau_dot: 0.0, blocking: [1, 1, 2, 2, 4], offset_free: false}

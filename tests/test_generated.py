@@ -14,7 +14,7 @@ import fjgen
 from fjgen.emit import MANIFEST, c_real, render
 
 
-@pytest.mark.parametrize("name", (*EXAMPLE_NAMES, "testbed_gearbox", "testbed_gearbox_explicit"))
+@pytest.mark.parametrize("name", (*EXAMPLE_NAMES, "testbed_gearbox", "testbed_gearbox_explicit", "sea"))
 def test_committed_output_is_current(tmp_path, name):
     """`make generate` output is committed: regenerating must not change a byte."""
     committed = ROOT / "generated" / name

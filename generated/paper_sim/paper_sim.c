@@ -221,6 +221,8 @@ static const fj_joint_f64 paper_sim_joints[PAPER_SIM_NUM_JOINTS] = {
         .sc_data = NULL,
         .fallback_hold = 0,
         .fallback_ramp = 0,
+        .offset_free = 0,
+        .sc_td = NULL,
     },
 };
 

@@ -12,6 +12,7 @@
  *     paper_sim_init(&ws);
  *     ...
  *     paper_sim_input in;  fill in.tau[i], in.tau_dot[i], in.tau_d[i], in.tau_d_dot[i], in.a_q_hat[i]
+ *                           (units and signs: see paper_sim_input below)
  *     paper_sim_output out;
  *     paper_sim_step(&ws, &in, &out);    then apply out.tau_m[i]
  *
@@ -27,7 +28,8 @@
  *      j1: zero: 0 clamped into the motor limits at once;
  *  - the bounds of u, [tau_m_min + a_q_hat, tau_m_max + a_q_hat], never cross (rounding is
  *    monotonic); when |a_q_hat| is so large that both round to the same value, u is pinned to it
- *    and tau_m = u - a_q_hat, clamped into the limits;
+ *    and tau_m = u - a_q_hat, clamped into the limits (a joint with mpc.offset_free solves for
+ *    u - tau_d: the same holds with a_q_hat - tau_d in place of a_q_hat);
  *  - denormal inputs are ordinary numbers (no flush-to-zero is assumed or needed); the finiteness
  *    checks read bit patterns, so they hold whatever the compiler assumes about NaN;
  *  - the run time is bounded: at most PAPER_SIM_<JOINT>_BUDGET solver iterations (fast
@@ -68,13 +70,26 @@ extern "C" {
 /** Real type of every input, output and table (double). */
 typedef double paper_sim_real;
 
-/** Inputs of one control tick, one entry per joint [Nm, Nm/s]. */
+/**
+ * Inputs of one control tick, one entry per joint (index PAPER_SIM_JOINT_<NAME>). Signs: tau, the
+ * motor torque tau_m and the link position q count positive in the same direction, with
+ * tau = K (theta - q) (theta: motor position in link units, q: link position); e = tau - tau_d.
+ *   tau        measured joint torque [Nm] (torque sensor, or K times the encoder deflection)
+ *   tau_dot    its time derivative [Nm/s] (filtered difference of tau, or K (theta' - q'))
+ *   tau_d      desired joint torque [Nm], e.g. of a compliance law -K_d (q - q_d) - D_d q'
+ *   tau_d_dot  its time derivative [Nm/s]; read only where PAPER_SIM_<JOINT>_USES_TAU_D_DOT is 1
+ *              (otherwise any finite value, 0 is fine)
+ *   a_q_hat    pre-compensation [Nm], a_q_hat = -B q''_hat + tau_f_hat (SPEC section 2): B the motor
+ *              inertia [kg m^2], q''_hat the estimated link acceleration [rad/s^2], tau_f_hat the
+ *              estimated motor-side friction/disturbance torque [Nm] (0 if not estimated).
+ *              The step commands tau_m = u - a_q_hat; a_q_hat = 0 is no pre-compensation.
+ */
 typedef struct {
-    paper_sim_real tau[PAPER_SIM_NUM_JOINTS];       /* measured joint torque */
-    paper_sim_real tau_dot[PAPER_SIM_NUM_JOINTS];   /* its time derivative */
-    paper_sim_real tau_d[PAPER_SIM_NUM_JOINTS];     /* desired joint torque */
-    paper_sim_real tau_d_dot[PAPER_SIM_NUM_JOINTS]; /* its time derivative (see USES_TAU_D_DOT) */
-    paper_sim_real a_q_hat[PAPER_SIM_NUM_JOINTS];   /* disturbance estimate, tau_m = u - a_q_hat */
+    paper_sim_real tau[PAPER_SIM_NUM_JOINTS];       /* measured joint torque [Nm] */
+    paper_sim_real tau_dot[PAPER_SIM_NUM_JOINTS];   /* its time derivative [Nm/s] */
+    paper_sim_real tau_d[PAPER_SIM_NUM_JOINTS];     /* desired joint torque [Nm] */
+    paper_sim_real tau_d_dot[PAPER_SIM_NUM_JOINTS]; /* its time derivative [Nm/s] (see USES_TAU_D_DOT) */
+    paper_sim_real a_q_hat[PAPER_SIM_NUM_JOINTS];   /* -B q''_hat + tau_f_hat [Nm]; tau_m = u - a_q_hat */
 } paper_sim_input;
 
 /** Outputs of one control tick, one entry per joint. */
@@ -106,7 +121,8 @@ void paper_sim_step(paper_sim_workspace *ws, const paper_sim_input *in, paper_si
  * overflowed, as huge finite inputs can make it). For a joint with the explicit law the move vector comes
  * from the dual active set (at most BUDGET changes); when u_max - u_min is the configured width
  * tau_m_max - tau_m_min (exactly, in double), the first move is replaced by the law's, the
- * other moves stay the active set's.
+ * other moves stay the active set's. For a joint with mpc.offset_free the bounds and moves are
+ * still the input u itself: the QP is solved in u - tau_d and tau_d added back.
  */
 int paper_sim_solve_qp(paper_sim_workspace *ws, int joint, const paper_sim_real x[2],
     const paper_sim_real x_d[2], paper_sim_real u_min, paper_sim_real u_max,

@@ -1144,6 +1144,8 @@ static const fj_joint_f32 testbed_joints[TESTBED_NUM_JOINTS] = {
         .sc_data = NULL,
         .fallback_hold = 0,
         .fallback_ramp = 0,
+        .offset_free = 0,
+        .sc_td = NULL,
     },
 };
 

@@ -354,6 +354,8 @@ static const fj_joint_f32 testbed_explicit_joints[TESTBED_EXPLICIT_NUM_JOINTS] =
         .sc_data = NULL,
         .fallback_hold = 0,
         .fallback_ramp = 0,
+        .offset_free = 0,
+        .sc_td = NULL,
     },
 };
 

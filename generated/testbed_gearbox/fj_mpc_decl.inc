@@ -48,12 +48,17 @@ typedef struct {
     const FJ_REAL *sc_data; /**< state rows: sc_count x FJ_SC_DATA: fx (2), lo, hi, scale, n'A^-1 n (phases 1, 2) */
     int fallback_hold;      /**< fallback policy (fj_mpc_fallback): bad ticks that keep the last valid tau_m; 0: zero at once */
     int fallback_ramp;      /**< fallback policy: bad ticks of the linear ramp to zero after the hold */
+    int offset_free;        /**< 1: offset-free QP (SPEC section 12): the moves are u - tau_d, the bounds'
+                                 shift a - tau_d, gr/ur hold the maps in those coordinates; 0: the paper's */
+    const FJ_REAL *sc_td;   /**< state rows of an offset-free joint: sc_count reals, the tau_d coefficient
+                                 of each normalised prediction; NULL otherwise */
 } FJ_NAME(fj_joint);
 
 /** Result of one control tick of one joint. */
 typedef struct {
     FJ_REAL tau_m;          /**< motor torque, always finite and within [tau_m_min, tau_m_max] */
-    FJ_REAL u;              /**< virtual input u = tau_m + a_q_hat before the final clamp (0 on fallback) */
+    FJ_REAL u;              /**< virtual input u = tau_m + a_q_hat before the final clamp (0 on fallback);
+                                 absolute also for an offset-free joint (u~_0 + tau_d) */
     FJ_REAL tau_f_hat;      /**< motor-side disturbance estimate of the observer (0 without one) */
     int iterations;         /**< solver iterations used (0 on the exact fast path and for the explicit law) */
     int status;             /**< FJ_STATUS_* */
@@ -61,6 +66,10 @@ typedef struct {
 
 /**
  * @brief Solve the box QP of one joint: exact fast path, else the fixed-budget solver.
+ *
+ * The QP exactly as the tables pose it: for an offset-free joint (offset_free, SPEC section 12)
+ * that is the QP in the deviations u - tau_d, so lo, hi and u are deviations too (fj_mpc_step
+ * shifts them; fj_mpc_solve_cold takes and returns absolute values).
  * @param[in]     jt       joint descriptor
  * @param[in]     x        measured state (tau, tau')
  * @param[in]     x_d      desired state (tau_d, tau_d')
@@ -75,9 +84,14 @@ int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const
 
 /**
  * @brief Cold-started solve with argument checks (for tests and diagnostics).
+ *
+ * lo, hi bound the input u itself and the moves returned are u, for every joint: for an
+ * offset-free one the QP is solved in u - tau_d (bounds lo - tau_d, hi - tau_d, then tau_d added
+ * to every move), so the meaning is that of the paper's formulation.
  * @param[out] u  n_moves reals; zero on FJ_STATUS_BAD_ARGUMENT
- * @return FJ_STATUS_BAD_ARGUMENT when a bound is not finite or lo > hi, FJ_STATUS_NUMERIC (all
- *         moves 0) when a move overflowed, else as fj_mpc_solve
+ * @return FJ_STATUS_BAD_ARGUMENT when a bound is not finite or lo > hi (for an offset-free joint
+ *         also when lo - tau_d or hi - tau_d is not), FJ_STATUS_NUMERIC (all moves 0) when a move
+ *         overflowed, else as fj_mpc_solve
  */
 int FJ_NAME(fj_mpc_solve_cold)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2],
                                const FJ_REAL x_d[2], FJ_REAL lo, FJ_REAL hi, FJ_REAL *u,
@@ -92,7 +106,9 @@ int FJ_NAME(fj_mpc_solve_cold)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2],
  * bandwidth dob_gain) is added to a_q_hat, so the caller supplies only the coupling -B q''_hat.
  * u is bounded by [tau_m_min + a, tau_m_max + a] with a the total disturbance estimate (SPEC
  * section 2) and tau_m = u - a is clamped to the motor limits once more, so rounding cannot
- * leave them. Any NaN or infinite input that the controller uses gives FJ_STATUS_BAD_INPUT, and
+ * leave them. An offset-free joint (offset_free) solves for u~ = u - tau_d: bounds
+ * [tau_m_min + c, tau_m_max + c] with c = a - tau_d, tau_m = u~_0 - c, res->u = u~_0 + tau_d; its
+ * warm start holds u~. Any NaN or infinite input that the controller uses gives FJ_STATUS_BAD_INPUT, and
  * an overflow inside gives FJ_STATUS_NUMERIC: in both cases tau_m is 0 clamped into the limits,
  * u is 0 and the warm start (and observer) state is cleared, so the next valid tick solves
  * normally. A generated step whose config holds the torque instead passes the result on to

@@ -513,25 +513,38 @@ static int FJ_NAME(fj_box_das)(const FJ_NAME(fj_joint) *jt, FJ_REAL lo, FJ_REAL 
 #endif
 
 #if (FJ_WITH_ACTIVE_SET || FJ_WITH_EXPLICIT) && FJ_WITH_STATE_ROWS
-/* Normalised prediction of state row k at the moves xs: rows[k] . u + fx . x. */
-static FJ_REAL FJ_NAME(fj_sc_pred)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const FJ_REAL *xs, int k)
+/* The state-row code reads the state as xo: (tau, tau'), and for an offset-free joint (sc_td not
+ * NULL, SPEC section 12) tau_d third, since the moves are then u - tau_d. */
+
+/* State part of state row k's normalised prediction: fx . x, plus td tau_d with sc_td. */
+static FJ_REAL FJ_NAME(fj_sc_offset)(const FJ_NAME(fj_joint) *jt, const FJ_REAL *xo, int k)
+{
+    const FJ_REAL *dat = &jt->sc_data[k * FJ_SC_DATA];
+    FJ_REAL off = (dat[0] * xo[0]) + (dat[1] * xo[1]);
+    if (jt->sc_td != NULL) {
+        off += jt->sc_td[k] * xo[2];
+    }
+    return off;
+}
+
+/* Normalised prediction of state row k at the moves xs: rows[k] . u + fx . x (+ td tau_d). */
+static FJ_REAL FJ_NAME(fj_sc_pred)(const FJ_NAME(fj_joint) *jt, const FJ_REAL *x, const FJ_REAL *xs, int k)
 {
     const int m = jt->n_moves;
     const FJ_REAL *row = &jt->sc_rows[k * m];
-    const FJ_REAL *dat = &jt->sc_data[k * FJ_SC_DATA];
     FJ_REAL acc = row[0] * xs[0];
     int b;
     for (b = 1; b < m; ++b) {
         acc += row[b] * xs[b];
     }
-    acc += (dat[0] * x[0]) + (dat[1] * x[1]);
+    acc += FJ_NAME(fj_sc_offset)(jt, x, k);
     return acc;
 }
 
 /* Slack (>= 0 when met) of constraint c of fj_state_das at the point xs: c < 2 m the bounds
  * (2 i: u_i <= hi, 2 i + 1: u_i >= lo), 2 m: sigma >= 0 (phase 2), then two per state row k
  * (upper, lower), its prediction rows[k] . u + fx . x normalised. */
-static FJ_REAL FJ_NAME(fj_sc_slack)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], FJ_REAL lo, FJ_REAL hi,
+static FJ_REAL FJ_NAME(fj_sc_slack)(const FJ_NAME(fj_joint) *jt, const FJ_REAL *x, FJ_REAL lo, FJ_REAL hi,
                                     const FJ_REAL *xs, int phase, int c)
 {
     const int m = jt->n_moves;
@@ -556,13 +569,13 @@ static FJ_REAL FJ_NAME(fj_sc_slack)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x
 /* 1 when state row k alone cannot be met by any moves in the box: its prediction's least value
  * over the box lies above its upper bound, or its largest below its lower bound (by more than
  * the tolerance). Proves the hard problem infeasible without a change. */
-static int FJ_NAME(fj_sc_row_infeasible)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], FJ_REAL lo, FJ_REAL hi,
+static int FJ_NAME(fj_sc_row_infeasible)(const FJ_NAME(fj_joint) *jt, const FJ_REAL *x, FJ_REAL lo, FJ_REAL hi,
                                          int k)
 {
     const int m = jt->n_moves;
     const FJ_REAL *row = &jt->sc_rows[k * m];
     const FJ_REAL *dat = &jt->sc_data[k * FJ_SC_DATA];
-    const FJ_REAL off = (dat[0] * x[0]) + (dat[1] * x[1]);
+    const FJ_REAL off = FJ_NAME(fj_sc_offset)(jt, x, k);
     FJ_REAL vmin = (row[0] >= (FJ_REAL)0) ? (row[0] * lo) : (row[0] * hi);
     FJ_REAL vmax = (row[0] >= (FJ_REAL)0) ? (row[0] * hi) : (row[0] * lo);
     int b;
@@ -677,7 +690,7 @@ static void FJ_NAME(fj_sc_kmv)(const FJ_REAL *sm, int ld, int k, const FJ_REAL *
  * sigma > 0.
  * scratch from 4 m on: Minv, W, S^-1 ((m+1)^2 each), xs, z, q, nv, rr, rb, lb, lr
  * (m+1 each), then one flag per constraint (2 m + 1 + 2 rows). Returns the number of changes. */
-static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], FJ_REAL lo, FJ_REAL hi,
+static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL *x, FJ_REAL lo, FJ_REAL hi,
                                  FJ_REAL *u, const FJ_REAL *g, FJ_REAL *scratch, int *relaxed)
 {
     const int m = jt->n_moves;
@@ -1145,6 +1158,12 @@ int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const
     int i;
     int inside = 1;
     int status;
+#if (FJ_WITH_ACTIVE_SET || FJ_WITH_EXPLICIT) && FJ_WITH_STATE_ROWS
+    FJ_REAL xo[3]; /* what the state rows read of the state (fj_sc_offset) */
+    xo[0] = x[0];
+    xo[1] = x[1];
+    xo[2] = x_d[0];
+#endif
 
     /* Fast path (SPEC section 5): the unconstrained optimum, exact when it lies in the box. */
     FJ_NAME(fj_affine)(jt, jt->ux, jt->ur, x, x_d, y);
@@ -1155,7 +1174,7 @@ int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const
     }
 #if (FJ_WITH_ACTIVE_SET || FJ_WITH_EXPLICIT) && FJ_WITH_STATE_ROWS
     for (i = 0; (i < (2 * jt->sc_count)) && (inside != 0); ++i) { /* and the state rows */
-        if (!(FJ_NAME(fj_sc_slack)(jt, x, lo, hi, y, 1, (2 * m) + 1 + i) >= -jt->tol)) {
+        if (!(FJ_NAME(fj_sc_slack)(jt, xo, lo, hi, y, 1, (2 * m) + 1 + i) >= -jt->tol)) {
             inside = 0;
         }
     }
@@ -1174,7 +1193,7 @@ int FJ_NAME(fj_mpc_solve)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const
             u[i] = y[i];
         }
         FJ_NAME(fj_affine)(jt, jt->gx, jt->gr, x, x_d, y); /* G, for the refinement */
-        *iterations = FJ_NAME(fj_state_das)(jt, x, lo, hi, u, y, scratch, &relaxed);
+        *iterations = FJ_NAME(fj_state_das)(jt, xo, lo, hi, u, y, scratch, &relaxed);
         status = FJ_STATUS_CONSTRAINED;
         if (relaxed != 0) {
             status = FJ_STATUS_STATE_BOUND_RELAXED;
@@ -1241,24 +1260,36 @@ int FJ_NAME(fj_mpc_solve_cold)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2],
 {
     int i;
     int status = FJ_STATUS_BAD_ARGUMENT;
+    FJ_REAL lo_s = lo;
+    FJ_REAL hi_s = hi;
     for (i = 0; i < jt->n_moves; ++i) {
         u[i] = (FJ_REAL)0;
     }
     *iterations = 0;
-    if ((FJ_NAME(fj_finite)(lo) != 0) && (FJ_NAME(fj_finite)(hi) != 0) && (lo <= hi)) {
-        status = FJ_NAME(fj_mpc_solve)(jt, x, x_d, lo, hi, u, scratch, iterations);
+    if (jt->offset_free != 0) { /* SPEC section 12: the QP is in the moves' deviations u - tau_d */
+        lo_s = lo - x_d[0];
+        hi_s = hi - x_d[0];
+    }
+    if ((FJ_NAME(fj_finite)(lo) != 0) && (FJ_NAME(fj_finite)(hi) != 0) && (lo <= hi) &&
+        (FJ_NAME(fj_finite)(lo_s) != 0) && (FJ_NAME(fj_finite)(hi_s) != 0)) {
+        status = FJ_NAME(fj_mpc_solve)(jt, x, x_d, lo_s, hi_s, u, scratch, iterations);
 #if FJ_WITH_EXPLICIT
         if ((jt->method == FJ_METHOD_EXPLICIT) && (status != FJ_STATUS_BAD_ARGUMENT)) {
             /* bounds of the configured width: the first move from the law, the others stay the
              * active set's */
-            const FJ_REAL c = lo - jt->tau_m_min;
-            if ((c + jt->tau_m_max) == hi) {
+            const FJ_REAL c = lo_s - jt->tau_m_min;
+            if ((c + jt->tau_m_max) == hi_s) {
                 FJ_REAL v;
                 (void)FJ_NAME(fj_xp_eval)(jt, x, x_d, c, &v);
                 u[0] = FJ_NAME(fj_clip)(v, jt->tau_m_min, jt->tau_m_max) + c;
             }
         }
 #endif
+        if ((status != FJ_STATUS_BAD_ARGUMENT) && (jt->offset_free != 0)) { /* back to absolute moves */
+            for (i = 0; i < jt->n_moves; ++i) {
+                u[i] += x_d[0];
+            }
+        }
         if (status != FJ_STATUS_BAD_ARGUMENT) { /* an overflow (huge finite inputs): no moves */
             int finite = 1;
             for (i = 0; i < jt->n_moves; ++i) {
@@ -1285,13 +1316,13 @@ void FJ_NAME(fj_mpc_reset)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm)
 
 #if FJ_WITH_EXPLICIT
 /* The explicit law's step after the input check: the law (SPEC section 10), the output guard and
- * the clamp. No warm start, no iteration. */
+ * the clamp. No warm start, no iteration. c is the shift of the bounds (fj_mpc_step). */
 static void FJ_NAME(fj_mpc_step_explicit)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const FJ_REAL x_d[2],
-                                          FJ_REAL a_q_hat, FJ_NAME(fj_result) *res)
+                                          FJ_REAL c, FJ_NAME(fj_result) *res)
 {
     const FJ_REAL zero = (FJ_REAL)0;
     FJ_REAL v;
-    const int law = FJ_NAME(fj_xp_eval)(jt, x, x_d, a_q_hat, &v);
+    const int law = FJ_NAME(fj_xp_eval)(jt, x, x_d, c, &v);
     res->iterations = 0;
     if (FJ_NAME(fj_finite)(v) == 0) {
         res->tau_m = FJ_NAME(fj_torque)(jt, zero);
@@ -1300,7 +1331,10 @@ static void FJ_NAME(fj_mpc_step_explicit)(const FJ_NAME(fj_joint) *jt, const FJ_
     } else {
         const FJ_REAL tau_m = FJ_NAME(fj_torque)(jt, v);
         res->tau_m = tau_m;
-        res->u = tau_m + a_q_hat;
+        res->u = tau_m + c;
+        if (jt->offset_free != 0) { /* the absolute input u = u~ + tau_d */
+            res->u += x_d[0];
+        }
         if ((law == jt->xp_free_law) && (tau_m == v)) {
             res->status = FJ_STATUS_UNCONSTRAINED;
         } else if (law >= jt->xp_relaxed_law) { /* the relaxation's law: a state bound not met */
@@ -1314,17 +1348,18 @@ static void FJ_NAME(fj_mpc_step_explicit)(const FJ_NAME(fj_joint) *jt, const FJ_
 #endif
 
 #if FJ_WITH_FAST_GRADIENT || FJ_WITH_ACTIVE_SET
-/* The step after the input check: bounds, warm start, solve, output guard. */
+/* The step after the input check: bounds, warm start, solve, output guard. c is the shift of the
+ * bounds (fj_mpc_step); the warm start is kept in the coordinates the QP is solved in. */
 static void FJ_NAME(fj_mpc_step_valid)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL *scratch,
-                                       const FJ_REAL x[2], const FJ_REAL x_d[2], FJ_REAL a_q_hat,
+                                       const FJ_REAL x[2], const FJ_REAL x_d[2], FJ_REAL c,
                                        FJ_NAME(fj_result) *res)
 {
     const int m = jt->n_moves;
     const FJ_REAL zero = (FJ_REAL)0;
     FJ_REAL *u = &scratch[3 * m];
-    /* Input bounds from the motor limits and the pre-compensation (5): tau_m = u - a_q_hat. */
-    const FJ_REAL lo = jt->tau_m_min + a_q_hat;
-    const FJ_REAL hi = jt->tau_m_max + a_q_hat;
+    /* Input bounds from the motor limits and the pre-compensation (5): tau_m = u - c. */
+    const FJ_REAL lo = jt->tau_m_min + c;
+    const FJ_REAL hi = jt->tau_m_max + c;
     FJ_REAL tau_m;
     int finite;
     int i;
@@ -1347,7 +1382,7 @@ static void FJ_NAME(fj_mpc_step_valid)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_w
 
     status = FJ_NAME(fj_mpc_solve)(jt, x, x_d, lo, hi, u, scratch, &iterations);
 
-    tau_m = u[0] - a_q_hat;
+    tau_m = u[0] - c;
     finite = FJ_NAME(fj_finite)(tau_m);
     for (i = 0; i < m; ++i) {
         finite &= FJ_NAME(fj_finite)(u[i]);
@@ -1364,6 +1399,9 @@ static void FJ_NAME(fj_mpc_step_valid)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_w
         }
         res->tau_m = FJ_NAME(fj_torque)(jt, tau_m);
         res->u = u[0];
+        if (jt->offset_free != 0) { /* the absolute input u = u~ + tau_d */
+            res->u += x_d[0];
+        }
         res->iterations = iterations;
         res->status = status;
     }
@@ -1416,6 +1454,7 @@ void FJ_NAME(fj_mpc_step)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL 
     int observer = 0;
     FJ_REAL xd[2];
     FJ_REAL tau_f_hat = (FJ_REAL)0;
+    FJ_REAL c;
     int finite;
 
     if ((dob != NULL) && (jt->dob_gain > (FJ_REAL)0)) {
@@ -1439,16 +1478,22 @@ void FJ_NAME(fj_mpc_step)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm, FJ_REAL 
         if (observer != 0) {
             tau_f_hat = FJ_NAME(fj_dob_update)(jt, dob, theta_dot);
         }
+        /* the shift of the bounds, tau_m = u_0 - c (SPEC section 10); offset-free (section 12):
+         * the moves are u - tau_d, so c - tau_d */
+        c = a_q_hat + tau_f_hat;
+        if (jt->offset_free != 0) {
+            c = c - xd[0];
+        }
         if (jt->method == FJ_METHOD_EXPLICIT) {
 #if FJ_WITH_EXPLICIT
-            FJ_NAME(fj_mpc_step_explicit)(jt, x, xd, a_q_hat + tau_f_hat, res);
+            FJ_NAME(fj_mpc_step_explicit)(jt, x, xd, c, res);
 #else
             (void)scratch; /* only the iterative kinds use it */
             FJ_NAME(fj_mpc_step_absent)(jt, u_warm, res);
 #endif
         } else {
 #if FJ_WITH_FAST_GRADIENT || FJ_WITH_ACTIVE_SET
-            FJ_NAME(fj_mpc_step_valid)(jt, u_warm, scratch, x, xd, a_q_hat + tau_f_hat, res);
+            FJ_NAME(fj_mpc_step_valid)(jt, u_warm, scratch, x, xd, c, res);
 #else
             (void)scratch; /* only the iterative kinds use it */
             FJ_NAME(fj_mpc_step_absent)(jt, u_warm, res);

@@ -148,6 +148,8 @@ static const fj_joint_f32 testbed_gearbox_joints[TESTBED_GEARBOX_NUM_JOINTS] = {
         .sc_data = testbed_gearbox_j1_sc_data,
         .fallback_hold = 0,
         .fallback_ramp = 0,
+        .offset_free = 0,
+        .sc_td = NULL,
     },
 };
 

@@ -1334,7 +1334,7 @@ static const testbed_gearbox_explicit_real testbed_gearbox_explicit_j1_xp_half[5
     0.0055591641f, -0.00012102523f, -0.00571075547f, 0.000119477016f, 0.00429592887f,
 };
 
-/* state rows: move coefficients of 1 bounded predictions, unit norm */
+/* state rows: move coefficients of 1 bounded prediction, unit norm */
 static const testbed_gearbox_explicit_real testbed_gearbox_explicit_j1_sc_rows[5] = {
     1.0f, 0.0f, 0.0f, 0.0f, 0.0f,
 };
@@ -1417,6 +1417,8 @@ static const fj_joint_f32 testbed_gearbox_explicit_joints[TESTBED_GEARBOX_EXPLIC
         .sc_data = testbed_gearbox_explicit_j1_sc_data,
         .fallback_hold = 0,
         .fallback_ramp = 0,
+        .offset_free = 0,
+        .sc_td = NULL,
     },
 };
 

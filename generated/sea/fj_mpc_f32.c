@@ -1,0 +1,11 @@
+/* fjgen runtime, single precision (Cortex-M4F and other FPUs without double). */
+#include <stdint.h>
+#include "fj_mpc.h"
+
+#define FJ_REAL float
+/* IEEE binary32: the finiteness checks read the exponent field of the bit pattern */
+#define FJ_BITS uint32_t
+#define FJ_EXP_MASK UINT32_C(0x7F800000)
+#define FJ_FRAC_MASK UINT32_C(0x007FFFFF)
+#define FJ_NAME(name) name##_f32
+#include "fj_mpc_impl.inc"
