@@ -185,3 +185,45 @@ def test_designed_law_passes_the_closed_loop_checks(b: float, k: float) -> None:
     held = tune.paper_static_gain(copied)
     warned = loop.analyse_joint(copied, 0, 1.0 / rate, 0.0).warnings()
     assert (held < 0.5) == any("static gain" in w for w in warned)
+
+
+def test_tune_writes_no_law_that_fails_the_checks(tmp_path: Path, capsys) -> None:
+    """A request too fast for the sampling and the tick of delay (100 Hz at 4 kHz, damping 0.3):
+    the gains are reachable, but the phase margin is not; fjgen tune exits 3, writes nothing, and
+    names the nearest request that passes, which does pass when asked for."""
+    from fjgen import loop
+
+    src = tmp_path / "sea.yaml"
+    src.write_text(yaml.safe_dump(joint_config(0.15, 1200.0, dict(TESTBED_WEIGHTS))), encoding="utf-8")
+    out = tmp_path / "tuned.yaml"
+    args = ["tune", "--config", str(src), "--bandwidth-hz", "100", "--damping", "0.3", "-o", str(out), "-q"]
+    assert cli.main(args) == 3
+    err = capsys.readouterr().err
+    assert not out.exists()
+    assert len(err.strip().splitlines()) == 1 and "closed-loop check" in err and "phase margin" in err
+    near = err.split("the nearest request that passes: ")[1].split()
+    assert near[0] == "--bandwidth-hz" and near[2] == "--damping"
+    bandwidth, damping = float(near[1]), float(near[3])
+    assert bandwidth < 100.0 and damping == pytest.approx(0.3)
+    args = [
+        "tune",
+        "--config",
+        str(src),
+        "--bandwidth-hz",
+        near[1],
+        "--damping",
+        near[3],
+        "-o",
+        str(out),
+        "-q",
+    ]
+    assert cli.main(args) == 0
+    tuned = config_from_mapping(yaml.safe_load(out.read_text(encoding="utf-8")))
+    assert loop.analyse_joint(tuned.joints[0], 0, tuned.control_period, 0.0).warnings() == []
+    # one step of NEAREST_STEP faster fails again: the request named is the nearest
+    faster = tune.tune_joint(
+        tuned.joints[0],
+        tune.target_from_bandwidth(bandwidth * tune.NEAREST_STEP, damping),
+        tuned.control_period,
+    )
+    assert loop.analyse_joint(faster.joint, 0, tuned.control_period, 0.0).warnings()

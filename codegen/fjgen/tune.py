@@ -495,7 +495,11 @@ def nearest_passing(
             hi = mid
         else:
             lo = mid
-    return float(f"{at(hi):.3g}"), float(f"{damping:.3g}")
+    # three significant digits, rounded away from the failing side, so the named request passes too
+    f = at(hi)
+    scale = 10.0 ** (math.floor(math.log10(f)) - 2)
+    f = (math.ceil(f / scale) if sign > 0 else math.floor(f / scale)) * scale
+    return float(f"{f:.3g}"), float(f"{damping:.3g}")
 
 
 #: How OpenBLAS builds name their thread-count functions: prefix, suffix (64-bit-integer builds).
