@@ -252,7 +252,9 @@ def test_input_bounds_match_the_c_step_bit_for_bit(build, name, precision):
         theta_dot = rng.normal(scale=5.0, size=nj)
         sides = {}
         for sign in (1.0, -1.0):
-            res = ctl.step(np.zeros(nj), np.zeros(nj), sign * big * np.ones(nj), np.zeros(nj), a, theta_dot)
+            # the torque far off, tau_d = 0: with mpc.offset_free the box is shifted by tau_d, which a
+            # huge tau_d would swamp in float (the motor torque stays within its limits even so)
+            res = ctl.step(sign * big * np.ones(nj), np.zeros(nj), np.zeros(nj), np.zeros(nj), a, theta_dot)
             assert np.all(res.status == twin.STATUS_CONSTRAINED), (k, res.status)
             sides[sign] = res
         for j, jd in enumerate(des.joints):

@@ -504,10 +504,11 @@ def test_unreachable_scheduler(
 
 def test_interrupted_cli_sweep_resumes(config_file: Path, tmp_path: Path) -> None:
     """SIGINT to a running `fjgen sweep` midway: exit 130 and a one-line hint; the same command
-    again runs only the runs that were not finished."""
+    again runs only the runs that were not finished. (120 runs, so that the signal, sent once three
+    are stored, lands midway however fast the machine is.)"""
     out = tmp_path / "out"
     argv = [str(Path(sys.executable).parent / "fjgen"), "sweep", "--config", str(config_file),
-            "--vary", "simulation.k_d=100:300:30", "--controller", "fbl", "--duration", "0.5",
+            "--vary", "simulation.k_d=100:300:120", "--controller", "fbl", "--duration", "1.0",
             "--serial", "--no-plots", "--out", str(out)]  # fmt: skip
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     part = out / sw.PART_FILE
@@ -522,13 +523,13 @@ def test_interrupted_cli_sweep_resumes(config_file: Path, tmp_path: Path) -> Non
         f"fjgen: sweep interrupted; the finished runs are in {part}, the same command resumes"
     )
     finished = sw.read_part(part)
-    assert 3 <= len(finished) < 30
+    assert 3 <= len(finished) < 120
     again = subprocess.run(argv, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr
-    assert f"sweep: resuming, {len(finished)} of 30 runs already in" in again.stderr
-    assert f"; {30 - len(finished)} ran now" in again.stdout
+    assert f"sweep: resuming, {len(finished)} of 120 runs already in" in again.stderr
+    assert f"; {120 - len(finished)} ran now" in again.stdout
     rows = sw.read_part(part)
-    assert len(rows) == 30 and all(rows[k] == v for k, v in finished.items())
+    assert len(rows) == 120 and all(rows[k] == v for k, v in finished.items())
 
 
 def test_a_build_that_fails_is_a_row(config_file: Path, tmp_path: Path) -> None:
