@@ -14,6 +14,7 @@ numbers and that the start-up self-test reports it.
 
 from __future__ import annotations
 
+import math
 import re
 import shutil
 import subprocess
@@ -88,6 +89,7 @@ class Example:
     inputs_h: Path
     twin_tau_m: np.ndarray  #: (ticks, joints)
     twin_status: np.ndarray
+    inputs: np.ndarray  #: (ticks, input fields, joints) as replayed
 
 
 @pytest.fixture(scope="module")
@@ -123,7 +125,7 @@ def examples(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Example]:
             f"#define RP_TICKS {inputs.shape[0]}\n#define RP_BITS {bits}\nstatic const {bits} "
             f"rp_in[{inputs.shape[0]}][{inputs.shape[1]}][{inputs.shape[2]}] = {{\n{rows}\n}};\n"
         )
-        out[name] = Example(name, des, src, inc, tau_m, status)
+        out[name] = Example(name, des, src, inc, tau_m, status, inputs)
     return out
 
 
@@ -288,16 +290,35 @@ def test_build_refuses_or_answers_exactly(examples, tmp_path, compiler, name, bu
     assert not run.refused, run.stderr[-3000:]
     ref = _build_and_run(ex, compiler, "c99-O2", tmp_path)
     if compiler == "clang" and build == "gnu11-fma":
-        # clang ignores every pragma under -ffp-contract=fast: same status, tau_m within the
-        # self-test tolerance that report.md states
-        assert [a[:2] + a[3:] for a in run.answers] == [a[:2] + a[3:] for a in ref.answers]
+        # clang ignores every pragma under -ffp-contract=fast: tau_m within the self-test tolerance
+        # that report.md states and the same status, except on a tick whose inputs come within
+        # eight orders of the largest finite number, where an offset-free joint's box (shifted by
+        # tau_d) is swamped and a fused multiply-add rounds differently, or keeps finite what
+        # overflows in the reference (CONSTRAINED against NUMERIC), after which that joint's observer
+        # and warm start differ (one build reset them); every torque stays finite and within the
+        # motor limits everywhere
         dt = ex.twin_tau_m.dtype
-        got = np.array([a[2] for a in run.answers], np.uint64).astype(_bits(ex.twin_tau_m).dtype).view(dt)
-        want = np.array([a[2] for a in ref.answers], np.uint64).astype(_bits(ex.twin_tau_m).dtype).view(dt)
-        tol = TOLERANCE[ex.design.config.precision] * max(
-            j.config.tau_m_max - j.config.tau_m_min for j in ex.design.joints
-        )
-        assert np.all(np.isfinite(got)) and np.max(np.abs(got - want)) <= tol
+        huge = np.max(np.abs(ex.inputs.astype(np.float64)), axis=1) > 1e-8 * float(np.finfo(dt).max)
+        limits = [(j.config.tau_m_min, j.config.tau_m_max) for j in ex.design.joints]
+
+        def torque(a: tuple[int, ...]) -> float:
+            return float(np.array([a[2]], np.uint64).astype(_bits(ex.twin_tau_m).dtype).view(dt)[0])
+
+        tol = TOLERANCE[ex.design.config.precision] * max(hi - lo for lo, hi in limits)
+        diverged: set[int] = set()  # joints whose state (observer, warm start) differs from here on
+        for a, b in zip(run.answers, ref.answers, strict=True):
+            assert a[:2] == b[:2]
+            tick, joint = a[0], a[1]
+            lo, hi = limits[joint]
+            assert math.isfinite(torque(a)) and lo <= torque(a) <= hi
+            if huge[tick, joint]:  # rounding differs where the shift swamps the box: only the guards
+                assert a[3] == b[3] or {a[3], b[3]} == {1, 3}, (a, b)
+                if a[3] != b[3]:  # one build reset its observer and warm start, the other did not
+                    diverged.add(joint)
+                continue
+            if joint in diverged:
+                continue
+            assert a[3] == b[3] and abs(torque(a) - torque(b)) <= tol, (a, b)
         assert run.selftest == 0
         return
     assert run.answers == ref.answers
