@@ -385,7 +385,7 @@ def test_selftest_catches_a_build_that_passes_nan_through(examples, tmp_path, co
     _tools(compiler)
     ex = examples["testbed"]
     broken = Example(
-        ex.name + "_arith", ex.design, tmp_path / "src", ex.inputs_h, ex.twin_tau_m, ex.twin_status
+        ex.name + "_arith", ex.design, tmp_path / "src", ex.inputs_h, ex.twin_tau_m, ex.twin_status, ex.inputs
     )
     _with_arithmetic_checks(ex.src, broken.src)
     ok = _build_and_run(broken, compiler, "c99-O2", tmp_path)
