@@ -298,7 +298,8 @@ def test_build_refuses_or_answers_exactly(examples, tmp_path, compiler, name, bu
         # and warm start differ (one build reset them); every torque stays finite and within the
         # motor limits everywhere
         dt = ex.twin_tau_m.dtype
-        huge = np.max(np.abs(ex.inputs.astype(np.float64)), axis=1) > 1e-8 * float(np.finfo(dt).max)
+        with np.errstate(invalid="ignore"):  # the hostile inputs hold NaNs of every payload
+            huge = np.max(np.abs(ex.inputs.astype(np.float64)), axis=1) > 1e-8 * float(np.finfo(dt).max)
         limits = [(j.config.tau_m_min, j.config.tau_m_max) for j in ex.design.joints]
 
         def torque(a: tuple[int, ...]) -> float:
