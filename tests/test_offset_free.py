@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 import scipy.linalg
-from conftest import example_dict, with_precision
+from conftest import example_dict, missing_system_tool, with_precision
 
 import fjgen
 from fjgen.config import ConfigError
@@ -312,7 +312,7 @@ def test_qemu_replay(tmp_path):
 
     missing = fw.missing_tools()
     if missing:
-        pytest.skip(f"not run: {', '.join(missing)} missing; install with: {fw.INSTALL_HINT}")
+        missing_system_tool(f"not run: {', '.join(missing)} missing; install with: {fw.INSTALL_HINT}")
     cfg = fjgen.load_config(_kind_config("state_rows", "mcr", "float"))
     r = fw.build_and_run_target(cfg, tmp_path / "fw")
     assert r.passed, r.output
