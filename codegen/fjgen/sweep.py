@@ -1055,7 +1055,7 @@ def sweep(
     runs by their content address alone, so give such a study a folder of its own."""
     require_engine(serial=engine == "serial")
     raw = _raw_config(config_path)
-    load_config(config_path)  # the base config must be valid itself
+    base = load_config(config_path)  # the base config must be valid itself
     specs = plan(raw, axes, scenarios, controllers, duration, solver)
     out = Path(out)
     part = out / PART_FILE
@@ -1096,9 +1096,7 @@ def sweep(
         r["verdict"] = verdict(r, criteria)
     meta = _meta(config_path, axes, scenarios, controllers)
     paths = write_outputs(rows, axes, out, plots=plots, meta=meta, criteria=criteria)
-    return SweepResult(
-        rows, len(fresh), seconds, paths, law_only(load_config(config_path), axes, controllers, solver)
-    )
+    return SweepResult(rows, len(fresh), seconds, paths, law_only(base, axes, controllers, solver))
 
 
 def _with_labels(row: Mapping[str, Any], spec: RunSpec) -> dict[str, Any]:
