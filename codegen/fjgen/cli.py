@@ -17,11 +17,11 @@ with ``-q``). Relative paths are relative to the current directory.
 
 Exit status 0 on success; 2 for a bad config or an output folder it will not touch (one line on
 stderr, never a traceback), and with ``--strict`` for any warning (closed-loop checks, units,
-solver accuracy; nothing is written); 3 when ``fjgen tune`` cannot reach the requested gains or its
-law would fail the closed-loop checks, or when a ``fjgen simulate`` run leaves its bounds (a state
-that is not finite, or |q| reaching 10 x max(1 rad, |q_d|): one line on stderr after the summary);
-1 for an unexpected internal error or a failed --measure-target build (the compiler's own
-messages, one line each).
+solver accuracy, a step that does not fit the target's period; nothing is written); 3 when ``fjgen
+tune`` cannot reach the requested gains or its law would fail the closed-loop checks, or when a
+``fjgen simulate`` run leaves its bounds (a state that is not finite, or |q| reaching 10 x max(1
+rad, |q_d|): one line on stderr after the summary); 1 for an unexpected internal error or a failed
+--measure-target build (the compiler's own messages, one line each).
 """
 
 from __future__ import annotations
@@ -40,6 +40,7 @@ from .emit import OutputError, check_output, generate_design, output_names
 from .loop import loop_warnings, unit_warnings
 from .progress import Progress
 from .solvers.analysis import ACCURACY_TARGET
+from .timing import timing_of
 
 #: First-move accuracy the fixed budget should reach (the solver issue's targets) [Nm].
 #: Condition number of H above which rounding the tables alone costs digits that matter.
@@ -83,7 +84,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--strict",
         action="store_true",
-        help="treat every warning (closed-loop checks, units, solver accuracy) as an error: exit 2, "
+        help="treat every warning (closed-loop checks, units, solver accuracy, a step that does not fit "
+        "its share of the period on the target) as an error: exit 2, "
         "nothing written",
     )
     p.add_argument(
@@ -117,7 +119,8 @@ def _check_writable_file(option: str, path: str | None) -> None:
 
 def design_warnings(des: Design) -> list[str]:
     """Consequences of a numerically poor design, one line each; then the closed-loop checks of
-    the unconstrained law (:func:`fjgen.loop.loop_warnings`)."""
+    the unconstrained law (:func:`fjgen.loop.loop_warnings`) and the real-time verdict on the
+    config's target (:func:`fjgen.timing.timing_of`)."""
     target = ACCURACY_TARGET[des.config.precision]
     out = []
     limit = CONDITION_LIMIT[des.config.precision]
@@ -142,7 +145,7 @@ def design_warnings(des: Design) -> list[str]:
                     else "; raise solver.iterations"
                 )
             )
-    return out + loop_warnings(des.config)
+    return out + loop_warnings(des.config) + timing_of(des).warnings()
 
 
 def _simulate_parser() -> argparse.ArgumentParser:

@@ -19,6 +19,7 @@ from typing import Any
 import yaml
 
 from .config_schema import keys_of
+from .cpus import CPUS, DEFAULT_CLOCK_HZ, DEFAULT_CPU, DEFAULT_PERIOD_SHARE
 
 #: Largest prediction horizon N, number of moves M and iteration budget the generator accepts.
 MAX_HORIZON = 100
@@ -228,6 +229,24 @@ class SimulationSettings:
 
 
 @dataclass(frozen=True)
+class TargetSettings:
+    """The drive's processor (``target:``): what the certified worst case is priced on."""
+
+    cpu: str = DEFAULT_CPU  #: a key of :data:`fjgen.cpus.CPUS`
+    clock_hz: float = DEFAULT_CLOCK_HZ
+    period_share: float = DEFAULT_PERIOD_SHARE  #: share of the control period the step may take
+    cycles_per_instruction: float = CPUS[DEFAULT_CPU].cycles_per_instruction
+
+    @property
+    def cycles_per_instruction_basis(self) -> str:
+        """Where :attr:`cycles_per_instruction` comes from, for report.md."""
+        own = CPUS[self.cpu]
+        if self.cycles_per_instruction == own.cycles_per_instruction:
+            return f"the {self.cpu} default: {own.cpi_basis}"
+        return "target.cycles_per_instruction of the config"
+
+
+@dataclass(frozen=True)
 class Config:
     """A validated fjgen configuration."""
 
@@ -239,6 +258,7 @@ class Config:
     simulation: SimulationSettings | None = None
     #: bandwidth of the motor-side disturbance observer [Hz] (``observer.bandwidth_hz``); None: off
     observer_bandwidth_hz: float | None = None
+    target: TargetSettings = TargetSettings()
 
     @property
     def control_period(self) -> float:
@@ -251,6 +271,8 @@ class Config:
         data.pop("simulation")
         if data["observer_bandwidth_hz"] is None:  # configs without an observer hash as before it existed
             data.pop("observer_bandwidth_hz")
+        if data["target"] == asdict(TargetSettings()):  # and those on the default drive as before targets
+            data.pop("target")
         if data["solver"]["method"] == "fast_gradient":  # likewise the default solver
             data["solver"].pop("method")
         if data["solver"]["max_table_bytes"] == DEFAULT_MAX_TABLE_BYTES:  # and the default cap
@@ -385,6 +407,7 @@ _TORQUE_SENSOR_KEYS = keys_of("simulation.sensors.torque")
 _CONTACT_KEYS = keys_of("simulation.contact")
 _FBL_KEYS = keys_of("simulation.fbl")
 _OBSERVER_KEYS = keys_of("observer")
+_TARGET_KEYS = keys_of("target")
 _MPC_KEYS = keys_of("mpc")
 _DESIGN_KEYS = keys_of("mpc.design")
 #: Damping ratio of the default design (a joint with neither weights nor ``mpc.design``).
@@ -772,7 +795,31 @@ def config_from_mapping(data: Any) -> Config:
         tuple(joints),
         simulation,
         observer,
+        _target(top.get("target", {})),
     )
+
+
+def _target(raw: Any) -> TargetSettings:
+    """The ``target:`` section: the drive's cpu, clock, allowed share of the period and CPI."""
+    tm = _mapping(raw, "target")
+    _check_keys(tm, _TARGET_KEYS, "target")
+    cpu = tm.get("cpu", DEFAULT_CPU)
+    if cpu not in CPUS:
+        raise ConfigError("target.cpu", f"must be one of {', '.join(CPUS)}, got {_describe(cpu)}")
+    clock = _number(tm.get("clock_hz", DEFAULT_CLOCK_HZ), "target.clock_hz", positive=True)
+    if not 1e6 <= clock <= 2e9:
+        raise ConfigError("target.clock_hz", f"must be within 1e6..2e9 Hz, got {clock!r}")
+    share = _number(tm.get("period_share", DEFAULT_PERIOD_SHARE), "target.period_share", positive=True)
+    if share > 1.0:
+        raise ConfigError("target.period_share", f"must be in (0, 1] (a share of the period), got {share!r}")
+    cpi = _number(
+        tm.get("cycles_per_instruction", CPUS[str(cpu)].cycles_per_instruction),
+        "target.cycles_per_instruction",
+        positive=True,
+    )
+    if not 0.25 <= cpi <= 10.0:
+        raise ConfigError("target.cycles_per_instruction", f"must be within 0.25..10, got {cpi!r}")
+    return TargetSettings(str(cpu), clock, share, cpi)
 
 
 def _resolve_design(joint: JointConfig, control_period: float, where: str) -> JointConfig:

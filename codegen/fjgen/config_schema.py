@@ -45,6 +45,9 @@ KEYS: tuple[Key, ...] = (
         "feeds)."),
     Key("safety", "mapping", "", "{}", "Fallback torque policy shared by every joint."),
     Key("joints", "list of mappings", "", "required", "The joints, 1 to 64."),
+    Key("target", "mapping", "", "{}",
+        "The drive's processor and the share of the control period the controller may take; "
+        "report.md gives the certified worst case against it."),
     Key("simulation", "mapping", "", "{}",
         "Closed-loop simulation (`fjgen simulate`, `fjgen sweep`); changes nothing in the generated C."),
     # mpc
@@ -102,6 +105,15 @@ KEYS: tuple[Key, ...] = (
     Key("solver.warm_start", "bool", "", "true", "Start each tick from the shifted previous moves."),
     Key("solver.max_table_bytes", "integer 256..16777216", "bytes", "16384",
         "Flash cap of the explicit law's tables per joint."),
+    # target
+    Key("target.cpu", "`cortex-m4f`, `cortex-m7` or `cortex-m33`", "", "`cortex-m4f`",
+        "The drive's processor (QEMU models each: `mps2-an386`, `mps2-an500`, `mps2-an505`); only the "
+        "M7's FPU does double precision."),
+    Key("target.clock_hz", "number 1e6..2e9", "Hz", "168e6", "Core clock of the drive's processor."),
+    Key("target.period_share", "number in (0, 1]", "", "0.5",
+        "Share of the control period `<name>_step` may take at its certified worst case."),
+    Key("target.cycles_per_instruction", "number 0.25..10", "", "per cpu (report.md states it)",
+        "Cycles per instruction of the time estimate (QEMU counts instructions, not cycles)."),
     # observer
     Key("observer.bandwidth_hz", "number > 0", "Hz", "required",
         "Bandwidth of the disturbance observer; below control_rate_hz / (4 pi). The step then reads "

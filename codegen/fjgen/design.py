@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from . import cache, model, qp
-from .config import Config, ConfigError, JointConfig, SafetySettings
+from .config import Config, ConfigError, JointConfig, SafetySettings, TargetSettings
 from .solvers import analysis, cost, explicit, explicit_rows, reference
 from .solvers import tables as tab
 from .solvers.twin import DobTwin, StepTwin
@@ -63,7 +63,6 @@ class JointDesign:
                 self.H, self.G_x, self.G_r, self.F_x, self.F_u, self.P, self.config, self.tables
             ),
             explicit.MAX_REGIONS,
-            explicit_rows.TIME_LIMIT,
         )
 
     @property
@@ -338,7 +337,6 @@ def design_joint(
             part, tree = explicit.law_of(
                 par,
                 analysis.AUTO_MAX_REGIONS if auto else explicit.MAX_REGIONS,
-                float("inf") if auto else 120.0,
                 progress=progress,
             )
         except explicit.ExplicitTooLarge as exc:
@@ -383,7 +381,6 @@ def design_joint(
                 hard,
                 soft,
                 analysis.AUTO_MAX_REGIONS if auto else explicit.MAX_REGIONS,
-                float("inf") if auto else explicit_rows.TIME_LIMIT,
                 progress=progress,
             )
         except explicit.ExplicitTooLarge as exc:
@@ -454,8 +451,12 @@ def design(config: Config, progress: ProgressFn | None = None) -> Design:
     ``progress`` is told each long step of a design that is computed (see :func:`design_joint`).
     """
     core = controller_part(config)
-    # the fallback policy changes no numbers: configs that differ only in it share one design
-    numerics = replace(core, joints=tuple(replace(j, safety=SafetySettings()) for j in core.joints))
+    # the fallback policy changes no numbers, nor does the drive's processor (auto ranks the kinds
+    # by the M4F model, which a cpu scales alike for every kind): configs that differ only in
+    # them share one design
+    numerics = replace(
+        core, joints=tuple(replace(j, safety=SafetySettings()) for j in core.joints), target=TargetSettings()
+    )
     out = _design(numerics, progress)
     if numerics != core:
         out = replace(

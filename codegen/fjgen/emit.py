@@ -27,6 +27,7 @@ from .loop import analyse
 from .resources import resource_dir
 from .solvers.analysis import ACCURACY_TARGET
 from .solvers.cost import MODEL_MARGIN_PERCENT, multiply_adds
+from .timing import timing_of
 from .vectors import TOLERANCE, c_bits, c_hex, make_vectors
 
 #: Runtime files copied next to the generated code, per precision.
@@ -368,6 +369,7 @@ def report_data(design: Design) -> dict[str, Any]:
             "fast": sum(j["multiply_adds"]["fast"] for j in joints),
             "worst": sum(j["multiply_adds"]["worst"] for j in joints),
         },
+        "timing": timing_of(design).as_dict(),
         "joints": joints,
     }
 
@@ -493,6 +495,7 @@ def _template_context(design: Design) -> dict[str, Any]:
         "runtime": runtime,
         "report": report_data(design),
         "sizes": _sizes(design),
+        "timing": timing_of(design),
     }
 
 

@@ -44,6 +44,10 @@ from .reference import solve_box_qp
 
 #: Stop the exploration past this many regions (the law would not fit any drive's flash anyway).
 MAX_REGIONS = 6000
+#: Work cap of an exploration besides its regions: facet crossings per region allowed (the examples
+#: cross 5 to 7). Limits count work, never seconds, so a config that generates on an idle machine
+#: generates on a loaded one, with the same result.
+CROSSINGS_PER_REGION = 20
 #: The exploration tells its progress callback the regions found every this many regions.
 PROGRESS_EVERY = 50
 sys.setrecursionlimit(max(sys.getrecursionlimit(), 4000))
@@ -386,7 +390,6 @@ class Partition:
 def partition(
     par: Parameter,
     seed: int = 0,
-    time_limit: float = 120.0,
     max_regions: int = MAX_REGIONS,
     progress: Callable[[str], None] | None = None,
 ) -> Partition:
@@ -394,12 +397,12 @@ def partition(
     the exploration does not close in orthonormal coordinates, once more in whitened ones.
     ``progress`` is told the regions found so far, now and then."""
     try:
-        return _partition(par, seed, time_limit, max_regions, whiten=False, progress=progress)
+        return _partition(par, seed, max_regions, whiten=False, progress=progress)
     except ExplicitTooLarge:
         raise
     except RuntimeError as first:
         try:
-            return _partition(par, seed, time_limit, max_regions, whiten=True, progress=progress)
+            return _partition(par, seed, max_regions, whiten=True, progress=progress)
         except ExplicitTooLarge:
             raise
         except RuntimeError as second:
@@ -409,7 +412,6 @@ def partition(
 def _partition(
     par: Parameter,
     seed: int,
-    time_limit: float,
     max_regions: int,
     whiten: bool,
     progress: Callable[[str], None] | None = None,
@@ -425,8 +427,11 @@ def _partition(
     done: set[tuple[int, ...]] = set()
     facets = 0
     while queue:
-        if time.perf_counter() - start > time_limit:
-            raise ExplicitTooLarge(f"partition not complete after {time_limit:g} s")
+        if facets > CROSSINGS_PER_REGION * max_regions:
+            raise ExplicitTooLarge(
+                f"partition not complete after {facets} facet crossings ({len(done)} regions; the cap is "
+                f"{CROSSINGS_PER_REGION} per region of {max_regions})"
+            )
         key = queue.pop()
         if key in done:
             continue
@@ -809,7 +814,6 @@ _CACHE: dict[str, tuple[Partition, Tree] | Exception] = {}
 def law_of(
     par: Parameter,
     max_regions: int = MAX_REGIONS,
-    time_limit: float = 120.0,
     progress: Callable[[str], None] | None = None,
 ) -> tuple[Partition, Tree]:
     """The partition and its tree, computed once per QP (H, gradient map, box, region cap) in a
@@ -819,7 +823,7 @@ def law_of(
 
     key = hashlib.sha256(
         b"".join(np.ascontiguousarray(v, float).tobytes() for v in (par.h, par.gmap, par.scale))
-        + repr((par.lo, par.hi, max_regions, time_limit)).encode()
+        + repr((par.lo, par.hi, max_regions)).encode()
     ).hexdigest()
     if key not in _CACHE:
         if len(_CACHE) > 64:
@@ -827,7 +831,7 @@ def law_of(
         try:
             if progress is not None:
                 progress("explicit law: partition")
-            part = partition(par, max_regions=max_regions, time_limit=time_limit, progress=progress)
+            part = partition(par, max_regions=max_regions, progress=progress)
             if progress is not None:
                 progress(f"explicit law: search tree over {len(part.regions)} regions")
             _CACHE[key] = (part, build_tree(part))

@@ -261,8 +261,6 @@ def least_widening(prob: RowProblem, theta: np.ndarray) -> float:
 #: The tree's preference for balanced cuts (:func:`fjgen.solvers.explicit._split_score`): the
 #: law's regions are many small cells in five dimensions, where depth pays for balance.
 TREE_BALANCE = 0.1
-#: Time given to both explorations and the tree with ``solver.method: explicit`` [s].
-TIME_LIMIT = 300.0
 #: Far sides of a facet with a least widening above this (rows' units; about one millionth of a
 #: newton metre at the testbed's scale) are infeasible: the facet is one of Theta_F's.
 INFEASIBLE_WIDENING = 1e-9
@@ -462,7 +460,6 @@ def explore(
     prob: RowProblem,
     starts: list[np.ndarray],
     max_regions: int,
-    time_limit: float,
     basis: np.ndarray,
     progress: Callable[[str], None] | None = None,
 ) -> RowPartition:
@@ -481,8 +478,11 @@ def explore(
     done: set[tuple[int, ...]] = set()
     facets = 0
     while queue:
-        if time.perf_counter() - t0 > time_limit:
-            raise xp.ExplicitTooLarge(f"partition not complete after {time_limit:g} s")
+        if facets > xp.CROSSINGS_PER_REGION * max_regions:
+            raise xp.ExplicitTooLarge(
+                f"partition not complete after {facets} facet crossings ({len(done)} regions; the cap is "
+                f"{xp.CROSSINGS_PER_REGION} per region of {max_regions})"
+            )
         k = queue.pop()
         if k in done:
             continue
@@ -663,19 +663,18 @@ def outside_starts(hard: RowPartition) -> list[np.ndarray]:
 #: Complete laws per problem (a complete partition does not depend on the caps it was found
 #: under), and failures per problem and caps.
 _DONE: dict[str, tuple[LawPartition, xp.Tree]] = {}
-_FAILED: dict[tuple[str, int, float], Exception] = {}
+_FAILED: dict[tuple[str, int], Exception] = {}
 
 
 def law_of(
     hard: RowProblem,
     soft: RowProblem,
     max_regions: int,
-    time_limit: float,
     progress: Callable[[str], None] | None = None,
 ) -> tuple[LawPartition, xp.Tree]:
     """Both partitions, the law's regions and their tree, computed once per problem in a
-    process (as :func:`fjgen.solvers.explicit.law_of`). ``max_regions`` caps each exploration,
-    ``time_limit`` [s] all of it."""
+    process (as :func:`fjgen.solvers.explicit.law_of`). ``max_regions`` caps each exploration
+    (and its facet crossings, :data:`fjgen.solvers.explicit.CROSSINGS_PER_REGION` per region)."""
     key = hashlib.sha256(
         b"".join(
             np.ascontiguousarray(v, float).tobytes()
@@ -686,29 +685,27 @@ def law_of(
     ).hexdigest()
     if key in _DONE:
         return _DONE[key]
-    if (key, max_regions, time_limit) in _FAILED:
-        raise _FAILED[(key, max_regions, time_limit)]
+    if (key, max_regions) in _FAILED:
+        raise _FAILED[(key, max_regions)]
     if len(_DONE) + len(_FAILED) > 16:
         _DONE.clear()
         _FAILED.clear()
     try:
-        t0 = time.perf_counter()
         basis = reduced_basis(hard)
         start = np.zeros(hard.dim)
         start[0] = 1e-3 * hard.scale[0]  # near rest: feasible
         if progress is not None:
             progress("explicit law: partition of the hard problem")
-        ph = explore(hard, [basis.T @ (start / hard.scale)], max_regions, time_limit, basis, progress)
-        left = time_limit - (time.perf_counter() - t0)
+        ph = explore(hard, [basis.T @ (start / hard.scale)], max_regions, basis, progress)
         if progress is not None:
             progress("explicit law: partition of the relaxation")
-        ps = explore(soft, outside_starts(ph), max_regions, left, basis, progress)
+        ps = explore(soft, outside_starts(ph), max_regions, basis, progress)
         lp = assemble(ph, ps)
         if progress is not None:
             progress(f"explicit law: search tree over {len(lp.part.regions)} regions")
         tree = xp.build_tree(lp.part, mirror=symmetric(hard), accept=accept(lp), balance=TREE_BALANCE)
     except (xp.ExplicitTooLarge, RuntimeError) as exc:
-        _FAILED[(key, max_regions, time_limit)] = exc
+        _FAILED[(key, max_regions)] = exc
         raise
     _DONE[key] = (lp, tree)
     return lp, tree
