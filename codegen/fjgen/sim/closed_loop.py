@@ -94,7 +94,8 @@ class Trajectory:
             "tau_m [Nm]: the motor torque the plant receives during this tick, formed from u by the "
             "pre-compensation (5) and the motor limits",
             timing,
-            "status: 0 unconstrained, 1 a bound active, 2 bad input, 3 numeric fallback (FBL: 0)"
+            "status: 0 unconstrained, 1 a bound active, 2 bad input, 3 numeric fallback, "
+            "5 state bounds relaxed (FBL: 0)"
             + (", -1 controller not called (missed tick)" if self.faults else "")
             + "; iterations: active-set changes or FGM iterations of this tick",
         ] + [f"fault: {f.describe(self.joint_names)} from tick {f.start_tick}" for f in self.faults]
