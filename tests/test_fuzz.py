@@ -12,6 +12,8 @@ from pathlib import Path
 import pytest
 from conftest import ROOT, missing_system_tool, require_tool
 
+import fjgen
+
 spec = importlib.util.spec_from_file_location("run_fuzz", ROOT / "tests" / "fuzz" / "run_fuzz.py")
 run_fuzz = importlib.util.module_from_spec(spec)
 sys.modules["run_fuzz"] = run_fuzz
@@ -56,6 +58,11 @@ def test_fuzz_step_briefly(tmp_path, fuzz_ok, name):
     assert run.returncode == 0, run.log[-2000:]
     assert run.execs > 1000
     assert run.steps > 10 * run.execs  # -len_control=0: long inputs from the start
+    # every joint of every step counted once, by its status; hostile bytes reach the fallback
+    joints = len(fjgen.load_config(ROOT / "examples" / f"{name.split(':')[0]}.yaml").joints)
+    assert len(run.step_status) == len(run_fuzz.STATUS_NAMES) and sum(run.step_status) == run.steps * joints
+    assert run.step_status[0] and run.step_status[1] and run.step_status[2], run.step_status
+    assert sum(run.qp_status) > 0 and run.qp_status[4] > 0  # non-finite bounds: BAD_ARGUMENT
 
 
 def test_fuzz_oracle_can_fail(tmp_path, fuzz_ok):

@@ -14,7 +14,8 @@
  * an overflow), and with x, x_d and the bounds at most 1e6 in magnitude the first move of a
  * solved QP (the one applied) within the bounds. Before the first input the start-up self-test runs once
  * and must pass.
- * At exit the number of ticks stepped goes to stderr as "fz_steps: N".
+ * At exit the number of ticks stepped goes to stderr as "fz_steps: N", and how often each status
+ * came out of the step and of solve_qp as "fz_status: step s0 s1 ... ; qp s0 s1 ..." (codes 0..5).
  *
  * Build: clang -fsanitize=fuzzer,address,undefined -DFZ_HEADER='"testbed.h"' -DFZ_PREFIX=testbed
  *        -DFZ_UPPER=TESTBED -I<generated dir> fuzz_step.c <generated .c files>
@@ -41,10 +42,31 @@ int LLVMFuzzerInitialize(int *argc, char ***argv);
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size);
 
 static unsigned long long fz_steps;
+/* Statuses seen, per code 0..FZ_CODES-1: of the step's joints, of solve_qp. */
+#define FZ_CODES 6
+static unsigned long long fz_step_status[FZ_CODES];
+static unsigned long long fz_qp_status[FZ_CODES];
+
+static void fz_count(unsigned long long *hist, int st)
+{
+    if (st >= 0 && st < FZ_CODES) {
+        ++hist[st];
+    }
+}
 
 static void fz_report(void)
 {
+    int k;
     fprintf(stderr, "fz_steps: %llu\n", fz_steps);
+    fprintf(stderr, "fz_status: step");
+    for (k = 0; k < FZ_CODES; ++k) {
+        fprintf(stderr, " %llu", fz_step_status[k]);
+    }
+    fprintf(stderr, " ; qp");
+    for (k = 0; k < FZ_CODES; ++k) {
+        fprintf(stderr, " %llu", fz_qp_status[k]);
+    }
+    fprintf(stderr, "\n");
 }
 
 /* Finite iff the exponent field is not all ones; no floating-point operation involved. */
@@ -82,6 +104,7 @@ static void fz_check_qp(FZ_P(_workspace) *ws, const FZ_P(_input) *in, int j)
     int k;
     const int st = FZ_P(_solve_qp)(ws, j, x, x_d, u_min, u_max, u, &iterations);
     const int bounds_ok = fz_finite(u_min) && fz_finite(u_max);
+    fz_count(fz_qp_status, st);
     int bad = (st == FZ_U(_STATUS_BAD_ARGUMENT)) != !bounds_ok || iterations < 0;
     for (k = 0; k < FZ_U(_MAX_MOVES); ++k) { /* every answer, even NUMERIC's zeros, is finite */
         bad |= !fz_finite(u[k]);
@@ -169,6 +192,7 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         for (i = 0; i < FZ_NJ; ++i) {
             const fz_real t = out.tau_m[i];
             const int st = out.status[i];
+            fz_count(fz_step_status, st);
             if (!fz_finite(t) || t < lo[i] || t > hi[i]
                 || !(st == FZ_U(_STATUS_UNCONSTRAINED) || st == FZ_U(_STATUS_CONSTRAINED)
                      || st == FZ_U(_STATUS_BAD_INPUT) || st == FZ_U(_STATUS_NUMERIC)

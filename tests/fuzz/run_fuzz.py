@@ -35,16 +35,22 @@ sys.path.insert(0, str(ROOT / "codegen"))
 import fjgen  # noqa: E402
 from fjgen.benchmarks import example_config, machine, update_section  # noqa: E402
 
-#: The examples (their committed output) and a fast gradient variant of two of them: with the
-#: examples' own choices (active set, explicit law with its active-set solve_qp) every kind runs.
+#: Every example (its committed output) and a fast gradient variant of two of them: with the
+#: examples' own choices (active set, explicit law with its active-set solve_qp, both with state
+#: rows in the gearbox examples) every kind and every status runs.
 DEFAULT_CONFIGS = (
+    "sea",
     "testbed",
     "testbed_explicit",
+    "testbed_gearbox",
+    "testbed_gearbox_explicit",
     "paper_sim",
     "arm7",
     "testbed:fast_gradient:30",
     "paper_sim:fast_gradient:30",
 )
+#: The status codes of the step (generated header, emit.STATUS_CODES) by value.
+STATUS_NAMES = ("UNCONSTRAINED", "CONSTRAINED", "BAD_INPUT", "NUMERIC", "BAD_ARGUMENT", "STATE_BOUND_RELAXED")
 #: libFuzzer's longest input [bytes]: 200 ticks of a one-joint float controller.
 MAX_LEN = 4096
 SANITIZE = "-fsanitize=fuzzer,address,undefined"
@@ -68,6 +74,8 @@ class FuzzRun:
     execs: int
     steps: int
     log: str
+    step_status: tuple[int, ...] = ()  #: how often each code 0..5 came out of the step
+    qp_status: tuple[int, ...] = ()  #: and of solve_qp
 
 
 def _llvm_tool(name: str) -> str:
@@ -159,7 +167,17 @@ def run_target(target: Target, seconds: int) -> FuzzRun:
     log = proc.stderr
     m = re.search(r"stat::number_of_executed_units:\s*(\d+)", log)
     s = re.search(r"^fz_steps: (\d+)$", log, flags=re.M)
-    return FuzzRun(proc.returncode, int(m.group(1)) if m else 0, int(s.group(1)) if s else 0, log)
+    h = re.search(r"^fz_status: step([ \d]+) ; qp([ \d]+)$", log, flags=re.M)
+    step_status = tuple(int(v) for v in h.group(1).split()) if h else ()
+    qp_status = tuple(int(v) for v in h.group(2).split()) if h else ()
+    return FuzzRun(
+        proc.returncode, int(m.group(1)) if m else 0, int(s.group(1)) if s else 0, log, step_status, qp_status
+    )
+
+
+def statuses_seen(counts: tuple[int, ...]) -> str:
+    """The codes that came out at least once, by name and count."""
+    return ", ".join(f"{STATUS_NAMES[k]} {n}" for k, n in enumerate(counts) if n) or "none"
 
 
 def line_counts(target: Target, workdir: Path) -> dict[str, dict[int, int]]:
@@ -303,8 +321,10 @@ def main() -> int:
                 f"{f} {_pct(sum(1 for c in v.values() if c > 0), len(v))}" for f, v in sorted(gen.items())
             )
             print(f"  coverage of its generated sources: {cov}", flush=True)
+        print(f"  statuses: step {statuses_seen(run.step_status)}; solve_qp {statuses_seen(run.qp_status)}")
         rows.append(
-            f"| {name} | {target.prefix} | {args.seconds} | {run.execs} | {run.steps} | {cov} | {result} |"
+            f"| {name} | {target.prefix} | {args.seconds} | {run.execs} | {run.steps} | "
+            f"{statuses_seen(run.step_status)} | {statuses_seen(run.qp_status)} | {cov} | {result} |"
         )
     runtime, _ = summarize(per_config)
     rt_rows = [f"| {f} | {c} / {n} | {_pct(c, n)} |" for f, (c, n) in runtime.items()]
@@ -333,7 +353,8 @@ def main() -> int:
                 "raw reals (any bit pattern) or 16-bit integers times a power of two (plausible torques), "
                 "fed to `<name>_step` tick after tick; after each tick a tau_m that is not finite (on its "
                 "bit pattern) or leaves its limits, or a status other than UNCONSTRAINED, CONSTRAINED, "
-                "BAD_INPUT, NUMERIC aborts. Every fourth tick also cold-solves one joint's QP "
+                "BAD_INPUT, NUMERIC, STATE_BOUND_RELAXED aborts; the statuses each config's step and "
+                "solve_qp returned are counted. Every fourth tick also cold-solves one joint's QP "
                 "(`<name>_solve_qp`, the step's bounds): a defined status, BAD_ARGUMENT exactly for "
                 "non-finite bounds, and for states and bounds up to 1e6 finite moves, the first within "
                 "the bounds. The start-up self-test runs once in each target and must pass. Plain names "
@@ -343,9 +364,9 @@ def main() -> int:
                 + ("; ".join(findings) if findings else "none")
                 + ".**",
                 "",
-                "| config | prefix | seconds | executions | steps | line coverage of its generated sources "
-                "| result |",
-                "|---|---|---|---|---|---|---|",
+                "| config | prefix | seconds | executions | steps | statuses of the step | statuses of "
+                "solve_qp | line coverage of its generated sources | result |",
+                "|---|---|---|---|---|---|---|---|---|",
                 *rows,
                 "",
                 "Line coverage of the runtime copies (`fj_mpc_*`, from runtime_c/), union over the configs "
