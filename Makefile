@@ -66,13 +66,13 @@ bench: $(STAMP)
 
 ## paper: rerun the paper's studies; writes docs/paper-reproduction.md and docs/figures/
 paper: $(STAMP)
-	$(PY) -m fjgen.sim.paper --out docs
+	$(PY) -m fjgen.studies.paper --out docs
 
 ## robustness: MCR and MNR over true motor inertia and stiffness (ROBUSTNESS_POINTS levels per axis,
 ## ROBUSTNESS_CONTACT_POINTS for contact, 1/ROBUSTNESS_SPAN to ROBUSTNESS_SPAN x nominal) by fjgen
 ## sweep; docs/robustness.md and its maps
 robustness: $(STAMP)
-	$(PY) -m fjgen.sim.robustness --points $(ROBUSTNESS_POINTS) --contact-points $(ROBUSTNESS_CONTACT_POINTS) \
+	$(PY) -m fjgen.studies.robustness --points $(ROBUSTNESS_POINTS) --contact-points $(ROBUSTNESS_CONTACT_POINTS) \
 	  --span $(ROBUSTNESS_SPAN) --out docs
 
 lint: $(STAMP)

@@ -24,10 +24,13 @@ import yaml
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(ROOT / "codegen"))
+sys.path.insert(0, str(ROOT / "tests" / "bench"))  # benchmarks.py, the BENCHMARKS.md writers' helpers
+
+from benchmarks import example_config, update_section  # noqa: E402
 
 import fjgen  # noqa: E402
-from fjgen.benchmarks import example_config, update_section  # noqa: E402
 from fjgen.solvers import instances  # noqa: E402
+from fjgen.studies import instances as loop_instances  # noqa: E402
 from fjgen.target import (  # noqa: E402
     CFLAGS,
     CLOCK_MHZ,
@@ -79,7 +82,7 @@ def instance_inputs(cfg: fjgen.Config) -> tuple[np.ndarray, str]:
         # with state bounds the closed loop runs the generated C (its QPs solved exactly by
         # qpOASES per tick would take minutes); the constrained ticks are kept as before
         bounded = des.joints[0].config.mpc.constraints is not None
-        loop = instances.closed_loop_inputs(des, backend="c" if bounded else "exact")
+        loop = loop_instances.closed_loop_inputs(des, backend="c" if bounded else "exact")
         loop = loop[instances.first_move_errors(des, 0, loop).constrained]
         loop = loop[:: max(1, len(loop) // 600)]
         parts.append(loop)

@@ -20,6 +20,7 @@ from fjgen.cli import design_warnings
 from fjgen.emit import report_data
 from fjgen.solvers import instances, twin
 from fjgen.solvers.analysis import ACCURACY_TARGET, das_survey
+from fjgen.studies import instances as loop_instances
 
 
 @functools.cache
@@ -27,7 +28,7 @@ def closed_loop(name: str) -> np.ndarray:
     """The constrained ticks of both scenarios, thinned to at most about 300 (the states do not
     depend on the precision: the loop runs with the exact solver)."""
     des = fjgen.design(fjgen.load_config(example_dict(name)))
-    inputs = instances.closed_loop_inputs(des)
+    inputs = loop_instances.closed_loop_inputs(des)
     constrained = inputs[instances.first_move_errors(des, 0, inputs).constrained]
     return constrained[:: max(1, len(constrained) // 300)]
 

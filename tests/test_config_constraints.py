@@ -12,7 +12,8 @@ import pytest
 import yaml
 from conftest import EXAMPLE_NAMES, EXAMPLES, ROOT, example_dict
 
-from fjgen.config import ConfigError, StateConstraints, load_config
+from fjgen.config import ConfigError, StateConstraints
+from fjgen.tune import load_config
 
 BOUNDS: dict[str, Any] = {
     "tau": [-80.0, 80.0],

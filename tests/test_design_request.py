@@ -16,13 +16,9 @@ import scipy.linalg
 import yaml
 
 from fjgen import cli, tune
-from fjgen.config import (
-    DEFAULT_DESIGN_BANDWIDTH_RATIO,
-    DEFAULT_DESIGN_DAMPING,
-    ConfigError,
-    config_from_mapping,
-)
+from fjgen.config import DEFAULT_DESIGN_BANDWIDTH_RATIO, DEFAULT_DESIGN_DAMPING, ConfigError
 from fjgen.design import unconstrained_law
+from fjgen.tune import config_from_mapping
 
 #: The datasheet joints of issue 20 (B, K) beside the paper's two (testbed, simulation).
 JOINTS = [(0.15, 1200.0), (0.3, 3000.0), (0.5, 10000.0), (0.6, 374.0), (1.6, 600.0)]

@@ -10,6 +10,7 @@ from conftest import EXAMPLES, example_dict, with_precision
 
 import fjgen
 from fjgen.solvers import instances, reference, twin
+from fjgen.studies import instances as loop_instances
 
 #: First-move error targets of the explicit law (issue 10), with the inputs rounded to the precision.
 TARGET = {"float": 1e-3, "double": 1e-9}
@@ -70,7 +71,7 @@ def test_first_move_meets_targets(precision):
     sets = [
         instances.random_inputs(des, 1500, seed=21, spread=15.0),
         instances.random_inputs(des, 1500, seed=22),
-        instances.closed_loop_inputs(des)[::3],
+        loop_instances.closed_loop_inputs(des)[::3],
     ]
     worst = max(instances.first_move_errors(des, 0, s).worst for s in sets)
     assert worst <= TARGET[precision], worst

@@ -13,10 +13,11 @@ import pytest
 from conftest import EXAMPLES, example_dict, with_precision
 
 import fjgen
-from fjgen.config import ConfigError, load_config
+from fjgen.config import ConfigError
 from fjgen.sim import simulate
 from fjgen.sim.faults import RECOVERY_TOL_Q, RECOVERY_TOL_TAU, load_faults, response
 from fjgen.solvers import twin
+from fjgen.tune import load_config
 
 HOLD = {"fallback": "hold", "hold_ticks": 5, "ramp_ticks": 4}
 

@@ -281,7 +281,7 @@ def test_contact_holds_the_reference(tmp_path):
     and just before the release; the paper's MNR falls short there by more than 10 %, its static
     gain k_tau / (1 + k_tau)."""
     from fjgen.sim import simulate
-    from fjgen.sim.offset_study import offset_free
+    from fjgen.studies.offset_study import offset_free
 
     config = fjgen.load_config(example_dict("testbed"))
     contact = config.simulation.contact

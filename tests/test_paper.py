@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fjgen.sim import paper
 from fjgen.sim.closed_loop import Trajectory
+from fjgen.studies import paper
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "paper-reproduction.md"
 TICK = 1 / 3000

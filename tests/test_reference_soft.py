@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 from conftest import EXAMPLES
 
-from fjgen.config import load_config
 from fjgen.design import design, unconstrained_law
 from fjgen.solvers import reference
 from fjgen.solvers.reference import solve_box_qp, solve_soft_qp
+from fjgen.tune import load_config
 
 BOUND = 80.0  #: [Nm]
 RATE_BOUND = 4000.0  #: [Nm/s]

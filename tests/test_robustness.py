@@ -1,4 +1,4 @@
-"""The robustness study (fjgen.sim.robustness): its linear closed loop against the simulated
+"""The robustness study (fjgen.studies.robustness): its linear closed loop against the simulated
 trajectory, its stability verdicts against the eigenvalues of that loop on a 3 x 3 sweep, its
 nominal cell against a direct run, and its argument errors."""
 
@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 import yaml
 
-from fjgen.config import config_from_mapping, load_config
-from fjgen.sim import robustness as rb
 from fjgen.sim import simulate
 from fjgen.sim.metrics import metrics
+from fjgen.studies import robustness as rb
+from fjgen.tune import config_from_mapping, load_config
 
 ROOT = Path(__file__).resolve().parents[1]
 #: Step small enough that no bound is ever active (the first move of paper_sim is about 1.3e5 q_d Nm).

@@ -176,7 +176,7 @@ def test_contact_profiles_equal_the_scalar_profile():
     """The per-tick profile the C loop takes against the scalar function the Python loop calls,
     at 1e-12 of the peak (numpy's array sin and cos may differ from its scalar ones in the last
     bit): across the rise, the bump, the plateau and the release."""
-    from fjgen.sim.closed_loop import contact_profile, contact_profiles
+    from fjgen.sim.scenarios import contact_profile, contact_profiles
 
     c = _variant("testbed").simulation.contact
     t = np.arange(9000) / 3000.0

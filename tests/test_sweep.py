@@ -19,10 +19,10 @@ import pytest
 import yaml
 
 from fjgen import cli
-from fjgen import sweep as sw
-from fjgen.config import config_from_mapping
 from fjgen.sim import simulate
 from fjgen.sim.metrics import metrics
+from fjgen.studies import sweep as sw
+from fjgen.tune import config_from_mapping
 
 pytest.importorskip("distributed")
 pytest.importorskip("pyarrow")
@@ -284,7 +284,7 @@ def test_outputs(serial: tuple[sw.SweepResult, Path]) -> None:
 
 
 def test_pareto_front() -> None:
-    from fjgen.sweep_plots import pareto_front
+    from fjgen.studies.sweep_plots import pareto_front
 
     pts = [(1.0, 5.0), (2.0, 3.0), (2.5, 4.0), (3.0, 1.0), (0.5, 9.0), (4.0, 1.0)]
     brute = sorted(p for p in pts if not any(q != p and q[0] <= p[0] and q[1] <= p[1] for q in pts))
@@ -658,7 +658,7 @@ def test_pareto_colour_scale_of_one_value(tmp_path: Path, monkeypatch: pytest.Mo
     value in the legend instead."""
     import matplotlib.figure
 
-    from fjgen import sweep_plots
+    from fjgen.studies import sweep_plots
 
     assert sweep_plots.cost_norm([785.0, 785.0]) is None and sweep_plots.cost_norm([]) is None
     norm = sweep_plots.cost_norm([700.0, 785.0, 900.0])

@@ -9,15 +9,15 @@ The pipeline (one module per stage)::
 
 from __future__ import annotations
 
-__version__ = "0.1.0"
-
 import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from .config import Config, ConfigError, load_config
+from ._version import __version__
+from .config import Config, ConfigError
 from .design import Design, JointDesign, design
+from .tune import config_from_mapping, load_config
 
 
 def generate(
@@ -39,15 +39,16 @@ def build(
 
     Returns a :class:`~fjgen.cffi_build.Controller`.
     """
-    from .cffi_build import build_controller
+    from .sim.build import build_with_loop
 
     cfg = config if isinstance(config, Config) else load_config(config)  # type: ignore[arg-type]
-    return build_controller(cfg, Path(workdir))
+    return build_with_loop(cfg, Path(workdir))
 
 
 __all__ = [
     "Config",
     "ConfigError",
+    "config_from_mapping",
     "Design",
     "JointDesign",
     "build",

@@ -33,17 +33,29 @@ from .emit import RUNTIME_SOURCE, render, write_files
 #: Flags for the host build: ISO C (no FMA contraction, so the numpy twin matches bit for bit).
 HOST_CFLAGS = ("-std=c99", "-O2", "-ffp-contract=off")
 
-#: Module loaded in this process for each controller (config less its simulation settings) and
-#: compiler arguments: a sweep's runs of one controller render and hash its sources once.
-_LOADED: dict[tuple[Config, tuple[str, ...]], str] = {}
 
 _CDEF = re.compile(r"/\* fjgen:cdef-begin \*/\n(.*)/\* fjgen:cdef-end \*/", re.S)
-_SIM_CDEF = re.compile(r"/\* fjsim:cdef-begin \*/\n(.*)/\* fjsim:cdef-end \*/", re.S)
 
-#: The closed loop in C (``fjgen.sim.fast``), compiled into every controller's module: simulation
-#: code, not part of the generated output.
-SIM_DIR = Path(__file__).resolve().parent / "sim"
-SIM_SOURCES = ("fjsim.h", "fjsim.c")
+
+@dataclass(frozen=True)
+class HostAddon:
+    """C compiled into a controller's host module beside the generated sources (not part of the
+    generated output): the closed loop in C of :mod:`fjgen.sim` (``fjgen.sim.build``) is one.
+
+    ``preamble`` follows the controller's ``#include``, with ``{prefix}`` (the config's name) and
+    ``{observer}`` (1 when the step reads ``theta_dot``) filled in; ``sources`` (name -> text) go
+    into the module's content hash.
+    """
+
+    cdef: str
+    preamble: str
+    include_dir: Path
+    sources: tuple[tuple[str, str], ...]
+
+
+#: Module loaded in this process for each controller (config less its simulation settings),
+#: compiler arguments and addon: a sweep's runs of one controller render and hash its sources once.
+_LOADED: dict[tuple[Config, tuple[str, ...], HostAddon | None], str] = {}
 
 
 @dataclass(frozen=True)
@@ -187,38 +199,42 @@ def build_controller(
     workdir: Path,
     compiler_args: tuple[str, ...] = (),
     progress: ProgressFn | None = None,
+    addon: HostAddon | None = None,
 ) -> Controller:
     """Generate ``config`` into ``workdir/src``, compile it with cffi and load it.
 
     Content-addressed: the module name carries a hash of the generated sources and compiler
     arguments, and a build already in ``workdir`` (by this or another process) or in the disk
     cache (:mod:`fjgen.cache`, with the compiler's identity in its key) is loaded, not compiled
-    again. ``progress`` is told about the design and the compilation.
+    again. ``progress`` is told about the design and the compilation; ``addon`` is compiled into the
+    module beside the controller.
     """
     des = design(config, progress)
-    loaded = _LOADED.get((controller_part(config), compiler_args))
+    loaded = _LOADED.get((controller_part(config), compiler_args, addon))
     if loaded is not None and loaded in sys.modules:  # neither render nor hash again
         return Controller(sys.modules[loaded], des)
     files = render(des)
     prefix = config.name
-    sim = {name: (SIM_DIR / name).read_text() for name in SIM_SOURCES}
+    extra = dict(addon.sources) if addon is not None else {}
     tag = hashlib.sha256(
-        "\0".join(f"{k}\0{v}" for k, v in sorted({**files, **sim}.items())).encode()
+        "\0".join(f"{k}\0{v}" for k, v in sorted({**files, **extra}.items())).encode()
         + repr(HOST_CFLAGS + compiler_args).encode()
     ).hexdigest()[:12]
     modname = f"_fjgen_{prefix}_{tag}"
     workdir = Path(workdir).resolve()
     srcdir = workdir / f"src_{prefix}_{tag}"
-    _LOADED[(controller_part(config), compiler_args)] = modname
+    _LOADED[(controller_part(config), compiler_args, addon)] = modname
     if modname in sys.modules:
         return Controller(sys.modules[modname], des)
 
     def compile_module() -> str:
         if progress is not None:
             progress(f"{prefix}: compiling the controller")
-        return _compile(config, files, modname, srcdir, workdir / f"build_{prefix}_{tag}", compiler_args)
+        return _compile(
+            config, files, modname, srcdir, workdir / f"build_{prefix}_{tag}", compiler_args, addon
+        )
 
-    return Controller(_load_once(modname, workdir, compile_module), des)
+    return Controller(load_once(modname, workdir, compile_module), des)
 
 
 @functools.lru_cache(maxsize=8)
@@ -261,7 +277,7 @@ def _from_cache(entry: Path | None, workdir: Path, modname: str) -> str | None:
     return str(target)
 
 
-def _load_once(modname: str, workdir: Path, compile_module: Callable[[], str]) -> Any:
+def load_once(modname: str, workdir: Path, compile_module: Callable[[], str]) -> Any:
     """Load the extension ``modname`` from ``workdir``, compiling it first when it is neither
     there nor in the disk cache (:mod:`fjgen.cache`; a fresh build is added to it).
 
@@ -293,42 +309,6 @@ def _load_once(modname: str, workdir: Path, compile_module: Callable[[], str]) -
     return module
 
 
-def _sim_cdef() -> str:
-    match = _SIM_CDEF.search((SIM_DIR / "fjsim.h").read_text())
-    if match is None:
-        raise ValueError("fjsim.h has no fjsim:cdef block")
-    return match.group(1)
-
-
-def build_loop(workdir: Path) -> Any:
-    """The closed loop in C without a generated controller (feedback linearisation only): a cffi
-    module with ``fjs_run``, content-addressed by its sources like a controller's."""
-    sim = {name: (SIM_DIR / name).read_text() for name in SIM_SOURCES}
-    tag = hashlib.sha256(
-        "\0".join(f"{k}\0{v}" for k, v in sorted(sim.items())).encode() + repr(HOST_CFLAGS).encode()
-    ).hexdigest()[:12]
-    modname = f"_fjgen_fjsim_{tag}"
-    if modname in sys.modules:
-        return sys.modules[modname]
-    workdir = Path(workdir).resolve()
-
-    def compile_module() -> str:
-        import cffi
-
-        ffi = cffi.FFI()
-        ffi.cdef(_sim_cdef())
-        ffi.set_source(
-            modname,
-            '#include "fjsim.c"\n',
-            libraries=["m"],
-            include_dirs=[str(SIM_DIR)],
-            extra_compile_args=list(HOST_CFLAGS),
-        )
-        return str(ffi.compile(tmpdir=str(workdir / f"build_fjsim_{tag}"), verbose=False))
-
-    return _load_once(modname, workdir, compile_module)
-
-
 def _compile(
     config: Config,
     files: dict[str, str],
@@ -336,6 +316,7 @@ def _compile(
     srcdir: Path,
     builddir: Path,
     compiler_args: tuple[str, ...],
+    addon: HostAddon | None = None,
 ) -> str:
     """Write the sources into ``srcdir`` and compile the extension module; its path."""
     import cffi
@@ -345,15 +326,13 @@ def _compile(
 
     ffi = cffi.FFI()
     ffi.cdef(cdef_of(files[f"{prefix}.h"]))
-    ffi.cdef(_sim_cdef())
-    observer = 1 if "theta_dot" in design(config).input_fields else 0
-    # the closed loop in C calls this controller's step directly (fjsim.c)
-    preamble = (
-        f'#include "{prefix}.h"\n'
-        f"#define FJS_CTL(x) {prefix}_##x\n"
-        f"#define FJS_HAS_OBSERVER {observer}\n"
-        '#include "fjsim.c"\n'
-    )
+    preamble = f'#include "{prefix}.h"\n'
+    include_dirs = [str(srcdir)]
+    if addon is not None:
+        ffi.cdef(addon.cdef)
+        observer = 1 if "theta_dot" in design(config).input_fields else 0
+        preamble += addon.preamble.format(prefix=prefix, observer=observer)
+        include_dirs.append(str(addon.include_dir))
     ffi.set_source(
         modname,
         preamble,
@@ -363,7 +342,7 @@ def _compile(
             str(srcdir / RUNTIME_SOURCE[config.precision]),
             str(srcdir / f"{prefix}_selftest.c"),
         ],
-        include_dirs=[str(srcdir), str(SIM_DIR)],
+        include_dirs=include_dirs,
         extra_compile_args=list(HOST_CFLAGS) + list(compiler_args),
     )
     return str(ffi.compile(tmpdir=str(builddir), verbose=False))

@@ -6,7 +6,7 @@
                    [--plot PNG] [-q] [--cache-dir DIR | --no-cache]
     fjgen tune --config joint.yaml (--gains K_tau=V,D_tau=V | --bandwidth-hz F --damping Z) -o tuned.yaml
     fjgen sweep --config joint.yaml --vary KEY=SPEC ... --out DIR [--cache-dir DIR | --no-cache]
-                (see fjgen/sweep.py)
+                (see fjgen/studies/sweep.py)
 
 Every check that can refuse (the config, the output folder, the toolchain of --measure-target, the
 folders of --csv and --plot) runs before the design work. ``--force`` replaces only the files of
@@ -33,13 +33,15 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
-from . import __version__, cache
-from .config import ConfigError, load_config
+from . import cache
+from ._version import __version__
+from .config import ConfigError
 from .design import Design, design
 from .emit import OutputError, check_output, generate_design, output_names
 from .loop import loop_warnings, unit_warnings
 from .progress import Progress
 from .solvers.analysis import ACCURACY_TARGET
+from .tune import load_config
 
 #: First-move accuracy the fixed budget should reach (the solver issue's targets) [Nm].
 #: Condition number of H above which rounding the tables alone costs digits that matter.
@@ -214,14 +216,14 @@ def simulate_main(argv: list[str]) -> int:
 def _prepare(cfg: Any, args: argparse.Namespace, progress: Progress) -> None:
     """Design (and for the C backend build) the controller of a simulation up front, so its
     long steps report progress; :func:`fjgen.sim.simulate` then finds both in this process."""
-    from .sweep import controller_config
+    from .studies.sweep import controller_config
 
     cc = controller_config(cfg, args.controller)
     design(cc or cfg, progress)
     if cc is not None:
-        from .cffi_build import build_controller
+        from .sim.build import build_with_loop
 
-        build_controller(cc, Path(args.workdir), progress=progress)
+        build_with_loop(cc, Path(args.workdir), progress=progress)
     progress.close()
 
 
@@ -623,7 +625,7 @@ def _tune_unreached(r: Any) -> str:
 
 
 def sweep_main(argv: list[str]) -> int:
-    from . import sweep
+    from .studies import sweep
 
     p = argparse.ArgumentParser(
         prog="fjgen sweep",

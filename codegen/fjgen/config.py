@@ -11,7 +11,7 @@ import hashlib
 import json
 import math
 import re
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -425,7 +425,7 @@ def _mpc(
 
     A joint with ``mpc.design``, or with none of ``prediction_dt``, ``q_tau``, ``q_tau_dot`` and ``r``,
     gets a :class:`DesignRequest` and provisional weights that :func:`fjgen.tune.resolve_design`
-    replaces (:func:`config_from_mapping` calls it)."""
+    replaces (:func:`fjgen.tune.config_from_mapping` has it do so)."""
     reference = merged.get("reference", _MPC_DEFAULTS["reference"])
     if reference not in ("mcr", "mnr"):
         raise ConfigError(_join(where, "reference"), f"must be 'mcr' or 'mnr', got {_describe(reference)}")
@@ -637,8 +637,19 @@ def _safety(merged: Mapping[str, Any], where: str) -> SafetySettings:
     return SafetySettings("hold", hold, ramp)
 
 
-def config_from_mapping(data: Any) -> Config:
-    """Validate plain data (as parsed from YAML) into a :class:`Config`."""
+#: What resolves a joint's design request into weights: ``(joint, control_period, key) -> joint``
+#: (:func:`fjgen.tune.resolve_design`); the key names ``mpc.design`` in messages.
+Resolver = Callable[[JointConfig, float, str], JointConfig]
+
+
+def parse_mapping(data: Any, resolve: Resolver | None = None) -> Config:
+    """Validate plain data (as parsed from YAML) into a :class:`Config`.
+
+    A joint with a design request (``mpc.design``, or no weights written) keeps its provisional
+    weights unless ``resolve`` is given; then ``resolve`` gives it its weights, at the point of the
+    validation where the joint is complete. Finding the weights is :mod:`fjgen.tune`'s job, one floor
+    above this module: :func:`fjgen.tune.config_from_mapping` passes its resolver here.
+    """
     top = _mapping(data, "")
     _check_keys(top, _TOP_KEYS, "")
     name = _identifier(_require(top, "name", ""), "name")
@@ -738,8 +749,8 @@ def config_from_mapping(data: Any) -> Config:
             safety_merged = dict(safety_own)
         safety = _safety(safety_merged, f"{where}.safety" if safety_own else "safety")
         joint = JointConfig(jname, b, k, m, lo, hi, mpc, plant, safety)
-        if mpc.design is not None:
-            joint = _resolve_design(joint, 1.0 / rate, f"{origin}.design")
+        if mpc.design is not None and resolve is not None:
+            joint = resolve(joint, 1.0 / rate, f"{origin}.design")
         joints.append(joint)
 
     bounded = [j for j in joints if j.mpc.constraints is not None]
@@ -773,17 +784,6 @@ def config_from_mapping(data: Any) -> Config:
         simulation,
         observer,
     )
-
-
-def _resolve_design(joint: JointConfig, control_period: float, where: str) -> JointConfig:
-    """The joint with the weights of its design request (``fjgen.tune.resolve_design``).
-
-    The search lives with ``fjgen tune`` (it inverts the generator's own eq. 23), which imports
-    this module; hence the import at call time, taken only by configs with a design request.
-    """
-    from .tune import resolve_design
-
-    return resolve_design(joint, control_period, where)
 
 
 def _plant(raw: Any, where: str, b: float, k: float, m: float) -> PlantSettings:
@@ -953,8 +953,9 @@ def _yaml_where(exc: yaml.YAMLError) -> str:
     return f" at line {line + 1}: {problem}{extra}"
 
 
-def load_config(source: str | Path | Mapping[str, Any]) -> Config:
-    """Load and validate a configuration from a YAML file path or from a mapping.
+def parse_config(source: str | Path | Mapping[str, Any], resolve: Resolver | None = None) -> Config:
+    """Load and validate a configuration from a YAML file path or from a mapping (``resolve``: as
+    :func:`parse_mapping`; :func:`fjgen.tune.load_config` passes the design-request resolver).
 
     Raises
     ------
@@ -962,7 +963,7 @@ def load_config(source: str | Path | Mapping[str, Any]) -> Config:
         With a one-line message naming the key, the value and what is allowed.
     """
     if isinstance(source, Mapping):
-        return config_from_mapping(source)
+        return parse_mapping(source, resolve)
     path = Path(source)
     try:
         size = path.stat().st_size
@@ -989,4 +990,4 @@ def load_config(source: str | Path | Mapping[str, Any]) -> Config:
         raise ConfigError("config", f"{path}: not valid YAML{_yaml_where(exc)}") from None
     if data is None:
         raise ConfigError("config", f"{path}: file is empty, expected a mapping")
-    return config_from_mapping(data)
+    return parse_mapping(data, resolve)

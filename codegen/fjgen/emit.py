@@ -20,7 +20,7 @@ from typing import Any
 import jinja2
 import numpy as np
 
-from . import __version__
+from ._version import __version__
 from .config import Config, SafetySettings
 from .design import Design, JointDesign
 from .loop import analyse

@@ -411,9 +411,10 @@ def _fw() -> Path:
 
 
 def _generate(cfg: Config, outdir: Path, force: bool = True) -> None:
-    from . import generate
+    from .design import design
+    from .emit import generate_design
 
-    generate(cfg, outdir, force=force)
+    generate_design(design(cfg), outdir, force=force)
 
 
 def _design(cfg: Config):  # noqa: ANN202 - the Design type

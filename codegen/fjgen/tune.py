@@ -45,7 +45,8 @@ from .config import (
     ConfigError,
     JointConfig,
     MpcSettings,
-    config_from_mapping,
+    parse_config,
+    parse_mapping,
 )
 from .config import _BoundedLoader as _Loader
 from .design import unconstrained_law
@@ -436,6 +437,24 @@ def resolve_design(joint: JointConfig, control_period: float, where: str) -> Joi
         parts.append(f"the paper's formulation (holds {static:.0%} of a constant tau_d)")
     note = "; ".join(parts)
     return replace(res.joint, mpc=replace(mpc, design=replace(req, note=note)))
+
+
+def config_from_mapping(data: Any) -> Config:
+    """Validate plain data (as parsed from YAML) into a :class:`Config`, every design request
+    resolved into weights (:func:`fjgen.config.parse_mapping` with :func:`resolve_design`)."""
+    return parse_mapping(data, resolve_design)
+
+
+def load_config(source: str | Path | Mapping[str, Any]) -> Config:
+    """Load and validate a configuration from a YAML file path or from a mapping, every design
+    request resolved into weights (:func:`fjgen.config.parse_config` with :func:`resolve_design`).
+
+    Raises
+    ------
+    ConfigError
+        With a one-line message naming the key, the value and what is allowed.
+    """
+    return parse_config(source, resolve_design)
 
 
 #: Factor between the bandwidths :func:`nearest_passing` tries, and how many it tries each way.

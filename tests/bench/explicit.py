@@ -21,9 +21,11 @@ import yaml
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "codegen"))
 
+from benchmarks import machine, update_section  # noqa: E402
+
 import fjgen  # noqa: E402
-from fjgen.benchmarks import machine, update_section  # noqa: E402
 from fjgen.solvers import explicit, instances, twin  # noqa: E402
+from fjgen.studies import instances as loop_instances  # noqa: E402
 
 #: Configs of the comparison: the example made for the law, and the paper's M = N = 10 joints with
 #: the law forced and the cap lifted (so the sizes are reported whatever auto would decide).
@@ -265,7 +267,7 @@ def main() -> int:
                     f"{x.certified_m4_instructions} | {x.partition_seconds:.1f} | {x.tree_seconds:.1f} |"
                 )
                 wide = instances.random_inputs(des, 2000, seed=31, spread=15.0)
-                loop = instances.closed_loop_inputs(des)
+                loop = loop_instances.closed_loop_inputs(des)
                 errs = [instances.first_move_errors(des, 0, s).worst for s in (wide, loop)]
                 acc_rows.append(f"| {name} | {precision} | {errs[0]:.3g} | {errs[1]:.3g} |")
                 if precision == "float":

@@ -18,9 +18,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "codegen"))
 
+from benchmarks import machine, update_section  # noqa: E402
+
 import fjgen  # noqa: E402
-from fjgen.benchmarks import machine, update_section  # noqa: E402
-from fjgen.sim.faults import RECOVERY_TOL_Q, RECOVERY_TOL_TAU, StudyRow, study  # noqa: E402
+from fjgen.sim.faults import RECOVERY_TOL_Q, RECOVERY_TOL_TAU  # noqa: E402
+from fjgen.studies.fault_study import StudyRow, study  # noqa: E402
 
 #: (example, start of every fault [s])
 CASES = (("testbed", 0.1), ("testbed_gravity", 1.0))

@@ -15,7 +15,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from fjgen.benchmarks import machine, update_section
+from benchmarks import machine, update_section
 
 ROOT = Path(__file__).resolve().parents[2]
 FJGEN = [sys.executable, "-m", "fjgen.cli"]

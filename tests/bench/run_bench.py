@@ -19,8 +19,9 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 
 
+from benchmarks import machine, update_section  # noqa: E402
+
 import fjgen  # noqa: E402
-from fjgen.benchmarks import machine, update_section  # noqa: E402
 from fjgen.sim import simulate  # noqa: E402
 from fjgen.solvers import instances  # noqa: E402
 

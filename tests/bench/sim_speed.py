@@ -5,7 +5,7 @@ throughput on one and two Dask workers, in one run.
 
 Real-time factor = simulated time / wall time of the tick loop (builds excluded), medians over
 ``--repeats`` runs on one core: the Python tick loop (``engine="python"``) and the loop in one C
-call (``engine="c"``, the default). Sweep: ``fjgen.sweep`` on a LocalCluster of 1 and 2 worker
+call (``engine="c"``, the default). Sweep: ``fjgen.studies.sweep`` on a LocalCluster of 1 and 2 worker
 processes (one thread each), a plant-mismatch sweep of the testbed whose controllers are built
 and designed on every worker before the clock starts; runs per second = runs / wall time of the
 sweep (task scheduling, metrics and the per-run report lookup included), scaling efficiency =
@@ -26,8 +26,9 @@ from typing import Any
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 
+from benchmarks import machine, update_section  # noqa: E402
+
 import fjgen  # noqa: E402
-from fjgen.benchmarks import machine, update_section  # noqa: E402
 from fjgen.sim import simulate  # noqa: E402
 
 EXAMPLES = ROOT / "examples"
@@ -47,8 +48,8 @@ def real_time(cfg: Any, scenario: str, engine: str, repeats: int, workdir: Path)
 
 def _warm(data: dict[str, Any], controllers: tuple[str, ...], cache: str) -> None:
     """On a worker: design and load every controller of the sweep, as its first runs would."""
-    from fjgen.config import config_from_mapping
-    from fjgen.sweep import build_task, controller_config, m4_cost
+    from fjgen.studies.sweep import build_task, controller_config, m4_cost
+    from fjgen.tune import config_from_mapping
 
     cfg = config_from_mapping(data)
     fjgen.design(cfg)
@@ -64,7 +65,7 @@ def sweep_rate(workers: int, cache: Path, out: Path) -> tuple[int, float, int]:
     import yaml
     from distributed import Client, LocalCluster
 
-    from fjgen.sweep import parse_vary, sweep
+    from fjgen.studies.sweep import parse_vary, sweep
 
     path = EXAMPLES / "testbed.yaml"
     data = yaml.safe_load(path.read_text())
@@ -142,8 +143,8 @@ def main() -> int:
             )
         lines += [
             "",
-            f"Sweep (`fjgen.sweep` on a `distributed.LocalCluster`, one thread per worker process): the "
-            f"testbed over {' and '.join(f'`{a}`' for a in SWEEP_AXES)}, scenarios "
+            f"Sweep (`fjgen.studies.sweep` on a `distributed.LocalCluster`, one thread per worker process): "
+            f"the testbed over {' and '.join(f'`{a}`' for a in SWEEP_AXES)}, scenarios "
             f"{', '.join(SWEEP_SCENARIOS)}, controllers {', '.join(SWEEP_CONTROLLERS)}; controllers "
             "designed and built on every worker first, then the wall time of the sweep (scheduling, "
             "metrics and the per-run lookup of the Cortex-M4F cost included).",

@@ -28,8 +28,9 @@ import yaml
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 
+from benchmarks import machine, update_section  # noqa: E402
+
 import fjgen  # noqa: E402
-from fjgen.benchmarks import machine, update_section  # noqa: E402
 from fjgen.solvers.reference import solve_box_qp  # noqa: E402
 
 HARNESS = r"""
@@ -77,12 +78,13 @@ def instance_sets(des, n: int) -> dict[str, tuple[np.ndarray, ...]]:
     """Random QPs (the report's distribution, seed 11) and the constrained QPs of the closed loops
     (step and contact, each tick solved exactly), at most ``n`` of each; (x, xd, lo, hi)."""
     from fjgen.solvers import instances
+    from fjgen.studies import instances as loop_instances
 
     jd = des.joints[0]
     out = {}
     for label, inputs in (
         ("random", instances.random_inputs(des, n, 11)),
-        ("closed loop", instances.closed_loop_inputs(des)),
+        ("closed loop", loop_instances.closed_loop_inputs(des)),
     ):
         x, xd, lo, hi = instances.qp_data(jd, inputs, 0)
         unc = x @ jd.U_x.T + xd @ jd.U_r.T

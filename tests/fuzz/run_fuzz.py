@@ -7,7 +7,7 @@ Each config is fuzzed for S seconds by libFuzzer with AddressSanitizer and
 UndefinedBehaviorSanitizer (tests/fuzz/fuzz_step.c: after every tick tau_m must be finite and
 within its limits and the status a code the step defines). A plain example name fuzzes its
 committed output in generated/; ``NAME:METHOD[:BUDGET]`` generates the example with that solver
-(``fjgen.benchmarks.example_config``). The corpus each run leaves is then replayed once by a
+(``tests/bench/benchmarks.py``: ``example_config``). The corpus each run leaves is then replayed once by a
 build instrumented for source coverage (clang ``-fprofile-instr-generate -fcoverage-mapping``,
 ``llvm-profdata merge``, ``llvm-cov show``), which gives the line coverage of the runtime copies
 (``fj_mpc_*``, the union over all configs) and of each config's generated sources.
@@ -30,10 +30,12 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 sys.path.insert(0, str(ROOT / "codegen"))
+sys.path.insert(0, str(ROOT / "tests" / "bench"))  # benchmarks.py, the BENCHMARKS.md writers' helpers
 
+
+from benchmarks import example_config, machine, update_section  # noqa: E402
 
 import fjgen  # noqa: E402
-from fjgen.benchmarks import example_config, machine, update_section  # noqa: E402
 
 #: The examples (their committed output) and a fast gradient variant of two of them: with the
 #: examples' own choices (active set, explicit law with its active-set solve_qp) every kind runs.

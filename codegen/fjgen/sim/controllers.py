@@ -37,9 +37,9 @@ class MpcController:
         self.backend = backend
         self.dtype = self.design.dtype
         if backend == "c":
-            from ..cffi_build import build_controller
+            from .build import build_with_loop
 
-            self.ctl: Any = build_controller(cfg, workdir)
+            self.ctl: Any = build_with_loop(cfg, workdir)
         elif backend == "twin":
             self.twins = [self.design.step_twin(j) for j in range(len(self.design.joints))]
         self.lo = np.array([j.config.tau_m_min for j in self.design.joints])

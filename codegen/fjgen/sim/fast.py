@@ -20,6 +20,7 @@ import numpy as np
 from ..config import Config
 from ..design import design
 from .plant import COULOMB_SMOOTHING, Plant
+from .scenarios import NUMERIC_CUTOFF_HZ, contact_profiles
 from .sensors import torque_alpha
 
 #: Column names of :class:`fjgen.sim.Trajectory` that the C loop fills (ticks, joints).
@@ -63,8 +64,7 @@ def run(
 
     Same arguments and meaning as :func:`fjgen.sim.simulate` (whose checks have already run).
     """
-    from ..cffi_build import build_loop
-    from .closed_loop import NUMERIC_CUTOFF_HZ, contact_profiles
+    from .build import build_loop
     from .controllers import MpcController
 
     sim = config.simulation

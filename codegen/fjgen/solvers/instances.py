@@ -1,6 +1,6 @@
-"""QP instance sets on which the solver is judged: random instances and the QPs that the closed
-loops of the paper's scenarios pose, with the first-move error of the generated solver (its
-bit-exact twin) against the exact solution.
+"""QP instance sets on which the solver is judged: random instances, with the first-move error of
+the generated solver (its bit-exact twin) against the exact solution. The QPs the closed loops of
+the paper's scenarios pose are drawn one floor up, by :mod:`fjgen.studies.instances`.
 
 An instance is one cold-started control tick: the inputs ``tau, tau', tau_d, tau_d', a_q_hat``
 (and ``theta'``) per joint, array shape (k, 6, joints), the layout of the firmware harness.
@@ -63,16 +63,6 @@ def random_inputs(
             near[:, 2:4] = near[:, 0:2] + rng.normal(size=(len(near), 2)) * [1e-3 * span, 1e-3 * span * w]
             out[::near_every, :, j] = near
     return out
-
-
-def closed_loop_inputs(
-    des: Design, scenarios: tuple[str, ...] = ("step", "contact"), backend: str = "exact"
-) -> np.ndarray:
-    """Every tick's inputs in the closed loops of ``scenarios``, each QP solved exactly (or by the
-    generated C with ``backend="c"``)."""
-    from ..sim.closed_loop import closed_loop_inputs as run
-
-    return run(des.config, scenarios, backend)
 
 
 @dataclass(frozen=True)

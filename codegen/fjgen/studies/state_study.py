@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from ..config import Config, StateConstraints
-from .closed_loop import Trajectory, simulate
-from .plots import overlay
+from ..sim.closed_loop import Trajectory, simulate
+from ..sim.plots import overlay
 
 #: The gearbox rating of the contact study [Nm] (the contact reference peaks at 130 Nm).
 GEARBOX_RATING = 80.0
@@ -131,7 +131,7 @@ def figures(runs: dict[str, dict[str, Trajectory]], figs: Path) -> None:
 
 def section(n: Mapping[str, float], fmt: Callable[[float], str]) -> list[str]:
     """The markdown of the section, from the numbers alone (tables of six columns, so
-    :func:`fjgen.sim.paper.read_numbers` does not read them)."""
+    :func:`fjgen.studies.paper.read_numbers` does not read them)."""
     rating, rate = n["s7.gearbox_rating"], n["s7.rate_bound"]
     label = {
         "fbl-sat": "saturated FBL",
@@ -155,7 +155,7 @@ def section(n: Mapping[str, float], fmt: Callable[[float], str]) -> list[str]:
         "The paper's problem (13)-(14) also bounds the predicted states; `mpc.constraints` adds them "
         "(SPEC section 11: hard whenever the motor limits allow it, otherwise relaxed by one shared "
         "slack, status 5 `STATE_BOUND_RELAXED`). Testbed config, MNR, the bound on every step of the "
-        "horizon, solved by the active set in float (`fjgen.sim.state_study`).",
+        "horizon, solved by the active set in float (`fjgen.studies.state_study`).",
         "",
         f"**Contact** (reference peaking at {fmt(n['s7.contact.tau_d_peak'])} Nm) with the predicted "
         f"joint torque bounded to {fmt(rating)} Nm:",

@@ -68,8 +68,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from . import __version__
-from .config import (
+from .._version import __version__
+from ..config import (
     _CONTACT_KEYS,
     _DESIGN_KEYS,
     _JOINT_KEYS,
@@ -82,9 +82,9 @@ from .config import (
     _TORQUE_SENSOR_KEYS,
     Config,
     ConfigError,
-    config_from_mapping,
-    load_config,
 )
+from ..tune import config_from_mapping, load_config
+from .vary import Level, SweepError, Vary, _tidy
 
 #: The --vary grammar and the plant/model rule, for ``fjgen sweep --help``.
 VARY_HELP = (
@@ -194,59 +194,8 @@ _SEG = re.compile(r"[a-z_][a-z0-9_]*\Z")
 _NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?\Z")
 
 
-class SweepError(ValueError):
-    """A sweep request fjgen cannot honour; ``str()`` is one line for the user."""
-
-
 # --------------------------------------------------------------------------------------------
 # the --vary grammar
-
-
-@dataclass(frozen=True)
-class Level:
-    """One level of a varied key: an absolute value, or a factor of the config's value."""
-
-    value: Any  #: the absolute value, or the factor 1 + p/100 when ``relative``
-    relative: bool = False
-    label: Any = None  #: what the table shows: the value, or the percentage p
-
-    def resolve(self, base: Any, key: str) -> Any:
-        if not self.relative:
-            return self.value
-        if isinstance(base, bool) or not isinstance(base, (int, float)):
-            raise SweepError(
-                f"--vary {key}: a percentage needs a number in the config to scale, it has "
-                f"{'nothing' if base is None else repr(base)}; give absolute levels"
-            )
-        return _tidy(base * self.value)
-
-
-@dataclass(frozen=True)
-class Vary:
-    """One axis of the sweep: a config key and its levels."""
-
-    key: str  #: as given, e.g. ``joints.*.plant.stiffness``
-    path: tuple[str, ...]  #: the key's segments
-    levels: tuple[Level, ...]
-
-    @property
-    def relative(self) -> bool:
-        return self.levels[0].relative
-
-    @property
-    def column(self) -> str:
-        """Table column of this axis: the key, with ``[%]`` when its levels are percentages."""
-        return f"{self.key} [%]" if self.relative else self.key
-
-    @property
-    def is_plant(self) -> bool:
-        return len(self.path) == 4 and self.path[0] == "joints" and self.path[2] == "plant"
-
-
-def _tidy(x: float) -> float | int:
-    """A level as the table shows it: integral values as int, the rest rounded to 12 digits."""
-    x = float(f"{x:.12g}")
-    return int(x) if x.is_integer() and abs(x) < 2**53 else x
 
 
 def _number_or_percent(text: str, spec: str) -> tuple[float, bool] | None:
@@ -608,23 +557,23 @@ def default_cache() -> Path:
 
 def design_for_sweep(cc: Config) -> Any:
     """The design of the controller a run simulates (cached in this process)."""
-    from .design import design
+    from ..design import design
 
     return design(cc)
 
 
 def build_for_sweep(cc: Config, workdir: Path) -> Any:
     """The controller a run simulates, compiled into ``workdir`` or loaded from there."""
-    from .cffi_build import build_controller
+    from ..sim.build import build_with_loop
 
-    return build_controller(cc, workdir)
+    return build_with_loop(cc, workdir)
 
 
 def m4_cost(cc: Config) -> float:
     """Cortex-M4F instructions of the costliest tick of all joints, as report.json estimates
     them (certified for the explicit law)."""
-    from .design import design
-    from .emit import report_data
+    from ..design import design
+    from ..emit import report_data
 
     rep = report_data(design(cc))
     return float(sum(j["solver"]["m4_instructions_costliest_tick_estimate"] for j in rep["joints"]))
@@ -654,7 +603,7 @@ def run_task(
 
     ``check``: a further stability test of a bounded run (a module-level function, so a worker
     can unpickle it): given the :class:`fjgen.sim.closed_loop.Trajectory`, the reason the run
-    counts as unstable, or None (see :mod:`fjgen.sim.robustness`).
+    counts as unstable, or None (see :mod:`fjgen.studies.robustness`).
     """
     import warnings
 
@@ -679,8 +628,8 @@ def run_task(
         row.update(status="config_error", reason=str(exc))
         return row
     try:
-        from .sim import simulate
-        from .sim.metrics import metrics, static_window, torque_summary
+        from ..sim import simulate
+        from ..sim.metrics import metrics, static_window, torque_summary
 
         workdir = Path(cache) if cache else default_cache()
         cc = controller_config(cfg, spec.controller)
@@ -1367,7 +1316,7 @@ def write_index(
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from .sim import CONTROLLERS, SCENARIOS
+    from ..sim import CONTROLLERS, SCENARIOS
 
     p.add_argument("--config", required=True, metavar="FILE")
     p.add_argument(
@@ -1431,7 +1380,7 @@ def _choices(text: str, allowed: Sequence[str], flag: str) -> list[str]:
 
 
 def main(args: argparse.Namespace) -> int:
-    from .sim import CONTROLLERS, SCENARIOS
+    from ..sim import CONTROLLERS, SCENARIOS
 
     try:
         axes = [parse_vary(v) for v in args.vary]

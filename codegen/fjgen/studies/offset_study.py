@@ -2,7 +2,7 @@
 testbed's contact scenario with the paper's formulation and with ``mpc.offset_free``, MCR and MNR,
 beside saturated FBL. Writes a section of docs/paper-reproduction.md.
 
-Run alone (prints the section): ``python -m fjgen.sim.offset_study``.
+Run alone (prints the section): ``python -m fjgen.studies.offset_study``.
 """
 
 from __future__ import annotations
@@ -15,8 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..config import Config, load_config
-from .closed_loop import Trajectory, simulate
+from ..config import Config
+from ..sim.closed_loop import Trajectory, simulate
+from ..tune import load_config
 
 ROOT = Path(__file__).resolve().parents[3]
 #: The variants of the study: the paper's formulation (R u^2) and the offset-free one.
@@ -38,7 +39,7 @@ def run(
 ) -> dict[str, dict[str, Trajectory]]:
     """The contact runs: ``{"paper": {mcr, mnr, fbl-sat}, "offset_free": {mcr, mnr}}``.
     ``paper_runs``: the paper formulation's contact runs of ``config`` made already (the s6 study
-    of :mod:`fjgen.sim.paper`), reused instead of run again."""
+    of :mod:`fjgen.studies.paper`), reused instead of run again."""
     out: dict[str, dict[str, Trajectory]] = {"paper": {}, "offset_free": {}}
     for c in (*MODELS, "fbl-sat"):
         if paper_runs is not None and c in paper_runs:
@@ -78,7 +79,7 @@ def measure(runs: Mapping[str, Mapping[str, Trajectory]], contact) -> dict[str, 
 
 def section(n: Mapping[str, float], fmt: Callable[[float], str]) -> list[str]:
     """The markdown of the section, from the numbers alone (a table of five columns, so
-    :func:`fjgen.sim.paper.read_numbers` does not read it)."""
+    :func:`fjgen.studies.paper.read_numbers` does not read it)."""
     label = {"fbl-sat": "saturated FBL", "mcr": "MCR", "mnr": "MNR"}
     rows = []
     for variant, cs in (("paper", ("fbl-sat", *MODELS)), ("offset_free", MODELS)):
@@ -99,7 +100,7 @@ def section(n: Mapping[str, float], fmt: Callable[[float], str]) -> list[str]:
         "torque than required. `mpc.offset_free: true` (SPEC section 12) weighs R (u - tau_d)^2 about "
         "the steady state that holds the reference instead, so the static gain is 1 whatever the "
         "weights. The testbed's contact scenario as above, with and without it "
-        "(`fjgen.sim.offset_study`):",
+        "(`fjgen.studies.offset_study`):",
         "",
         f"| controller | RMS error [Nm] | tau at the end of the rise, t = {fmt(n['s8.rise_time'])} s [Nm] "
         f"| tau held before the release (last {fmt(1e3 * n['s8.hold_window'])} ms) [Nm] "

@@ -8,7 +8,7 @@ import platform
 import re
 from pathlib import Path
 
-from .config import Config, load_config
+from fjgen import Config, load_config
 
 
 def machine() -> str:
