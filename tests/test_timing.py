@@ -13,10 +13,11 @@ import pytest
 import yaml
 from conftest import EXAMPLES, example_dict
 
-from fjgen.config import ConfigError, load_config
+from fjgen.config import ConfigError
 from fjgen.cpus import CPUS
 from fjgen.design import design
 from fjgen.emit import report_data
+from fjgen.tune import load_config
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess[str]:
