@@ -54,7 +54,8 @@ firmware: $(STAMP)
 
 ## bench: closed-loop speed (x real time), controller call times, and the generated solvers beside
 ## DAQP, OSQP and qpOASES on the same QPs, and the explicit law beside DAQP and PPOPT (the peers
-## are the `bench` extra), and every fault kind in the closed loop (docs/faults.md), into BENCHMARKS.md
+## are the `bench` extra), every fault kind in the closed loop (docs/faults.md), the first hour of a
+## new user, and every example's real-time verdict on its target (generated/*/report.json), into BENCHMARKS.md
 bench: $(STAMP)
 	$(PY) -m pip install --quiet -e '.[bench]'
 	$(PY) tests/bench/run_bench.py --benchmarks BENCHMARKS.md
@@ -63,6 +64,7 @@ bench: $(STAMP)
 	$(PY) tests/bench/explicit.py --benchmarks BENCHMARKS.md > /dev/null
 	$(PY) tests/bench/faults.py --benchmarks BENCHMARKS.md --doc docs/faults.md > /dev/null
 	$(PY) tests/bench/first_hour.py --benchmarks BENCHMARKS.md > /dev/null
+	$(PY) tests/bench/timing.py --benchmarks BENCHMARKS.md > /dev/null
 
 ## paper: rerun the paper's studies; writes docs/paper-reproduction.md and docs/figures/
 paper: $(STAMP)
