@@ -26,11 +26,42 @@ def test_committed_output_is_current(tmp_path, name):
         assert (committed / n).read_bytes() == (fresh / n).read_bytes(), f"{name}/{n}: run `make generate`"
 
 
-def test_two_runs_identical():
-    """Two designs computed independently (the cache bypassed: the offline analysis, tables and
-    report run twice) render to the same bytes, and to what the cached design renders."""
+def clear_every_cache(monkeypatch: pytest.MonkeyPatch, cache_dir: Path) -> None:
+    """Forget everything fjgen keeps between designs: the design memo of this process, the explicit
+    partitions of this process, every ``functools`` cache of the package's modules, and the disk
+    cache (a fresh, empty ``FJGEN_CACHE_DIR``)."""
+    import importlib
+    import sys
+
+    from fjgen.solvers import explicit
+
+    design_module = importlib.import_module("fjgen.design")  # fjgen.design is also the function
+
+    with design_module._MEMO_LOCK:
+        design_module._MEMO.clear()
+    explicit._CACHE.clear()
+    for name, module in list(sys.modules.items()):
+        if name == "fjgen" or name.startswith("fjgen."):
+            for value in list(vars(module).values()):
+                if callable(getattr(value, "cache_clear", None)):
+                    value.cache_clear()
+    cache_dir.mkdir()
+    monkeypatch.setenv("FJGEN_CACHE_DIR", str(cache_dir))
+
+
+def test_two_runs_identical(tmp_path, monkeypatch):
+    """Two designs computed independently render to the same bytes: before each, every cache is
+    cleared (:func:`clear_every_cache`), so the offline analysis, the explicit partition, the tables
+    and the report run twice; and a third from the memo renders the same."""
+    from fjgen.solvers import explicit
+
     cfg = fjgen.load_config(example_dict("arm7"))
-    first, second = fjgen.design.__wrapped__(cfg), fjgen.design.__wrapped__(cfg)
+    clear_every_cache(monkeypatch, tmp_path / "cache1")
+    first = fjgen.design(cfg)
+    assert explicit._CACHE, "arm7 (auto) partitions its explicit law: the cache cleared here matters"
+    assert any((tmp_path / "cache1").rglob("*")), "the first design went through the (fresh) disk cache"
+    clear_every_cache(monkeypatch, tmp_path / "cache2")
+    second = fjgen.design(cfg)
     assert first is not second
     assert first.joints[0].tables.hs is not second.joints[0].tables.hs  # nothing shared
     files = render(first)

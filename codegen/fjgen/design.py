@@ -521,13 +521,28 @@ def _design(config: Config, progress: ProgressFn | None = None) -> Design:
 design.__wrapped__ = _compute  # type: ignore[attr-defined]
 
 
-def _freeze(obj: Any) -> None:
-    """Make every numpy array reachable through the dataclass fields of ``obj`` read-only."""
+def _freeze(obj: Any, seen: set[int] | None = None) -> None:
+    """Make every numpy array reachable from ``obj`` read-only: through dataclass fields, tuples,
+    lists, dict values and the attributes of fjgen's own objects, and down each array's ``.base``
+    chain (a view's owner is frozen too, so nothing writes through it)."""
+    seen = set() if seen is None else seen
+    if id(obj) in seen:
+        return
+    seen.add(id(obj))
     if isinstance(obj, np.ndarray):
-        obj.flags.writeable = False
+        arr: Any = obj
+        while isinstance(arr, np.ndarray):
+            arr.flags.writeable = False
+            arr = arr.base
     elif isinstance(obj, tuple | list):
         for item in obj:
-            _freeze(item)
+            _freeze(item, seen)
+    elif isinstance(obj, dict):
+        for item in obj.values():
+            _freeze(item, seen)
     elif is_dataclass(obj) and not isinstance(obj, type):
         for f in fields(obj):
-            _freeze(getattr(obj, f.name))
+            _freeze(getattr(obj, f.name), seen)
+    elif type(obj).__module__.startswith("fjgen.") and hasattr(obj, "__dict__"):
+        for item in vars(obj).values():
+            _freeze(item, seen)
