@@ -8,7 +8,7 @@ EXAMPLES := sea paper_sim testbed arm7 testbed_explicit testbed_gearbox testbed_
 GENERATE_ORDER := arm7 sea paper_sim testbed testbed_gearbox_explicit testbed_explicit testbed_gearbox
 GENERATE_JOBS ?= 2
 
-.PHONY: all run test generate config-reference fuzz firmware paper robustness bench lint clean
+.PHONY: all run test check generate config-reference fuzz firmware paper robustness bench lint clean
 FUZZ_SECONDS ?= 60
 FUZZ_MIN_STEPS ?= 10000000
 ROBUSTNESS_POINTS ?= 9
@@ -40,6 +40,10 @@ config-reference: $(STAMP)
 ## test: lint (ruff, mypy), then all tests
 test: lint
 	$(PY) -m pytest -q
+
+## check: the fast lane: lint, then the tests not marked slow, qemu, fuzz, wheel or sweep (pyproject)
+check: lint
+	$(PY) -m pytest -q -m "not slow and not qemu and not fuzz and not wheel and not sweep"
 
 ## fuzz: libFuzzer + ASan + UBSan on the generated step of each example and a fast gradient
 ## variant, FUZZ_SECONDS each, at least FUZZ_MIN_STEPS controller steps in all; then the line

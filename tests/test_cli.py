@@ -340,6 +340,7 @@ def test_condition_warning():
     assert any("condition number" in m and "raise r" in m for m in msgs)
 
 
+@pytest.mark.slow
 def test_simulate_default_runs_the_configured_controller(tmp_path):
     """``fjgen simulate`` without --controller runs arm7 as generated (five MNR joints, two MCR):
     the CSV's motor torques are those of the twin of that controller (to the CSV's 10 digits),

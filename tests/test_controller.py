@@ -74,6 +74,7 @@ def test_solve_qp_matches_exact_with_enough_budget(build, precision):
     assert constrained > 20
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("precision", PRECISIONS)
 @pytest.mark.parametrize("reference", ["mcr", "mnr"])
 def test_fast_path_is_eq23(build, precision, reference):

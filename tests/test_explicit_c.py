@@ -114,6 +114,7 @@ def test_example_file_is_listed():
     assert (EXAMPLES / "testbed_explicit.yaml").is_file()
 
 
+@pytest.mark.qemu
 def test_certificate_holds_on_qemu(tmp_path):
     """The certified worst case (the deepest path of the tree, cost model) against QEMU -icount
     counts on the deepest leaf's inputs and on random instances; the target's tau_m equals the

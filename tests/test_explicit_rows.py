@@ -204,6 +204,7 @@ def test_hostile_inputs_keep_the_torque_in_limits(build):
         assert np.isfinite(res.tau_m[0]) and -100.0 <= res.tau_m[0] <= 100.0
 
 
+@pytest.mark.qemu
 def test_certificate_holds_on_qemu(tmp_path):
     """QEMU -icount counts on the deepest leaf's inputs, random and closed-loop ticks: never above
     the certified worst case, the deepest path within 20 % of it, tau_m bit for bit the host

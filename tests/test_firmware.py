@@ -19,6 +19,8 @@ import fjgen
 from fjgen.emit import render, report_data
 from fjgen.solvers import twin
 
+pytestmark = pytest.mark.qemu
+
 spec = importlib.util.spec_from_file_location("fw_run", ROOT / "firmware_sim" / "run.py")
 fw = importlib.util.module_from_spec(spec)
 sys.modules["fw_run"] = fw

@@ -12,6 +12,8 @@ from pathlib import Path
 import pytest
 from conftest import ROOT, missing_system_tool, require_tool
 
+pytestmark = pytest.mark.fuzz
+
 spec = importlib.util.spec_from_file_location("run_fuzz", ROOT / "tests" / "fuzz" / "run_fuzz.py")
 run_fuzz = importlib.util.module_from_spec(spec)
 sys.modules["run_fuzz"] = run_fuzz

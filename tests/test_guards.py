@@ -156,6 +156,7 @@ def configs(draw):
     )
 
 
+@pytest.mark.slow
 @settings(
     max_examples=12,
     deadline=None,

@@ -17,6 +17,8 @@ from fjgen.config import ConfigError
 from fjgen.design import unconstrained_law
 from fjgen.solvers import reference, twin
 
+pytestmark = pytest.mark.slow
+
 #: The three series-elastic joints of issue 20 (K/B = 8,000, 10,000, 20,000) and the testbed's weights.
 SEA_JOINTS = ((0.15, 1200.0), (0.3, 3000.0), (0.5, 10000.0))
 
@@ -305,6 +307,7 @@ def test_contact_holds_the_reference(tmp_path):
     assert hold == pytest.approx(k_tau / (1.0 + k_tau), abs=0.01)
 
 
+@pytest.mark.qemu
 def test_qemu_replay(tmp_path):
     """An offset-free state-row joint (MCR, float: rows with a tau_d coefficient) on the emulated
     Cortex-M4F replays the host's vectors (tests/test_firmware.py's harness)."""

@@ -240,6 +240,7 @@ def test_observer_c_equals_twin_in_closed_loop(tmp_path):
     np.testing.assert_array_equal(c.tau_m, t.tau_m)
 
 
+@pytest.mark.slow
 def test_mpc_runs_each_joints_configured_reference(tmp_path):
     """arm7 has five MNR and two MCR joints. ``mpc`` (the default) runs the C exactly as fjgen
     generates it for the config: joint by joint bit-identical to the numpy twin of the joint's

@@ -165,6 +165,7 @@ def test_hostile_inputs_keep_the_torque_in_limits(build, precision):
             np.testing.assert_array_equal(res.tau_m[0], ref[0])
 
 
+@pytest.mark.qemu
 @pytest.mark.parametrize("case", ["tau_all", "tau_rate_3"])
 def test_cortex_m4f_matches_twin_and_cost_model(tmp_path, case):
     """On the emulated Cortex-M4F the bounded testbed answers random and closed-loop ticks bit for

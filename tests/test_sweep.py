@@ -24,6 +24,8 @@ from fjgen.sim.metrics import metrics
 from fjgen.studies import sweep as sw
 from fjgen.tune import config_from_mapping
 
+pytestmark = pytest.mark.sweep
+
 pytest.importorskip("distributed")
 pytest.importorskip("pyarrow")
 

@@ -7,7 +7,10 @@ import subprocess
 import sys
 import venv
 
+import pytest
 from conftest import EXAMPLES, ROOT
+
+pytestmark = pytest.mark.wheel
 
 
 def test_wheel_in_clean_venv(tmp_path):
