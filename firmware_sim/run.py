@@ -236,7 +236,12 @@ def main() -> int:
     if args.state_only:
         state_rows = state_bound_costs(args.workdir)
         if args.benchmarks:
-            update_section(args.benchmarks, "firmware-state", state_bound_lines(state_rows))
+            update_section(
+                args.benchmarks,
+                "firmware-state",
+                state_bound_lines(state_rows),
+                measured=["testbed_gearbox_explicit", "testbed"],
+            )
         return 0 if all(r.passed and b.passed for _, _, _, r, b in state_rows) else 1
     ok = True
     results = []
@@ -380,7 +385,7 @@ def main() -> int:
                     f"{inst.get('instr_median')} / {inst.get('instr_max')} | "
                     f"{cert.certified_m4_instructions} | {cert.certified_m4_instructions / box_cert:.2f} |"
                 )
-        update_section(args.benchmarks, "firmware", lines)
+        update_section(args.benchmarks, "firmware", lines, measured=[*args.configs, "testbed"])
     return 0 if ok else 1
 
 

@@ -334,7 +334,12 @@ def main() -> int:
     text = "\n".join(lines)
     print(text)
     if args.benchmarks:
-        update_section(args.benchmarks, "explicit", ["## The explicit law (`make bench`)", "", *lines])
+        update_section(
+            args.benchmarks,
+            "explicit",
+            ["## The explicit law (`make bench`)", "", *lines],
+            measured=[name for name, _ in CONFIGS],
+        )
     return 0
 
 

@@ -78,9 +78,14 @@ def main() -> int:
     ]
     print("\n".join(lines))
     if args.benchmarks:
-        update_section(args.benchmarks, "faults", ["## Faults in the closed loop (`make bench`)", "", *lines])
+        update_section(
+            args.benchmarks,
+            "faults",
+            ["## Faults in the closed loop (`make bench`)", "", *lines],
+            measured=[name for name, _ in CASES],
+        )
     if args.doc:
-        update_section(args.doc, "faults-table", lines)
+        update_section(args.doc, "faults-table", lines, measured=[name for name, _ in CASES])
     return 0
 
 

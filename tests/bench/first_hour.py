@@ -78,7 +78,7 @@ def main() -> int:
         "|---|---|---|",
         *rows,
     ]
-    update_section(args.benchmarks, "first-hour", lines)
+    update_section(args.benchmarks, "first-hour", lines, measured=["sea", "testbed"])
     print("\n".join(lines))
     return 0
 

@@ -117,7 +117,7 @@ def main() -> int:
             "the contact scenario integrates the nonlinear plant (end stop) with RK4 substeps in numpy, "
             "which dominates its wall time.",
         ]
-        update_section(args.benchmarks, "bench", lines)
+        update_section(args.benchmarks, "bench", lines, measured=["testbed"])
     return 0
 
 

@@ -156,7 +156,7 @@ def main() -> int:
             f"Scaling efficiency from 1 to 2 workers: {100 * efficiency:.0f} % "
             "(rate on 2 / (2 x rate on 1)).",
         ]
-        update_section(args.benchmarks, "sim-speed", lines)
+        update_section(args.benchmarks, "sim-speed", lines, measured=list(CONFIGS))
     return 0
 
 

@@ -451,7 +451,7 @@ def main() -> int:
         "",
     ]
     if args.benchmarks:
-        update_section(args.benchmarks, "solvers", out)
+        update_section(args.benchmarks, "solvers", out, measured=["testbed", "paper_sim"])
     return 0
 
 

@@ -360,6 +360,7 @@ def main() -> int:
                 "|---|---|---|",
                 *rt_rows,
             ],
+            measured=args.configs,
         )
     return 1 if failed or short else 0
 
