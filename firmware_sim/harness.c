@@ -6,7 +6,8 @@
  * deviation is within the tolerance the generator states and the self-test passes.
  *
  * Build with -DFW_HEADER='"x.h"' -DFW_VECTORS='"x_vectors.h"' -DFW_PREFIX=x -DFW_UPPER=X, and on
- * the target -DFW_TARGET -DFW_ICOUNT_SHIFT=10. With -DFW_INSTANCES='"x_instances.h"' it also
+ * the target -DFW_TARGET -DFW_ICOUNT_SHIFT=10 and the board's free-running counter,
+ * -DFW_COUNTER_ADDR=0x40028018u -DFW_COUNTER_NS=40 (its address and tick in ns). With -DFW_INSTANCES='"x_instances.h"' it also
  * runs every instance of that file as one cold-started step (workspace freshly initialised, so
  * nothing leans on a warm start) and prints the instruction count of each instance, their
  * summary and the largest deviation from the tau_m the host twin computed.
@@ -29,12 +30,14 @@
 
 #ifdef FW_TARGET
 extern void initialise_monitor_handles(void);
-/* MPS2 FPGA IO: free-running 25 MHz counter; with -icount shift=S one instruction is 2^S ns. */
-#define FW_COUNTER (*(volatile unsigned int *)0x40028018u)
+/* The MPS2 FPGA IO block's free-running counter (25 MHz on mps2-an386/an500 at 0x40028018, 20 MHz
+ * on mps2-an505 at 0x50302018); with -icount shift=S one instruction is 2^S ns. */
+#define FW_COUNTER (*(volatile unsigned int *)FW_COUNTER_ADDR)
 static unsigned int fw_now(void) { return FW_COUNTER; }
 static unsigned long fw_instructions(unsigned int ticks)
 {
-    return ((unsigned long)ticks * 40ul + (1ul << (FW_ICOUNT_SHIFT - 1))) >> FW_ICOUNT_SHIFT;
+    return ((unsigned long)ticks * (unsigned long)FW_COUNTER_NS + (1ul << (FW_ICOUNT_SHIFT - 1))) >>
+           FW_ICOUNT_SHIFT;
 }
 #else
 static unsigned int fw_now(void) { return 0u; }

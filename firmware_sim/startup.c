@@ -1,5 +1,13 @@
-/* Minimal bare-metal start-up for QEMU mps2-an386 (Cortex-M4F): vector table, .data/.bss set-up,
- * FPU enable, then main() and exit() through semihosting (newlib rdimon). */
+/* Minimal bare-metal start-up for the QEMU MPS2 boards fjgen runs on (mps2-an386 Cortex-M4F,
+ * mps2-an500 Cortex-M7, mps2-an505 Cortex-M33): vector table, .data/.bss set-up, FPU enable, then
+ * main() and exit() through semihosting (newlib rdimon). The board's linker script places the
+ * vector table where the core fetches it at reset (address 0; on the an505 the Secure VTOR,
+ * 0x10000000).
+ *
+ * On the Cortex-M33 the core leaves reset in Secure state and this program never leaves it: the
+ * CPACR written below is then the Secure one, which is all the Secure code needs for the FPU
+ * (NSACR, which would grant the FPU to Non-secure code, stays at its reset value, and FPCCR's
+ * lazy stacking defaults serve, as no exception handler uses the FPU). */
 #include <stdint.h>
 #include <stdlib.h>
 

@@ -7,6 +7,7 @@ Without the ARM toolchain and QEMU these tests are skipped with the install comm
 from __future__ import annotations
 
 import importlib.util
+import re
 import shutil
 import subprocess
 import sys
@@ -16,6 +17,7 @@ import pytest
 from conftest import EXAMPLES, ROOT, example_dict, missing_system_tool, require_tool
 
 import fjgen
+from fjgen.cpus import CPUS
 from fjgen.emit import render, report_data
 from fjgen.solvers import twin
 
@@ -32,17 +34,21 @@ def arm_tools():
         missing_system_tool(f"not run: {', '.join(missing)} missing; install with: {fw.INSTALL_HINT}")
 
 
-@pytest.mark.parametrize("name", ["testbed", "arm7", "paper_sim", "testbed_fast_gradient"])
+@pytest.mark.parametrize(
+    "name",
+    ["testbed", "arm7", "paper_sim", "testbed_fast_gradient", "paper_sim@cortex-m7", "arm7@cortex-m33"],
+)
 def test_qemu_replay_matches_host(tmp_path, arm_tools, name):
+    name, _, cpu = name.partition("@")
     if name.endswith("_fast_gradient"):
         data = example_dict(name.removesuffix("_fast_gradient"))
         data["solver"] = {"method": "fast_gradient", "iterations": 30}
         cfg = fjgen.load_config(data)
     else:
         cfg = fjgen.load_config(EXAMPLES / f"{name}.yaml")
-    r = fw.build_and_run_target(cfg, tmp_path / name)
+    r = fw.build_and_run_target(cfg, tmp_path / name, cpu=cpu or None)
     assert r.passed, r.output
-    assert r.selftest == 0
+    assert r.selftest == 0 and r.cpu == (cpu or "cortex-m4f")
     assert [s["set"] for s in r.sets] == ["track", "step", "random"]
     for s in r.sets:
         assert s["max_dev"] <= s["tol"] and s["over"] == 0 and s["status_mismatch"] == 0
@@ -97,6 +103,71 @@ def test_qemu_instance_replay_is_bit_exact(tmp_path, arm_tools):
     inst = r.instances
     assert inst is not None and inst["n"] == 60 and inst["max_dev"] == 0.0
     assert 0 < inst["instr_min"] <= inst["instr_median"] <= inst["instr_p99"] <= inst["instr_max"]
+
+
+def _run_probe(tmp_path, cpu: str) -> str:
+    """Build tests/firmware/icount_probe.c for ``cpu`` with the board's start-up code and linker
+    script, run it on the board, return its output."""
+    from fjgen.target import BOARDS, _fw, qemu_command
+
+    c = CPUS[cpu]
+    board = BOARDS[c.board]
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    elf = tmp_path / f"{cpu}.elf"
+    defs = [f"-DFW_COUNTER_ADDR={board.counter_address:#010x}u", f"-DFW_COUNTER_NS={board.counter_ns}"]
+    subprocess.run(
+        [
+            "arm-none-eabi-gcc",
+            *c.gcc_flags,
+            "-std=c99",
+            "-O2",
+            *defs,
+            "--specs=rdimon.specs",
+            "-nostartfiles",
+            "-T",
+            str(_fw() / board.linker_script),
+            str(ROOT / "tests" / "firmware" / "icount_probe.c"),
+            str(_fw() / "startup.c"),
+            "-o",
+            str(elf),
+        ],
+        check=True,
+    )
+    proc = subprocess.run(qemu_command(cpu, elf), capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return proc.stdout
+
+
+@pytest.mark.parametrize("cpu", list(CPUS))
+def test_board_counts(tmp_path, arm_tools, cpu):
+    """Each cpu's QEMU board counts instructions exactly: a block of 1000 NOPs counts 1000 plus
+    the call (a few instructions), two blocks twice that, the same on a second run; the FPU is
+    on (CPACR reads back full access), and double precision runs on it exactly where the table
+    says so (a multiply-add loop costs a few instructions per iteration there, a hundred or more
+    in software floating point), its result equal to Python's bit for bit."""
+    out = _run_probe(tmp_path / "a", cpu)
+    assert _run_probe(tmp_path / "b", cpu) == out
+    n1, n2 = (int(v) for v in re.search(r"nops 1000: (\d+) 2000: (\d+)", out).groups())
+    assert 1000 <= n1 <= 1010 and abs(n2 - 2 * n1) <= 5, out
+    macs = {int(k): (int(d), int(f), float(r)) for k, d, f, r in re.findall(
+        r"mac (\d+): double (\d+) float (\d+) result (\S+)", out)}
+    expected = {}
+    for k in (100, 200):
+        x = 0.0
+        for _ in range(k):
+            x = x * 1.25 + 2.5
+        expected[k] = x
+        assert macs[k][2] == expected[k], (k, macs[k], expected[k])
+    float_rate = (macs[200][1] - macs[100][1]) / 100
+    double_rate = (macs[200][0] - macs[100][0]) / 100
+    assert 2 <= float_rate <= 10 and abs(2 * macs[100][1] - macs[200][1]) <= 20, out
+    if CPUS[cpu].double_fpu:
+        assert 2 <= double_rate <= 10 and abs(2 * macs[100][0] - macs[200][0]) <= 20, out
+    else:
+        assert double_rate > 50, out
+    mvfr0, cpacr = (int(v, 16) for v in re.search(r"MVFR0 (\w+) CPACR (\w+)", out).groups())
+    assert cpacr == 0x00F00000 and (mvfr0 >> 4) & 0xF == 2, out  # single precision on the FPU
+    assert ((mvfr0 >> 8) & 0xF == 2) == CPUS[cpu].double_fpu, out
 
 
 def test_qemu_counts_are_reproducible(tmp_path, arm_tools):

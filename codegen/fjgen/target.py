@@ -1,10 +1,13 @@
-"""Stage 8 (optional): build a generated controller into a bare-metal Cortex-M4F program, run it
-on QEMU ``mps2-an386`` with ``-icount`` (exact instruction counts) and measure flash, RAM and
-stack; the same harness on the host under ASan and UBSan.
+"""Stage 8 (optional): build a generated controller into a bare-metal program for one of the cpus
+of :mod:`fjgen.cpus`, run it on the QEMU board that models that cpu with ``-icount`` (exact
+instruction counts) and measure flash, RAM and stack; the same harness on the host under ASan and
+UBSan.
 
-The harness, start-up code and linker script live in ``firmware_sim/`` (package data in a wheel).
-Needs ``arm-none-eabi-gcc``, newlib and ``qemu-system-arm``: :func:`missing_tools` says which are
-absent.
+Boards (:data:`BOARDS`): ``mps2-an386`` (Cortex-M4F), ``mps2-an500`` (Cortex-M7, double-precision
+FPU) and ``mps2-an505`` (Cortex-M33, Secure state, the memory and FPGA IO block at its Secure
+aliases). The harness, start-up code and a linker script per board live in ``firmware_sim/``
+(package data in a wheel). Needs ``arm-none-eabi-gcc``, newlib and ``qemu-system-arm``:
+:func:`missing_tools` says which are absent.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from .config import Config
+from .cpus import CPUS, DEFAULT_CLOCK_HZ, DEFAULT_CPU, Cpu
 from .emit import report_data
 from .resources import resource_dir
 
@@ -27,11 +31,67 @@ ARM_CC = "arm-none-eabi-gcc"
 ARM_SIZE = "arm-none-eabi-size"
 QEMU = "qemu-system-arm"
 ICOUNT_SHIFT = 10
-CPU_FLAGS = ["-mcpu=cortex-m4", "-mthumb", "-mfpu=fpv4-sp-d16", "-mfloat-abi=hard"]
+#: The Cortex-M4F's flags (the default cpu); :func:`cpu_flags` gives any cpu's.
+CPU_FLAGS = list(CPUS[DEFAULT_CPU].gcc_flags)
 CFLAGS = ["-std=c99", "-O2", "-ffunction-sections", "-fdata-sections", "-Wall", "-Wextra", "-Werror"]
-#: Assumptions for the time estimate (QEMU counts instructions, not cycles).
-CLOCK_MHZ = 168.0
-CYCLES_PER_INSTRUCTION = 1.25
+#: Assumptions for the time estimate of the default cpu (QEMU counts instructions, not cycles).
+CLOCK_MHZ = DEFAULT_CLOCK_HZ / 1e6
+CYCLES_PER_INSTRUCTION = CPUS[DEFAULT_CPU].cycles_per_instruction
+
+
+@dataclass(frozen=True)
+class Board:
+    """What the harness needs of a QEMU MPS2 board."""
+
+    linker_script: str  #: in ``firmware_sim/``
+    counter_address: int  #: the FPGA IO block's free-running 32-bit counter (COUNTER, offset 0x18)
+    counter_ns: int  #: its tick [ns]: instructions = ticks * counter_ns / 2^ICOUNT_SHIFT
+
+
+#: The boards of :data:`fjgen.cpus.CPUS`. mps2-an386 and mps2-an500 share QEMU's hw/arm/mps2.c map
+#: (code at 0, RAM at 0x20000000, FPGA IO at 0x40028000 with a 25 MHz counter); mps2-an505
+#: (hw/arm/mps2-tz.c) runs Secure from 0x10000000 with RAM at 0x38000000 and reads the FPGA IO block
+#: at its Secure alias 0x50302000, whose counter runs at the 20 MHz peripheral clock.
+BOARDS: dict[str, Board] = {
+    "mps2-an386": Board("mps2_an386.ld", 0x40028018, 40),
+    "mps2-an500": Board("mps2_an500.ld", 0x40028018, 40),
+    "mps2-an505": Board("mps2_an505.ld", 0x50302018, 50),
+}
+
+
+def cpu_of(cfg: Config | None = None, cpu: str | None = None) -> Cpu:
+    """The cpu ``cpu`` names, else the one ``cfg``'s ``target.cpu`` names, else the default."""
+    if cpu is None:
+        cpu = getattr(getattr(cfg, "target", None), "cpu", None) or DEFAULT_CPU
+    if cpu not in CPUS:
+        raise ValueError(f"cpu {cpu!r} unknown; allowed: {', '.join(CPUS)}")
+    return CPUS[cpu]
+
+
+def cpu_flags(cpu: str = DEFAULT_CPU) -> list[str]:
+    """arm-none-eabi-gcc flags of ``cpu``'s instruction set and FPU."""
+    return list(cpu_of(cpu=cpu).gcc_flags)
+
+
+def qemu_command(cpu: str, elf: Path) -> list[str]:
+    """The QEMU command line that runs ``elf`` on ``cpu``'s board, counting instructions."""
+    c = cpu_of(cpu=cpu)
+    return [
+        QEMU,
+        "-M",
+        c.board,
+        "-cpu",
+        c.qemu_cpu,
+        "-nographic",
+        "-monitor",
+        "none",
+        "-semihosting-config",
+        "enable=on,target=native",
+        "-icount",
+        f"shift={ICOUNT_SHIFT},align=off,sleep=off",
+        "-kernel",
+        str(elf),
+    ]
 INSTALL_HINT = (
     "apt-get install -y --no-install-recommends gcc-arm-none-eabi libnewlib-arm-none-eabi qemu-system-arm"
 )
@@ -58,6 +118,7 @@ class TargetResult:
     instances: dict[str, Any] | None = None
     #: what a firmware that only inits and steps keeps of the controller (--gc-sections), or -1
     flash_step: int = -1
+    cpu: str = DEFAULT_CPU  #: the cpu it ran on (:data:`fjgen.cpus.CPUS`)
 
     @property
     def instr_max(self) -> int:
@@ -71,8 +132,12 @@ class TargetResult:
     def instr_min(self) -> int:
         return int(min(s["instr_min"] for s in self.sets))
 
-    def micros(self, instr: float) -> float:
-        return instr * CYCLES_PER_INSTRUCTION / CLOCK_MHZ
+    def micros(self, instr: float, clock_hz: float = DEFAULT_CLOCK_HZ, cpi: float | None = None) -> float:
+        """Microseconds ``instr`` instructions take at ``clock_hz`` and ``cpi`` cycles per
+        instruction (default: the cpu's figure of :data:`fjgen.cpus.CPUS`)."""
+        if cpi is None:
+            cpi = CPUS[self.cpu].cycles_per_instruction
+        return instr * cpi / clock_hz * 1e6
 
 
 class ToolError(RuntimeError):
@@ -213,11 +278,16 @@ def build_and_run_target(
     regenerate: bool = True,
     gen: Path | None = None,
     instances: np.ndarray | None = None,
+    cpu: str | None = None,
 ) -> TargetResult:
     """Generate ``cfg`` into ``workdir/src`` (unless ``regenerate`` is false, or ``gen`` names an
-    already generated folder), build it for the target and run it on QEMU. ``instances``
-    (k, fields, joints) adds a replay of k cold-started steps (see :func:`write_instances`).
-    Relative paths are taken relative to the current directory (the compiler runs elsewhere)."""
+    already generated folder), build it for ``cpu`` (default: the config's ``target.cpu``) and run
+    it on that cpu's QEMU board. ``instances`` (k, fields, joints) adds a replay of k cold-started
+    steps (see :func:`write_instances`). Relative paths are taken relative to the current
+    directory (the compiler runs elsewhere)."""
+    target = cpu_of(cfg, cpu)
+    board = BOARDS[target.board]
+    flags = list(target.gcc_flags)
     workdir = Path(workdir).resolve()
     gen = None if gen is None else Path(gen).resolve()
     if gen is None:
@@ -236,7 +306,7 @@ def build_and_run_target(
         _run(
             [
                 ARM_CC,
-                *CPU_FLAGS,
+                *flags,
                 *CFLAGS,
                 "-fstack-usage",
                 "-fcallgraph-info=su",
@@ -250,7 +320,13 @@ def build_and_run_target(
             cwd=objdir,
         )
         objs.append(obj)
-    harness_defs = [*_defines(prefix), "-DFW_TARGET", f"-DFW_ICOUNT_SHIFT={ICOUNT_SHIFT}"]
+    harness_defs = [
+        *_defines(prefix),
+        "-DFW_TARGET",
+        f"-DFW_ICOUNT_SHIFT={ICOUNT_SHIFT}",
+        f"-DFW_COUNTER_ADDR={board.counter_address:#010x}u",
+        f"-DFW_COUNTER_NS={board.counter_ns}",
+    ]
     if instances is not None:
         write_instances(cfg, instances, workdir / f"{prefix}_instances.h")
         harness_defs += [f'-DFW_INSTANCES="{prefix}_instances.h"', "-I", str(workdir)]
@@ -262,7 +338,7 @@ def build_and_run_target(
         _run(
             [
                 ARM_CC,
-                *CPU_FLAGS,
+                *flags,
                 "-std=c99",
                 "-O2",
                 "-ffunction-sections",
@@ -281,44 +357,26 @@ def build_and_run_target(
     _run(
         [
             ARM_CC,
-            *CPU_FLAGS,
+            *flags,
             "--specs=rdimon.specs",
             "-nostartfiles",
             "-T",
-            str(_fw() / "mps2_an386.ld"),
+            str(_fw() / board.linker_script),
             "-Wl,--gc-sections",
             *map(str, objs),
             "-o",
             str(elf),
         ]
     )
-    flash_step = _step_only_flash(prefix, gen, objdir, [objdir / (s.stem + ".o") for s in controller])
+    flash_step = _step_only_flash(
+        prefix, gen, objdir, [objdir / (s.stem + ".o") for s in controller], target.name
+    )
     size_out = _run([ARM_SIZE, *[str(objdir / (s.stem + ".o")) for s in controller]]).stdout
     text = data = bss = 0
     for line in size_out.splitlines()[1:]:
         t, d, b = (int(v) for v in line.split()[:3])
         text, data, bss = text + t, data + d, bss + b
-    proc = subprocess.run(
-        [
-            QEMU,
-            "-M",
-            "mps2-an386",
-            "-cpu",
-            "cortex-m4",
-            "-nographic",
-            "-monitor",
-            "none",
-            "-semihosting-config",
-            "enable=on,target=native",
-            "-icount",
-            f"shift={ICOUNT_SHIFT},align=off,sleep=off",
-            "-kernel",
-            str(elf),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    proc = subprocess.run(qemu_command(target.name, elf), capture_output=True, text=True, timeout=600)
     sets = parse_output(proc.stdout)
     inst = parse_instances(proc.stdout)
     m = re.search(r"selftest: (\d+) mismatches", proc.stdout)
@@ -340,22 +398,28 @@ def build_and_run_target(
         workspace=report_data(des)["workspace_bytes"],
         output=proc.stdout + proc.stderr,
         instances=inst,
+        cpu=target.name,
     )
 
 
-def _step_only_flash(prefix: str, gen: Path, objdir: Path, controller: list[Path]) -> int:
+def _step_only_flash(
+    prefix: str, gen: Path, objdir: Path, controller: list[Path], cpu: str = DEFAULT_CPU
+) -> int:
     """Bytes of flash (code, read-only data, initialised data) that ``firmware_sim/drive.c``, a
     firmware calling only ``<prefix>_init`` and ``<prefix>_step``, keeps of the controller's
-    objects when linked with --gc-sections: read off the linker map, input section by section."""
+    objects when linked with --gc-sections for ``cpu``: read off the linker map, input section by
+    section."""
+    flags = cpu_flags(cpu)
     drive = objdir / "drive.o"
     _run(
-        [ARM_CC, *CPU_FLAGS, *CFLAGS, f'-DFW_HEADER="{prefix}.h"', f"-DFW_PREFIX={prefix}", "-I", str(gen),
+        [ARM_CC, *flags, *CFLAGS, f'-DFW_HEADER="{prefix}.h"', f"-DFW_PREFIX={prefix}", "-I", str(gen),
          "-c", str(_fw() / "drive.c"), "-o", str(drive)]
     )
     start = objdir / "startup.o"
     mapfile = objdir / "drive.map"
     _run(
-        [ARM_CC, *CPU_FLAGS, "--specs=rdimon.specs", "-nostartfiles", "-T", str(_fw() / "mps2_an386.ld"),
+        [ARM_CC, *flags, "--specs=rdimon.specs", "-nostartfiles", "-T",
+         str(_fw() / BOARDS[cpu_of(cpu=cpu).board].linker_script),
          "-Wl,--gc-sections", f"-Wl,-Map={mapfile}", str(drive), str(start), *map(str, controller),
          "-o", str(objdir / "drive.elf")]
     )
@@ -422,34 +486,50 @@ def _design(cfg: Config):  # noqa: ANN202 - the Design type
     return design(cfg)
 
 
-def add_to_report(cfg: Config, outdir: Path, workdir: Path) -> TargetResult:
-    """Measure the controller generated in ``outdir`` on the emulated Cortex-M4F and add the
-    figures to its report.md and report.json (each replaced atomically)."""
+def clock_and_cpi(cfg: Config | None, cpu: str | None = None) -> tuple[float, float]:
+    """The clock [Hz] and cycles per instruction of the time estimate: the config's
+    ``target.clock_hz`` and ``target.cycles_per_instruction`` where it sets them and names this
+    cpu, else :data:`fjgen.cpus.DEFAULT_CLOCK_HZ` and the cpu's own figure."""
+    c = cpu_of(cfg, cpu)
+    tgt = getattr(cfg, "target", None)
+    if tgt is None or getattr(tgt, "cpu", c.name) != c.name:
+        return DEFAULT_CLOCK_HZ, c.cycles_per_instruction
+    clock = getattr(tgt, "clock_hz", None) or DEFAULT_CLOCK_HZ
+    cpi = getattr(tgt, "cycles_per_instruction", None) or c.cycles_per_instruction
+    return float(clock), float(cpi)
+
+
+def add_to_report(cfg: Config, outdir: Path, workdir: Path, cpu: str | None = None) -> TargetResult:
+    """Measure the controller generated in ``outdir`` on the emulated ``cpu`` (default: the
+    config's ``target.cpu``) and add the figures to its report.md and report.json (each replaced
+    atomically; the json key is ``target_<cpu>``, e.g. ``target_cortex_m4f``)."""
     import json
     import os
 
     outdir = Path(outdir).resolve()
-    r = build_and_run_target(cfg, workdir, gen=outdir)
+    c = cpu_of(cfg, cpu)
+    r = build_and_run_target(cfg, workdir, gen=outdir, cpu=c.name)
     if not r.passed:
         raise RuntimeError(f"the target replay did not match the host:\n{r.output}")
     period_us = 1e6 / cfg.control_rate_hz
-    us = r.micros(r.instr_max)
+    clock, cpi = clock_and_cpi(cfg, c.name)
+    us = r.micros(r.instr_max, clock, cpi)
     figures = {
-        "toolchain_flags": " ".join(CPU_FLAGS + CFLAGS),
+        "toolchain_flags": " ".join([*c.gcc_flags, *CFLAGS]),
         "flash_bytes": r.flash,
         "ram_bytes_static": r.ram,
         "workspace_bytes": r.workspace,
         "stack_bytes_step": r.stack,
         "instructions_per_step": {"min": r.instr_min, "median": r.instr_median, "max": r.instr_max},
         "estimate_us_max": round(us, 2),
-        "estimate_assumption": f"{CYCLES_PER_INSTRUCTION} cycles per instruction at {CLOCK_MHZ:g} MHz",
+        "estimate_assumption": f"{cpi:g} cycles per instruction at {clock / 1e6:g} MHz",
         "share_of_period": round(us / period_us, 4),
         "max_tau_m_deviation_from_host": max(s["max_dev"] for s in r.sets),
     }
     md = (outdir / "report.md").read_text()
     md += (
-        "\n## Measured on an emulated Cortex-M4F (`fjgen --measure-target`)\n\n"
-        f"arm-none-eabi-gcc `{figures['toolchain_flags']}`, QEMU mps2-an386 with -icount (exact instruction "
+        f"\n## Measured on an emulated {_title(c.name)} (`fjgen --measure-target`)\n\n"
+        f"arm-none-eabi-gcc `{figures['toolchain_flags']}`, QEMU {c.board} with -icount (exact instruction "
         f"counts), replaying {cfg.name}_vectors.h. These figures depend on the toolchain version.\n\n"
         "| flash B | static RAM B | workspace B | stack of step B | instructions per step "
         "min / median / max | est. us (max) | share of the period |\n|---|---|---|---|---|---|---|\n"
@@ -459,9 +539,15 @@ def add_to_report(cfg: Config, outdir: Path, workdir: Path) -> TargetResult:
         f"| {100 * us / period_us:.1f} % of {period_us:.0f} us |\n"
     )
     data = json.loads((outdir / "report.json").read_text())
-    data["target_cortex_m4f"] = figures
+    data["target_" + c.name.replace("-", "_")] = figures
     for name, text in (("report.md", md), ("report.json", json.dumps(data, indent=2) + "\n")):
         tmp = outdir / f".{name}.tmp"
         tmp.write_text(text)
         os.replace(tmp, outdir / name)
     return r
+
+
+def _title(cpu: str) -> str:
+    """``cortex-m4f`` as prose: ``Cortex-M4F``."""
+    head, _, core = cpu.partition("-")
+    return f"{head.capitalize()}-{core.upper()}"
