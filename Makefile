@@ -47,10 +47,11 @@ test: lint
 fuzz: $(STAMP)
 	$(PY) tests/fuzz/run_fuzz.py --seconds $(FUZZ_SECONDS) --min-steps $(FUZZ_MIN_STEPS) --benchmarks BENCHMARKS.md
 
-## firmware: build every example for a Cortex-M4F, run it on QEMU (instruction counts, sizes,
+## firmware: build every example for each cpu it runs on (Cortex-M4F and M7 all, M33 the float
+## ones), run it on that cpu's QEMU board (instruction counts beside the certified bound, sizes,
 ## stack), the same harness on the host under ASan+UBSan, and the N/M/budget sweep; into BENCHMARKS.md
 firmware: $(STAMP)
-	@$(PY) firmware_sim/run.py --sweep --benchmarks BENCHMARKS.md
+	@$(PY) tests/bench/firmware.py --sweep --benchmarks BENCHMARKS.md
 
 ## bench: closed-loop speed (x real time), controller call times, and the generated solvers beside
 ## DAQP, OSQP and qpOASES on the same QPs, and the explicit law beside DAQP and PPOPT (the peers

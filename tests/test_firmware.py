@@ -19,9 +19,8 @@ from conftest import EXAMPLES, ROOT, example_dict, missing_system_tool, require_
 import fjgen
 from fjgen.cpus import CPUS
 from fjgen.emit import render, report_data
-from fjgen.solvers import twin
 
-spec = importlib.util.spec_from_file_location("fw_run", ROOT / "firmware_sim" / "run.py")
+spec = importlib.util.spec_from_file_location("fw_run", ROOT / "tests" / "bench" / "firmware.py")
 fw = importlib.util.module_from_spec(spec)
 sys.modules["fw_run"] = fw
 spec.loader.exec_module(fw)
@@ -305,91 +304,43 @@ def test_descriptor_bytes_match_the_target_object(tmp_path, arm_tools, name):
     assert report["const_descriptor_bytes_ilp32"] == size, (size, report["const_descriptor_bytes_ilp32"])
 
 
-def _model_rows(des, top: int) -> tuple[np.ndarray, np.ndarray]:
-    """The costliest cold ticks the analysis finds for each joint, and the cost model's estimate
-    of each (M4 instructions, before the margin).
+#: (config, cpu) pairs of test_cost_model_against_qemu: every float config on the Cortex-M4F, and
+#: on the Cortex-M7 and M33 the configs whose replays fix their scales (fw.measure_scales: paper_sim
+#: in float needs the largest factor on both, paper_sim in double is the Cortex-M7's double example).
+COST_CASES = [(name, "cortex-m4f") for name in fw.COST_CONFIGS if name != "paper_sim_double"] + [
+    ("paper_sim_double", "cortex-m7"),
+    ("paper_sim", "cortex-m7"),
+    ("paper_sim", "cortex-m33"),
+]
 
-    Per joint: the active set's analysis instances (:func:`analysis.analysis_inputs`) ranked by
-    the estimate of their trace; the fast gradient method's constrained ones (all cost the same);
-    the explicit law's deepest path (and its mirror) first, then the analysis instances, each
-    estimated at the deepest path. Row i holds every joint's i-th costliest instance, so a
-    multi-joint step is estimated by the sum of its joints' estimates.
-    """
-    from fjgen.solvers import analysis
+
+@pytest.mark.parametrize(("name", "cpu"), COST_CASES)
+def test_cost_model_against_qemu(tmp_path, arm_tools, name, cpu):
+    """The Cortex-M4F cost model (fjgen.solvers.cost) carried to ``cpu`` by its measured scale,
+    against QEMU -icount counts on that cpu's board on the costliest ticks the analysis finds:
+    every count is at most the bound cost.certified_on gives (estimate x scale with the model's
+    margin, MODEL_MARGIN_PERCENT), so the bounds built on the model (the active set's bound, the
+    fast gradient tick, the explicit law's certificate) hold on them; and the model is not loose
+    either (the costliest count within 25 % of its scaled estimate)."""
     from fjgen.solvers import cost as m4
 
-    cols, ests = [], []
-    for jd in des.joints:
-        t = jd.tables
-        inputs = analysis.analysis_inputs(jd.config)[:, :, 0]
-        if t.method == "explicit":
-            deep = np.zeros((2, inputs.shape[1]))
-            # theta's entries into the input fields (tau, tau', tau_d, tau_d', a_q_hat, ...)
-            field = {"tau - tau_d": 0, "tau_dot - tau_d_dot": 1, "tau": 0, "tau_dot": 1, "tau_d": 2}
-            field |= {"tau_d_dot": 3, "c": 4}
-            cert = jd.solver.explicit
-            for name, value in zip(cert.parameter, cert.deepest_theta, strict=True):
-                deep[0, field[name]] = value
-            deep[1] = -deep[0]
-            inputs = np.vstack([deep, inputs])
-            est = np.full(
-                len(inputs),
-                m4.explicit_tick_cost(t.xp_depth + (t.xp_half is not None), t.xp_dim, des.has_observer),
-            )
-        elif t.method == "active_set":
-            _, est = analysis.das_estimates(t, jd.config, inputs)
-            order = np.argsort(-est, kind="stable")
-            inputs, est = inputs[order], est[order]
-        else:
-            lo, hi = twin.input_bounds(t.dtype, jd.config.tau_m_min, jd.config.tau_m_max, inputs[:, 4])
-            x, xd = inputs[:, 0:2].T.astype(t.dtype), inputs[:, 2:4].T.astype(t.dtype)
-            unc = twin.affine(t.ux, t.ur, x, xd, t.natural)
-            inputs = inputs[~np.all((unc >= lo) & (unc <= hi), axis=0)]
-            est = np.full(len(inputs), m4.fgm_tick_cost(jd.moves, t.iterations))
-        assert np.all(est[:top] > 0), jd.config.name  # constrained ticks only
-        cols.append(inputs[:top])
-        ests.append(est[:top])
-    return np.stack(cols, axis=2), np.sum(ests, axis=0)
-
-
-#: The float configs whose costliest ticks are replayed: every float example, paper_sim in float
-#: (the double example runs in software floating point on the M4F, outside the model), and the
-#: active set and fast gradient method on the testbed (auto takes the explicit law there).
-COST_CONFIGS = {
-    "testbed": {},
-    "testbed_explicit": {},
-    "arm7": {},
-    "paper_sim": {"precision": "float"},
-    "testbed_active_set": {"solver": {"method": "active_set"}},
-    "testbed_fast_gradient": {"solver": {"method": "fast_gradient", "iterations": 30}},
-}
-
-
-@pytest.mark.parametrize("name", list(COST_CONFIGS))
-def test_cost_model_against_qemu(tmp_path, arm_tools, name):
-    """The Cortex-M4F cost model (fjgen.solvers.cost) against QEMU -icount counts on the costliest
-    ticks the analysis finds: every count is at most the estimate with the model's margin
-    (cost.certified, MODEL_MARGIN_PERCENT), so the bounds built on the model (the active set's
-    bound, the fast gradient tick, the explicit law's certificate) hold on them; and the model is
-    not loose either (the costliest count within 25 % of its estimate)."""
-    from fjgen.solvers import cost as m4
-
-    base = name.removesuffix("_active_set").removesuffix("_fast_gradient")
-    data = example_dict(base)
-    data.update(COST_CONFIGS[name])
-    cfg = fjgen.load_config(data)
-    assert cfg.precision == "float"
+    cfg = fw.cost_config(name)
+    scale = CPUS[cpu].model_scale.get(cfg.precision)
+    assert scale is not None, (cpu, cfg.precision)
     des = fjgen.design(cfg)
-    rows, est = _model_rows(des, top=40)
-    r = fw.build_and_run_target(cfg, tmp_path / name, instances=rows)
+    rows, est = fw.model_rows(des, top=40)
+    r = fw.build_and_run_target(cfg, tmp_path / name, instances=rows, cpu=cpu)
     assert r.passed, r.output
     counts = np.array(r.instances["counts"])
     ratio = counts / est
     worst = int(np.argmax(ratio))
     print(
-        f"{name}: measured / estimated max {ratio.max():.4f} (row {worst}: {counts[worst]} vs "
+        f"{name} on {cpu}: measured / estimated max {ratio.max():.4f} (row {worst}: {counts[worst]} vs "
         f"{est[worst]}), costliest measured {counts.max()} vs estimate {est[np.argmax(counts)]}"
     )
-    bound = np.array([m4.certified(int(e)) for e in est])
-    assert np.all(counts <= bound), (name, counts[counts > bound], est[counts > bound])
-    assert counts.max() >= 0.75 * est[np.argmax(counts)], (counts.max(), est[np.argmax(counts)])
+    bound = np.array([m4.certified_on(cpu, cfg.precision, int(e)) for e in est])
+    assert np.all(counts <= bound), (name, cpu, counts[counts > bound], est[counts > bound])
+    top = int(np.argmax(counts))
+    assert counts[top] >= 0.75 * scale * est[top], (counts[top], est[top], scale)
+    if cpu == "cortex-m4f" and cfg.precision == "float":  # the model's own calibration
+        assert np.all(bound == [m4.certified(int(e)) for e in est])

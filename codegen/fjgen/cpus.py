@@ -49,7 +49,9 @@ CPUS: dict[str, Cpu] = {
         True,
         1.0,
         "6-stage dual-issue pipeline with caches on; dual issue offsets load-use and branch stalls",
-        {},
+        # measured (tests/bench/firmware.py --scales, arm-none-eabi-gcc 12 -O2, QEMU 7.2): counts up
+        # to 1.031 x the M4F estimate in float (paper_sim), 1.018 x in double (testbed's explicit law)
+        {"float": 0.99, "double": 0.97},
     ),
     "cortex-m33": Cpu(
         "cortex-m33",
@@ -59,7 +61,9 @@ CPUS: dict[str, Cpu] = {
         False,
         1.25,
         "3-stage pipeline like the M4F's; single-precision FPU",
-        {},
+        # measured likewise: counts up to 1.041 x the M4F estimate in float (paper_sim); double runs
+        # in software floating point and has no model
+        {"float": 1.0},
     ),
 }
 

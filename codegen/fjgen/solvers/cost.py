@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 
+from ..cpus import CPUS
+
 #: The model's margin [%]: a bound that rests on the model (the active set's bound at its budget,
 #: the fast gradient method's tick, the explicit law's certified worst case) is the model's
 #: estimate times (1 + MODEL_MARGIN_PERCENT / 100), rounded up (:func:`certified`).
@@ -22,6 +24,29 @@ def certified(estimate: int) -> int:
     """A bound on the measured Cortex-M4F instructions from a model ``estimate``: the estimate
     with the margin :data:`MODEL_MARGIN_PERCENT` the QEMU test proves, rounded up."""
     return -(-estimate * (100 + MODEL_MARGIN_PERCENT) // 100)
+
+
+def certified_on(cpu: str, precision: str, m4_estimate: int) -> int | None:
+    """A bound on the instructions ``cpu`` executes in ``precision`` where the Cortex-M4F
+    single-precision model estimates ``m4_estimate``: ceil(estimate x s x (1 + margin / 100))
+    with s the cpu's measured ``model_scale[precision]`` (:data:`fjgen.cpus.CPUS`, two decimals)
+    and the margin :data:`MODEL_MARGIN_PERCENT`; tests/test_firmware.py replays the costliest
+    analysed ticks on the cpu's QEMU board and fails if a count exceeds it. None where the cpu
+    has no model for the precision (double in software floating point: the Cortex-M4F and the
+    Cortex-M33), so nothing is certified there.
+
+    Raises
+    ------
+    ValueError
+        For a cpu the table does not know.
+    """
+    if cpu not in CPUS:
+        raise ValueError(f"cpu {cpu!r} unknown; allowed: {', '.join(CPUS)}")
+    scale = CPUS[cpu].model_scale.get(precision)
+    if scale is None:
+        return None
+    hundredths = round(scale * 100)
+    return -(-m4_estimate * hundredths * (100 + MODEL_MARGIN_PERCENT) // 10000)
 
 
 def multiply_adds(
@@ -177,7 +202,7 @@ STATE_PIECES = (
 #: 1-3, a 300 Nm/s rate bound on all steps; random, near-bound and closed-loop ticks), the step
 #: outside the solver (:data:`_M4_STEP`) taken off first, then scaled by 1.301 so that no
 #: calibration tick exceeds it (the fit then overestimates by at most 43 %).
-#: firmware_sim/fit_state_cost.py reruns the fit and prints this table.
+#: tests/bench/fit_state_cost.py reruns the fit and prints this table.
 _M4_STATE = {
     "pre": (8.69, 0.00),
     "init": (4.21, 0.00),

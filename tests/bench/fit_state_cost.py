@@ -8,7 +8,7 @@ non-negative least squares (the step outside the solver, ``cost._M4_STEP``, take
 and scales the fit up so that no calibration tick exceeds it. Prints the table to paste into
 ``codegen/fjgen/solvers/cost.py``. Needs arm-none-eabi-gcc and qemu-system-arm.
 
-    .venv/bin/python firmware_sim/fit_state_cost.py [--workdir build/fit_state]
+    .venv/bin/python tests/bench/fit_state_cost.py [--workdir build/fit_state]
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import numpy as np
 import yaml
 from scipy.optimize import nnls
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "codegen"))
 
 import fjgen  # noqa: E402
