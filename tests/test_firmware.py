@@ -344,3 +344,41 @@ def test_cost_model_against_qemu(tmp_path, arm_tools, name, cpu):
     assert counts[top] >= 0.75 * scale * est[top], (counts[top], est[top], scale)
     if cpu == "cortex-m4f" and cfg.precision == "float":  # the model's own calibration
         assert np.all(bound == [m4.certified(int(e)) for e in est])
+
+
+@pytest.mark.parametrize(
+    ("name", "cpu"), [("testbed", "cortex-m4f"), ("arm7", "cortex-m33"), ("paper_sim", "cortex-m7")]
+)
+def test_qemu_counts_within_the_certified_bound(tmp_path, arm_tools, name, cpu):
+    """No QEMU count on the cpu's board exceeds the certified bound the report states for that cpu
+    (every joint's certified figure, carried to the cpu by its scale: fw.certified_bound), on the
+    costliest analysed ticks, 200 random ones and the vectors."""
+    from fjgen.solvers import instances
+
+    cfg = fjgen.load_config(EXAMPLES / f"{name}.yaml")
+    des = fjgen.design(cfg)
+    rows, _ = fw.model_rows(des, top=40)
+    inputs = np.concatenate([rows, instances.random_inputs(des, 200, seed=3)])
+    bound = fw.certified_bound(cfg, cpu)
+    assert bound is not None
+    r = fw.build_and_run_target(cfg, tmp_path / name, instances=inputs, cpu=cpu)
+    assert r.passed, r.output
+    top = max(r.instr_max, r.instances["instr_max"])
+    print(f"{name} on {cpu}: QEMU max {top}, certified {bound}")
+    assert 0 < top <= bound, (name, cpu, top, bound)
+
+
+def test_no_certified_bound_in_software_double():
+    """Double precision in software floating point (the Cortex-M4F, the Cortex-M33) has no model,
+    so no certified bound; on the Cortex-M7's double FPU it has one."""
+    from fjgen.solvers import cost
+
+    cfg = fjgen.load_config(EXAMPLES / "paper_sim.yaml")
+    assert cfg.precision == "double"
+    assert cost.certified_on("cortex-m4f", "double", 1000) is None
+    assert cost.certified_on("cortex-m33", "double", 1000) is None
+    assert cost.certified_on("cortex-m7", "double", 1000) == -(-1000 * 97 * 105 // 10000)
+    assert fw.certified_bound(cfg, "cortex-m4f") is None and fw.certified_bound(cfg, "cortex-m33") is None
+    assert fw.certified_bound(cfg, "cortex-m7") is not None
+    with pytest.raises(ValueError, match="cortex-m9"):
+        cost.certified_on("cortex-m9", "float", 1000)
