@@ -55,7 +55,8 @@ firmware: $(STAMP)
 
 ## bench: closed-loop speed (x real time), controller call times, and the generated solvers beside
 ## DAQP, OSQP and qpOASES on the same QPs, and the explicit law beside DAQP and PPOPT (the peers
-## are the `bench` extra), and every fault kind in the closed loop (docs/faults.md), into BENCHMARKS.md
+## are the `bench` extra), every fault kind in the closed loop (docs/faults.md), the first hour of a
+## new user, and every example's real-time verdict on its target (generated/*/report.json), into BENCHMARKS.md
 bench: $(STAMP)
 	$(PY) -m pip install --quiet -e '.[bench]'
 	$(PY) tests/bench/run_bench.py --benchmarks BENCHMARKS.md
@@ -64,16 +65,17 @@ bench: $(STAMP)
 	$(PY) tests/bench/explicit.py --benchmarks BENCHMARKS.md > /dev/null
 	$(PY) tests/bench/faults.py --benchmarks BENCHMARKS.md --doc docs/faults.md > /dev/null
 	$(PY) tests/bench/first_hour.py --benchmarks BENCHMARKS.md > /dev/null
+	$(PY) tests/bench/timing.py --benchmarks BENCHMARKS.md > /dev/null
 
 ## paper: rerun the paper's studies; writes docs/paper-reproduction.md and docs/figures/
 paper: $(STAMP)
-	$(PY) -m fjgen.sim.paper --out docs
+	$(PY) -m fjgen.studies.paper --out docs
 
 ## robustness: MCR and MNR over true motor inertia and stiffness (ROBUSTNESS_POINTS levels per axis,
 ## ROBUSTNESS_CONTACT_POINTS for contact, 1/ROBUSTNESS_SPAN to ROBUSTNESS_SPAN x nominal) by fjgen
 ## sweep; docs/robustness.md and its maps
 robustness: $(STAMP)
-	$(PY) -m fjgen.sim.robustness --points $(ROBUSTNESS_POINTS) --contact-points $(ROBUSTNESS_CONTACT_POINTS) \
+	$(PY) -m fjgen.studies.robustness --points $(ROBUSTNESS_POINTS) --contact-points $(ROBUSTNESS_CONTACT_POINTS) \
 	  --span $(ROBUSTNESS_SPAN) --out docs
 
 lint: $(STAMP)

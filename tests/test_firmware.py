@@ -350,17 +350,19 @@ def test_cost_model_against_qemu(tmp_path, arm_tools, name, cpu):
     ("name", "cpu"), [("testbed", "cortex-m4f"), ("arm7", "cortex-m33"), ("paper_sim", "cortex-m7")]
 )
 def test_qemu_counts_within_the_certified_bound(tmp_path, arm_tools, name, cpu):
-    """No QEMU count on the cpu's board exceeds the certified bound the report states for that cpu
-    (every joint's certified figure, carried to the cpu by its scale: fw.certified_bound), on the
-    costliest analysed ticks, 200 random ones and the vectors."""
+    """No QEMU count on the cpu's board exceeds the certified bound report.json's ``timing``
+    states for the config on that cpu (``target.cpu``), on the costliest analysed ticks, 200
+    random ones and the vectors."""
     from fjgen.solvers import instances
 
-    cfg = fjgen.load_config(EXAMPLES / f"{name}.yaml")
+    data = example_dict(name)
+    data["target"] = {"cpu": cpu}
+    cfg = fjgen.load_config(data)
     des = fjgen.design(cfg)
+    bound = report_data(des)["timing"]["instructions"]
+    assert bound is not None and bound == fw.certified_bound(fjgen.load_config(example_dict(name)), cpu)
     rows, _ = fw.model_rows(des, top=40)
     inputs = np.concatenate([rows, instances.random_inputs(des, 200, seed=3)])
-    bound = fw.certified_bound(cfg, cpu)
-    assert bound is not None
     r = fw.build_and_run_target(cfg, tmp_path / name, instances=inputs, cpu=cpu)
     assert r.passed, r.output
     top = max(r.instr_max, r.instances["instr_max"])

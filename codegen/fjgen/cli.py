@@ -6,7 +6,7 @@
                    [--plot PNG] [-q] [--cache-dir DIR | --no-cache]
     fjgen tune --config joint.yaml (--gains K_tau=V,D_tau=V | --bandwidth-hz F --damping Z) -o tuned.yaml
     fjgen sweep --config joint.yaml --vary KEY=SPEC ... --out DIR [--cache-dir DIR | --no-cache]
-                (see fjgen/sweep.py)
+                (see fjgen/studies/sweep.py)
 
 Every check that can refuse (the config, the output folder, the toolchain of --measure-target, the
 folders of --csv and --plot) runs before the design work. ``--force`` replaces only the files of
@@ -17,11 +17,11 @@ with ``-q``). Relative paths are relative to the current directory.
 
 Exit status 0 on success; 2 for a bad config or an output folder it will not touch (one line on
 stderr, never a traceback), and with ``--strict`` for any warning (closed-loop checks, units,
-solver accuracy; nothing is written); 3 when ``fjgen tune`` cannot reach the requested gains or its
-law would fail the closed-loop checks, or when a ``fjgen simulate`` run leaves its bounds (a state
-that is not finite, or |q| reaching 10 x max(1 rad, |q_d|): one line on stderr after the summary);
-1 for an unexpected internal error or a failed --measure-target build (the compiler's own
-messages, one line each).
+solver accuracy, a step that does not fit the target's period; nothing is written); 3 when ``fjgen
+tune`` cannot reach the requested gains or its law would fail the closed-loop checks, or when a
+``fjgen simulate`` run leaves its bounds (a state that is not finite, or |q| reaching 10 x max(1
+rad, |q_d|): one line on stderr after the summary); 1 for an unexpected internal error or a failed
+--measure-target build (the compiler's own messages, one line each).
 """
 
 from __future__ import annotations
@@ -33,13 +33,16 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
-from . import __version__, cache
-from .config import ConfigError, load_config
+from . import cache
+from ._version import __version__
+from .config import ConfigError
 from .design import Design, design
 from .emit import OutputError, check_output, generate_design, output_names
 from .loop import loop_warnings, unit_warnings
 from .progress import Progress
 from .solvers.analysis import ACCURACY_TARGET
+from .timing import timing_of
+from .tune import load_config
 
 #: First-move accuracy the fixed budget should reach (the solver issue's targets) [Nm].
 #: Condition number of H above which rounding the tables alone costs digits that matter.
@@ -83,7 +86,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--strict",
         action="store_true",
-        help="treat every warning (closed-loop checks, units, solver accuracy) as an error: exit 2, "
+        help="treat every warning (closed-loop checks, units, solver accuracy, a step that does not fit "
+        "its share of the period on the target) as an error: exit 2, "
         "nothing written",
     )
     p.add_argument(
@@ -117,7 +121,8 @@ def _check_writable_file(option: str, path: str | None) -> None:
 
 def design_warnings(des: Design) -> list[str]:
     """Consequences of a numerically poor design, one line each; then the closed-loop checks of
-    the unconstrained law (:func:`fjgen.loop.loop_warnings`)."""
+    the unconstrained law (:func:`fjgen.loop.loop_warnings`) and the real-time verdict on the
+    config's target (:func:`fjgen.timing.timing_of`)."""
     target = ACCURACY_TARGET[des.config.precision]
     out = []
     limit = CONDITION_LIMIT[des.config.precision]
@@ -142,7 +147,7 @@ def design_warnings(des: Design) -> list[str]:
                     else "; raise solver.iterations"
                 )
             )
-    return out + loop_warnings(des.config)
+    return out + loop_warnings(des.config) + timing_of(des).warnings()
 
 
 def _simulate_parser() -> argparse.ArgumentParser:
@@ -214,14 +219,14 @@ def simulate_main(argv: list[str]) -> int:
 def _prepare(cfg: Any, args: argparse.Namespace, progress: Progress) -> None:
     """Design (and for the C backend build) the controller of a simulation up front, so its
     long steps report progress; :func:`fjgen.sim.simulate` then finds both in this process."""
-    from .sweep import controller_config
+    from .studies.sweep import controller_config
 
     cc = controller_config(cfg, args.controller)
     design(cc or cfg, progress)
     if cc is not None:
-        from .cffi_build import build_controller
+        from .sim.build import build_with_loop
 
-        build_controller(cc, Path(args.workdir), progress=progress)
+        build_with_loop(cc, Path(args.workdir), progress=progress)
     progress.close()
 
 
@@ -623,7 +628,7 @@ def _tune_unreached(r: Any) -> str:
 
 
 def sweep_main(argv: list[str]) -> int:
-    from . import sweep
+    from .studies import sweep
 
     p = argparse.ArgumentParser(
         prog="fjgen sweep",

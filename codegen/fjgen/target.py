@@ -62,7 +62,7 @@ BOARDS: dict[str, Board] = {
 def cpu_of(cfg: Config | None = None, cpu: str | None = None) -> Cpu:
     """The cpu ``cpu`` names, else the one ``cfg``'s ``target.cpu`` names, else the default."""
     if cpu is None:
-        cpu = getattr(getattr(cfg, "target", None), "cpu", None) or DEFAULT_CPU
+        cpu = DEFAULT_CPU if cfg is None else cfg.target.cpu
     if cpu not in CPUS:
         raise ValueError(f"cpu {cpu!r} unknown; allowed: {', '.join(CPUS)}")
     return CPUS[cpu]
@@ -475,9 +475,10 @@ def _fw() -> Path:
 
 
 def _generate(cfg: Config, outdir: Path, force: bool = True) -> None:
-    from . import generate
+    from .design import design
+    from .emit import generate_design
 
-    generate(cfg, outdir, force=force)
+    generate_design(design(cfg), outdir, force=force)
 
 
 def _design(cfg: Config):  # noqa: ANN202 - the Design type
@@ -487,16 +488,14 @@ def _design(cfg: Config):  # noqa: ANN202 - the Design type
 
 
 def clock_and_cpi(cfg: Config | None, cpu: str | None = None) -> tuple[float, float]:
-    """The clock [Hz] and cycles per instruction of the time estimate: the config's
-    ``target.clock_hz`` and ``target.cycles_per_instruction`` where it sets them and names this
-    cpu, else :data:`fjgen.cpus.DEFAULT_CLOCK_HZ` and the cpu's own figure."""
+    """The clock [Hz] and cycles per instruction of the time estimate on ``cpu`` (default: the
+    config's ``target.cpu``): the config's ``target.clock_hz``, and its
+    ``target.cycles_per_instruction`` where its target is this cpu, else the cpu's own figure."""
     c = cpu_of(cfg, cpu)
-    tgt = getattr(cfg, "target", None)
-    if tgt is None or getattr(tgt, "cpu", c.name) != c.name:
+    if cfg is None:
         return DEFAULT_CLOCK_HZ, c.cycles_per_instruction
-    clock = getattr(tgt, "clock_hz", None) or DEFAULT_CLOCK_HZ
-    cpi = getattr(tgt, "cycles_per_instruction", None) or c.cycles_per_instruction
-    return float(clock), float(cpi)
+    tgt = cfg.target
+    return tgt.clock_hz, tgt.cycles_per_instruction if tgt.cpu == c.name else c.cycles_per_instruction
 
 
 def add_to_report(cfg: Config, outdir: Path, workdir: Path, cpu: str | None = None) -> TargetResult:

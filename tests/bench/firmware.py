@@ -23,7 +23,7 @@ import copy
 import math
 import shutil
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -32,11 +32,15 @@ import yaml
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "codegen"))
+sys.path.insert(0, str(ROOT / "tests" / "bench"))  # benchmarks.py, the BENCHMARKS.md writers' helpers
+
+from benchmarks import example_config, update_section  # noqa: E402
 
 import fjgen  # noqa: E402
-from fjgen.benchmarks import example_config, update_section  # noqa: E402
+from fjgen.config import TargetSettings  # noqa: E402
 from fjgen.cpus import CPUS  # noqa: E402
 from fjgen.solvers import analysis, cost, instances, twin  # noqa: E402
+from fjgen.studies import instances as loop_instances  # noqa: E402
 from fjgen.target import (  # noqa: E402
     CFLAGS,
     ICOUNT_SHIFT,
@@ -47,6 +51,7 @@ from fjgen.target import (  # noqa: E402
     clock_and_cpi,
     missing_tools,
 )
+from fjgen.timing import timing_of  # noqa: E402
 
 #: The configs ``make firmware`` runs (NAME:METHOD[:BUDGET] and @PRECISION: see example_config).
 CONFIGS = [
@@ -71,25 +76,21 @@ def cpus_for(cfg: fjgen.Config, cpus: list[str]) -> list[str]:
     return [c for c in cpus if cfg.precision == "float" or CPUS[c].double_fpu or c == "cortex-m4f"]
 
 
+def on_cpu(cfg: fjgen.Config, cpu: str) -> fjgen.Config:
+    """``cfg`` with ``target.cpu`` set to ``cpu`` (its clock and share kept; the cpu's own cycles
+    per instruction unless the config sets them for this cpu). The design does not depend on the
+    target, so this costs no new design."""
+    t = cfg.target
+    cpi = t.cycles_per_instruction if t.cpu == cpu else CPUS[cpu].cycles_per_instruction
+    return replace(cfg, target=TargetSettings(cpu, t.clock_hz, t.period_share, cpi))
+
+
 def certified_bound(cfg: fjgen.Config, cpu: str) -> int | None:
-    """Instructions no step of ``cfg`` exceeds on ``cpu`` (every joint's certified figure summed),
-    or None where the cpu has no model for the precision: per joint the Cortex-M4F figure the
-    report states (the explicit law's certificate, an iterative kind's bound at its budget, both
-    with the model's margin) times the cpu's measured ``model_scale``, rounded up (at least
-    :func:`fjgen.solvers.cost.certified_on` of the joint's estimate)."""
-    scale = CPUS[cpu].model_scale.get(cfg.precision)
-    if scale is None:
-        return None
-    hundredths = round(scale * 100)
-    total = 0
-    for jd in fjgen.design(cfg).joints:
-        m4 = (
-            jd.solver.explicit.certified_m4_instructions
-            if jd.solver.method == "explicit"
-            else jd.solver.bound_estimate
-        )
-        total += -(-m4 * hundredths // 100)
-    return total
+    """Instructions no step of ``cfg`` exceeds on ``cpu``, as report.json's ``timing`` states them
+    for the config on that cpu (:func:`fjgen.timing.timing_of`: every joint's certified
+    Cortex-M4F figure carried to the cpu by its measured scale), or None where the cpu has no
+    model for the precision."""
+    return timing_of(fjgen.design(on_cpu(cfg, cpu))).instructions
 
 
 def model_rows(des, top: int) -> tuple[np.ndarray, np.ndarray]:
@@ -239,7 +240,7 @@ def instance_inputs(cfg: fjgen.Config) -> tuple[np.ndarray, str]:
         # with state bounds the closed loop runs the generated C (its QPs solved exactly by
         # qpOASES per tick would take minutes); the constrained ticks are kept as before
         bounded = des.joints[0].config.mpc.constraints is not None
-        loop = instances.closed_loop_inputs(des, backend="c" if bounded else "exact")
+        loop = loop_instances.closed_loop_inputs(des, backend="c" if bounded else "exact")
         loop = loop[instances.first_move_errors(des, 0, loop).constrained]
         loop = loop[:: max(1, len(loop) // 600)]
         parts.append(loop)
@@ -371,10 +372,11 @@ def run_examples(names: list[str], cpus: list[str], workdir: Path) -> tuple[bool
         cfg = example_config(ROOT / "examples", name)
         inputs, text = instance_inputs(cfg)
         for cpu in cpus_for(cfg, cpus):
-            r = build_and_run_target(cfg, workdir / cpu / cfg.name, instances=inputs, cpu=cpu)
+            there = on_cpu(cfg, cpu)
+            r = build_and_run_target(there, workdir / cpu / cfg.name, instances=inputs, cpu=cpu)
             bound = certified_bound(cfg, cpu)
             top = max(r.instr_max, (r.instances or {}).get("instr_max", 0))
-            replays.append(Replay(cfg, text, r, bound))
+            replays.append(Replay(there, text, r, bound))
             print(
                 f"firmware {name} on {cpu}: {'PASS' if r.passed else 'FAIL'}; instructions per step "
                 f"{r.instr_min}/{r.instr_median}/{r.instr_max}; instances max "
