@@ -18,8 +18,8 @@ from benchmarks import MEASURED, output_hashes  # noqa: E402
 #: The command that rewrites each section (from the repository root, after `make generate`).
 RERUN = {
     "fuzz": ".venv/bin/python tests/fuzz/run_fuzz.py --benchmarks BENCHMARKS.md  (make fuzz)",
-    "firmware": ".venv/bin/python firmware_sim/run.py --sweep --benchmarks BENCHMARKS.md  (make firmware)",
-    "firmware-state": ".venv/bin/python firmware_sim/run.py --sweep --benchmarks BENCHMARKS.md",
+    "firmware": "make firmware",
+    "firmware-state": ".venv/bin/python tests/bench/firmware.py --sweep --benchmarks BENCHMARKS.md",
     "bench": ".venv/bin/python tests/bench/run_bench.py --benchmarks BENCHMARKS.md",
     "sim-speed": ".venv/bin/python tests/bench/sim_speed.py --benchmarks BENCHMARKS.md",
     "solvers": ".venv/bin/python tests/bench/solvers.py --benchmarks BENCHMARKS.md",
