@@ -12,6 +12,9 @@ mpc:
   r: 1.0e-3
 solver:                     # kind, selection rule and budget chosen offline (see report.md)
   method: auto
+target:                     # double precision wants an FPU that does it: the Cortex-M7's (STM32F7 class)
+  cpu: cortex-m7
+  clock_hz: 216.0e6
 joints:
   - name: j1
     motor_inertia: 1.6
