@@ -75,7 +75,11 @@ typedef struct {
  * @param[in]     x_d      desired state (tau_d, tau_d')
  * @param[in]     lo,hi    bounds on every move, lo <= hi
  * @param[in,out] u        n_moves reals: start point in, solution out
- * @param[out]    scratch  FJ_SCRATCH_LEN(n_moves) reals (FJ_SCRATCH_LEN_AS for the active set)
+ * @param[out]    scratch  reals as the joint's kind needs: FJ_SCRATCH_LEN(n_moves) for the fast
+ *                         gradient, FJ_SCRATCH_LEN_AS(n_moves) for the active set and the explicit
+ *                         law (whose solve_qp runs it), FJ_SCRATCH_LEN_SC(n_moves, sc_count) for a
+ *                         joint with state rows; the generated header gives each joint's length
+ *                         (PREFIX_<JOINT>_SCRATCH_LEN)
  * @param[out]    iterations  iterations used
  * @return FJ_STATUS_UNCONSTRAINED or FJ_STATUS_CONSTRAINED
  */
@@ -117,7 +121,9 @@ int FJ_NAME(fj_mpc_solve_cold)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2],
  * @param[in]     jt        joint descriptor
  * @param[in,out] u_warm    n_moves reals of warm-start state (zero after fj_mpc_reset)
  * @param[in,out] dob       FJ_DOB_STATE_LEN reals of observer state; NULL (or dob_gain 0): no observer
- * @param[out]    scratch   FJ_SCRATCH_LEN(n_moves) reals (FJ_SCRATCH_LEN_AS for the active set)
+ * @param[out]    scratch   reals as fj_mpc_solve needs them (FJ_SCRATCH_LEN, _AS or _SC by kind;
+ *                          PREFIX_<JOINT>_SCRATCH_LEN of the generated header); unused by the
+ *                          explicit law's step
  * @param[in]     x         measured (tau, tau')
  * @param[in]     x_d       desired (tau_d, tau_d'); tau_d' ignored when !uses_tau_d_dot
  * @param[in]     a_q_hat   disturbance estimate of the pre-compensation, tau_m = u - a

@@ -688,8 +688,9 @@ static void FJ_NAME(fj_sc_kmv)(const FJ_REAL *sm, int ld, int k, const FJ_REAL *
  * gradient g = G puts the free variables back on the working set's equality-constrained optimum
  * (not in phase 2, whose multipliers are of the order of w). *relaxed: 1 when phase 2 ended with
  * sigma > 0.
- * scratch from 4 m on: Minv, W, S^-1 ((m+1)^2 each), xs, z, q, nv, rr, rb, lb, lr
- * (m+1 each), then one flag per constraint (2 m + 1 + 2 rows). Returns the number of changes. */
+ * scratch (FJ_SCRATCH_LEN_SC reals) from 4 m on: Minv, W, S^-1 ((m+1)^2 each), xs, z, q, nv, rr,
+ * rb, lb, lr (m+1 each), then one flag per constraint (2 m + 1 + 2 rows). Returns the number of
+ * changes. */
 static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL *x, FJ_REAL lo, FJ_REAL hi,
                                  FJ_REAL *u, const FJ_REAL *g, FJ_REAL *scratch, int *relaxed)
 {
@@ -698,18 +699,21 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL *x, 
     const int ncon = (2 * m) + 1 + (2 * jt->sc_count);
     const FJ_REAL zero = (FJ_REAL)0;
     const FJ_REAL one = (FJ_REAL)1;
-    FJ_REAL *mi = &scratch[4 * m];
+    /* the carve FJ_SCRATCH_LEN_SC counts: FJ_SCRATCH_LEN(m), FJ_SC_SCRATCH_BLOCKS blocks,
+     * FJ_SC_SCRATCH_VECTORS vectors numbered 0 .. 7, FJ_SC_SCRATCH_FLAGS(m, sc_count) flags */
+    FJ_REAL *mi = &scratch[FJ_SCRATCH_LEN(m)];
     FJ_REAL *wm = &mi[n1 * n1];
     FJ_REAL *sm = &wm[n1 * n1];
-    FJ_REAL *xs = &sm[n1 * n1];
-    FJ_REAL *z = &xs[n1];
-    FJ_REAL *q = &z[n1];
-    FJ_REAL *nv = &q[n1];
-    FJ_REAL *rr = &nv[n1]; /* rates of the active rows' multipliers */
-    FJ_REAL *rb = &rr[n1]; /* rates of the active bounds' multipliers */
-    FJ_REAL *lb = &rb[n1]; /* multipliers of the active bounds */
-    FJ_REAL *lr = &lb[n1]; /* multipliers of the active rows */
-    FJ_REAL *act = &lr[n1]; /* 1: constraint c is in the working set */
+    FJ_REAL *vec = &mi[FJ_SC_SCRATCH_BLOCKS * n1 * n1];
+    FJ_REAL *xs = &vec[0 * n1];
+    FJ_REAL *z = &vec[1 * n1];
+    FJ_REAL *q = &vec[2 * n1];
+    FJ_REAL *nv = &vec[3 * n1];
+    FJ_REAL *rr = &vec[4 * n1]; /* rates of the active rows' multipliers */
+    FJ_REAL *rb = &vec[5 * n1]; /* rates of the active bounds' multipliers */
+    FJ_REAL *lb = &vec[6 * n1]; /* multipliers of the active bounds */
+    FJ_REAL *lr = &vec[7 * n1]; /* multipliers of the active rows */
+    FJ_REAL *act = &vec[FJ_SC_SCRATCH_VECTORS * n1]; /* 1: constraint c is in the working set */
     unsigned char fidx[FJ_MAX_MOVES + 1]; /* free variables, in Minv order */
     unsigned char bcon[FJ_MAX_MOVES + 1]; /* active bounds (constraint numbers) */
     int rcon[FJ_MAX_MOVES + 1];           /* active rows (constraint numbers), in W's column order */

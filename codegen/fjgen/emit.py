@@ -442,6 +442,8 @@ def _template_context(design: Design) -> dict[str, Any]:
                     for k in ("weight", "rho2", "inv_rho2", "rtol")
                 },
                 "state": _state_summary(jd),
+                "scratch_len": jd.tables.scratch_len,
+                "scratch_macro": jd.tables.scratch_macro,
                 "safety": jd.config.safety,
                 "fallback_text": fallback_text(jd.config.safety, cfg.control_period),
                 "closed_loop": loops[idx].table(),

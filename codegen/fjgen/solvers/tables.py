@@ -131,11 +131,25 @@ class SolverTables:
 
     @property
     def scratch_len(self) -> int:
-        """Reals of scratch the C solve needs (FJ_SCRATCH_LEN / FJ_SCRATCH_LEN_AS)."""
+        """Reals of scratch the C solve needs, what :attr:`scratch_macro` of fj_mpc.h gives.
+
+        Fast gradient ``4 M``; box active set (also the explicit law's solve_qp) ``4 M + M^2 + 4 M``
+        (minv, uf, w, y, lam); with ``s`` state rows ``4 M + 3 (M+1)^2 + 8 (M+1) + 2 M + 1 + 2 s``
+        (Minv, W, S^-1; xs, z, q, nv, rr, rb, lb, lr; one flag per constraint), the carve of
+        fj_state_das.
+        """
         m = self.hs.shape[0]
         if self.sc_count:
             return 4 * m + 3 * (m + 1) ** 2 + 8 * (m + 1) + 2 * m + 1 + 2 * self.sc_count
         return 4 * m if self.method == "fast_gradient" else 8 * m + m * m
+
+    @property
+    def scratch_macro(self) -> str:
+        """The runtime macro (fj_mpc.h) that sizes this joint's scratch, with its arguments."""
+        m = self.hs.shape[0]
+        if self.sc_count:
+            return f"FJ_SCRATCH_LEN_SC({m}, {self.sc_count})"
+        return f"FJ_SCRATCH_LEN({m})" if self.method == "fast_gradient" else f"FJ_SCRATCH_LEN_AS({m})"
 
     @property
     def sc_count(self) -> int:
