@@ -13,4 +13,11 @@
  * no macro tells: 2^24 + 1 is a double but no float, so the array size is -1 exactly then. */
 typedef char fj_mpc_error_fsingle_precision_constant_rounds_double_constants[((long)16777217.0 == 16777217L) ? 1 : -1];
 #endif
-#include "fj_mpc_impl.inc"
+/* the runtime by kind, each file compiled when its FJ_WITH_* of fj_mpc_kinds.h is 1; fj_base.inc
+ * first, fj_step.inc (the entry points) last */
+#include "fj_base.inc"
+#include "fj_explicit.inc"
+#include "fj_das.inc"
+#include "fj_das_rows.inc"
+#include "fj_fgm.inc"
+#include "fj_step.inc"

@@ -167,7 +167,7 @@ def test_location_from_environment(tmp_path, monkeypatch):
 
 def test_code_digest_covers_templates_and_runtime():
     names = {p.name for p in cache._package_files()}
-    assert {"design.py", "cache.py", "source.c.j2", "fj_mpc_impl.inc", "fjsim.c"} <= names
+    assert {"design.py", "cache.py", "source.c.j2", "fj_das_rows.inc", "fjsim.c"} <= names
 
 
 SIM_SCRIPT = """

@@ -28,6 +28,7 @@ from conftest import ROOT, example_dict, require_tool
 
 import fjgen
 from fjgen.design import Design
+from fjgen.resources import runtime_source
 from fjgen.target import ARM_CC, CPU_FLAGS, QEMU
 from fjgen.vectors import TOLERANCE, hostile_inputs, replay
 
@@ -146,7 +147,7 @@ def _build_and_run(ex: Example, compiler: str, build: str, workdir: Path, extra:
         return _CACHE[key]
     mode = BUILDS[build]
     prefix = ex.design.config.name
-    runtime = "fj_mpc_f32.c" if ex.design.config.precision == "float" else "fj_mpc_f64.c"
+    runtime = runtime_source(ex.design.config.precision)
     sources = [
         ex.src / f"{prefix}.c",
         ex.src / runtime,
@@ -364,7 +365,7 @@ def _with_arithmetic_checks(src: Path, dst: Path) -> None:
     """A copy of a generated folder whose runtime tests finiteness the way it did before issue 12
     (v - v is NaN exactly for NaN and infinities), which -ffast-math folds away."""
     shutil.copytree(src, dst)
-    impl = dst / "fj_mpc_impl.inc"
+    impl = dst / "fj_base.inc"
     text = impl.read_text()
     pattern = re.compile(r"(static int FJ_NAME\(fj_finite\)\(FJ_REAL v\)\n\{\n).*?(\n\})", re.S)
     text, count = pattern.subn(r"\1    const FJ_REAL d = v - v;\n    return (d == d) ? 1 : 0;\2", text)
@@ -412,7 +413,7 @@ def _fused(objdump: str, path: Path) -> int:
         ("arm", ("-std=gnu11", "-O3", "-ffp-contract=fast"), 0),
     ],
 )
-@pytest.mark.parametrize("runtime", ["fj_mpc_f32.c", "fj_mpc_f64.c"])
+@pytest.mark.parametrize("runtime", [runtime_source("float"), runtime_source("double")])
 def test_no_fused_multiply_add(tmp_path, compiler, flags, fused, runtime):
     """The runtime's pragmas keep contraction out of its code in GNU C modes on FMA hardware
     (without them gcc fuses 25 multiply-adds of the float runtime for the Cortex-M4F)."""

@@ -12,6 +12,8 @@ from pathlib import Path
 import pytest
 from conftest import ROOT, missing_system_tool, require_tool
 
+from fjgen.resources import runtime_files
+
 spec = importlib.util.spec_from_file_location("run_fuzz", ROOT / "tests" / "fuzz" / "run_fuzz.py")
 run_fuzz = importlib.util.module_from_spec(spec)
 sys.modules["run_fuzz"] = run_fuzz
@@ -76,11 +78,16 @@ def test_coverage_agrees_with_llvm_cov_summary(tmp_path, fuzz_ok):
     exe = target.exe.parent / "fuzz_step_cov"
     sources = sorted(str(p) for p in target.src.iterdir() if p.suffix in run_fuzz.SOURCE_SUFFIXES)
     summary = run_fuzz.line_summary(exe, target.exe.parent / "cov.profdata", sources)
-    assert set(counts) == {"fj_mpc_impl.inc", "testbed.c", "testbed_selftest.c"}
+    # the testbed steps with the explicit law and runs the box active set for solve_qp: those
+    # kinds' files, the shared helpers and the step hold code in its build, the others none
+    runtime = {"fj_base.inc", "fj_explicit.inc", "fj_das.inc", "fj_step.inc"}
+    assert set(counts) == runtime | {"testbed.c", "testbed_selftest.c"}
+    assert runtime <= set(runtime_files())
     for fname, lines in counts.items():
         assert (sum(1 for c in lines.values() if c > 0), len(lines)) == summary[fname], fname
     # the fuzzer reaches most of the runtime within seconds; the solve_qp entry is driven too
-    covered, total = summary["fj_mpc_impl.inc"]
+    covered = sum(summary[f][0] for f in runtime)
+    total = sum(summary[f][1] for f in runtime)
     assert covered > 0.5 * total
     assert summary["testbed.c"][0] == summary["testbed.c"][1]
 

@@ -21,6 +21,7 @@ from conftest import EXAMPLES, require_tool
 
 import fjgen
 from fjgen.emit import generate_design
+from fjgen.resources import runtime_source
 
 NAMES = sorted(p.stem for p in EXAMPLES.glob("*.yaml"))
 
@@ -208,7 +209,7 @@ def test_buffers_sized_by_the_public_macros(tmp_path, name):
     generate_design(design, gen)
     prog = tmp_path / "sizes.c"
     prog.write_text(_harness(gen, design))
-    runtime = gen / ("fj_mpc_f32.c" if design.config.precision == "float" else "fj_mpc_f64.c")
+    runtime = gen / runtime_source(design.config.precision)
     exe = tmp_path / "sizes"
     cmd = [
         cc,

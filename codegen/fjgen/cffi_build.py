@@ -28,7 +28,8 @@ import numpy as np
 from . import cache
 from .config import Config
 from .design import Design, ProgressFn, controller_part, design
-from .emit import RUNTIME_SOURCE, render, write_files
+from .emit import render, write_files
+from .resources import runtime_source
 
 #: Flags for the host build: ISO C (no FMA contraction, so the numpy twin matches bit for bit).
 HOST_CFLAGS = ("-std=c99", "-O2", "-ffp-contract=off")
@@ -360,7 +361,7 @@ def _compile(
         libraries=["m"],
         sources=[
             str(srcdir / f"{prefix}.c"),
-            str(srcdir / RUNTIME_SOURCE[config.precision]),
+            str(srcdir / runtime_source(config.precision)),
             str(srcdir / f"{prefix}_selftest.c"),
         ],
         include_dirs=[str(srcdir), str(SIM_DIR)],

@@ -24,14 +24,11 @@ from . import __version__
 from .config import Config, SafetySettings
 from .design import Design, JointDesign
 from .loop import analyse
-from .resources import resource_dir
+from .resources import resource_dir, runtime_files, runtime_headers, runtime_source
 from .solvers.analysis import ACCURACY_TARGET
 from .solvers.cost import MODEL_MARGIN_PERCENT, multiply_adds
 from .vectors import TOLERANCE, c_bits, c_hex, make_vectors
 
-#: Runtime files copied next to the generated code, per precision.
-RUNTIME_COMMON = ("fj_mpc.h", "fj_mpc_decl.inc", "fj_mpc_impl.inc")
-RUNTIME_SOURCE = {"float": "fj_mpc_f32.c", "double": "fj_mpc_f64.c"}
 #: Lists what fjgen wrote, so a later run knows which files it may replace.
 MANIFEST = ".fjgen-manifest"
 
@@ -451,7 +448,7 @@ def _template_context(design: Design) -> dict[str, Any]:
             }
         )
     suffix = "f32" if cfg.precision == "float" else "f64"
-    runtime = list(RUNTIME_COMMON) + [RUNTIME_SOURCE[cfg.precision]]
+    runtime = list(runtime_files(cfg.precision))
     vec = make_vectors(design)
 
     def hexes(a: np.ndarray) -> Any:
@@ -478,8 +475,8 @@ def _template_context(design: Design) -> dict[str, Any]:
         "input_fields": design.input_fields,
         "dt": c_real(cfg.control_period, cfg.precision),
         "status_codes": STATUS_CODES,
-        "sources": [f"{prefix}.c", RUNTIME_SOURCE[cfg.precision], f"{prefix}_selftest.c"],
-        "headers": [f"{prefix}.h", f"{prefix}_vectors.h", "fj_mpc_kinds.h"] + list(RUNTIME_COMMON),
+        "sources": [f"{prefix}.c", runtime_source(cfg.precision), f"{prefix}_selftest.c"],
+        "headers": [f"{prefix}.h", f"{prefix}_vectors.h", "fj_mpc_kinds.h"] + list(runtime_headers()),
         "vectors": vec,
         "vec_in": hexes(vec.inputs),
         "vec_tau_m": hexes(vec.tau_m),
@@ -573,7 +570,7 @@ def _owned_files(outdir: Path) -> set[str] | None:
 def output_names(config: Config) -> list[str]:
     """The names of the files :func:`render` writes for ``config`` (without rendering it)."""
     names = [target.format(prefix=config.name) for _, target in TEMPLATES] + ["report.json"]
-    return names + list(RUNTIME_COMMON) + [RUNTIME_SOURCE[config.precision]]
+    return names + list(runtime_files(config.precision))
 
 
 def foreign_entries(outdir: Path) -> list[str]:

@@ -21,7 +21,7 @@ import numpy as np
 
 from .config import Config
 from .emit import report_data
-from .resources import resource_dir
+from .resources import resource_dir, runtime_source
 
 ARM_CC = "arm-none-eabi-gcc"
 ARM_SIZE = "arm-none-eabi-size"
@@ -229,7 +229,7 @@ def build_and_run_target(
     objdir = workdir / "obj"
     objdir.mkdir(parents=True, exist_ok=True)
     prefix = cfg.name
-    controller = [gen / f"{prefix}.c", gen / ("fj_mpc_f32.c" if cfg.precision == "float" else "fj_mpc_f64.c")]
+    controller = [gen / f"{prefix}.c", gen / runtime_source(cfg.precision)]
     objs = []
     for src in controller + [gen / f"{prefix}_selftest.c"]:
         obj = objdir / (src.stem + ".o")
@@ -379,7 +379,7 @@ def build_and_run_host(cfg: Config, workdir: Path, compiler: str) -> tuple[bool,
     prefix = cfg.name
     sources = [
         gen / f"{prefix}.c",
-        gen / ("fj_mpc_f32.c" if cfg.precision == "float" else "fj_mpc_f64.c"),
+        gen / runtime_source(cfg.precision),
         gen / f"{prefix}_selftest.c",
         _fw() / "harness.c",
     ]

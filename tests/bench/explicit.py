@@ -23,6 +23,7 @@ sys.path.insert(0, str(ROOT / "codegen"))
 
 import fjgen  # noqa: E402
 from fjgen.benchmarks import machine, update_section  # noqa: E402
+from fjgen.resources import runtime_source  # noqa: E402
 from fjgen.solvers import explicit, instances, twin  # noqa: E402
 
 #: Configs of the comparison: the example made for the law, and the paper's M = N = 10 joints with
@@ -89,7 +90,7 @@ def step_ns(cfg: fjgen.Config, inputs: np.ndarray, work: Path, reps: int = 2000)
     gen = work / cfg.name
     fjgen.generate(cfg, gen, force=True)
     (gen / "bench_step.c").write_text(HARNESS.replace("PREFIX", cfg.name))
-    runtime = "fj_mpc_f32.c" if cfg.precision == "float" else "fj_mpc_f64.c"
+    runtime = runtime_source(cfg.precision)
     exe = gen / "bench_step"
     subprocess.run(
         [

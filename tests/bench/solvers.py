@@ -30,6 +30,7 @@ ROOT = HERE.parents[1]
 
 import fjgen  # noqa: E402
 from fjgen.benchmarks import machine, update_section  # noqa: E402
+from fjgen.resources import runtime_source  # noqa: E402
 from fjgen.solvers.reference import solve_box_qp  # noqa: E402
 
 HARNESS = r"""
@@ -101,7 +102,7 @@ def c_harness_ns(cfg, gen: Path, data: np.ndarray, reps: int) -> np.ndarray:
     src = gen / "bench_main.c"
     src.write_text(HARNESS.replace("PREFIX", prefix).replace("UPPER", prefix.upper()))
     exe = gen / "bench"
-    runtime = "fj_mpc_f32.c" if cfg.precision == "float" else "fj_mpc_f64.c"
+    runtime = runtime_source(cfg.precision)
     subprocess.run(
         [
             "gcc",

@@ -10,7 +10,7 @@ committed output in generated/; ``NAME:METHOD[:BUDGET]`` generates the example w
 (``fjgen.benchmarks.example_config``). The corpus each run leaves is then replayed once by a
 build instrumented for source coverage (clang ``-fprofile-instr-generate -fcoverage-mapping``,
 ``llvm-profdata merge``, ``llvm-cov show``), which gives the line coverage of the runtime copies
-(``fj_mpc_*``, the union over all configs) and of each config's generated sources.
+(``fjgen.resources.runtime_files``, the union over all configs) and of each config's generated sources.
 
 Exit status 1 when a target crashes, an invariant fails, or fewer than N steps ran in total.
 """
@@ -34,6 +34,7 @@ sys.path.insert(0, str(ROOT / "codegen"))
 
 import fjgen  # noqa: E402
 from fjgen.benchmarks import example_config, machine, update_section  # noqa: E402
+from fjgen.resources import runtime_files  # noqa: E402
 
 #: The examples (their committed output) and a fast gradient variant of two of them: with the
 #: examples' own choices (active set, explicit law with its active-set solve_qp) every kind runs.
@@ -243,7 +244,7 @@ def parse_show(text: str, single: str | None = None) -> dict[str, dict[int, int]
 
 
 def _runtime_file(fname: str) -> bool:
-    return fname.startswith("fj_mpc")
+    return fname in runtime_files()
 
 
 def summarize(
@@ -348,7 +349,7 @@ def main() -> int:
                 "|---|---|---|---|---|---|---|",
                 *rows,
                 "",
-                "Line coverage of the runtime copies (`fj_mpc_*`, from runtime_c/), union over the configs "
+                "Line coverage of the runtime copies (the files of runtime_c/), union over the configs "
                 "above (the fuzz corpus replayed once by a build with `-fprofile-instr-generate "
                 "-fcoverage-mapping`, `llvm-profdata merge`, `llvm-cov show`; lines as llvm-cov counts "
                 "them, so headers without functions have none, and a line counts when some config "

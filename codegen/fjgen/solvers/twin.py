@@ -324,6 +324,44 @@ def _lower_mirrored(a: np.ndarray) -> np.ndarray:
     return np.tril(a) + np.tril(a, -1).T
 
 
+def _das_pick(
+    t: SolverTables, uf: np.ndarray, minv: np.ndarray, lo: Any, hi: Any, tol: Any
+) -> tuple[int, Any]:
+    """``fj_das_pick``: the free move (position in F, -1: none) whose bound the box active set adds
+    next and its side (+1 upper, -1 lower): the largest dual gain violation^2 / minv_pp (the first
+    of equal ones) with ``t.selection``, else the largest violation, from the largest and the
+    smallest free move (the upper bound wins a tie)."""
+    f = t.dtype.type
+    zero = f(0)
+    nf = len(uf)
+    kp = -1
+    s = zero
+    if t.selection:
+        over = uf - hi
+        under = lo - uf
+        viol = np.where(over > under, over, under)
+        score = (viol * viol) / np.diagonal(minv)[:nf]
+        best = zero
+        for cand in np.flatnonzero(viol > tol):
+            if kp < 0 or score[cand] > best:
+                best, kp = score[cand], int(cand)
+                s = f(1) if over[cand] > under[cand] else f(-1)
+    elif nf:
+        kmax = kmin = 0
+        for a in range(1, nf):
+            if uf[a] > uf[kmax]:
+                kmax = a
+            if uf[a] < uf[kmin]:
+                kmin = a
+        over_m = uf[kmax] - hi
+        under_m = lo - uf[kmin]
+        if over_m > tol and not under_m > over_m:
+            kp, s = kmax, f(1)
+        elif under_m > tol:
+            kp, s = kmin, f(-1)
+    return kp, s
+
+
 def box_das(
     t: SolverTables,
     lo: Any,
@@ -374,34 +412,7 @@ def box_das(
             start = changes
             searching = True
             while searching and changes < t.iterations:
-                nf = len(fidx)
-                fi = np.array(fidx, dtype=int)
-                uf = u[fi]
-                kp: int = -1
-                s = zero
-                if t.selection:  # largest dual gain: violation^2 / minv_pp, first of equal ones
-                    over = uf - hi
-                    under = lo - uf
-                    viol = np.where(over > under, over, under)
-                    score = (viol * viol) / np.diagonal(minv)[:nf]
-                    best = zero
-                    for cand in np.flatnonzero(viol > tol):
-                        if kp < 0 or score[cand] > best:
-                            best, kp = score[cand], int(cand)
-                            s = f(1) if over[cand] > under[cand] else f(-1)
-                elif nf:  # largest violation, from the largest and the smallest free move
-                    kmax = kmin = 0
-                    for a in range(1, nf):
-                        if uf[a] > uf[kmax]:
-                            kmax = a
-                        if uf[a] < uf[kmin]:
-                            kmin = a
-                    over_m = uf[kmax] - hi
-                    under_m = lo - uf[kmin]
-                    if over_m > tol and not under_m > over_m:
-                        kp, s = kmax, f(1)
-                    elif under_m > tol:
-                        kp, s = kmin, f(-1)
+                kp, s = _das_pick(t, u[np.array(fidx, dtype=int)], minv, lo, hi, tol)
                 if kp < 0:
                     break
                 lam_p = zero
@@ -535,6 +546,406 @@ def _sc_kmv(sm: list[list[Any]], k: int, v: list[Any], zero: Any) -> list[Any]:
     return out
 
 
+class _StateDas:
+    """The working set of :func:`state_das` and its phases, one method each as in the C code
+    (``fj_sc_work`` and the ``fj_sc_*`` functions of fj_das_rows.inc)."""
+
+    def __init__(self, t: SolverTables, lo: Any, hi: Any, x: np.ndarray, g: np.ndarray, log: Any):
+        assert t.hinv is not None and t.tol is not None and t.sc_rows is not None and t.sc_data is not None
+        self.t = t
+        self.f = t.dtype.type
+        self.zero = self.f(0)
+        self.one = self.f(1)
+        self.m = t.hinv.shape[0]
+        self.nr = t.sc_rows.shape[0]
+        self.lo = self.f(lo)
+        self.hi = self.f(hi)
+        self.tol = self.f(t.tol)
+        self.rtol = self.f(t.sc_rtol)
+        self.rows = t.sc_rows
+        self.data = t.sc_data
+        self.x = x
+        self.g = g
+        self.log = log
+        self.off = [state_offset(t, x, k) for k in range(self.nr)]
+        self.phase = 1
+        self.xs: list[Any] = []
+        self.mi: list[list[Any]] = []
+        self.wm: list[list[Any]] = []
+        self.sm: list[list[Any]] = []
+        self.fidx: list[int] = []
+        self.bcon: list[int] = []
+        self.lb: list[Any] = []
+        self.rcon: list[int] = []
+        self.lr: list[Any] = []
+        self.active: set[int] = set()
+
+    def row_infeasible(self) -> bool:
+        """``fj_sc_row_infeasible`` over the rows: one row alone out of reach of the box."""
+        m, rows, lo, hi, zero = self.m, self.rows, self.lo, self.hi, self.zero
+        self.log(("pre", m, 0, self.nr))
+        for k in range(self.nr):
+            vmin = rows[k, 0] * lo if rows[k, 0] >= zero else rows[k, 0] * hi
+            vmax = rows[k, 0] * hi if rows[k, 0] >= zero else rows[k, 0] * lo
+            for b in range(1, m):
+                vmin = vmin + (rows[k, b] * lo if rows[k, b] >= zero else rows[k, b] * hi)
+                vmax = vmax + (rows[k, b] * hi if rows[k, b] >= zero else rows[k, b] * lo)
+            vmin = vmin + self.off[k]
+            vmax = vmax + self.off[k]
+            if self.data[k, 3] - vmin < -self.tol or vmax - self.data[k, 2] < -self.tol:
+                return True
+        return False
+
+    def start(self, u_star: np.ndarray) -> None:
+        """``fj_sc_start``: an empty working set from ``u_star``; sigma joins in phase 2."""
+        t, m, f, zero = self.t, self.m, self.f, self.zero
+        assert t.hinv is not None
+        n = m if self.phase == 1 else m + 1
+        self.log(("init", n, 0, 0))
+        self.xs = [f(v) for v in u_star] + ([-(t.sc_weight / t.sc_rho2)] if self.phase == 2 else [])
+        self.mi = [[zero] * (m + 1) for _ in range(m + 1)]
+        for a in range(n):
+            for b in range(a + 1):
+                self.mi[a][b] = f(t.hinv[a, b]) if a < m else zero
+        if self.phase == 2:
+            self.mi[m][m] = f(t.sc_inv_rho2)
+        self.wm = [[zero] * (m + 1) for _ in range(m + 1)]
+        self.sm = [[zero] * (m + 1) for _ in range(m + 1)]
+        self.fidx = list(range(n))
+        self.bcon, self.lb, self.rcon, self.lr = [], [], [], []
+        self.active = set()
+
+    def slack(self, c: int) -> Any:
+        """``fj_sc_slack``: the slack of constraint ``c`` at the iterate."""
+        m, xs, data = self.m, self.xs, self.data
+        if c < 2 * m:
+            return (self.hi - xs[c >> 1]) if (c & 1) == 0 else (xs[c >> 1] - self.lo)
+        if c == 2 * m:
+            return xs[m]
+        k = (c - 2 * m - 1) >> 1
+        acc = state_pred(self.t, self.x, xs, k)
+        s = (data[k, 3] - acc) if ((c - 2 * m - 1) & 1) == 0 else (acc - data[k, 2])
+        if self.phase == 2:
+            s = s + data[k, 4] * xs[m]
+        return s
+
+    def pick(self) -> tuple[int, int]:
+        """``fj_sc_pick``: (constraint, position in F of a bound's variable), -1 when all hold."""
+        m, xs, data = self.m, self.xs, self.data
+        best = -self.tol
+        p = kp = -1
+        nf = len(self.fidx)
+        self.log(("bscan", nf, len(self.bcon), len(self.rcon)))
+        for a in range(nf):  # the bounds of the free variables (and sigma >= 0) first
+            i = self.fidx[a]
+            if i < m:
+                su = self.hi - xs[i]
+                sl = xs[i] - self.lo
+                if su < best:
+                    best, p, kp = su, 2 * i, a
+                if sl < best:
+                    best, p, kp = sl, 2 * i + 1, a
+            elif xs[m] < best:
+                best, p, kp = xs[m], 2 * m, a
+        if p < 0:  # the box holds: each row's prediction, both sides
+            evaluated = 0
+            for j in range(self.nr):
+                cu = 2 * m + 1 + 2 * j
+                if cu in self.active or cu + 1 in self.active:
+                    continue
+                evaluated += 1
+                acc = state_pred(self.t, self.x, xs, j)
+                su = data[j, 3] - acc
+                sl = acc - data[j, 2]
+                if self.phase == 2:
+                    su = su + data[j, 4] * xs[m]
+                    sl = sl + data[j, 4] * xs[m]
+                if su < best:
+                    best, p = su, cu
+                if sl < best:
+                    best, p = sl, cu + 1
+            self.log(("rscan", m if self.phase == 1 else m + 1, evaluated, 0))
+        return p, kp
+
+    def direction(self, p: int, kp: int) -> tuple[list[Any], list[Any], list[Any], list[Any], Any, Any]:
+        """``fj_sc_direction``: (nv, q, rr, z, delta, qn) of the step towards ``p``."""
+        t, m, f, zero, phase = self.t, self.m, self.f, self.zero, self.phase
+        mi, wm, fidx = self.mi, self.wm, self.fidx
+        assert t.hinv is not None
+        nf, nb, k = len(fidx), len(self.bcon), len(self.rcon)
+        if p <= 2 * m:
+            i = fidx[kp]
+            sg = _sc_normal(t, phase, p, i)
+            nv = [zero] * nf
+            q = [sg * (mi[kp][a] if kp >= a else mi[a][kp]) for a in range(nf)]
+            nv[kp] = sg
+            tv = [sg * wm[kp][j] for j in range(k)]
+            qn = f(t.hinv[i, i]) if i < m else f(t.sc_inv_rho2)
+            self.log(("dir_bound", nf, nb, k))
+        else:
+            kr = (p - 2 * m - 1) >> 1
+            nv = [_sc_normal(t, phase, p, fidx[a]) for a in range(nf)]
+            q = _sc_symv(mi, nf, nv, zero)
+            tv = []
+            for j in range(k):
+                acc = zero
+                for a in range(nf):
+                    acc = acc + wm[a][j] * nv[a]
+                tv.append(acc)
+            qn = self.data[kr, 5] if phase == 1 else self.data[kr, 6]
+            self.log(("dir_row", nf, nb, k))
+        rr = _sc_kmv(self.sm, k, tv, zero)
+        z = []
+        delta = zero
+        for a in range(nf):
+            acc = q[a]
+            for j in range(k):
+                acc = acc - wm[a][j] * rr[j]
+            z.append(acc)
+            delta = delta + nv[a] * acc
+        return nv, q, rr, z, delta, qn
+
+    def blocking(self, p: int, z: list[Any], rr: list[Any]) -> tuple[list[Any], int, Any]:
+        """``fj_sc_blocking``: (the bounds' rates, the first constraint to give way, its step)."""
+        t, m, zero, fidx = self.t, self.m, self.zero, self.fidx
+        nf, nb, k = len(fidx), len(self.bcon), len(self.rcon)
+        t1 = zero
+        blk = -1
+        rb = []
+        for b in range(nb):
+            c = self.bcon[b]
+            i = c >> 1 if c < 2 * m else m
+            acc = _sc_normal(t, self.phase, p, i) if p > 2 * m else zero
+            if i < m:
+                for a in range(nf):
+                    if fidx[a] < m:
+                        acc = acc - t.hs[i, fidx[a]] * z[a]
+            for j in range(k):
+                acc = acc - _sc_normal(t, self.phase, self.rcon[j], i) * rr[j]
+            rb.append(-acc if (c < 2 * m and (c & 1) == 0) else acc)
+            if rb[b] > zero:
+                ratio = self.lb[b] / rb[b]
+                if blk < 0 or ratio < t1:
+                    t1, blk = ratio, b
+        for j in range(k):
+            if rr[j] > zero:
+                ratio = self.lr[j] / rr[j]
+                if blk < 0 or ratio < t1:
+                    t1, blk = ratio, nb + j
+        return rb, blk, t1
+
+    def _rank1(self, rr: list[Any], delta: Any) -> list[Any]:
+        """``fj_sc_rank1``: S^-1 += rr (rr / delta)'; returns rr / delta."""
+        k = len(rr)
+        qd = [rr[j] / delta for j in range(k)]
+        for a in range(k):
+            for b in range(k):
+                self.sm[a][b] = self.sm[a][b] + rr[a] * qd[b]
+        return qd
+
+    def bound_joins(self, p: int, kp: int, rr: list[Any], delta: Any, lam_p: Any) -> None:
+        """``fj_sc_bound_joins``: variable ``fidx[kp]`` reaches its bound and leaves F."""
+        m, mi, wm, fidx = self.m, self.mi, self.wm, self.fidx
+        nf, k = len(fidx), len(self.rcon)
+        self.log(("add_bound", nf, len(self.bcon), k))
+        i = fidx[kp]
+        self._rank1(rr, delta)
+        w = [(mi[kp][a] if kp >= a else mi[a][kp]) for a in range(nf)]
+        d = w[kp]
+        c_ = [w[a] / d for a in range(nf)]
+        wk = [wm[kp][j] for j in range(k)]
+        ar = 0
+        for a in range(nf):
+            if a == kp:
+                continue
+            br = 0
+            for b in range(a + 1):
+                if b != kp:
+                    mi[ar][br] = mi[a][b] - c_[a] * w[b]
+                    br += 1
+            for j in range(k):
+                wm[ar][j] = wm[a][j] - c_[a] * wk[j]
+            ar += 1
+        del fidx[kp]
+        if p < 2 * m:
+            self.xs[i] = self.hi if (p & 1) == 0 else self.lo
+        else:
+            self.xs[m] = self.zero
+        self.bcon.append(p)
+        self.lb.append(lam_p)
+        self.active.add(p)
+
+    def row_joins(self, p: int, q: list[Any], rr: list[Any], delta: Any, lam_p: Any) -> None:
+        """``fj_sc_row_joins``: row ``p`` joins; its column of W is q, S^-1 is bordered."""
+        nf, k = len(self.fidx), len(self.rcon)
+        self.log(("add_row", nf, len(self.bcon), k))
+        for a in range(nf):
+            self.wm[a][k] = q[a]
+        qd = self._rank1(rr, delta)
+        for a in range(k):
+            self.sm[a][k] = -qd[a]
+            self.sm[k][a] = -qd[a]
+        self.sm[k][k] = self.one / delta
+        self.rcon.append(p)
+        self.lr.append(lam_p)
+        self.active.add(p)
+
+    def bound_leaves(self, blk: int) -> bool:
+        """``fj_sc_bound_leaves``: active bound ``blk`` gives way, its variable joins F
+        (bordering); False (nothing changed) when the bordered A_FF is numerically singular."""
+        t, m, zero, one = self.t, self.m, self.zero, self.one
+        mi, wm, sm, fidx = self.mi, self.wm, self.sm, self.fidx
+        nf, k = len(fidx), len(self.rcon)
+        self.log(("drop_bound", nf, len(self.bcon), k))
+        c = self.bcon[blk]
+        iq = c >> 1 if c < 2 * m else m
+        sig = _sc_hess(t, iq, iq)
+        w = [_sc_hess(t, iq, fidx[a]) for a in range(nf)]
+        y = _sc_symv(mi, nf, w, zero)
+        for a in range(nf):
+            sig = sig - w[a] * y[a]
+        if not sig > zero:
+            return False
+        v = []
+        for j in range(k):
+            acc = -_sc_normal(t, self.phase, self.rcon[j], iq)
+            for a in range(nf):
+                acc = acc + w[a] * wm[a][j]
+            v.append(acc / sig)
+        if k:  # S gains sig v v': Sherman-Morrison on S^-1
+            den = one
+            sv = _sc_kmv(sm, k, v, zero)
+            for j in range(k):
+                den = den + sig * (v[j] * sv[j])
+            cs = [(sig * sv[a]) / den for a in range(k)]
+            for a in range(k):
+                for b in range(k):
+                    sm[a][b] = sm[a][b] - cs[a] * sv[b]
+        cb = []
+        for a in range(nf):
+            cb.append(y[a] / sig)
+            for b in range(a + 1):
+                mi[a][b] = mi[a][b] + cb[a] * y[b]
+            for j in range(k):
+                wm[a][j] = wm[a][j] + y[a] * v[j]
+        for a in range(nf):
+            mi[nf][a] = -cb[a]
+        mi[nf][nf] = one / sig
+        for j in range(k):
+            wm[nf][j] = -v[j]
+        fidx.append(iq)
+        self.active.discard(c)
+        self.bcon[blk] = self.bcon[-1]
+        self.lb[blk] = self.lb[-1]
+        self.bcon.pop()
+        self.lb.pop()
+        return True
+
+    def row_leaves(self, jr: int) -> None:
+        """``fj_sc_row_leaves``: active row ``jr`` gives way; the last column of W takes its place."""
+        sm, wm = self.sm, self.wm
+        nf, k = len(self.fidx), len(self.rcon)
+        self.log(("drop_row", nf, len(self.bcon), k))
+        last = k - 1
+        sjj = sm[jr][jr]
+        self.active.discard(self.rcon[jr])
+        col = [sm[a][jr] for a in range(k)]
+        for a in range(k):
+            if a != jr:
+                for b in range(k):
+                    if b != jr:
+                        sm[a][b] = sm[a][b] - col[a] * (col[b] / sjj)
+        for b in range(k):
+            sm[jr][b] = sm[last][b]
+        for a in range(k):
+            sm[a][jr] = sm[a][last]
+        sm[jr][jr] = sm[last][last]
+        for a in range(nf):
+            wm[a][jr] = wm[a][last]
+        self.rcon[jr] = self.rcon[-1]
+        self.lr[jr] = self.lr[-1]
+        self.rcon.pop()
+        self.lr.pop()
+
+    def refine(self) -> None:
+        """``fj_sc_refine``: one step of iterative refinement from G: r = (A x + g)_F, s the rows'
+        slacks, mu = S^-1 (W' r - s), x_F += W mu - Minv r."""
+        t, m, zero, xs, wm, fidx = self.t, self.m, self.zero, self.xs, self.wm, self.fidx
+        nf, k = len(fidx), len(self.rcon)
+        self.log(("refine", nf, len(self.bcon), k))
+        r = []
+        for a in range(nf):
+            i = fidx[a]
+            acc = self.g[i]
+            for b in range(m):
+                acc = acc + t.hs[i, b] * xs[b]
+            r.append(acc)
+        tv = []
+        for j in range(k):
+            acc = zero
+            for a in range(nf):
+                acc = acc + wm[a][j] * r[a]
+            tv.append(acc - self.slack(self.rcon[j]))
+        mu = _sc_kmv(self.sm, k, tv, zero)
+        mr = _sc_symv(self.mi, nf, r, zero)
+        for a in range(nf):
+            acc = zero
+            for j in range(k):
+                acc = acc + wm[a][j] * mu[j]
+            xs[fidx[a]] = xs[fidx[a]] + (acc - mr[a])
+
+    def search(self, changes: int) -> tuple[int, bool, bool]:
+        """One phase's search from :meth:`start`: (changes so far, infeasible, failed)."""
+        t, m, zero = self.t, self.m, self.zero
+        infeasible = failed = False
+        while changes < t.iterations:
+            lam_p = zero
+            added = False
+            p, kp = self.pick()
+            if p < 0:
+                break
+            while changes < t.iterations:
+                nf, nb, k = len(self.fidx), len(self.bcon), len(self.rcon)
+                _, q, rr, z, delta, qn = self.direction(p, kp)
+                rb, blk, t1 = self.blocking(p, z, rr)
+                full = k < nf and delta > self.rtol * qn
+                if not full and blk < 0:
+                    infeasible = True
+                    break
+                step = t1
+                add = False
+                if full:
+                    t2 = -self.slack(p) / delta
+                    if blk < 0 or t2 <= t1:
+                        step, add = t2, True
+                changes += 1
+                if full:
+                    for a in range(nf):
+                        self.xs[self.fidx[a]] = self.xs[self.fidx[a]] + step * z[a]
+                for b in range(nb):
+                    self.lb[b] = self.lb[b] - step * rb[b]
+                for j in range(k):
+                    self.lr[j] = self.lr[j] - step * rr[j]
+                lam_p = lam_p + step
+                if add and p <= 2 * m:
+                    self.bound_joins(p, kp, rr, delta, lam_p)
+                    added = True
+                    break
+                if add:
+                    self.row_joins(p, q, rr, delta, lam_p)
+                    added = True
+                    break
+                if blk < nb:
+                    if not self.bound_leaves(blk):
+                        failed = True
+                        break
+                else:
+                    self.row_leaves(blk - nb)
+            if infeasible or failed or not added:
+                break
+        return changes, infeasible, failed
+
+
 def state_das(
     t: SolverTables,
     lo: Any,
@@ -555,339 +966,32 @@ def state_das(
     in the span of the working set and no multiplier can give way) the hard problem is
     infeasible, and phase 2 solves the relaxation with the shared slack sigma (SPEC section 11)
     from scratch, with the changes left. Once phase 1 ends, one step of iterative refinement from
-    the gradient ``g`` = G puts the free variables back on the working set's optimum.
+    the gradient ``g`` = G puts the free variables back on the working set's optimum. The phases
+    are the methods of :class:`_StateDas`, as they are functions in the C code.
 
     Returns (moves, changes, relaxed). With ``trace``, every piece of work appends ``(kind, nf,
     nb, k)`` (kind one of :data:`fjgen.solvers.cost.STATE_PIECES`; nf the free variables, nb the
     active bounds, k the active rows, for rscan the rows evaluated, for pre the rows), which is
     what its cost depends on (:func:`fjgen.solvers.cost.state_tick_cost`).
     """
-    assert t.hinv is not None and t.tol is not None and t.sc_rows is not None and t.sc_data is not None
-    dt = t.dtype
-    f = dt.type
-    zero = f(0)
-    one = f(1)
-    m = t.hinv.shape[0]
-    nr = t.sc_rows.shape[0]
-    lo = f(lo)
-    hi = f(hi)
-    tol = f(t.tol)
-    rtol = f(t.sc_rtol)
-    rows = t.sc_rows
-    data = t.sc_data
-    off = [state_offset(t, x, k) for k in range(nr)]
-    changes = 0
-    phase = 1
     log = trace.append if trace is not None else (lambda item: None)
+    sd = _StateDas(t, lo, hi, x, g, log)
+    changes = 0
     with np.errstate(all="ignore"):
-        log(("pre", m, 0, nr))
-        for k in range(nr):  # fj_sc_row_infeasible: one row alone out of reach of the box
-            vmin = rows[k, 0] * lo if rows[k, 0] >= zero else rows[k, 0] * hi
-            vmax = rows[k, 0] * hi if rows[k, 0] >= zero else rows[k, 0] * lo
-            for b in range(1, m):
-                vmin = vmin + (rows[k, b] * lo if rows[k, b] >= zero else rows[k, b] * hi)
-                vmax = vmax + (rows[k, b] * hi if rows[k, b] >= zero else rows[k, b] * lo)
-            vmin = vmin + off[k]
-            vmax = vmax + off[k]
-            if data[k, 3] - vmin < -tol or vmax - data[k, 2] < -tol:
-                phase = 2
-                break
+        if sd.row_infeasible():
+            sd.phase = 2
         while True:
-            n = m if phase == 1 else m + 1
-            log(("init", n, 0, 0))
-            xs = [f(v) for v in u_star] + ([-(t.sc_weight / t.sc_rho2)] if phase == 2 else [])
-            mi = [[zero] * (m + 1) for _ in range(m + 1)]
-            for a in range(n):
-                for b in range(a + 1):
-                    mi[a][b] = f(t.hinv[a, b]) if a < m else zero
-            if phase == 2:
-                mi[m][m] = f(t.sc_inv_rho2)
-            wm = [[zero] * (m + 1) for _ in range(m + 1)]
-            sm = [[zero] * (m + 1) for _ in range(m + 1)]
-            fidx = list(range(n))
-            bcon: list[int] = []
-            lb: list[Any] = []
-            rcon: list[int] = []
-            lr: list[Any] = []
-            active: set[int] = set()
-            infeasible = failed = False
-
-            def slack(c: int, xs: list[Any] = xs, phase: int = phase) -> Any:
-                if c < 2 * m:
-                    return (hi - xs[c >> 1]) if (c & 1) == 0 else (xs[c >> 1] - lo)
-                if c == 2 * m:
-                    return xs[m]
-                k = (c - 2 * m - 1) >> 1
-                acc = state_pred(t, x, xs, k)
-                s = (data[k, 3] - acc) if ((c - 2 * m - 1) & 1) == 0 else (acc - data[k, 2])
-                if phase == 2:
-                    s = s + data[k, 4] * xs[m]
-                return s
-
-            while changes < t.iterations:
-                best = -tol
-                lam_p = zero
-                p = kp = -1
-                added = False
-                nf = len(fidx)
-                log(("bscan", nf, len(bcon), len(rcon)))
-                for a in range(nf):  # the bounds of the free variables (and sigma >= 0) first
-                    i = fidx[a]
-                    if i < m:
-                        su = hi - xs[i]
-                        sl = xs[i] - lo
-                        if su < best:
-                            best, p, kp = su, 2 * i, a
-                        if sl < best:
-                            best, p, kp = sl, 2 * i + 1, a
-                    elif xs[m] < best:
-                        best, p, kp = xs[m], 2 * m, a
-                if p < 0:  # the box holds: each row's prediction, both sides
-                    evaluated = 0
-                    for j in range(nr):
-                        cu = 2 * m + 1 + 2 * j
-                        if cu in active or cu + 1 in active:
-                            continue
-                        evaluated += 1
-                        acc = state_pred(t, x, xs, j)
-                        su = data[j, 3] - acc
-                        sl = acc - data[j, 2]
-                        if phase == 2:
-                            su = su + data[j, 4] * xs[m]
-                            sl = sl + data[j, 4] * xs[m]
-                        if su < best:
-                            best, p = su, cu
-                        if sl < best:
-                            best, p = sl, cu + 1
-                    log(("rscan", n, evaluated, 0))
-                if p < 0:
-                    break
-                while changes < t.iterations:
-                    nf, nb, k = len(fidx), len(bcon), len(rcon)
-                    if p <= 2 * m:
-                        i = fidx[kp]
-                        sg = _sc_normal(t, phase, p, i)
-                        nv = [zero] * nf
-                        q = [sg * (mi[kp][a] if kp >= a else mi[a][kp]) for a in range(nf)]
-                        nv[kp] = sg
-                        tv = [sg * wm[kp][j] for j in range(k)]
-                        qn = f(t.hinv[i, i]) if i < m else f(t.sc_inv_rho2)
-                        log(("dir_bound", nf, nb, k))
-                    else:
-                        kr = (p - 2 * m - 1) >> 1
-                        nv = [_sc_normal(t, phase, p, fidx[a]) for a in range(nf)]
-                        q = _sc_symv(mi, nf, nv, zero)
-                        tv = []
-                        for j in range(k):
-                            acc = zero
-                            for a in range(nf):
-                                acc = acc + wm[a][j] * nv[a]
-                            tv.append(acc)
-                        qn = data[kr, 5] if phase == 1 else data[kr, 6]
-                        log(("dir_row", nf, nb, k))
-                    rr = _sc_kmv(sm, k, tv, zero)
-                    z = []
-                    delta = zero
-                    for a in range(nf):
-                        acc = q[a]
-                        for j in range(k):
-                            acc = acc - wm[a][j] * rr[j]
-                        z.append(acc)
-                        delta = delta + nv[a] * acc
-                    t1 = zero
-                    blk = -1
-                    rb = []
-                    for b in range(nb):
-                        c = bcon[b]
-                        i = c >> 1 if c < 2 * m else m
-                        acc = _sc_normal(t, phase, p, i) if p > 2 * m else zero
-                        if i < m:
-                            for a in range(nf):
-                                if fidx[a] < m:
-                                    acc = acc - t.hs[i, fidx[a]] * z[a]
-                        for j in range(k):
-                            acc = acc - _sc_normal(t, phase, rcon[j], i) * rr[j]
-                        rb.append(-acc if (c < 2 * m and (c & 1) == 0) else acc)
-                        if rb[b] > zero:
-                            ratio = lb[b] / rb[b]
-                            if blk < 0 or ratio < t1:
-                                t1, blk = ratio, b
-                    for j in range(k):
-                        if rr[j] > zero:
-                            ratio = lr[j] / rr[j]
-                            if blk < 0 or ratio < t1:
-                                t1, blk = ratio, nb + j
-                    full = k < nf and delta > rtol * qn
-                    if not full and blk < 0:
-                        infeasible = True
-                        break
-                    step = t1
-                    add = False
-                    if full:
-                        t2 = -slack(p) / delta
-                        if blk < 0 or t2 <= t1:
-                            step, add = t2, True
-                    changes += 1
-                    if full:
-                        for a in range(nf):
-                            xs[fidx[a]] = xs[fidx[a]] + step * z[a]
-                    for b in range(nb):
-                        lb[b] = lb[b] - step * rb[b]
-                    for j in range(k):
-                        lr[j] = lr[j] - step * rr[j]
-                    lam_p = lam_p + step
-                    if add and p <= 2 * m:
-                        log(("add_bound", nf, nb, k))
-                        i = fidx[kp]
-                        qd = [rr[j] / delta for j in range(k)]
-                        for a in range(k):
-                            for b in range(k):
-                                sm[a][b] = sm[a][b] + rr[a] * qd[b]
-                        w = [(mi[kp][a] if kp >= a else mi[a][kp]) for a in range(nf)]
-                        d = w[kp]
-                        c_ = [w[a] / d for a in range(nf)]
-                        wk = [wm[kp][j] for j in range(k)]
-                        ar = 0
-                        for a in range(nf):
-                            if a == kp:
-                                continue
-                            br = 0
-                            for b in range(a + 1):
-                                if b != kp:
-                                    mi[ar][br] = mi[a][b] - c_[a] * w[b]
-                                    br += 1
-                            for j in range(k):
-                                wm[ar][j] = wm[a][j] - c_[a] * wk[j]
-                            ar += 1
-                        del fidx[kp]
-                        if p < 2 * m:
-                            xs[i] = hi if (p & 1) == 0 else lo
-                        else:
-                            xs[m] = zero
-                        bcon.append(p)
-                        lb.append(lam_p)
-                        active.add(p)
-                        added = True
-                        break
-                    if add:
-                        log(("add_row", nf, nb, k))
-                        for a in range(nf):
-                            wm[a][k] = q[a]
-                        qd = [rr[j] / delta for j in range(k)]
-                        for a in range(k):
-                            for b in range(k):
-                                sm[a][b] = sm[a][b] + rr[a] * qd[b]
-                        for a in range(k):
-                            sm[a][k] = -qd[a]
-                            sm[k][a] = -qd[a]
-                        sm[k][k] = one / delta
-                        rcon.append(p)
-                        lr.append(lam_p)
-                        active.add(p)
-                        added = True
-                        break
-                    if blk < nb:  # a bound gives way: its variable joins F (bordering)
-                        log(("drop_bound", nf, nb, k))
-                        c = bcon[blk]
-                        iq = c >> 1 if c < 2 * m else m
-                        sig = _sc_hess(t, iq, iq)
-                        w = [_sc_hess(t, iq, fidx[a]) for a in range(nf)]
-                        y = _sc_symv(mi, nf, w, zero)
-                        for a in range(nf):
-                            sig = sig - w[a] * y[a]
-                        if not sig > zero:
-                            failed = True
-                            break
-                        v = []
-                        for j in range(k):
-                            acc = -_sc_normal(t, phase, rcon[j], iq)
-                            for a in range(nf):
-                                acc = acc + w[a] * wm[a][j]
-                            v.append(acc / sig)
-                        if k:  # S gains sig v v': Sherman-Morrison on S^-1
-                            den = one
-                            sv = _sc_kmv(sm, k, v, zero)
-                            for j in range(k):
-                                den = den + sig * (v[j] * sv[j])
-                            cs = [(sig * sv[a]) / den for a in range(k)]
-                            for a in range(k):
-                                for b in range(k):
-                                    sm[a][b] = sm[a][b] - cs[a] * sv[b]
-                        cb = []
-                        for a in range(nf):
-                            cb.append(y[a] / sig)
-                            for b in range(a + 1):
-                                mi[a][b] = mi[a][b] + cb[a] * y[b]
-                            for j in range(k):
-                                wm[a][j] = wm[a][j] + y[a] * v[j]
-                        for a in range(nf):
-                            mi[nf][a] = -cb[a]
-                        mi[nf][nf] = one / sig
-                        for j in range(k):
-                            wm[nf][j] = -v[j]
-                        fidx.append(iq)
-                        active.discard(c)
-                        bcon[blk] = bcon[-1]
-                        lb[blk] = lb[-1]
-                        bcon.pop()
-                        lb.pop()
-                    else:  # a row gives way: the last column of W takes its place
-                        log(("drop_row", nf, nb, k))
-                        jr = blk - nb
-                        last = k - 1
-                        sjj = sm[jr][jr]
-                        active.discard(rcon[jr])
-                        col = [sm[a][jr] for a in range(k)]
-                        for a in range(k):
-                            if a != jr:
-                                for b in range(k):
-                                    if b != jr:
-                                        sm[a][b] = sm[a][b] - col[a] * (col[b] / sjj)
-                        for b in range(k):
-                            sm[jr][b] = sm[last][b]
-                        for a in range(k):
-                            sm[a][jr] = sm[a][last]
-                        sm[jr][jr] = sm[last][last]
-                        for a in range(nf):
-                            wm[a][jr] = wm[a][last]
-                        rcon[jr] = rcon[-1]
-                        lr[jr] = lr[-1]
-                        rcon.pop()
-                        lr.pop()
-                if infeasible or failed or not added:
-                    break
-            if infeasible and phase == 1:
-                phase = 2
+            sd.start(u_star)
+            changes, infeasible, failed = sd.search(changes)
+            if infeasible and sd.phase == 1:
+                sd.phase = 2
                 continue
-            nf, k = len(fidx), len(rcon)
-            if not infeasible and not failed and (bcon or rcon) and phase == 1:
-                # one step of iterative refinement from G: r = (A x + g)_F, s the rows' slacks,
-                # mu = S^-1 (W' r - s), x_F += W mu - Minv r
-                log(("refine", nf, len(bcon), k))
-                r = []
-                for a in range(nf):
-                    i = fidx[a]
-                    acc = g[i]
-                    for b in range(m):
-                        acc = acc + t.hs[i, b] * xs[b]
-                    r.append(acc)
-                tv = []
-                for j in range(k):
-                    acc = zero
-                    for a in range(nf):
-                        acc = acc + wm[a][j] * r[a]
-                    tv.append(acc - slack(rcon[j]))
-                mu = _sc_kmv(sm, k, tv, zero)
-                mr = _sc_symv(mi, nf, r, zero)
-                for a in range(nf):
-                    acc = zero
-                    for j in range(k):
-                        acc = acc + wm[a][j] * mu[j]
-                    xs[fidx[a]] = xs[fidx[a]] + (acc - mr[a])
+            if not infeasible and not failed and (sd.bcon or sd.rcon) and sd.phase == 1:
+                sd.refine()
             break
-    u = np.array(xs[:m], dt)
-    relaxed = phase == 2 and bool(xs[m] > zero)
-    return clip(u, lo, hi), changes, relaxed
+    u = np.array(sd.xs[: sd.m], t.dtype)
+    relaxed = sd.phase == 2 and bool(sd.xs[sd.m] > sd.zero)
+    return clip(u, sd.lo, sd.hi), changes, relaxed
 
 
 STATUS_UNCONSTRAINED = 0
