@@ -14,6 +14,7 @@ import os
 import shutil
 import tempfile
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,8 @@ import numpy as np
 
 from . import __version__
 from .config import Config, SafetySettings
+from .descriptor import Source, initialiser
+from .descriptor import ilp32_bytes as descriptor_ilp32_bytes
 from .design import Design, JointDesign
 from .loop import analyse
 from .resources import resource_dir, runtime_files, runtime_headers, runtime_source
@@ -214,28 +217,13 @@ def _scratch_len(design: Design) -> int:
     return max(jd.tables.scratch_len for jd in design.joints)
 
 
-#: Fields of fj_joint (runtime_c/fj_mpc_decl.inc) in order: i int, r real, p pointer.
-_DESCRIPTOR = "iiiii" "rrr" "pppppp" "rrr" "i" "p" "r" "i" "p" "i" "iiiiiiii" "pppp" "i" "rrrr" "pp" "ii" "ip"
-
-
-def _descriptor_bytes(real: int) -> int:
-    """sizeof(fj_joint) on a 32-bit target (AAPCS: int and pointer 4 bytes, a real aligned to its
-    size), laid out field by field."""
-    size = {"i": 4, "p": 4, "r": real}
-    offset = 0
-    for f in _DESCRIPTOR:
-        offset = -(-offset // size[f]) * size[f] + size[f]
-    align = max(size.values())
-    return -(-offset // align) * align
-
-
 def _sizes(design: Design) -> dict[str, int]:
     """Bytes of constant tables, of the descriptors (ILP32 target) and of the workspace."""
     real = design.dtype.itemsize
     tables = 0
     for jd in design.joints:
         tables += sum(t.nbytes(real) for t in _tables("x", jd).values())
-    descriptor = _descriptor_bytes(real)
+    descriptor = descriptor_ilp32_bytes(real)
     workspace = real * (len(design.joints) * design.max_moves + _scratch_len(design))
     if design.has_observer:
         workspace += real * 6 * len(design.joints)
@@ -396,6 +384,7 @@ def _template_context(design: Design) -> dict[str, Any]:
     prefix = cfg.name
     joints = []
     loops = analyse(cfg)
+    real = partial(c_real, precision=cfg.precision)
     for idx, jd in enumerate(design.joints):
         tabs = _tables(prefix, jd)
         joints.append(
@@ -420,28 +409,13 @@ def _template_context(design: Design) -> dict[str, Any]:
                     }
                     for t in tabs.values()
                 ],
-                "ref": {k: t.name for k, t in tabs.items()},
                 "tau_m_min": c_real(jd.config.tau_m_min, cfg.precision),
                 "tau_m_max": c_real(jd.config.tau_m_max, cfg.precision),
-                "beta": c_real(jd.tables.beta, cfg.precision),
-                "dob_gain": c_real(jd.observer_gain, cfg.precision),
-                "tol": c_real(jd.tables.tol if jd.tables.tol is not None else 0.0, cfg.precision),
-                "active_set": jd.tables.method == "active_set",
-                "method_macro": {
-                    "fast_gradient": "FJ_METHOD_FAST_GRADIENT",
-                    "active_set": "FJ_METHOD_ACTIVE_SET",
-                    "explicit": "FJ_METHOD_EXPLICIT",
-                }[jd.tables.method],
+                "descriptor": initialiser(Source(jd, cfg, {k: t.name for k, t in tabs.items()}, real)),
                 "solver": jd.solver,
-                "motor_inertia": c_real(jd.config.motor_inertia, cfg.precision),
-                "sc": {
-                    k: c_real(getattr(jd.tables, f"sc_{k}"), cfg.precision)
-                    for k in ("weight", "rho2", "inv_rho2", "rtol")
-                },
                 "state": _state_summary(jd),
                 "scratch_len": jd.tables.scratch_len,
                 "scratch_macro": jd.tables.scratch_macro,
-                "safety": jd.config.safety,
                 "fallback_text": fallback_text(jd.config.safety, cfg.control_period),
                 "closed_loop": loops[idx].table(),
                 "loop_warnings": loops[idx].warnings(),

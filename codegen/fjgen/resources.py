@@ -26,6 +26,7 @@ _RUNTIME_SOURCE = {"float": "fj_mpc_f32.c", "double": "fj_mpc_f64.c"}
 _RUNTIME_COMMON = (
     "fj_mpc.h",
     "fj_mpc_decl.inc",
+    "fj_descriptor.inc",
     "fj_base.inc",
     "fj_explicit.inc",
     "fj_das.inc",
