@@ -14,7 +14,7 @@ solver:                     # kind, selection rule and budget chosen offline (se
   method: auto
 target:                     # double precision wants an FPU that does it: the Cortex-M7's (STM32F7 class)
   cpu: cortex-m7
-  clock_hz: 216.0e6
+  clock_hz: 216.0e+6
 joints:
   - name: j1
     motor_inertia: 1.6

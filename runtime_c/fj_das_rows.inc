@@ -230,7 +230,6 @@ static int FJ_NAME(fj_sc_pick)(const FJ_NAME(fj_joint) *jt, const FJ_REAL *x, FJ
     FJ_REAL best = -jt->tol;
     int p = -1;
     int a;
-    int j;
     for (a = 0; a < w->nf; ++a) { /* the bounds of the free variables (and sigma >= 0) first */
         const int i = (int)w->fidx[a];
         if (i < m) {
@@ -255,6 +254,7 @@ static int FJ_NAME(fj_sc_pick)(const FJ_NAME(fj_joint) *jt, const FJ_REAL *x, FJ
         }
     }
     if (p < 0) { /* the box holds: each row's prediction, both sides */
+        int j;
         for (j = 0; j < jt->sc_count; ++j) {
             const int cu = (2 * m) + 1 + (2 * j);
             if ((w->act[cu] == zero) && (w->act[cu + 1] == zero)) {
@@ -321,7 +321,10 @@ static FJ_REAL FJ_NAME(fj_sc_direction)(const FJ_NAME(fj_joint) *jt, FJ_NAME(fj_
     } else {
         const int kr = (p - (2 * m) - 1) / 2;
         const FJ_REAL *prow = &jt->sc_rows[kr * m];
-        const int upper = (((p - (2 * m) - 1) % 2) == 0) ? 1 : 0;
+        int upper = 0;
+        if (((p - (2 * m) - 1) % 2) == 0) {
+            upper = 1;
+        }
         for (a = 0; a < nf; ++a) { /* fj_sc_normal of p on the free variables */
             const int ia = (int)w->fidx[a];
             if (ia == m) {
@@ -374,7 +377,10 @@ static int FJ_NAME(fj_sc_blocking)(const FJ_NAME(fj_joint) *jt, FJ_NAME(fj_sc_wo
     int j;
     for (b = 0; b < nb; ++b) { /* the bounds' rates: n_p - A z - E' rr on their variable */
         const int c = (int)w->bcon[b];
-        const int i = (c < (2 * m)) ? (c / 2) : m;
+        int i = m;
+        if (c < (2 * m)) {
+            i = c / 2;
+        }
         FJ_REAL acc = zero; /* a bound candidate's normal is zero off its own variable */
         if (p > (2 * m)) {
             acc = FJ_NAME(fj_sc_normal)(jt, w->phase, p, i);
@@ -535,7 +541,10 @@ static int FJ_NAME(fj_sc_bound_leaves)(const FJ_NAME(fj_joint) *jt, FJ_NAME(fj_s
     const int nf = w->nf;
     const int k = w->k;
     const int c = (int)w->bcon[blk];
-    const int iq = (c < (2 * m)) ? (c / 2) : m;
+    int iq = m;
+    if (c < (2 * m)) {
+        iq = c / 2;
+    }
     const int last = w->nb - 1;
     const FJ_REAL zero = (FJ_REAL)0;
     const FJ_REAL one = (FJ_REAL)1;
@@ -550,8 +559,6 @@ static int FJ_NAME(fj_sc_bound_leaves)(const FJ_NAME(fj_joint) *jt, FJ_NAME(fj_s
     FJ_REAL sig = FJ_NAME(fj_sc_hess)(jt, iq, iq);
     int ok = 0;
     int a;
-    int b;
-    int j;
     for (a = 0; a < nf; ++a) {
         nv[a] = FJ_NAME(fj_sc_hess)(jt, iq, (int)w->fidx[a]);
     }
@@ -560,6 +567,8 @@ static int FJ_NAME(fj_sc_bound_leaves)(const FJ_NAME(fj_joint) *jt, FJ_NAME(fj_s
         sig -= nv[a] * q[a];
     }
     if (sig > zero) {
+        int b;
+        int j;
         for (j = 0; j < k; ++j) { /* (w' W - E_iq) / sig */
             FJ_REAL acc = -FJ_NAME(fj_sc_normal)(jt, w->phase, w->rcon[j], iq);
             for (a = 0; a < nf; ++a) {
@@ -739,10 +748,10 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL *x, 
     int j;
 
     w.mi = &scratch[FJ_SCRATCH_LEN(m)];
-    w.wm = &w.mi[n1 * n1];
-    w.sm = &w.wm[n1 * n1];
-    w.xs = &vec[0 * n1];
-    w.z = &vec[1 * n1];
+    w.wm = &scratch[FJ_SCRATCH_LEN(m) + (n1 * n1)];
+    w.sm = &scratch[FJ_SCRATCH_LEN(m) + (2 * n1 * n1)];
+    w.xs = &vec[0];
+    w.z = &vec[n1];
     w.q = &vec[2 * n1];
     w.nv = &vec[3 * n1];
     w.rr = &vec[4 * n1];
@@ -752,6 +761,9 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL *x, 
     w.act = &vec[FJ_SC_SCRATCH_VECTORS * n1];
     w.n1 = n1;
     w.phase = 1;
+    w.nf = 0; /* fj_sc_start sets the working set; the counts start empty */
+    w.nb = 0;
+    w.k = 0;
     *relaxed = 0;
     for (j = 0; (j < jt->sc_count) && (w.phase == 1); ++j) {
         if (FJ_NAME(fj_sc_row_infeasible)(jt, x, lo, hi, j) != 0) {
@@ -776,7 +788,10 @@ static int FJ_NAME(fj_state_das)(const FJ_NAME(fj_joint) *jt, const FJ_REAL *x, 
                 FJ_REAL t1 = zero;
                 const FJ_REAL delta = FJ_NAME(fj_sc_direction)(jt, &w, p, kp, &qn);
                 const int blk = FJ_NAME(fj_sc_blocking)(jt, &w, p, &t1);
-                const int full = ((w.k < w.nf) && (delta > (jt->sc_rtol * qn))) ? 1 : 0;
+                int full = 0;
+                if ((w.k < w.nf) && (delta > (jt->sc_rtol * qn))) {
+                    full = 1;
+                }
                 if ((full == 0) && (blk < 0)) {
                     infeasible = 1;
                     searching = 0;

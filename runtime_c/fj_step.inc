@@ -120,6 +120,9 @@ int FJ_NAME(fj_mpc_solve_cold)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2],
 void FJ_NAME(fj_mpc_reset)(const FJ_NAME(fj_joint) *jt, FJ_REAL *u_warm)
 {
     int i;
+#ifdef FJ_CONSTANT_CHECK
+    (void)sizeof(FJ_CONSTANT_CHECK); /* the compile-time check of fj_mpc_f64.c, in use */
+#endif
     for (i = 0; i < jt->n_moves; ++i) {
         u_warm[i] = (FJ_REAL)0;
     }

@@ -216,7 +216,7 @@ def test_host_harness_under_sanitizers(tmp_path, compiler):
 MISRA_KEPT = ("2.5", "8.7", "8.9", "20.5", "20.10")
 
 
-@pytest.mark.parametrize("name", ["testbed", "paper_sim", "arm7", "arm7_fast_gradient"])
+@pytest.mark.parametrize("name", ["testbed", "paper_sim", "arm7", "arm7_fast_gradient", "testbed_gearbox"])
 def test_cppcheck_misra_clean(tmp_path, name):
     cppcheck = shutil.which("cppcheck")
     if cppcheck is None:
@@ -239,7 +239,8 @@ def test_cppcheck_misra_clean(tmp_path, name):
         *sorted(str(p) for p in gen.glob("*.c")),
     ]
     proc = subprocess.run(cmd, capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+    # the addon reports rule violations as style findings, which --error-exitcode does not count
+    assert proc.returncode == 0 and "misra-c2012-" not in proc.stdout + proc.stderr, proc.stdout + proc.stderr
     text = (ROOT / "firmware_sim" / "MISRA.md").read_text()
     for rule in MISRA_KEPT:
         assert f"Rule {rule}" in text

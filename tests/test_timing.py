@@ -40,6 +40,7 @@ def _write(tmp_path: Path, data: dict) -> Path:
         ({"cycles_per_instruction": 20}, "target.cycles_per_instruction", "0.25..10"),
         ({"clock": 1e8}, "target.clock", "did you mean 'clock_hz'"),
         ("m4", "target", "mapping"),
+        ({"clock_hz": "216.0e6"}, "target.clock_hz", "write 216.0e+6"),
     ],
 )
 def test_bad_target_is_one_line(target, key, words):

@@ -338,7 +338,11 @@ def _number(
     nonnegative: bool = False,
 ) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(key, f"must be a number, got {_describe(value)}")
+        hint = ""
+        if isinstance(value, str) and re.fullmatch(r"[-+]?(\d+\.?\d*|\.\d+)[eE]\d+", value.strip()):
+            # YAML 1.1 reads an exponent without its sign as text
+            hint = f" (YAML reads it as text: write {value.strip().replace('e', 'e+').replace('E', 'E+')})"
+        raise ConfigError(key, f"must be a number, got {_describe(value)}{hint}")
     x = float(value)
     if not math.isfinite(x):
         raise ConfigError(key, f"must be finite, got {value!r}")
