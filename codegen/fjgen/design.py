@@ -13,7 +13,7 @@ import numpy as np
 
 from . import cache, model, qp
 from .config import Config, ConfigError, JointConfig, SafetySettings
-from .solvers import analysis, cost, explicit, explicit_rows, reference
+from .solvers import analysis, certify, cost, explicit, explicit_rows, reference
 from .solvers import tables as tab
 from .solvers.twin import DobTwin, StepTwin
 
@@ -354,6 +354,14 @@ def design_joint(
             raise analysis.ExplicitNotUsed(str(exc)) from exc
         return xt, _certificate(xt, tree, part, par.names, dtype, config.observer_bandwidth_hz is not None)
 
+    def certify_for(das: tab.SolverTables) -> certify.Certificate:
+        par = explicit.parameter(
+            h, g_x, g_r, mpc.reference == "mnr", uses_tau_d_dot, joint.tau_m_min, joint.tau_m_max,
+            float(np.sqrt(joint.stiffness / joint.motor_inertia)),
+        )
+        assert das.tol is not None
+        return certify.certify(par, das.selection, float(das.tol), das.hinv1 is not None, das.refine)
+
     def state_tables_at(dt: Any, iterations: int) -> tab.SolverTables:
         sc = mpc.constraints
         assert sc is not None
@@ -410,7 +418,7 @@ def design_joint(
             )
         else:
             choice, tables, accuracy = analysis.choose_solver(
-                joint, config, tables_for, accuracy_of, explicit_for
+                joint, config, tables_for, accuracy_of, explicit_for, certify_for
             )
     except analysis.ExplicitNotUsed as exc:
         raise ConfigError(

@@ -25,6 +25,7 @@ from .config import Config, SafetySettings
 from .design import Design, JointDesign
 from .loop import analyse
 from .resources import resource_dir
+from .solvers import certify
 from .solvers.analysis import ACCURACY_TARGET
 from .solvers.cost import MODEL_MARGIN_PERCENT, multiply_adds
 from .vectors import TOLERANCE, c_bits, c_hex, make_vectors
@@ -333,6 +334,10 @@ def report_data(design: Design) -> dict[str, Any]:
                     "searched": jd.solver.searched,
                     "options": list(jd.solver.notes),
                     "explicit": jd.solver.explicit.as_dict() if jd.solver.explicit is not None else None,
+                    "certified": jd.solver.certified,
+                    "certificate": (
+                        certify.as_dict(jd.solver.certificate) if jd.solver.certificate is not None else None
+                    ),
                 },
                 "uses_tau_d_dot": jd.uses_tau_d_dot,
                 "fallback": {

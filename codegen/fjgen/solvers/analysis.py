@@ -94,6 +94,11 @@ class SolverChoice:
     searched: str  #: how the instances were drawn
     notes: tuple[str, ...] = ()  #: the options weighed, one line each
     explicit: Any = None  #: the explicit law's certificate (:class:`fjgen.solvers.explicit.Certificate`)
+    #: the budget and bound hold for every input (a complete certificate, the explicit law, the
+    #: fast gradient method whose tick does not depend on the data); False where they are sampled
+    certified: bool = False
+    #: the active set's certificate (:class:`fjgen.solvers.certify.Certificate`), if one was tried
+    certificate: Any = None
 
 
 def _draw(joints: list[JointConfig], samples: int, seed: int, spread: float = 1.5) -> tuple[np.ndarray, ...]:
@@ -167,9 +172,15 @@ def choose_solver(
     tables_for: Callable[..., SolverTables],
     accuracy_of: Callable[[SolverTables], AccuracyReport],
     explicit_for: Callable[[SolverTables, bool], tuple[SolverTables, Any]] | None = None,
+    certify_for: Callable[[SolverTables], Any] | None = None,
 ) -> tuple[SolverChoice, SolverTables, AccuracyReport]:
     """The solver kind, selection rule and budget of one joint: what the config fixes, the rest
     by offline analysis on the generator's instance set (:data:`ANALYSIS_SET`).
+
+    Where the active set is chosen and ``certify_for`` is given, its certificate
+    (:func:`fjgen.solvers.certify.certify`, every input) replaces the sample when it completes:
+    the budget is then the certified worst number of changes and the bound the certified
+    costliest tick (:func:`_certify_active_set`).
 
     Active set: both selection rules run with a generous cap; the rule whose costliest tick is
     cheaper wins, and the budget is the most changes any instance needed plus a quarter (at least
@@ -261,6 +272,7 @@ def choose_solver(
             cost,
             m4.certified(cost),
             ANALYSIS_SET,
+            certified=True,  # its tick costs the same on every input
         )
         entry = (cost, ch, t, acc)
         if want == "fast_gradient" or acc.worst_first_move_error <= target:
@@ -295,12 +307,72 @@ def choose_solver(
                     cert.certified_m4_instructions,
                     "the complete partition (every input, proven); accuracy on " + ANALYSIS_SET,
                     explicit=cert,
+                    certified=True,
                 )
                 tables, accuracy = xt, xacc
                 notes.append("so the explicit law is used")
             else:
                 notes.append("so it is not used: " + ", ".join(why))
+    if choice.method == "active_set" and certify_for is not None:
+        choice, tables, accuracy = _certify_active_set(
+            choice, tables, accuracy, fixed, certify_for, tables_for, accuracy_of, notes
+        )
     return replace(choice, notes=tuple(notes)), tables, accuracy
+
+
+def _certify_active_set(
+    choice: SolverChoice,
+    tables: SolverTables,
+    accuracy: AccuracyReport,
+    fixed: int | None,
+    certify_for: Callable[[SolverTables], Any],
+    tables_for: Callable[..., SolverTables],
+    accuracy_of: Callable[[SolverTables], AccuracyReport],
+    notes: list[str],
+) -> tuple[SolverChoice, SolverTables, AccuracyReport]:
+    """The chosen active set with its certificate: when it completes, the budget is the
+    certified worst number of changes (no reserve; the config's budget where it fixes one), the
+    tables and their accuracy are redone at that budget, and the bound is the costliest region's
+    tick at the budget with the model's margin (:func:`fjgen.solvers.cost.certified`). Otherwise
+    the sampled budget stays, labelled sampled."""
+    from . import certify
+
+    cert = certify_for(tables)
+    notes.append("active set: " + cert.summary)
+    if not cert.complete or cert.worst_changes > MAX_ITERATIONS:
+        why = cert.why if not cert.complete else f"more than {MAX_ITERATIONS} changes"
+        return (
+            replace(
+                choice,
+                searched=f"{ANALYSIS_SET}; the budget is sampled (the certificate stopped at {why})",
+                certificate=cert,
+            ),
+            tables,
+            accuracy,
+        )
+    budget = fixed if fixed is not None else max(1, cert.worst_changes)
+    if budget != tables.iterations:
+        tables = tables_for(
+            "active_set", budget, tables.selection, tables.hinv1 is not None, refine=tables.refine
+        )
+        accuracy = accuracy_of(tables)
+    m = tables.hs.shape[0]
+    price, _ = certify.worst_price(cert, m, tables.hinv1 is not None, tables.refine, budget)
+    return (
+        replace(
+            choice,
+            iterations=budget,
+            bound_estimate=m4.certified(price),
+            searched=(
+                f"every input: {cert.regions} sequence regions of the method (certificate, {cert.lps} LPs); "
+                f"the costliest analysed tick on {ANALYSIS_SET}"
+            ),
+            certified=True,
+            certificate=cert,
+        ),
+        tables,
+        accuracy,
+    )
 
 
 def _weigh_explicit(
@@ -492,6 +564,7 @@ def choose_state_solver(
             "the complete partition (every input, proven); accuracy on " + STATE_SET,
             notes=tuple(notes),
             explicit=cert,
+            certified=True,
         )
         return xch, xt, xacc
     notes.append("so it is not used: " + ", ".join(why))
