@@ -134,12 +134,12 @@ def adversarial_phis(cert: certify.Certificate, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     pts = []
     for leaf in sample_leaves(cert, FACET_REGIONS, seed):
-        centre, rad = chebyshev(leaf.a, leaf.b)
+        centre, _ = chebyshev(leaf.a, leaf.b)
         pts.append(centre)
         for _ in range(2):
             res = scipy.optimize.linprog(
-                rng.normal(size=leaf.a.shape[1]), A_ub=leaf.a, b_ub=-leaf.b, bounds=[(None, None)] * leaf.a.shape[1],
-                method="highs",
+                rng.normal(size=leaf.a.shape[1]), A_ub=leaf.a, b_ub=-leaf.b,
+                bounds=[(None, None)] * leaf.a.shape[1], method="highs",
             )
             if res.status == 0:  # bounded in that direction: a vertex
                 pts.append(res.x)
