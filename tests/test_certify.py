@@ -221,3 +221,37 @@ def test_work_limit_keeps_the_sample(tmp_path) -> None:
     )
     assert not choice.certified and choice.iterations == 17 and tables is jd.tables
     assert "sampled" in choice.searched and "50 LPs" in choice.searched
+
+
+def test_report_says_certified(tmp_path) -> None:
+    """report.md and report.json of a certified active set give the certificate's figures, and
+    the budget in the tables is the certified worst number of changes."""
+    import json
+
+    from fjgen.emit import render
+
+    data = example_dict("testbed_explicit")
+    data["solver"] = {"method": "active_set"}
+    des = fjgen.design(fjgen.load_config(data))
+    files = render(des)
+    report = next(v for k, v in files.items() if k.endswith("report.md"))
+    rj = json.loads(next(v for k, v in files.items() if k.endswith("report.json")))
+    cert = des.joints[0].solver.certificate
+    assert f"certified for every input: {cert.regions} sequence regions" in report
+    assert f"at most {cert.worst_changes} changes, {cert.lps} LPs" in report
+    solver = rj["joints"][0]["solver"]
+    assert solver["certified"] is True and solver["budget"] == cert.worst_changes
+    assert solver["certificate"]["sequence_regions"] == cert.regions
+    assert solver["m4_instructions_bound_estimate"] == certify_bound(cert, des.joints[0].tables)
+    assert solver["searched"].startswith("every input")
+
+
+def certify_bound(cert: certify.Certificate, tables) -> int:
+    """The certified bound recomputed from the regions' traces (cost model with its margin)."""
+    from fjgen.solvers.cost import certified
+
+    m = tables.hs.shape[0]
+    return certified(
+        max(das_tick_cost(list(lf.trace), m, cert.selection, tables.hinv1 is not None, tables.refine)
+            for lf in cert.leaves)
+    )

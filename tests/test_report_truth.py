@@ -57,3 +57,10 @@ def test_yaml_syntax_error_names_its_line(tmp_path, text: str, line: int, words:
         fjgen.load_config(path)
     msg = str(info.value)
     assert f"not valid YAML at line {line}: " in msg and words in msg and "\n" not in msg, msg
+
+
+def test_state_row_budget_is_labelled_sampled(files: dict[str, str]) -> None:
+    """The state-row active set has no certificate: report.md says its budget is sampled."""
+    report = next(v for k, v in files.items() if k.endswith("report.md"))
+    assert "| budget and bound | sampled on the analysed instances" in report
+    assert "certified for every input" not in report

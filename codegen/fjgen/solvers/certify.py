@@ -55,9 +55,9 @@ from .explicit import Parameter
 
 #: The certification stops past this many LPs (each a Chebyshev ball of at most a few hundred
 #: rows in at most five variables) or this many sequence regions; the caller then keeps the sampled
-#: budget, labelled as sampled. The testbed with five moves (testbed_explicit) needs 7,544 LPs and
-#: 1,875 regions with rule 0; with ten moves the regions pass 20,000 (about 60,000 LPs) at depth
-#: 15, so M = 10 stays sampled.
+#: budget, labelled as sampled. The testbed with five moves (testbed_explicit) needs 2,676 LPs and
+#: 1,875 regions with rule 0 (1,858 and 1,361 with rule 1); with ten moves the regions pass
+#: 20,000 (after 62,000 LPs) at 15 changes, so M = 10 stays sampled.
 MAX_LPS = 15_000
 MAX_REGIONS = 6_000
 #: A piece is explored when it holds a ball of this radius in phi (theta over its natural scale,
@@ -66,7 +66,7 @@ EPS = 1e-9
 #: Sample points per unit ball the exploration keeps in each piece to prove it nonempty without an LP.
 _SEEDS = 12
 #: LPs are solved side by side, up to this many rows in one call.
-_BATCH_ROWS = 20_000
+_BATCH_ROWS = 5000
 #: HiGHS's presolve fails on some of these side-by-side LPs ("Not Set"); the simplex alone does not.
 _LP_OPTIONS = {"presolve": False}
 #: A sequence longer than this many changes per move counts as a failure of the certificate
