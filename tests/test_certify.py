@@ -21,7 +21,7 @@ from conftest import example_dict
 
 import fjgen
 from fjgen.solvers import analysis, certify, explicit, twin
-from fjgen.solvers.cost import das_tick_cost
+from fjgen.solvers.cost import certified, das_tick_cost
 
 #: Chebyshev centres of this many regions (all when there are fewer) are replayed for (b).
 CENTRES = 400
@@ -242,16 +242,17 @@ def test_report_says_certified(tmp_path) -> None:
     solver = rj["joints"][0]["solver"]
     assert solver["certified"] is True and solver["budget"] == cert.worst_changes
     assert solver["certificate"]["sequence_regions"] == cert.regions
-    assert solver["m4_instructions_bound_estimate"] == certify_bound(cert, des.joints[0].tables)
     assert solver["searched"].startswith("every input")
-
-
-def certify_bound(cert: certify.Certificate, tables) -> int:
-    """The certified bound recomputed from the regions' traces (cost model with its margin)."""
-    from fjgen.solvers.cost import certified
-
-    m = tables.hs.shape[0]
-    return certified(
-        max(das_tick_cost(list(lf.trace), m, cert.selection, tables.hinv1 is not None, tables.refine)
-            for lf in cert.leaves)
+    # the bound: the costliest region's tick, recomputed from a fresh certificate's traces
+    jd = des.joints[0]
+    c, t = jd.config, jd.tables
+    par = explicit.parameter(
+        jd.H, jd.G_x, jd.G_r, True, jd.uses_tau_d_dot, c.tau_m_min, c.tau_m_max, jd.natural_frequency
     )
+    fresh = certify.certify(par, t.selection, float(t.tol), t.hinv1 is not None, t.refine)
+    assert fresh.regions == cert.regions
+    m = t.hs.shape[0]
+    worst = max(
+        das_tick_cost(list(lf.trace), m, t.selection, t.hinv1 is not None, t.refine) for lf in fresh.leaves
+    )
+    assert solver["m4_instructions_bound_estimate"] == certified(worst)
