@@ -55,11 +55,13 @@ from .explicit import Parameter
 
 #: The certification stops past this many LPs (each a Chebyshev ball of at most a few hundred
 #: rows in at most five variables) or this many sequence regions; the caller then keeps the sampled
-#: budget, labelled as sampled. The testbed with five moves (testbed_explicit) needs 2,676 LPs and
-#: 1,875 regions with rule 0 (1,858 and 1,361 with rule 1); with ten moves the regions pass
-#: 20,000 (after 62,000 LPs) at 15 changes, so M = 10 stays sampled.
-MAX_LPS = 15_000
-MAX_REGIONS = 6_000
+#: budget, labelled as sampled. Measured (seed 1): the testbed with five moves (testbed_explicit)
+#: needs 2,676 LPs for 1,875 regions with rule 0 and 1,858 for 1,361 with rule 1; the testbed with
+#: ten moves, rule 0, 47,076 LPs for 15,477 regions (at most 20 changes); paper_sim (ten moves,
+#: rule 1) passes 45,000 LPs at 7,400 regions with its pieces still multiplying, so it stays
+#: sampled, after about a minute of LPs.
+MAX_LPS = 50_000
+MAX_REGIONS = 20_000
 #: A piece is explored when it holds a ball of this radius in phi (theta over its natural scale,
 #: the torque range for torques): 1e-9 of the torque range.
 EPS = 1e-9
@@ -134,7 +136,7 @@ class Certificate:
 class _Node:
     """A piece of theta-space and the method's state on it (everything affine in phi)."""
 
-    __slots__ = ("a", "b", "pts", "u", "lam", "sgn", "free", "act", "minv", "inner", "trace")
+    __slots__ = ("a", "b", "pts", "u", "lam", "sgn", "free", "act", "minv", "inner", "trace", "core")
 
     def __init__(self, a, b, pts, u, lam, sgn, free, act, minv, inner, trace):
         self.a, self.b, self.pts = a, b, pts
@@ -142,6 +144,7 @@ class _Node:
         self.free, self.act, self.minv = free, act, minv
         self.inner = inner  # None (select) or (kp, s, lam_p)
         self.trace = trace
+        self.core = np.zeros(0, dtype=int)  # the rows the LPs of the pieces below start from
 
 
 def _rows(aff: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
@@ -361,32 +364,63 @@ class _Explorer:
 
     def level(self, frontier: list[_Node]) -> list[_Node]:
         """Split every piece of ``frontier`` by its next decision (the LPs of a level in batches)."""
-        accepted: list[tuple[_Node, object, np.ndarray, np.ndarray, np.ndarray]] = []
-        asked: list[tuple[_Node, object, np.ndarray, np.ndarray]] = []
+        accepted: list[tuple[_Node, object, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        asked: list[tuple[_Node, object, np.ndarray, np.ndarray, np.ndarray]] = []
         for node in frontier:
             self.nodes += 1
             for choice, aff in self.options(node):
                 if aff is None:
-                    accepted.append((node, choice, node.a, node.b, node.pts))
+                    accepted.append((node, choice, node.a, node.b, node.pts, node.core))
                     continue
                 a, b, ok = _rows(aff)
                 if not ok:
                     continue
                 aa, bb = np.vstack([node.a, a]), np.concatenate([node.b, b])
+                core = np.concatenate([node.core, len(node.a) + np.arange(len(a))])
                 inside = np.all(node.pts @ a.T + b <= -EPS, axis=1)
                 if inside.any():
-                    accepted.append((node, choice, aa, bb, node.pts[inside]))
+                    accepted.append((node, choice, aa, bb, node.pts[inside], core))
                 else:
-                    asked.append((node, choice, aa, bb))
-        balls = self.balls([(q[2], q[3]) for q in asked])
-        for (node, choice, aa, bb), ball in zip(asked, balls, strict=True):
-            if ball is not None:
-                accepted.append((node, choice, aa, bb, self.seeds(*ball)))
+                    asked.append((node, choice, aa, bb, core))
+        accepted.extend(self.decide(asked))
         out = []
-        for node, choice, aa, bb, pts in accepted:
+        for node, choice, aa, bb, pts, core in accepted:
             ch = self.child(node, choice, aa, bb, pts)
             if ch is not None:
+                ch.core = core
                 out.append(ch)
+        return out
+
+    def decide(
+        self, asked: list[tuple[_Node, object, np.ndarray, np.ndarray, np.ndarray]]
+    ) -> list[tuple[_Node, object, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+        """Which of the pieces ``asked`` hold a ball of radius EPS, by LPs on a subset of their
+        rows (the core): a piece empty on the subset is empty; a centre whose distance to every
+        row exceeds EPS proves a piece nonempty; otherwise the rows that cut the subset's ball
+        join the subset and the LP is solved again (with every row at the latest once the
+        subset stops growing). Returns the nonempty pieces with points inside and a core for
+        the pieces below them (the rows near the centre)."""
+        out = []
+        pending = [(q, q[4]) for q in asked]
+        while pending:
+            balls = self.balls([(q[2][sub], q[3][sub]) for q, sub in pending])
+            again = []
+            for (q, sub), ball in zip(pending, balls, strict=True):
+                if ball is None:
+                    continue
+                node, choice, aa, bb, _ = q
+                centre, rad = ball
+                dist = -(aa @ centre + bb)
+                reach = float(dist.min())
+                if reach > EPS:
+                    keep = np.flatnonzero(dist <= 4.0 * reach + 1e-6)
+                    out.append((node, choice, aa, bb, self.seeds(centre, reach), keep))
+                    continue
+                cut = np.setdiff1d(np.flatnonzero(dist < rad), sub)
+                grown = np.union1d(sub, cut) if len(cut) else np.arange(len(aa))
+                if len(grown) > len(sub):
+                    again.append((q, grown))
+            pending = again
         return out
 
     @staticmethod
