@@ -58,7 +58,9 @@ def _case(name: str, selection: int, offset_free: bool, tmp: str) -> Case:
         jd.natural_frequency,
     )
     tables = dataclasses.replace(jd.tables, selection=selection, iterations=10_000)
-    cert = certify.certify(par, selection, float(tables.tol), tables.hinv1 is not None, tables.refine)
+    cert = certify.certify(
+        par, selection, float(tables.tol), tables.hinv1 is not None, tables.refine, keep_rows=True
+    )
     return Case(f"{name} rule {selection}{' offset-free' if offset_free else ''}", jd, par, tables, cert)
 
 

@@ -65,6 +65,13 @@ def _points(leaf: certify.Leaf, rng: np.random.Generator) -> list[np.ndarray]:
     return out
 
 
+def _witness_leaf(cert: certify.Certificate) -> certify.Leaf:
+    """The costliest region with its rows (kept by the certificate for its witness)."""
+    assert cert.witness_region is not None
+    a, b = cert.witness_region
+    return certify.Leaf(a, b, cert.witness_trace, cert.worst_tick, cert.phi(cert.witness)[0])
+
+
 def _inputs(cert: certify.Certificate, phis: np.ndarray) -> np.ndarray:
     """(k, 6, 1) step inputs of the MNR parameter (tau - tau_d, tau' - tau_d', c), x_d = 0."""
     theta = cert.theta(phis)
@@ -92,7 +99,9 @@ def main() -> None:
             )
             t = jd.tables
             t0 = time.perf_counter()
-            cert = certify.certify(par, t.selection, float(t.tol), t.hinv1 is not None, t.refine)
+            cert = certify.certify(
+                par, t.selection, float(t.tol), t.hinv1 is not None, t.refine, keep_rows=c.mpc.moves <= 5
+            )
             seconds = time.perf_counter() - t0
             most, worst_sampled, _ = analysis.das_survey(t, c, 10 * max(1, t.iterations) + 100)
             label = name + (" offset-free" if over else "")
@@ -112,7 +121,9 @@ def main() -> None:
                 from fjgen import target
 
                 rng = np.random.default_rng(1)
-                leaves = sorted(cert.leaves, key=lambda lf: -lf.cost)[:COSTLIEST]
+                # the costliest regions (where only the costliest's rows are kept: its witness region)
+                leaves = [lf for lf in sorted(cert.leaves, key=lambda lf: -lf.cost) if lf.a is not None]
+                leaves = leaves[:COSTLIEST] or [_witness_leaf(cert)]
                 phis = np.array([p for lf in leaves for p in _points(lf, rng)])
                 res = target.build_and_run_target(cfg, tmp / f"fw{len(rows)}", instances=_inputs(cert, phis))
                 if res.instances is not None:

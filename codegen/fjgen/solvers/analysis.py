@@ -345,7 +345,7 @@ def _certify_active_set(
             replace(
                 choice,
                 searched=f"{ANALYSIS_SET}; the budget is sampled (the certificate stopped at {why})",
-                certificate=replace(cert, leaves=()),
+                certificate=replace(cert, leaves=(), witness_region=None),
             ),
             tables,
             accuracy,
@@ -358,7 +358,7 @@ def _certify_active_set(
         accuracy = accuracy_of(tables)
     m = tables.hs.shape[0]
     price, _ = certify.worst_price(cert, m, tables.hinv1 is not None, tables.refine, budget)
-    cert = replace(cert, leaves=())  # the figures stay; the regions' rows need not be kept (or cached)
+    cert = replace(cert, leaves=(), witness_region=None)  # the figures stay, not the regions (cache)
     return (
         replace(
             choice,

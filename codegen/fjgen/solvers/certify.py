@@ -56,12 +56,11 @@ from .explicit import Parameter
 #: The certification stops past this many LPs (each a Chebyshev ball of at most a few hundred
 #: rows in at most five variables) or this many sequence regions; the caller then keeps the sampled
 #: budget, labelled as sampled. Measured (seed 1): the testbed with five moves (testbed_explicit)
-#: needs 2,676 LPs for 1,875 regions with rule 0 and 1,858 for 1,361 with rule 1; the testbed with
-#: ten moves, rule 0, 47,076 LPs for 15,477 regions (at most 20 changes); paper_sim (ten moves,
-#: rule 1) passes 45,000 LPs at 7,400 regions with its pieces still multiplying, so it stays
-#: sampled, after about a minute of LPs.
-MAX_LPS = 50_000
-MAX_REGIONS = 20_000
+#: needs about 2,800 LPs for 1,875 regions with rule 0 and 2,000 for 1,361 with rule 1; the
+#: testbed with ten moves, rule 0, 49,000 LPs for 15,470 regions (at most 20 changes); paper_sim
+#: (ten moves, rule 1) 251,000 LPs for 69,145 regions (at most 30 changes), about two minutes.
+MAX_LPS = 300_000
+MAX_REGIONS = 100_000
 #: A piece is explored when it holds a ball of this radius in phi (theta over its natural scale,
 #: the torque range for torques): 1e-9 of the torque range.
 EPS = 1e-9
@@ -78,10 +77,11 @@ _MAX_DEPTH_PER_MOVE = 20
 
 @dataclass(frozen=True)
 class Leaf:
-    """One sequence region: ``a @ phi + b <= 0`` (unit rows), its change sequence and price."""
+    """One sequence region: ``a @ phi + b <= 0`` (unit rows), its change sequence and price.
+    The rows are kept where :func:`certify` is asked to (``keep_rows``) and for the costliest region."""
 
-    a: np.ndarray  #: (rows, r)
-    b: np.ndarray  #: (rows,)
+    a: np.ndarray | None  #: (rows, r)
+    b: np.ndarray | None  #: (rows,)
     trace: tuple[tuple[str, int, int], ...]  #: the changes as the twin records them: (kind, |F|, |A|)
     cost: int  #: estimated Cortex-M4F instructions of the tick (cost.das_tick_cost)
     point: np.ndarray  #: (r,) a point inside with margin EPS
@@ -113,6 +113,8 @@ class Certificate:
     lift: np.ndarray = field(repr=False)  #: (d, r)
     leaves: tuple[Leaf, ...] = field(default=(), repr=False)
     why: str = ""  #: why the exploration stopped early ("" when complete)
+    #: the costliest region's inequalities ``a @ phi + b <= 0``, (a, b)
+    witness_region: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
 
     def theta(self, phi: np.ndarray) -> np.ndarray:
         """theta (rows) of points ``phi`` (rows) of the scaled coordinates."""
@@ -178,7 +180,7 @@ class _Explorer:
         self.max_lps, self.max_regions = max_lps, max_regions
         self.lps = 0
         self.nodes = 0
-        self.leaves: list[tuple[np.ndarray, np.ndarray, tuple, np.ndarray]] = []
+        self.leaves: list[tuple[np.ndarray | None, np.ndarray | None, tuple, np.ndarray, int]] = []
         self.rng = np.random.default_rng(seed)
         u0 = np.zeros((self.m, r + 1))
         u0[:, :r] = -np.linalg.solve(self.am, gphi)
@@ -186,6 +188,10 @@ class _Explorer:
         self.max_depth = _MAX_DEPTH_PER_MOVE * self.m
         self.why = ""
         self.symmetric = self.lo == -self.hi
+        self.first_table = self.refine = False
+        self.keep_rows = True
+        #: the costliest region so far: ((cost, changes), a, b, trace, point)
+        self.best: tuple | None = None
 
     # -- geometry ---------------------------------------------------------------------------------
     def seeds(self, centre: np.ndarray, radius: float) -> np.ndarray:
@@ -356,9 +362,13 @@ class _Explorer:
         return ch
 
     def leaf(self, a: np.ndarray, b: np.ndarray, trace: tuple, point: np.ndarray) -> None:
-        self.leaves.append((a, b, trace, point))
+        cost = das_tick_cost(list(trace), self.m, self.selection, self.first_table, self.refine)
+        if self.best is None or (cost, len(trace)) > self.best[0]:
+            self.best = ((cost, len(trace)), a, b, trace, point)
+        rows = (a, b, -a) if self.keep_rows else (None, None, None)
+        self.leaves.append((rows[0], rows[1], trace, point, cost))
         if self.symmetric and trace:
-            self.leaves.append((-a, b, trace, -point))
+            self.leaves.append((rows[2], rows[1], trace, -point, cost))
         if len(self.leaves) > self.max_regions:
             raise _Stop(f"the limit of {self.max_regions} regions")
 
@@ -457,6 +467,7 @@ def certify(
     max_regions: int = MAX_REGIONS,
     samples: int = 2000,
     seed: int = 1,
+    keep_rows: bool = False,
 ) -> Certificate:
     """Partition the parameter space of ``par`` by the active set's change sequence (module
     docstring) and price every sequence.
@@ -470,8 +481,11 @@ def certify(
     first_table, refine : as the tables have them (they change the price only).
     max_lps, max_regions : the work limits.
     samples, seed : random points of the root that prove pieces nonempty without an LP.
+    keep_rows : keep every region's inequalities in :attr:`Certificate.leaves` (tests; the
+        costliest region's are kept anyway, for its witness).
     """
     ex = _Explorer(par, selection, float(tol), max_lps, max_regions, seed)
+    ex.first_table, ex.refine, ex.keep_rows = first_table, refine, keep_rows
     frontier = [ex.root(samples)]
     complete, why = True, ""
     try:
@@ -479,23 +493,20 @@ def certify(
             frontier = ex.level(frontier)
     except _Stop as stop:
         complete, why = False, str(stop)
-    m = ex.m
-    leaves = tuple(
-        Leaf(a, b, trace, das_tick_cost(list(trace), m, selection, first_table, refine), pt)
-        for a, b, trace, pt in ex.leaves
-    )
-    if not leaves:
+    if ex.best is None:
         raise RuntimeError(f"the certification found no region ({why or 'the parameter space is empty'})")
-    worst = max(leaves, key=lambda lf: (lf.cost, lf.changes))
-    ball = ex.balls([(worst.a, worst.b)])[0] if len(worst.a) else (worst.point, 1.0)
-    centre = ball[0] if ball is not None else worst.point
+    leaves = tuple(Leaf(a, b, trace, cost, pt) for a, b, trace, pt, cost in ex.leaves)
+    (worst_tick, _), wa, wb, wtrace, wpoint = ex.best
+    ex.max_lps = ex.lps + 1  # the witness's LP is past the limit when the limit stopped the search
+    ball = ex.balls([(wa, wb)])[0] if len(wa) else (wpoint, 1.0)
+    centre = ball[0] if ball is not None else wpoint
     out = Certificate(
         complete=complete,
         regions=len(leaves),
         worst_changes=max(lf.changes for lf in leaves),
-        worst_tick=worst.cost,
+        worst_tick=worst_tick,
         witness=np.zeros(0),
-        witness_trace=worst.trace,
+        witness_trace=wtrace,
         lps=ex.lps,
         nodes=ex.nodes,
         selection=selection,
@@ -506,6 +517,7 @@ def certify(
         lift=ex.lift,
         leaves=leaves,
         why=why,
+        witness_region=(wa, wb),
     )
     return _with_witness(out, centre)
 
