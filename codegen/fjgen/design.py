@@ -360,7 +360,9 @@ def design_joint(
             float(np.sqrt(joint.stiffness / joint.motor_inertia)),
         )
         assert das.tol is not None
-        return certify.certify(par, das.selection, float(das.tol), das.hinv1 is not None, das.refine)
+        return certify.certify(
+            par, das.selection, float(das.tol), das.hinv1 is not None, das.refine, progress=progress
+        )
 
     def state_tables_at(dt: Any, iterations: int) -> tab.SolverTables:
         sc = mpc.constraints

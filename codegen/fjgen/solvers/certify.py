@@ -44,6 +44,7 @@ the machine's load.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -468,6 +469,7 @@ def certify(
     samples: int = 2000,
     seed: int = 1,
     keep_rows: bool = False,
+    progress: Callable[[str], None] | None = None,
 ) -> Certificate:
     """Partition the parameter space of ``par`` by the active set's change sequence (module
     docstring) and price every sequence.
@@ -483,6 +485,7 @@ def certify(
     samples, seed : random points of the root that prove pieces nonempty without an LP.
     keep_rows : keep every region's inequalities in :attr:`Certificate.leaves` (tests; the
         costliest region's are kept anyway, for its witness).
+    progress : told the regions and LPs so far after each change of the method.
     """
     ex = _Explorer(par, selection, float(tol), max_lps, max_regions, seed)
     ex.first_table, ex.refine, ex.keep_rows = first_table, refine, keep_rows
@@ -491,6 +494,8 @@ def certify(
     try:
         while frontier:
             frontier = ex.level(frontier)
+            if progress is not None:
+                progress(f"active set: certificate, {len(ex.leaves)} regions, {ex.lps} LPs so far")
     except _Stop as stop:
         complete, why = False, str(stop)
     if ex.best is None:
