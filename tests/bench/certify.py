@@ -117,7 +117,8 @@ def main() -> None:
                 "sampled_tick": worst_sampled,
                 "qemu": None,
             }
-            if cert.complete and not args.no_qemu:
+            # a double config runs in software floating point on the M4F, outside the cost model
+            if cert.complete and not args.no_qemu and cfg.precision == "float":
                 from fjgen import target
 
                 rng = np.random.default_rng(1)
