@@ -8,7 +8,7 @@ EXAMPLES := sea paper_sim testbed arm7 testbed_explicit testbed_gearbox testbed_
 GENERATE_ORDER := arm7 sea paper_sim testbed testbed_gearbox_explicit testbed_explicit testbed_gearbox
 GENERATE_JOBS ?= 2
 
-.PHONY: all run test generate config-reference fuzz firmware paper robustness bench lint clean
+.PHONY: all run test check generate config-reference fuzz firmware paper robustness bench lint clean
 FUZZ_SECONDS ?= 60
 FUZZ_MIN_STEPS ?= 10000000
 ROBUSTNESS_POINTS ?= 9
@@ -41,20 +41,26 @@ config-reference: $(STAMP)
 test: lint
 	$(PY) -m pytest -q
 
+## check: the fast lane: lint, then the tests not marked slow, qemu, fuzz, wheel or sweep (pyproject)
+check: lint
+	$(PY) -m pytest -q -m "not slow and not qemu and not fuzz and not wheel and not sweep"
+
 ## fuzz: libFuzzer + ASan + UBSan on the generated step of each example and a fast gradient
 ## variant, FUZZ_SECONDS each, at least FUZZ_MIN_STEPS controller steps in all; then the line
 ## coverage of the runtime copies and the generated sources (llvm-cov); into BENCHMARKS.md
 fuzz: $(STAMP)
 	$(PY) tests/fuzz/run_fuzz.py --seconds $(FUZZ_SECONDS) --min-steps $(FUZZ_MIN_STEPS) --benchmarks BENCHMARKS.md
 
-## firmware: build every example for a Cortex-M4F, run it on QEMU (instruction counts, sizes,
+## firmware: build every example for each cpu it runs on (Cortex-M4F and M7 all, M33 the float
+## ones), run it on that cpu's QEMU board (instruction counts beside the certified bound, sizes,
 ## stack), the same harness on the host under ASan+UBSan, and the N/M/budget sweep; into BENCHMARKS.md
 firmware: $(STAMP)
-	@$(PY) firmware_sim/run.py --sweep --benchmarks BENCHMARKS.md
+	@$(PY) tests/bench/firmware.py --sweep --benchmarks BENCHMARKS.md
 
 ## bench: closed-loop speed (x real time), controller call times, and the generated solvers beside
 ## DAQP, OSQP and qpOASES on the same QPs, and the explicit law beside DAQP and PPOPT (the peers
-## are the `bench` extra), and every fault kind in the closed loop (docs/faults.md), into BENCHMARKS.md
+## are the `bench` extra), every fault kind in the closed loop (docs/faults.md), the first hour of a
+## new user, and every example's real-time verdict on its target (generated/*/report.json), into BENCHMARKS.md
 bench: $(STAMP)
 	$(PY) -m pip install --quiet -e '.[bench]'
 	$(PY) tests/bench/run_bench.py --benchmarks BENCHMARKS.md
@@ -63,16 +69,17 @@ bench: $(STAMP)
 	$(PY) tests/bench/explicit.py --benchmarks BENCHMARKS.md > /dev/null
 	$(PY) tests/bench/faults.py --benchmarks BENCHMARKS.md --doc docs/faults.md > /dev/null
 	$(PY) tests/bench/first_hour.py --benchmarks BENCHMARKS.md > /dev/null
+	$(PY) tests/bench/timing.py --benchmarks BENCHMARKS.md > /dev/null
 
 ## paper: rerun the paper's studies; writes docs/paper-reproduction.md and docs/figures/
 paper: $(STAMP)
-	$(PY) -m fjgen.sim.paper --out docs
+	$(PY) -m fjgen.studies.paper --out docs
 
 ## robustness: MCR and MNR over true motor inertia and stiffness (ROBUSTNESS_POINTS levels per axis,
 ## ROBUSTNESS_CONTACT_POINTS for contact, 1/ROBUSTNESS_SPAN to ROBUSTNESS_SPAN x nominal) by fjgen
 ## sweep; docs/robustness.md and its maps
 robustness: $(STAMP)
-	$(PY) -m fjgen.sim.robustness --points $(ROBUSTNESS_POINTS) --contact-points $(ROBUSTNESS_CONTACT_POINTS) \
+	$(PY) -m fjgen.studies.robustness --points $(ROBUSTNESS_POINTS) --contact-points $(ROBUSTNESS_CONTACT_POINTS) \
 	  --span $(ROBUSTNESS_SPAN) --out docs
 
 lint: $(STAMP)

@@ -7,6 +7,7 @@ Without the ARM toolchain and QEMU these tests are skipped with the install comm
 from __future__ import annotations
 
 import importlib.util
+import re
 import shutil
 import subprocess
 import sys
@@ -16,10 +17,12 @@ import pytest
 from conftest import EXAMPLES, ROOT, example_dict, missing_system_tool, require_tool
 
 import fjgen
+from fjgen.cpus import CPUS
 from fjgen.emit import render, report_data
-from fjgen.solvers import twin
 
-spec = importlib.util.spec_from_file_location("fw_run", ROOT / "firmware_sim" / "run.py")
+pytestmark = pytest.mark.qemu
+
+spec = importlib.util.spec_from_file_location("fw_run", ROOT / "tests" / "bench" / "firmware.py")
 fw = importlib.util.module_from_spec(spec)
 sys.modules["fw_run"] = fw
 spec.loader.exec_module(fw)
@@ -32,17 +35,21 @@ def arm_tools():
         missing_system_tool(f"not run: {', '.join(missing)} missing; install with: {fw.INSTALL_HINT}")
 
 
-@pytest.mark.parametrize("name", ["testbed", "arm7", "paper_sim", "testbed_fast_gradient"])
+@pytest.mark.parametrize(
+    "name",
+    ["testbed", "arm7", "paper_sim", "testbed_fast_gradient", "paper_sim@cortex-m7", "arm7@cortex-m33"],
+)
 def test_qemu_replay_matches_host(tmp_path, arm_tools, name):
+    name, _, cpu = name.partition("@")
     if name.endswith("_fast_gradient"):
         data = example_dict(name.removesuffix("_fast_gradient"))
         data["solver"] = {"method": "fast_gradient", "iterations": 30}
         cfg = fjgen.load_config(data)
     else:
         cfg = fjgen.load_config(EXAMPLES / f"{name}.yaml")
-    r = fw.build_and_run_target(cfg, tmp_path / name)
+    r = fw.build_and_run_target(cfg, tmp_path / name, cpu=cpu or None)
     assert r.passed, r.output
-    assert r.selftest == 0
+    assert r.selftest == 0 and r.cpu == (cpu or "cortex-m4f")
     assert [s["set"] for s in r.sets] == ["track", "step", "random"]
     for s in r.sets:
         assert s["max_dev"] <= s["tol"] and s["over"] == 0 and s["status_mismatch"] == 0
@@ -97,6 +104,71 @@ def test_qemu_instance_replay_is_bit_exact(tmp_path, arm_tools):
     inst = r.instances
     assert inst is not None and inst["n"] == 60 and inst["max_dev"] == 0.0
     assert 0 < inst["instr_min"] <= inst["instr_median"] <= inst["instr_p99"] <= inst["instr_max"]
+
+
+def _run_probe(tmp_path, cpu: str) -> str:
+    """Build tests/firmware/icount_probe.c for ``cpu`` with the board's start-up code and linker
+    script, run it on the board, return its output."""
+    from fjgen.target import BOARDS, _fw, qemu_command
+
+    c = CPUS[cpu]
+    board = BOARDS[c.board]
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    elf = tmp_path / f"{cpu}.elf"
+    defs = [f"-DFW_COUNTER_ADDR={board.counter_address:#010x}u", f"-DFW_COUNTER_NS={board.counter_ns}"]
+    subprocess.run(
+        [
+            "arm-none-eabi-gcc",
+            *c.gcc_flags,
+            "-std=c99",
+            "-O2",
+            *defs,
+            "--specs=rdimon.specs",
+            "-nostartfiles",
+            "-T",
+            str(_fw() / board.linker_script),
+            str(ROOT / "tests" / "firmware" / "icount_probe.c"),
+            str(_fw() / "startup.c"),
+            "-o",
+            str(elf),
+        ],
+        check=True,
+    )
+    proc = subprocess.run(qemu_command(cpu, elf), capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return proc.stdout
+
+
+@pytest.mark.parametrize("cpu", list(CPUS))
+def test_board_counts(tmp_path, arm_tools, cpu):
+    """Each cpu's QEMU board counts instructions exactly: a block of 1000 NOPs counts 1000 plus
+    the call (a few instructions), two blocks twice that, the same on a second run; the FPU is
+    on (CPACR reads back full access), and double precision runs on it exactly where the table
+    says so (a multiply-add loop costs a few instructions per iteration there, a hundred or more
+    in software floating point), its result equal to Python's bit for bit."""
+    out = _run_probe(tmp_path / "a", cpu)
+    assert _run_probe(tmp_path / "b", cpu) == out
+    n1, n2 = (int(v) for v in re.search(r"nops 1000: (\d+) 2000: (\d+)", out).groups())
+    assert 1000 <= n1 <= 1010 and abs(n2 - 2 * n1) <= 5, out
+    macs = {int(k): (int(d), int(f), float(r)) for k, d, f, r in re.findall(
+        r"mac (\d+): double (\d+) float (\d+) result (\S+)", out)}
+    expected = {}
+    for k in (100, 200):
+        x = 0.0
+        for _ in range(k):
+            x = x * 1.25 + 2.5
+        expected[k] = x
+        assert macs[k][2] == expected[k], (k, macs[k], expected[k])
+    float_rate = (macs[200][1] - macs[100][1]) / 100
+    double_rate = (macs[200][0] - macs[100][0]) / 100
+    assert 2 <= float_rate <= 10 and abs(2 * macs[100][1] - macs[200][1]) <= 20, out
+    if CPUS[cpu].double_fpu:
+        assert 2 <= double_rate <= 10 and abs(2 * macs[100][0] - macs[200][0]) <= 20, out
+    else:
+        assert double_rate > 50, out
+    mvfr0, cpacr = (int(v, 16) for v in re.search(r"MVFR0 (\w+) CPACR (\w+)", out).groups())
+    assert cpacr == 0x00F00000 and (mvfr0 >> 4) & 0xF == 2, out  # single precision on the FPU
+    assert ((mvfr0 >> 8) & 0xF == 2) == CPUS[cpu].double_fpu, out
 
 
 def test_qemu_counts_are_reproducible(tmp_path, arm_tools):
@@ -234,91 +306,83 @@ def test_descriptor_bytes_match_the_target_object(tmp_path, arm_tools, name):
     assert report["const_descriptor_bytes_ilp32"] == size, (size, report["const_descriptor_bytes_ilp32"])
 
 
-def _model_rows(des, top: int) -> tuple[np.ndarray, np.ndarray]:
-    """The costliest cold ticks the analysis finds for each joint, and the cost model's estimate
-    of each (M4 instructions, before the margin).
+#: (config, cpu) pairs of test_cost_model_against_qemu: every float config on the Cortex-M4F, and
+#: on the Cortex-M7 and M33 the configs whose replays fix their scales (fw.measure_scales: paper_sim
+#: in float needs the largest factor on both, paper_sim in double is the Cortex-M7's double example).
+COST_CASES = [(name, "cortex-m4f") for name in fw.COST_CONFIGS if name != "paper_sim_double"] + [
+    ("paper_sim_double", "cortex-m7"),
+    ("paper_sim", "cortex-m7"),
+    ("paper_sim", "cortex-m33"),
+]
 
-    Per joint: the active set's analysis instances (:func:`analysis.analysis_inputs`) ranked by
-    the estimate of their trace; the fast gradient method's constrained ones (all cost the same);
-    the explicit law's deepest path (and its mirror) first, then the analysis instances, each
-    estimated at the deepest path. Row i holds every joint's i-th costliest instance, so a
-    multi-joint step is estimated by the sum of its joints' estimates.
-    """
-    from fjgen.solvers import analysis
+
+@pytest.mark.parametrize(("name", "cpu"), COST_CASES)
+def test_cost_model_against_qemu(tmp_path, arm_tools, name, cpu):
+    """The Cortex-M4F cost model (fjgen.solvers.cost) carried to ``cpu`` by its measured scale,
+    against QEMU -icount counts on that cpu's board on the costliest ticks the analysis finds:
+    every count is at most the bound cost.certified_on gives (estimate x scale with the model's
+    margin, MODEL_MARGIN_PERCENT), so the bounds built on the model (the active set's bound, the
+    fast gradient tick, the explicit law's certificate) hold on them; and the model is not loose
+    either (the costliest count within 25 % of its scaled estimate)."""
     from fjgen.solvers import cost as m4
 
-    cols, ests = [], []
-    for jd in des.joints:
-        t = jd.tables
-        inputs = analysis.analysis_inputs(jd.config)[:, :, 0]
-        if t.method == "explicit":
-            deep = np.zeros((2, inputs.shape[1]))
-            # theta's entries into the input fields (tau, tau', tau_d, tau_d', a_q_hat, ...)
-            field = {"tau - tau_d": 0, "tau_dot - tau_d_dot": 1, "tau": 0, "tau_dot": 1, "tau_d": 2}
-            field |= {"tau_d_dot": 3, "c": 4}
-            cert = jd.solver.explicit
-            for name, value in zip(cert.parameter, cert.deepest_theta, strict=True):
-                deep[0, field[name]] = value
-            deep[1] = -deep[0]
-            inputs = np.vstack([deep, inputs])
-            est = np.full(
-                len(inputs),
-                m4.explicit_tick_cost(t.xp_depth + (t.xp_half is not None), t.xp_dim, des.has_observer),
-            )
-        elif t.method == "active_set":
-            _, est = analysis.das_estimates(t, jd.config, inputs)
-            order = np.argsort(-est, kind="stable")
-            inputs, est = inputs[order], est[order]
-        else:
-            lo, hi = twin.input_bounds(t.dtype, jd.config.tau_m_min, jd.config.tau_m_max, inputs[:, 4])
-            x, xd = inputs[:, 0:2].T.astype(t.dtype), inputs[:, 2:4].T.astype(t.dtype)
-            unc = twin.affine(t.ux, t.ur, x, xd, t.natural)
-            inputs = inputs[~np.all((unc >= lo) & (unc <= hi), axis=0)]
-            est = np.full(len(inputs), m4.fgm_tick_cost(jd.moves, t.iterations))
-        assert np.all(est[:top] > 0), jd.config.name  # constrained ticks only
-        cols.append(inputs[:top])
-        ests.append(est[:top])
-    return np.stack(cols, axis=2), np.sum(ests, axis=0)
-
-
-#: The float configs whose costliest ticks are replayed: every float example, paper_sim in float
-#: (the double example runs in software floating point on the M4F, outside the model), and the
-#: active set and fast gradient method on the testbed (auto takes the explicit law there).
-COST_CONFIGS = {
-    "testbed": {},
-    "testbed_explicit": {},
-    "arm7": {},
-    "paper_sim": {"precision": "float"},
-    "testbed_active_set": {"solver": {"method": "active_set"}},
-    "testbed_fast_gradient": {"solver": {"method": "fast_gradient", "iterations": 30}},
-}
-
-
-@pytest.mark.parametrize("name", list(COST_CONFIGS))
-def test_cost_model_against_qemu(tmp_path, arm_tools, name):
-    """The Cortex-M4F cost model (fjgen.solvers.cost) against QEMU -icount counts on the costliest
-    ticks the analysis finds: every count is at most the estimate with the model's margin
-    (cost.certified, MODEL_MARGIN_PERCENT), so the bounds built on the model (the active set's
-    bound, the fast gradient tick, the explicit law's certificate) hold on them; and the model is
-    not loose either (the costliest count within 25 % of its estimate)."""
-    from fjgen.solvers import cost as m4
-
-    base = name.removesuffix("_active_set").removesuffix("_fast_gradient")
-    data = example_dict(base)
-    data.update(COST_CONFIGS[name])
-    cfg = fjgen.load_config(data)
-    assert cfg.precision == "float"
+    cfg = fw.cost_config(name)
+    scale = CPUS[cpu].model_scale.get(cfg.precision)
+    assert scale is not None, (cpu, cfg.precision)
     des = fjgen.design(cfg)
-    rows, est = _model_rows(des, top=40)
-    r = fw.build_and_run_target(cfg, tmp_path / name, instances=rows)
+    rows, est = fw.model_rows(des, top=40)
+    r = fw.build_and_run_target(cfg, tmp_path / name, instances=rows, cpu=cpu)
     assert r.passed, r.output
     counts = np.array(r.instances["counts"])
     ratio = counts / est
     worst = int(np.argmax(ratio))
     print(
-        f"{name}: measured / estimated max {ratio.max():.4f} (row {worst}: {counts[worst]} vs "
+        f"{name} on {cpu}: measured / estimated max {ratio.max():.4f} (row {worst}: {counts[worst]} vs "
         f"{est[worst]}), costliest measured {counts.max()} vs estimate {est[np.argmax(counts)]}"
     )
-    bound = np.array([m4.certified(int(e)) for e in est])
-    assert np.all(counts <= bound), (name, counts[counts > bound], est[counts > bound])
-    assert counts.max() >= 0.75 * est[np.argmax(counts)], (counts.max(), est[np.argmax(counts)])
+    bound = np.array([m4.certified_on(cpu, cfg.precision, int(e)) for e in est])
+    assert np.all(counts <= bound), (name, cpu, counts[counts > bound], est[counts > bound])
+    top = int(np.argmax(counts))
+    assert counts[top] >= 0.75 * scale * est[top], (counts[top], est[top], scale)
+    if cpu == "cortex-m4f" and cfg.precision == "float":  # the model's own calibration
+        assert np.all(bound == [m4.certified(int(e)) for e in est])
+
+
+@pytest.mark.parametrize(
+    ("name", "cpu"), [("testbed", "cortex-m4f"), ("arm7", "cortex-m33"), ("paper_sim", "cortex-m7")]
+)
+def test_qemu_counts_within_the_certified_bound(tmp_path, arm_tools, name, cpu):
+    """No QEMU count on the cpu's board exceeds the certified bound report.json's ``timing``
+    states for the config on that cpu (``target.cpu``), on the costliest analysed ticks, 200
+    random ones and the vectors."""
+    from fjgen.solvers import instances
+
+    data = example_dict(name)
+    data["target"] = {"cpu": cpu}
+    cfg = fjgen.load_config(data)
+    des = fjgen.design(cfg)
+    bound = report_data(des)["timing"]["instructions"]
+    assert bound is not None and bound == fw.certified_bound(fjgen.load_config(example_dict(name)), cpu)
+    rows, _ = fw.model_rows(des, top=40)
+    inputs = np.concatenate([rows, instances.random_inputs(des, 200, seed=3)])
+    r = fw.build_and_run_target(cfg, tmp_path / name, instances=inputs, cpu=cpu)
+    assert r.passed, r.output
+    top = max(r.instr_max, r.instances["instr_max"])
+    print(f"{name} on {cpu}: QEMU max {top}, certified {bound}")
+    assert 0 < top <= bound, (name, cpu, top, bound)
+
+
+def test_no_certified_bound_in_software_double():
+    """Double precision in software floating point (the Cortex-M4F, the Cortex-M33) has no model,
+    so no certified bound; on the Cortex-M7's double FPU it has one."""
+    from fjgen.solvers import cost
+
+    cfg = fjgen.load_config(EXAMPLES / "paper_sim.yaml")
+    assert cfg.precision == "double"
+    assert cost.certified_on("cortex-m4f", "double", 1000) is None
+    assert cost.certified_on("cortex-m33", "double", 1000) is None
+    assert cost.certified_on("cortex-m7", "double", 1000) == -(-1000 * 97 * 105 // 10000)
+    assert fw.certified_bound(cfg, "cortex-m4f") is None and fw.certified_bound(cfg, "cortex-m33") is None
+    assert fw.certified_bound(cfg, "cortex-m7") is not None
+    with pytest.raises(ValueError, match="cortex-m9"):
+        cost.certified_on("cortex-m9", "float", 1000)

@@ -11,7 +11,7 @@ import hashlib
 import json
 import math
 import re
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -19,6 +19,7 @@ from typing import Any
 import yaml
 
 from .config_schema import keys_of
+from .cpus import CPUS, DEFAULT_CLOCK_HZ, DEFAULT_CPU, DEFAULT_PERIOD_SHARE
 
 #: Largest prediction horizon N, number of moves M and iteration budget the generator accepts.
 MAX_HORIZON = 100
@@ -228,6 +229,24 @@ class SimulationSettings:
 
 
 @dataclass(frozen=True)
+class TargetSettings:
+    """The drive's processor (``target:``): what the certified worst case is priced on."""
+
+    cpu: str = DEFAULT_CPU  #: a key of :data:`fjgen.cpus.CPUS`
+    clock_hz: float = DEFAULT_CLOCK_HZ
+    period_share: float = DEFAULT_PERIOD_SHARE  #: share of the control period the step may take
+    cycles_per_instruction: float = CPUS[DEFAULT_CPU].cycles_per_instruction
+
+    @property
+    def cycles_per_instruction_basis(self) -> str:
+        """Where :attr:`cycles_per_instruction` comes from, for report.md."""
+        own = CPUS[self.cpu]
+        if self.cycles_per_instruction == own.cycles_per_instruction:
+            return f"the {self.cpu} default: {own.cpi_basis}"
+        return "target.cycles_per_instruction of the config"
+
+
+@dataclass(frozen=True)
 class Config:
     """A validated fjgen configuration."""
 
@@ -239,6 +258,7 @@ class Config:
     simulation: SimulationSettings | None = None
     #: bandwidth of the motor-side disturbance observer [Hz] (``observer.bandwidth_hz``); None: off
     observer_bandwidth_hz: float | None = None
+    target: TargetSettings = TargetSettings()
 
     @property
     def control_period(self) -> float:
@@ -251,6 +271,8 @@ class Config:
         data.pop("simulation")
         if data["observer_bandwidth_hz"] is None:  # configs without an observer hash as before it existed
             data.pop("observer_bandwidth_hz")
+        if data["target"] == asdict(TargetSettings()):  # and those on the default drive as before targets
+            data.pop("target")
         if data["solver"]["method"] == "fast_gradient":  # likewise the default solver
             data["solver"].pop("method")
         if data["solver"]["max_table_bytes"] == DEFAULT_MAX_TABLE_BYTES:  # and the default cap
@@ -385,6 +407,7 @@ _TORQUE_SENSOR_KEYS = keys_of("simulation.sensors.torque")
 _CONTACT_KEYS = keys_of("simulation.contact")
 _FBL_KEYS = keys_of("simulation.fbl")
 _OBSERVER_KEYS = keys_of("observer")
+_TARGET_KEYS = keys_of("target")
 _MPC_KEYS = keys_of("mpc")
 _DESIGN_KEYS = keys_of("mpc.design")
 #: Damping ratio of the default design (a joint with neither weights nor ``mpc.design``).
@@ -425,7 +448,7 @@ def _mpc(
 
     A joint with ``mpc.design``, or with none of ``prediction_dt``, ``q_tau``, ``q_tau_dot`` and ``r``,
     gets a :class:`DesignRequest` and provisional weights that :func:`fjgen.tune.resolve_design`
-    replaces (:func:`config_from_mapping` calls it)."""
+    replaces (:func:`fjgen.tune.config_from_mapping` has it do so)."""
     reference = merged.get("reference", _MPC_DEFAULTS["reference"])
     if reference not in ("mcr", "mnr"):
         raise ConfigError(_join(where, "reference"), f"must be 'mcr' or 'mnr', got {_describe(reference)}")
@@ -637,8 +660,19 @@ def _safety(merged: Mapping[str, Any], where: str) -> SafetySettings:
     return SafetySettings("hold", hold, ramp)
 
 
-def config_from_mapping(data: Any) -> Config:
-    """Validate plain data (as parsed from YAML) into a :class:`Config`."""
+#: What resolves a joint's design request into weights: ``(joint, control_period, key) -> joint``
+#: (:func:`fjgen.tune.resolve_design`); the key names ``mpc.design`` in messages.
+Resolver = Callable[[JointConfig, float, str], JointConfig]
+
+
+def parse_mapping(data: Any, resolve: Resolver | None = None) -> Config:
+    """Validate plain data (as parsed from YAML) into a :class:`Config`.
+
+    A joint with a design request (``mpc.design``, or no weights written) keeps its provisional
+    weights unless ``resolve`` is given; then ``resolve`` gives it its weights, at the point of the
+    validation where the joint is complete. Finding the weights is :mod:`fjgen.tune`'s job, one floor
+    above this module: :func:`fjgen.tune.config_from_mapping` passes its resolver here.
+    """
     top = _mapping(data, "")
     _check_keys(top, _TOP_KEYS, "")
     name = _identifier(_require(top, "name", ""), "name")
@@ -738,8 +772,8 @@ def config_from_mapping(data: Any) -> Config:
             safety_merged = dict(safety_own)
         safety = _safety(safety_merged, f"{where}.safety" if safety_own else "safety")
         joint = JointConfig(jname, b, k, m, lo, hi, mpc, plant, safety)
-        if mpc.design is not None:
-            joint = _resolve_design(joint, 1.0 / rate, f"{origin}.design")
+        if mpc.design is not None and resolve is not None:
+            joint = resolve(joint, 1.0 / rate, f"{origin}.design")
         joints.append(joint)
 
     bounded = [j for j in joints if j.mpc.constraints is not None]
@@ -772,18 +806,31 @@ def config_from_mapping(data: Any) -> Config:
         tuple(joints),
         simulation,
         observer,
+        _target(top.get("target", {})),
     )
 
 
-def _resolve_design(joint: JointConfig, control_period: float, where: str) -> JointConfig:
-    """The joint with the weights of its design request (``fjgen.tune.resolve_design``).
-
-    The search lives with ``fjgen tune`` (it inverts the generator's own eq. 23), which imports
-    this module; hence the import at call time, taken only by configs with a design request.
-    """
-    from .tune import resolve_design
-
-    return resolve_design(joint, control_period, where)
+def _target(raw: Any) -> TargetSettings:
+    """The ``target:`` section: the drive's cpu, clock, allowed share of the period and CPI."""
+    tm = _mapping(raw, "target")
+    _check_keys(tm, _TARGET_KEYS, "target")
+    cpu = tm.get("cpu", DEFAULT_CPU)
+    if cpu not in CPUS:
+        raise ConfigError("target.cpu", f"must be one of {', '.join(CPUS)}, got {_describe(cpu)}")
+    clock = _number(tm.get("clock_hz", DEFAULT_CLOCK_HZ), "target.clock_hz", positive=True)
+    if not 1e6 <= clock <= 2e9:
+        raise ConfigError("target.clock_hz", f"must be within 1e6..2e9 Hz, got {clock!r}")
+    share = _number(tm.get("period_share", DEFAULT_PERIOD_SHARE), "target.period_share", positive=True)
+    if share > 1.0:
+        raise ConfigError("target.period_share", f"must be in (0, 1] (a share of the period), got {share!r}")
+    cpi = _number(
+        tm.get("cycles_per_instruction", CPUS[str(cpu)].cycles_per_instruction),
+        "target.cycles_per_instruction",
+        positive=True,
+    )
+    if not 0.25 <= cpi <= 10.0:
+        raise ConfigError("target.cycles_per_instruction", f"must be within 0.25..10, got {cpi!r}")
+    return TargetSettings(str(cpu), clock, share, cpi)
 
 
 def _plant(raw: Any, where: str, b: float, k: float, m: float) -> PlantSettings:
@@ -953,8 +1000,9 @@ def _yaml_where(exc: yaml.YAMLError) -> str:
     return f" at line {line + 1}: {problem}{extra}"
 
 
-def load_config(source: str | Path | Mapping[str, Any]) -> Config:
-    """Load and validate a configuration from a YAML file path or from a mapping.
+def parse_config(source: str | Path | Mapping[str, Any], resolve: Resolver | None = None) -> Config:
+    """Load and validate a configuration from a YAML file path or from a mapping (``resolve``: as
+    :func:`parse_mapping`; :func:`fjgen.tune.load_config` passes the design-request resolver).
 
     Raises
     ------
@@ -962,7 +1010,7 @@ def load_config(source: str | Path | Mapping[str, Any]) -> Config:
         With a one-line message naming the key, the value and what is allowed.
     """
     if isinstance(source, Mapping):
-        return config_from_mapping(source)
+        return parse_mapping(source, resolve)
     path = Path(source)
     try:
         size = path.stat().st_size
@@ -989,4 +1037,4 @@ def load_config(source: str | Path | Mapping[str, Any]) -> Config:
         raise ConfigError("config", f"{path}: not valid YAML{_yaml_where(exc)}") from None
     if data is None:
         raise ConfigError("config", f"{path}: file is empty, expected a mapping")
-    return config_from_mapping(data)
+    return parse_mapping(data, resolve)

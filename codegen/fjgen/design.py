@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from . import cache, model, qp
-from .config import Config, ConfigError, JointConfig, SafetySettings
+from .config import Config, ConfigError, JointConfig, SafetySettings, TargetSettings
 from .solvers import analysis, certify, cost, explicit, explicit_rows, reference
 from .solvers import tables as tab
 from .solvers.twin import DobTwin, StepTwin
@@ -63,7 +63,6 @@ class JointDesign:
                 self.H, self.G_x, self.G_r, self.F_x, self.F_u, self.P, self.config, self.tables
             ),
             explicit.MAX_REGIONS,
-            explicit_rows.TIME_LIMIT,
         )
 
     @property
@@ -338,7 +337,6 @@ def design_joint(
             part, tree = explicit.law_of(
                 par,
                 analysis.AUTO_MAX_REGIONS if auto else explicit.MAX_REGIONS,
-                float("inf") if auto else 120.0,
                 progress=progress,
             )
         except explicit.ExplicitTooLarge as exc:
@@ -393,7 +391,6 @@ def design_joint(
                 hard,
                 soft,
                 analysis.AUTO_MAX_REGIONS if auto else explicit.MAX_REGIONS,
-                float("inf") if auto else explicit_rows.TIME_LIMIT,
                 progress=progress,
             )
         except explicit.ExplicitTooLarge as exc:
@@ -464,8 +461,12 @@ def design(config: Config, progress: ProgressFn | None = None) -> Design:
     ``progress`` is told each long step of a design that is computed (see :func:`design_joint`).
     """
     core = controller_part(config)
-    # the fallback policy changes no numbers: configs that differ only in it share one design
-    numerics = replace(core, joints=tuple(replace(j, safety=SafetySettings()) for j in core.joints))
+    # the fallback policy changes no numbers, nor does the drive's processor (auto ranks the kinds
+    # by the M4F model, which a cpu scales alike for every kind): configs that differ only in
+    # them share one design
+    numerics = replace(
+        core, joints=tuple(replace(j, safety=SafetySettings()) for j in core.joints), target=TargetSettings()
+    )
     out = _design(numerics, progress)
     if numerics != core:
         out = replace(
@@ -531,13 +532,28 @@ def _design(config: Config, progress: ProgressFn | None = None) -> Design:
 design.__wrapped__ = _compute  # type: ignore[attr-defined]
 
 
-def _freeze(obj: Any) -> None:
-    """Make every numpy array reachable through the dataclass fields of ``obj`` read-only."""
+def _freeze(obj: Any, seen: set[int] | None = None) -> None:
+    """Make every numpy array reachable from ``obj`` read-only: through dataclass fields, tuples,
+    lists, dict values and the attributes of fjgen's own objects, and down each array's ``.base``
+    chain (a view's owner is frozen too, so nothing writes through it)."""
+    seen = set() if seen is None else seen
+    if id(obj) in seen:
+        return
+    seen.add(id(obj))
     if isinstance(obj, np.ndarray):
-        obj.flags.writeable = False
+        arr: Any = obj
+        while isinstance(arr, np.ndarray):
+            arr.flags.writeable = False
+            arr = arr.base
     elif isinstance(obj, tuple | list):
         for item in obj:
-            _freeze(item)
+            _freeze(item, seen)
+    elif isinstance(obj, dict):
+        for item in obj.values():
+            _freeze(item, seen)
     elif is_dataclass(obj) and not isinstance(obj, type):
         for f in fields(obj):
-            _freeze(getattr(obj, f.name))
+            _freeze(getattr(obj, f.name), seen)
+    elif type(obj).__module__.startswith("fjgen.") and hasattr(obj, "__dict__"):
+        for item in vars(obj).values():
+            _freeze(item, seen)

@@ -20,7 +20,7 @@ from typing import Any
 import jinja2
 import numpy as np
 
-from . import __version__
+from ._version import __version__
 from .config import Config, SafetySettings
 from .design import Design, JointDesign
 from .loop import analyse
@@ -28,6 +28,7 @@ from .resources import resource_dir
 from .solvers import certify
 from .solvers.analysis import ACCURACY_TARGET
 from .solvers.cost import MODEL_MARGIN_PERCENT, multiply_adds
+from .timing import timing_of
 from .vectors import TOLERANCE, c_bits, c_hex, make_vectors
 
 #: Runtime files copied next to the generated code, per precision.
@@ -373,6 +374,7 @@ def report_data(design: Design) -> dict[str, Any]:
             "fast": sum(j["multiply_adds"]["fast"] for j in joints),
             "worst": sum(j["multiply_adds"]["worst"] for j in joints),
         },
+        "timing": timing_of(design).as_dict(),
         "joints": joints,
     }
 
@@ -498,6 +500,7 @@ def _template_context(design: Design) -> dict[str, Any]:
         "runtime": runtime,
         "report": report_data(design),
         "sizes": _sizes(design),
+        "timing": timing_of(design),
     }
 
 

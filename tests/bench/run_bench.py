@@ -19,8 +19,9 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 
 
+from benchmarks import machine, update_section  # noqa: E402
+
 import fjgen  # noqa: E402
-from fjgen.benchmarks import machine, update_section  # noqa: E402
 from fjgen.sim import simulate  # noqa: E402
 from fjgen.solvers import instances  # noqa: E402
 
@@ -116,7 +117,7 @@ def main() -> int:
             "the contact scenario integrates the nonlinear plant (end stop) with RK4 substeps in numpy, "
             "which dominates its wall time.",
         ]
-        update_section(args.benchmarks, "bench", lines)
+        update_section(args.benchmarks, "bench", lines, measured=["testbed"])
     return 0
 
 
