@@ -28,6 +28,7 @@ from .descriptor import ilp32_bytes as descriptor_ilp32_bytes
 from .design import Design, JointDesign
 from .loop import analyse
 from .resources import resource_dir, runtime_files, runtime_headers, runtime_source
+from .solvers import certify
 from .solvers.analysis import ACCURACY_TARGET
 from .solvers.cost import MODEL_MARGIN_PERCENT, multiply_adds
 from .timing import timing_of
@@ -319,6 +320,10 @@ def report_data(design: Design) -> dict[str, Any]:
                     "searched": jd.solver.searched,
                     "options": list(jd.solver.notes),
                     "explicit": jd.solver.explicit.as_dict() if jd.solver.explicit is not None else None,
+                    "certified": jd.solver.certified,
+                    "certificate": (
+                        certify.as_dict(jd.solver.certificate) if jd.solver.certificate is not None else None
+                    ),
                 },
                 "uses_tau_d_dot": jd.uses_tau_d_dot,
                 "fallback": {
