@@ -20,6 +20,8 @@ import fjgen
 from fjgen.cpus import CPUS
 from fjgen.emit import render, report_data
 
+pytestmark = pytest.mark.qemu
+
 spec = importlib.util.spec_from_file_location("fw_run", ROOT / "tests" / "bench" / "firmware.py")
 fw = importlib.util.module_from_spec(spec)
 sys.modules["fw_run"] = fw

@@ -583,7 +583,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.state_only:
         state_rows = state_bound_costs(args.workdir)
         if args.benchmarks:
-            update_section(args.benchmarks, "firmware-state", state_bound_lines(state_rows))
+            update_section(
+                args.benchmarks,
+                "firmware-state",
+                state_bound_lines(state_rows),
+                measured=["testbed_gearbox_explicit", "testbed"],
+            )
         return 0 if all(r.passed and b.passed for _, _, _, r, b in state_rows) else 1
     ok, replays = run_examples(args.configs, args.cpus, args.workdir)
     sweep: list[tuple[int, int, int | None, Any, TargetResult]] = []
@@ -607,7 +612,7 @@ def main(argv: list[str] | None = None) -> int:
             lines.append("<!-- firmware-state:end -->")
         if explicit_rows:
             lines += explicit_lines(explicit_rows)
-        update_section(args.benchmarks, "firmware", lines)
+        update_section(args.benchmarks, "firmware", lines, measured=[*args.configs, "testbed"])
     return 0 if ok else 1
 
 

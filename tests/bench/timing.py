@@ -63,7 +63,7 @@ def main() -> int:
     ]
     print("\n".join(lines))
     if args.benchmarks:
-        update_section(args.benchmarks, "timing", lines)
+        update_section(args.benchmarks, "timing", lines, measured=list(EXAMPLES))
     return 0
 
 
