@@ -14,6 +14,7 @@ import os
 import shutil
 import tempfile
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -22,17 +23,16 @@ import numpy as np
 
 from ._version import __version__
 from .config import Config, SafetySettings
+from .descriptor import Source, initialiser
+from .descriptor import ilp32_bytes as descriptor_ilp32_bytes
 from .design import Design, JointDesign
 from .loop import analyse
-from .resources import resource_dir
+from .resources import resource_dir, runtime_files, runtime_headers, runtime_source
 from .solvers.analysis import ACCURACY_TARGET
 from .solvers.cost import MODEL_MARGIN_PERCENT, multiply_adds
 from .timing import timing_of
 from .vectors import TOLERANCE, c_bits, c_hex, make_vectors
 
-#: Runtime files copied next to the generated code, per precision.
-RUNTIME_COMMON = ("fj_mpc.h", "fj_mpc_decl.inc", "fj_mpc_impl.inc")
-RUNTIME_SOURCE = {"float": "fj_mpc_f32.c", "double": "fj_mpc_f64.c"}
 #: Lists what fjgen wrote, so a later run knows which files it may replace.
 MANIFEST = ".fjgen-manifest"
 
@@ -218,28 +218,13 @@ def _scratch_len(design: Design) -> int:
     return max(jd.tables.scratch_len for jd in design.joints)
 
 
-#: Fields of fj_joint (runtime_c/fj_mpc_decl.inc) in order: i int, r real, p pointer.
-_DESCRIPTOR = "iiiii" "rrr" "pppppp" "rrr" "i" "p" "r" "i" "p" "i" "iiiiiiii" "pppp" "i" "rrrr" "pp" "ii" "ip"
-
-
-def _descriptor_bytes(real: int) -> int:
-    """sizeof(fj_joint) on a 32-bit target (AAPCS: int and pointer 4 bytes, a real aligned to its
-    size), laid out field by field."""
-    size = {"i": 4, "p": 4, "r": real}
-    offset = 0
-    for f in _DESCRIPTOR:
-        offset = -(-offset // size[f]) * size[f] + size[f]
-    align = max(size.values())
-    return -(-offset // align) * align
-
-
 def _sizes(design: Design) -> dict[str, int]:
     """Bytes of constant tables, of the descriptors (ILP32 target) and of the workspace."""
     real = design.dtype.itemsize
     tables = 0
     for jd in design.joints:
         tables += sum(t.nbytes(real) for t in _tables("x", jd).values())
-    descriptor = _descriptor_bytes(real)
+    descriptor = descriptor_ilp32_bytes(real)
     workspace = real * (len(design.joints) * design.max_moves + _scratch_len(design))
     if design.has_observer:
         workspace += real * 6 * len(design.joints)
@@ -401,6 +386,7 @@ def _template_context(design: Design) -> dict[str, Any]:
     prefix = cfg.name
     joints = []
     loops = analyse(cfg)
+    real = partial(c_real, precision=cfg.precision)
     for idx, jd in enumerate(design.joints):
         tabs = _tables(prefix, jd)
         joints.append(
@@ -425,33 +411,20 @@ def _template_context(design: Design) -> dict[str, Any]:
                     }
                     for t in tabs.values()
                 ],
-                "ref": {k: t.name for k, t in tabs.items()},
                 "tau_m_min": c_real(jd.config.tau_m_min, cfg.precision),
                 "tau_m_max": c_real(jd.config.tau_m_max, cfg.precision),
-                "beta": c_real(jd.tables.beta, cfg.precision),
-                "dob_gain": c_real(jd.observer_gain, cfg.precision),
-                "tol": c_real(jd.tables.tol if jd.tables.tol is not None else 0.0, cfg.precision),
-                "active_set": jd.tables.method == "active_set",
-                "method_macro": {
-                    "fast_gradient": "FJ_METHOD_FAST_GRADIENT",
-                    "active_set": "FJ_METHOD_ACTIVE_SET",
-                    "explicit": "FJ_METHOD_EXPLICIT",
-                }[jd.tables.method],
+                "descriptor": initialiser(Source(jd, cfg, {k: t.name for k, t in tabs.items()}, real)),
                 "solver": jd.solver,
-                "motor_inertia": c_real(jd.config.motor_inertia, cfg.precision),
-                "sc": {
-                    k: c_real(getattr(jd.tables, f"sc_{k}"), cfg.precision)
-                    for k in ("weight", "rho2", "inv_rho2", "rtol")
-                },
                 "state": _state_summary(jd),
-                "safety": jd.config.safety,
+                "scratch_len": jd.tables.scratch_len,
+                "scratch_macro": jd.tables.scratch_macro,
                 "fallback_text": fallback_text(jd.config.safety, cfg.control_period),
                 "closed_loop": loops[idx].table(),
                 "loop_warnings": loops[idx].warnings(),
             }
         )
     suffix = "f32" if cfg.precision == "float" else "f64"
-    runtime = list(RUNTIME_COMMON) + [RUNTIME_SOURCE[cfg.precision]]
+    runtime = list(runtime_files(cfg.precision))
     vec = make_vectors(design)
 
     def hexes(a: np.ndarray) -> Any:
@@ -478,8 +451,8 @@ def _template_context(design: Design) -> dict[str, Any]:
         "input_fields": design.input_fields,
         "dt": c_real(cfg.control_period, cfg.precision),
         "status_codes": STATUS_CODES,
-        "sources": [f"{prefix}.c", RUNTIME_SOURCE[cfg.precision], f"{prefix}_selftest.c"],
-        "headers": [f"{prefix}.h", f"{prefix}_vectors.h", "fj_mpc_kinds.h"] + list(RUNTIME_COMMON),
+        "sources": [f"{prefix}.c", runtime_source(cfg.precision), f"{prefix}_selftest.c"],
+        "headers": [f"{prefix}.h", f"{prefix}_vectors.h", "fj_mpc_kinds.h"] + list(runtime_headers()),
         "vectors": vec,
         "vec_in": hexes(vec.inputs),
         "vec_tau_m": hexes(vec.tau_m),
@@ -574,7 +547,7 @@ def _owned_files(outdir: Path) -> set[str] | None:
 def output_names(config: Config) -> list[str]:
     """The names of the files :func:`render` writes for ``config`` (without rendering it)."""
     names = [target.format(prefix=config.name) for _, target in TEMPLATES] + ["report.json"]
-    return names + list(RUNTIME_COMMON) + [RUNTIME_SOURCE[config.precision]]
+    return names + list(runtime_files(config.precision))
 
 
 def foreign_entries(outdir: Path) -> list[str]:

@@ -34,7 +34,10 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "codegen"))
 sys.path.insert(0, str(ROOT / "tests" / "bench"))  # benchmarks.py, the BENCHMARKS.md writers' helpers
 
-from benchmarks import example_config, update_section  # noqa: E402
+from benchmarks import example_config, measured_line, update_section  # noqa: E402
+
+#: The committed outputs the state-bound costs are measured on (variants of them).
+STATE_MEASURED = ("testbed_gearbox_explicit", "testbed")
 
 import fjgen  # noqa: E402
 from fjgen.config import TargetSettings  # noqa: E402
@@ -587,7 +590,7 @@ def main(argv: list[str] | None = None) -> int:
                 args.benchmarks,
                 "firmware-state",
                 state_bound_lines(state_rows),
-                measured=["testbed_gearbox_explicit", "testbed"],
+                measured=list(STATE_MEASURED),
             )
         return 0 if all(r.passed and b.passed for _, _, _, r, b in state_rows) else 1
     ok, replays = run_examples(args.configs, args.cpus, args.workdir)
@@ -608,7 +611,8 @@ def main(argv: list[str] | None = None) -> int:
         if sweep:
             lines += sweep_lines(sweep)
         if state_rows:
-            lines += ["", "<!-- firmware-state:begin -->", *state_bound_lines(state_rows)]
+            lines += ["", "<!-- firmware-state:begin -->", measured_line(STATE_MEASURED)]
+            lines += state_bound_lines(state_rows)
             lines.append("<!-- firmware-state:end -->")
         if explicit_rows:
             lines += explicit_lines(explicit_rows)
