@@ -37,7 +37,7 @@ def arm_tools():
 
 @pytest.mark.parametrize(
     "name",
-    ["testbed", "arm7", "paper_sim", "testbed_fast_gradient", "paper_sim@cortex-m7", "arm7@cortex-m33"],
+    ["testbed", "arm7", "paper_sim", "testbed_fast_gradient", "paper_sim@cortex-m4f", "arm7@cortex-m33"],
 )
 def test_qemu_replay_matches_host(tmp_path, arm_tools, name):
     name, _, cpu = name.partition("@")
@@ -49,7 +49,7 @@ def test_qemu_replay_matches_host(tmp_path, arm_tools, name):
         cfg = fjgen.load_config(EXAMPLES / f"{name}.yaml")
     r = fw.build_and_run_target(cfg, tmp_path / name, cpu=cpu or None)
     assert r.passed, r.output
-    assert r.selftest == 0 and r.cpu == (cpu or "cortex-m4f")
+    assert r.selftest == 0 and r.cpu == (cpu or cfg.target.cpu)  # paper_sim names the Cortex-M7
     assert [s["set"] for s in r.sets] == ["track", "step", "random"]
     for s in r.sets:
         assert s["max_dev"] <= s["tol"] and s["over"] == 0 and s["status_mismatch"] == 0
