@@ -357,12 +357,13 @@ def test_qemu_counts_within_the_certified_bound(tmp_path, arm_tools, name, cpu):
     random ones and the vectors."""
     from fjgen.solvers import instances
 
-    data = example_dict(name)
+    data = fw.example_data(name)
     data["target"] = {"cpu": cpu}
     cfg = fjgen.load_config(data)
     des = fjgen.design(cfg)
     bound = report_data(des)["timing"]["instructions"]
-    assert bound is not None and bound == fw.certified_bound(fjgen.load_config(example_dict(name)), cpu)
+    own = fjgen.load_config(EXAMPLES / f"{name}.yaml")
+    assert bound is not None and bound == fw.certified_bound(own, cpu)
     rows, _ = fw.model_rows(des, top=40)
     inputs = np.concatenate([rows, instances.random_inputs(des, 200, seed=3)])
     r = fw.build_and_run_target(cfg, tmp_path / name, instances=inputs, cpu=cpu)

@@ -155,10 +155,19 @@ COST_CONFIGS = {
 }
 
 
+def example_data(name: str) -> dict[str, Any]:
+    """``examples/<name>.yaml`` as plain data, read as fjgen reads a config (its YAML loader takes
+    ``216.0e6`` for a number, which plain YAML 1.1 leaves a string)."""
+    from fjgen.config import _BoundedLoader
+
+    text = (ROOT / "examples" / f"{name}.yaml").read_text()
+    return yaml.load(text, Loader=_BoundedLoader)  # noqa: S506 - a SafeLoader subclass
+
+
 def cost_config(name: str, precision: str | None = None) -> fjgen.Config:
     """The config of :data:`COST_CONFIGS` ``name`` (in ``precision`` if given)."""
     base = name.removesuffix("_active_set").removesuffix("_fast_gradient").removesuffix("_double")
-    data = yaml.safe_load((ROOT / "examples" / f"{base}.yaml").read_text())
+    data = example_data(base)
     data.update(COST_CONFIGS[name])
     if precision is not None:
         data["precision"] = precision
