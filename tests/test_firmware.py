@@ -37,7 +37,7 @@ def arm_tools():
 
 @pytest.mark.parametrize(
     "name",
-    ["testbed", "arm7", "paper_sim", "testbed_fast_gradient", "paper_sim@cortex-m7", "arm7@cortex-m33"],
+    ["testbed", "arm7", "paper_sim", "testbed_fast_gradient", "paper_sim@cortex-m4f", "arm7@cortex-m33"],
 )
 def test_qemu_replay_matches_host(tmp_path, arm_tools, name):
     name, _, cpu = name.partition("@")
@@ -49,7 +49,7 @@ def test_qemu_replay_matches_host(tmp_path, arm_tools, name):
         cfg = fjgen.load_config(EXAMPLES / f"{name}.yaml")
     r = fw.build_and_run_target(cfg, tmp_path / name, cpu=cpu or None)
     assert r.passed, r.output
-    assert r.selftest == 0 and r.cpu == (cpu or "cortex-m4f")
+    assert r.selftest == 0 and r.cpu == (cpu or cfg.target.cpu)  # paper_sim names the Cortex-M7
     assert [s["set"] for s in r.sets] == ["track", "step", "random"]
     for s in r.sets:
         assert s["max_dev"] <= s["tol"] and s["over"] == 0 and s["status_mismatch"] == 0
@@ -358,12 +358,13 @@ def test_qemu_counts_within_the_certified_bound(tmp_path, arm_tools, name, cpu):
     random ones and the vectors."""
     from fjgen.solvers import instances
 
-    data = example_dict(name)
+    data = fw.example_data(name)
     data["target"] = {"cpu": cpu}
     cfg = fjgen.load_config(data)
     des = fjgen.design(cfg)
     bound = report_data(des)["timing"]["instructions"]
-    assert bound is not None and bound == fw.certified_bound(fjgen.load_config(example_dict(name)), cpu)
+    own = fjgen.load_config(EXAMPLES / f"{name}.yaml")
+    assert bound is not None and bound == fw.certified_bound(own, cpu)
     rows, _ = fw.model_rows(des, top=40)
     inputs = np.concatenate([rows, instances.random_inputs(des, 200, seed=3)])
     r = fw.build_and_run_target(cfg, tmp_path / name, instances=inputs, cpu=cpu)
