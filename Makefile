@@ -69,6 +69,7 @@ bench: $(STAMP)
 	$(PY) tests/bench/explicit.py --benchmarks BENCHMARKS.md > /dev/null
 	$(PY) tests/bench/faults.py --benchmarks BENCHMARKS.md --doc docs/faults.md > /dev/null
 	$(PY) tests/bench/first_hour.py --benchmarks BENCHMARKS.md > /dev/null
+	$(PY) tests/bench/certify.py --benchmarks BENCHMARKS.md > /dev/null
 	$(PY) tests/bench/timing.py --benchmarks BENCHMARKS.md > /dev/null
 
 ## paper: rerun the paper's studies; writes docs/paper-reproduction.md and docs/figures/
