@@ -13,6 +13,16 @@
 #error "fj_mpc_kinds.h leaves out a solver kind this controller uses (FJ_WITH_EXPLICIT): use the fj_mpc_kinds.h generated with this file"
 #endif
 
+/* The workspace's scratch holds what the runtime carves for each joint (a negative array size
+ * stops the build otherwise). */
+typedef char arm7_error_workspace_scratch_shorter_than_shoulder_pan_needs[((sizeof(((const arm7_workspace *)NULL)->scratch) >= (sizeof(arm7_real) * (size_t)(ARM7_SHOULDER_PAN_SCRATCH_LEN))) && (ARM7_SHOULDER_PAN_SCRATCH_LEN >= FJ_SCRATCH_LEN_AS(10))) ? 1 : -1];
+typedef char arm7_error_workspace_scratch_shorter_than_shoulder_lift_needs[((sizeof(((const arm7_workspace *)NULL)->scratch) >= (sizeof(arm7_real) * (size_t)(ARM7_SHOULDER_LIFT_SCRATCH_LEN))) && (ARM7_SHOULDER_LIFT_SCRATCH_LEN >= FJ_SCRATCH_LEN_AS(10))) ? 1 : -1];
+typedef char arm7_error_workspace_scratch_shorter_than_upper_arm_needs[((sizeof(((const arm7_workspace *)NULL)->scratch) >= (sizeof(arm7_real) * (size_t)(ARM7_UPPER_ARM_SCRATCH_LEN))) && (ARM7_UPPER_ARM_SCRATCH_LEN >= FJ_SCRATCH_LEN_AS(10))) ? 1 : -1];
+typedef char arm7_error_workspace_scratch_shorter_than_elbow_needs[((sizeof(((const arm7_workspace *)NULL)->scratch) >= (sizeof(arm7_real) * (size_t)(ARM7_ELBOW_SCRATCH_LEN))) && (ARM7_ELBOW_SCRATCH_LEN >= FJ_SCRATCH_LEN_AS(10))) ? 1 : -1];
+typedef char arm7_error_workspace_scratch_shorter_than_forearm_needs[((sizeof(((const arm7_workspace *)NULL)->scratch) >= (sizeof(arm7_real) * (size_t)(ARM7_FOREARM_SCRATCH_LEN))) && (ARM7_FOREARM_SCRATCH_LEN >= FJ_SCRATCH_LEN_AS(5))) ? 1 : -1];
+typedef char arm7_error_workspace_scratch_shorter_than_wrist_1_needs[((sizeof(((const arm7_workspace *)NULL)->scratch) >= (sizeof(arm7_real) * (size_t)(ARM7_WRIST_1_SCRATCH_LEN))) && (ARM7_WRIST_1_SCRATCH_LEN >= FJ_SCRATCH_LEN_AS(5))) ? 1 : -1];
+typedef char arm7_error_workspace_scratch_shorter_than_wrist_2_needs[((sizeof(((const arm7_workspace *)NULL)->scratch) >= (sizeof(arm7_real) * (size_t)(ARM7_WRIST_2_SCRATCH_LEN))) && (ARM7_WRIST_2_SCRATCH_LEN >= FJ_SCRATCH_LEN_AS(5))) ? 1 : -1];
+
 /* ---- joint 0: shoulder_pan (MNR, T = 0.004 s, N = 10, M = 10) ---- */
 
 /* unconstrained moves U_x, 10 x 2 (eq. 22) */
@@ -9335,12 +9345,19 @@ void arm7_init(arm7_workspace *ws)
 {
     int i;
     int k;
+    (void)sizeof(arm7_error_workspace_scratch_shorter_than_shoulder_pan_needs); /* the check above, in use (MISRA 2.3) */
+    (void)sizeof(arm7_error_workspace_scratch_shorter_than_shoulder_lift_needs); /* the check above, in use (MISRA 2.3) */
+    (void)sizeof(arm7_error_workspace_scratch_shorter_than_upper_arm_needs); /* the check above, in use (MISRA 2.3) */
+    (void)sizeof(arm7_error_workspace_scratch_shorter_than_elbow_needs); /* the check above, in use (MISRA 2.3) */
+    (void)sizeof(arm7_error_workspace_scratch_shorter_than_forearm_needs); /* the check above, in use (MISRA 2.3) */
+    (void)sizeof(arm7_error_workspace_scratch_shorter_than_wrist_1_needs); /* the check above, in use (MISRA 2.3) */
+    (void)sizeof(arm7_error_workspace_scratch_shorter_than_wrist_2_needs); /* the check above, in use (MISRA 2.3) */
     for (i = 0; i < ARM7_NUM_JOINTS; ++i) {
         for (k = 0; k < ARM7_MAX_MOVES; ++k) {
             ws->u_warm[i][k] = (arm7_real)0;
         }
     }
-    for (k = 0; k < 180; ++k) {
+    for (k = 0; k < ARM7_SCRATCH_LEN; ++k) {
         ws->scratch[k] = (arm7_real)0;
     }
     for (i = 0; i < ARM7_NUM_JOINTS; ++i) {

@@ -64,14 +64,24 @@
 
 /** Largest number of free moves the runtime handles (matches fjgen's MAX_MOVES). */
 #define FJ_MAX_MOVES 50
-/** Scratch buffer length (in reals) that fj_mpc_step / fj_mpc_solve need for m moves. */
+/** Scratch length (in reals) of the fast gradient method for m moves: the constant term, the
+ *  start point, the previous iterate and the moves (m each). Every kind starts with these 4 m. */
 #define FJ_SCRATCH_LEN(m) (4 * (m))
-/** Scratch length (in reals) of the active-set method: the 4 m of FJ_SCRATCH_LEN, then an
- *  m x m block and 4 m more. */
-#define FJ_SCRATCH_LEN_AS(m) ((8 * (m)) + ((m) * (m)))
-/** Scratch length (in reals) of the active-set method with s state rows: the 4 m of
- *  FJ_SCRATCH_LEN, three (m+1) x (m+1) blocks, 5 (m+1) and one flag per constraint. */
-#define FJ_SCRATCH_LEN_SC(m, s) ((4 * (m)) + (3 * ((m) + 1) * ((m) + 1)) + (5 * ((m) + 1)) + (2 * (m)) + 1 + (2 * (s)))
+/** Scratch length (in reals) of the box active-set method (fj_box_das, fj_das.inc): the 4 m of
+ *  FJ_SCRATCH_LEN, then minv (m x m), uf, w, y and lam (m each). */
+#define FJ_SCRATCH_LEN_AS(m) (FJ_SCRATCH_LEN(m) + ((m) * (m)) + (4 * (m)))
+/** (m+1) x (m+1) blocks the state-row solver (fj_state_das, fj_das_rows.inc) carves after the
+ *  4 m of FJ_SCRATCH_LEN: Minv, W, S^-1. */
+#define FJ_SC_SCRATCH_BLOCKS 3
+/** (m+1)-vectors it carves after those blocks: xs, z, q, nv, rr, rb, lb, lr (fj_das_rows.inc
+ *  carves them by these index numbers, 0 .. FJ_SC_SCRATCH_VECTORS - 1). */
+#define FJ_SC_SCRATCH_VECTORS 8
+/** Working-set flags it keeps last: one per constraint, 2 m bounds, sigma >= 0, 2 s row sides. */
+#define FJ_SC_SCRATCH_FLAGS(m, s) ((2 * (m)) + 1 + (2 * (s)))
+/** Scratch length (in reals) of the active-set method with s state rows: the carve of
+ *  fj_state_das, FJ_SCRATCH_LEN, the blocks, the vectors and the flags in this order. */
+#define FJ_SCRATCH_LEN_SC(m, s) (FJ_SCRATCH_LEN(m) + (FJ_SC_SCRATCH_BLOCKS * ((m) + 1) * ((m) + 1)) + \
+                                 (FJ_SC_SCRATCH_VECTORS * ((m) + 1)) + FJ_SC_SCRATCH_FLAGS(m, s))
 /** Reals per state row in fj_joint.sc_data. */
 #define FJ_SC_DATA 7
 /** Solver kinds of fj_joint.method. */

@@ -12,5 +12,14 @@
 /* gcc -fsingle-precision-constant rounds every unsuffixed constant to float, the tables too, and
  * no macro tells: 2^24 + 1 is a double but no float, so the array size is -1 exactly then. */
 typedef char fj_mpc_error_fsingle_precision_constant_rounds_double_constants[((long)16777217.0 == 16777217L) ? 1 : -1];
+/* fj_mpc_reset names the check, so the type is in use (MISRA C:2012 rule 2.3) */
+#define FJ_CONSTANT_CHECK fj_mpc_error_fsingle_precision_constant_rounds_double_constants
 #endif
-#include "fj_mpc_impl.inc"
+/* the runtime by kind, each file compiled when its FJ_WITH_* of fj_mpc_kinds.h is 1; fj_base.inc
+ * first, fj_step.inc (the entry points) last */
+#include "fj_base.inc"
+#include "fj_explicit.inc"
+#include "fj_das.inc"
+#include "fj_das_rows.inc"
+#include "fj_fgm.inc"
+#include "fj_step.inc"

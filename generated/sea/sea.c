@@ -13,6 +13,10 @@
 #error "fj_mpc_kinds.h leaves out a solver kind this controller uses (FJ_WITH_EXPLICIT): use the fj_mpc_kinds.h generated with this file"
 #endif
 
+/* The workspace's scratch holds what the runtime carves for each joint (a negative array size
+ * stops the build otherwise). */
+typedef char sea_error_workspace_scratch_shorter_than_sea_needs[((sizeof(((const sea_workspace *)NULL)->scratch) >= (sizeof(sea_real) * (size_t)(SEA_SEA_SCRATCH_LEN))) && (SEA_SEA_SCRATCH_LEN >= FJ_SCRATCH_LEN_AS(10))) ? 1 : -1];
+
 /* ---- joint 0: sea (MNR, T = 0.00349401 s, N = 10, M = 10) ---- */
 
 /* unconstrained moves U_x, 10 x 2 (eq. 22) */
@@ -1154,12 +1158,13 @@ void sea_init(sea_workspace *ws)
 {
     int i;
     int k;
+    (void)sizeof(sea_error_workspace_scratch_shorter_than_sea_needs); /* the check above, in use (MISRA 2.3) */
     for (i = 0; i < SEA_NUM_JOINTS; ++i) {
         for (k = 0; k < SEA_MAX_MOVES; ++k) {
             ws->u_warm[i][k] = (sea_real)0;
         }
     }
-    for (k = 0; k < 180; ++k) {
+    for (k = 0; k < SEA_SCRATCH_LEN; ++k) {
         ws->scratch[k] = (sea_real)0;
     }
 }

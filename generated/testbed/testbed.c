@@ -13,6 +13,10 @@
 #error "fj_mpc_kinds.h leaves out a solver kind this controller uses (FJ_WITH_EXPLICIT): use the fj_mpc_kinds.h generated with this file"
 #endif
 
+/* The workspace's scratch holds what the runtime carves for each joint (a negative array size
+ * stops the build otherwise). */
+typedef char testbed_error_workspace_scratch_shorter_than_j1_needs[((sizeof(((const testbed_workspace *)NULL)->scratch) >= (sizeof(testbed_real) * (size_t)(TESTBED_J1_SCRATCH_LEN))) && (TESTBED_J1_SCRATCH_LEN >= FJ_SCRATCH_LEN_AS(10))) ? 1 : -1];
+
 /* ---- joint 0: j1 (MNR, T = 0.01 s, N = 10, M = 10) ---- */
 
 /* unconstrained moves U_x, 10 x 2 (eq. 22) */
@@ -1153,12 +1157,13 @@ void testbed_init(testbed_workspace *ws)
 {
     int i;
     int k;
+    (void)sizeof(testbed_error_workspace_scratch_shorter_than_j1_needs); /* the check above, in use (MISRA 2.3) */
     for (i = 0; i < TESTBED_NUM_JOINTS; ++i) {
         for (k = 0; k < TESTBED_MAX_MOVES; ++k) {
             ws->u_warm[i][k] = (testbed_real)0;
         }
     }
-    for (k = 0; k < 180; ++k) {
+    for (k = 0; k < TESTBED_SCRATCH_LEN; ++k) {
         ws->scratch[k] = (testbed_real)0;
     }
 }

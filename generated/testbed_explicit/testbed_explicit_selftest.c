@@ -10,6 +10,7 @@
 #include <stdint.h>
 #include "testbed_explicit.h"
 #include "testbed_explicit_vectors.h"
+#include "fj_mpc.h" /* its floating-point contract: stops a -ffast-math build as the runtime does */
 
 /* The real with bit pattern b, and the bit pattern of v: byte copies (memcpy without
  * <string.h>), so no compiler mode can fold the hostile values or the finiteness check. */

@@ -16,6 +16,10 @@
 #error "fj_mpc_kinds.h leaves out a solver kind this controller uses (FJ_WITH_STATE_ROWS): use the fj_mpc_kinds.h generated with this file"
 #endif
 
+/* The workspace's scratch holds what the runtime carves for each joint (a negative array size
+ * stops the build otherwise). */
+typedef char testbed_gearbox_explicit_error_workspace_scratch_shorter_than_j1_needs[((sizeof(((const testbed_gearbox_explicit_workspace *)NULL)->scratch) >= (sizeof(testbed_gearbox_explicit_real) * (size_t)(TESTBED_GEARBOX_EXPLICIT_J1_SCRATCH_LEN))) && (TESTBED_GEARBOX_EXPLICIT_J1_SCRATCH_LEN >= FJ_SCRATCH_LEN_SC(5, 1))) ? 1 : -1];
+
 /* ---- joint 0: j1 (MNR, T = 0.01 s, N = 10, M = 5) ---- */
 
 /* unconstrained moves U_x, 5 x 2 (eq. 22) */
@@ -1426,12 +1430,13 @@ void testbed_gearbox_explicit_init(testbed_gearbox_explicit_workspace *ws)
 {
     int i;
     int k;
+    (void)sizeof(testbed_gearbox_explicit_error_workspace_scratch_shorter_than_j1_needs); /* the check above, in use (MISRA 2.3) */
     for (i = 0; i < TESTBED_GEARBOX_EXPLICIT_NUM_JOINTS; ++i) {
         for (k = 0; k < TESTBED_GEARBOX_EXPLICIT_MAX_MOVES; ++k) {
             ws->u_warm[i][k] = (testbed_gearbox_explicit_real)0;
         }
     }
-    for (k = 0; k < 189; ++k) {
+    for (k = 0; k < TESTBED_GEARBOX_EXPLICIT_SCRATCH_LEN; ++k) {
         ws->scratch[k] = (testbed_gearbox_explicit_real)0;
     }
 }
