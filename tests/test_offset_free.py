@@ -188,6 +188,21 @@ def test_c_matches_twin(build, kind, ref, precision):
         np.testing.assert_array_equal(moves, expect)
 
 
+@pytest.mark.parametrize("kind", ["active_set", "explicit"])
+def test_solve_qp_with_a_bad_tau_d_is_numeric(build, kind):
+    """Found by make fuzz: good bounds with a tau_d that is NaN, infinite or shifts them past the
+    float range give NUMERIC and every move 0 (as any other result that is not finite), not
+    BAD_ARGUMENT, which the header keeps for bad bounds."""
+    ctl = build(_kind_config(kind, "mnr", "float"))
+    for tau_d in (np.nan, np.inf, -3.0e38):
+        u, _, status = ctl.solve_qp_full([0.0, 0.0], [tau_d, 0.0], 3.0e38, 3.0e38)
+        assert status == 3 and np.all(u == 0.0), (tau_d, status, u)
+    u, _, status = ctl.solve_qp_full([0.0, 0.0], [np.nan, 0.0], 1.0, -1.0)
+    assert status == 4  # bad bounds stay BAD_ARGUMENT
+    u, _, status = ctl.solve_qp_full([0.0, 0.0], [10.0, 0.0], -50.0, 50.0)
+    assert status in (0, 1) and np.isfinite(u).all()
+
+
 def _exact_absolute(jd, x: np.ndarray, xd: np.ndarray, a_q_hat: float) -> float:
     """The first move of the offset-free QP written out in absolute coordinates, in double:
     ``sum (x_j - r_j)' Q (x_j - r_j) + R (u_{j-1} - tau_d)^2`` over the prediction, with MNR's

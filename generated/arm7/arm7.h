@@ -169,7 +169,8 @@ void arm7_step(arm7_workspace *ws, const arm7_input *in, arm7_output *out);
  * entries, those past the joint's moves set to 0) and the iterations used to *iterations.
  * Returns a ARM7_STATUS_* code (ARM7_STATUS_BAD_ARGUMENT for a bad joint index,
  * non-finite bounds or u_min > u_max; ARM7_STATUS_NUMERIC, every move 0, when a move
- * overflowed, as huge finite inputs can make it). For a joint with the explicit law the move vector comes
+ * overflowed, as huge finite inputs can make it, or, for an offset-free joint, when tau_d is not
+ * finite or shifts the bounds past the real range). For a joint with the explicit law the move vector comes
  * from the dual active set (at most BUDGET changes); when u_max - u_min is the configured width
  * tau_m_max - tau_m_min (exactly, in float), the first move is replaced by the law's, the
  * other moves stay the active set's. For a joint with mpc.offset_free the bounds and moves are

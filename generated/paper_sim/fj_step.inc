@@ -82,7 +82,11 @@ int FJ_NAME(fj_mpc_solve_cold)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2],
         hi_s = hi - x_d[0];
     }
     if ((FJ_NAME(fj_finite)(lo) != 0) && (FJ_NAME(fj_finite)(hi) != 0) && (lo <= hi) &&
-        (FJ_NAME(fj_finite)(lo_s) != 0) && (FJ_NAME(fj_finite)(hi_s) != 0)) {
+        ((FJ_NAME(fj_finite)(lo_s) == 0) || (FJ_NAME(fj_finite)(hi_s) == 0))) {
+        /* good bounds, but tau_d is not finite or shifts them past the range: no moves, as for
+         * any other result that is not finite */
+        status = FJ_STATUS_NUMERIC;
+    } else if ((FJ_NAME(fj_finite)(lo) != 0) && (FJ_NAME(fj_finite)(hi) != 0) && (lo <= hi)) {
         status = FJ_NAME(fj_mpc_solve)(jt, x, x_d, lo_s, hi_s, u, scratch, iterations);
 #if FJ_WITH_EXPLICIT
         if ((jt->method == FJ_METHOD_EXPLICIT) && (status != FJ_STATUS_BAD_ARGUMENT)) {
