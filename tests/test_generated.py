@@ -33,13 +33,15 @@ def clear_every_cache(monkeypatch: pytest.MonkeyPatch, cache_dir: Path) -> None:
     import importlib
     import sys
 
-    from fjgen.solvers import explicit
+    from fjgen.solvers import explicit, explicit_rows
 
     design_module = importlib.import_module("fjgen.design")  # fjgen.design is also the function
 
     with design_module._MEMO_LOCK:
         design_module._MEMO.clear()
     explicit._CACHE.clear()
+    explicit_rows._DONE.clear()
+    explicit_rows._FAILED.clear()
     for name, module in list(sys.modules.items()):
         if name == "fjgen" or name.startswith("fjgen."):
             for value in list(vars(module).values()):

@@ -100,9 +100,12 @@ int FJ_NAME(fj_mpc_solve_cold)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2],
             }
         }
 #endif
-        if ((status != FJ_STATUS_BAD_ARGUMENT) && (jt->offset_free != 0)) { /* back to absolute moves */
+        if ((status != FJ_STATUS_BAD_ARGUMENT) && (jt->offset_free != 0)) {
+            /* back to absolute moves; the shift by tau_d rounded the bounds, so a move on a bound
+             * is put back onto the bound it meant (found by make fuzz: an ulp of |tau_d| past it) */
             for (i = 0; i < jt->n_moves; ++i) {
-                u[i] += x_d[0];
+                const FJ_REAL v = u[i] + x_d[0];
+                u[i] = (FJ_NAME(fj_finite)(v) != 0) ? FJ_NAME(fj_clip)(v, lo, hi) : v;
             }
         }
         if (status != FJ_STATUS_BAD_ARGUMENT) { /* an overflow (huge finite inputs): no moves */

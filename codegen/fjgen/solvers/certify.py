@@ -458,6 +458,18 @@ class _Stop(Exception):
     """A work limit was reached."""
 
 
+class _Memo(dict):
+    """Certificates of this process by their problem (configs that differ only in name, target or
+    simulation settings share one); ``cache_clear`` forgets them, as functools caches do."""
+
+    def cache_clear(self) -> None:
+        self.clear()
+
+
+_CACHE = _Memo()
+_CACHE_SIZE = 32
+
+
 def certify(
     par: Parameter,
     selection: int,
@@ -487,6 +499,36 @@ def certify(
         costliest region's are kept anyway, for its witness).
     progress : told the regions and LPs so far after each change of the method.
     """
+    import hashlib
+
+    key = hashlib.sha256(
+        b"".join(np.ascontiguousarray(v, float).tobytes() for v in (par.h, par.gmap, par.scale))
+        + repr((par.lo, par.hi, selection, float(tol), first_table, refine, max_lps, max_regions, samples,
+                seed, keep_rows)).encode()
+    ).hexdigest()
+    if key not in _CACHE:
+        if len(_CACHE) >= _CACHE_SIZE:
+            _CACHE.clear()
+        _CACHE[key] = _certify(
+            par, selection, tol, first_table, refine, max_lps, max_regions, samples, seed, keep_rows, progress
+        )
+    return _CACHE[key]
+
+
+def _certify(
+    par: Parameter,
+    selection: int,
+    tol: float,
+    first_table: bool,
+    refine: bool,
+    max_lps: int,
+    max_regions: int,
+    samples: int,
+    seed: int,
+    keep_rows: bool,
+    progress: Callable[[str], None] | None,
+) -> Certificate:
+    """:func:`certify` computed afresh."""
     ex = _Explorer(par, selection, float(tol), max_lps, max_regions, seed)
     ex.first_table, ex.refine, ex.keep_rows = first_table, refine, keep_rows
     frontier = [ex.root(samples)]

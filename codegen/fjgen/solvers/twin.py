@@ -249,8 +249,9 @@ def solve_cold(
         if t.offset_free:
             lo_t, hi_t = lo_t - xd[0], hi_t - xd[0]
         u, used = solve(t, x, xd, lo_t, hi_t, np.zeros(t.hs.shape[0], dt))
-        if t.offset_free:
-            u = u + xd[0]
+        if t.offset_free:  # back to absolute moves, each put back onto a bound it rounded past
+            v = u + xd[0]
+            u = np.where(np.isfinite(v), clip(v, dt.type(lo), dt.type(hi)), v)
     if not np.all(np.isfinite(u)):
         u = np.zeros_like(u)
     return u, used
