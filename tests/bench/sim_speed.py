@@ -48,7 +48,7 @@ def real_time(cfg: Any, scenario: str, engine: str, repeats: int, workdir: Path)
 
 def _warm(data: dict[str, Any], controllers: tuple[str, ...], cache: str) -> None:
     """On a worker: design and load every controller of the sweep, as its first runs would."""
-    from fjgen.studies.sweep import build_task, controller_config, m4_cost
+    from fjgen.studies.sweep import build_for_sweep, controller_config, m4_cost
     from fjgen.tune import config_from_mapping
 
     cfg = config_from_mapping(data)
@@ -56,7 +56,7 @@ def _warm(data: dict[str, Any], controllers: tuple[str, ...], cache: str) -> Non
     for ctl in controllers:
         cc = controller_config(cfg, ctl)
         if cc is not None:
-            build_task(data, ctl, cache)
+            build_for_sweep(cc, Path(cache))
             m4_cost(cc)
 
 
