@@ -251,6 +251,7 @@ def test_report_says_certified(tmp_path) -> None:
     par = explicit.parameter(
         jd.H, jd.G_x, jd.G_r, True, jd.uses_tau_d_dot, c.tau_m_min, c.tau_m_max, jd.natural_frequency
     )
+    certify._CACHE.cache_clear()  # a fresh certificate, not the design's from this process's memo
     fresh = certify.certify(par, t.selection, float(t.tol), t.hinv1 is not None, t.refine)
     assert fresh.regions == cert.regions
     m = t.hs.shape[0]

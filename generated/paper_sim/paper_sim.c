@@ -182,7 +182,7 @@ static const paper_sim_real paper_sim_j1_hinv1[1000] = {
 static const fj_joint_f64 paper_sim_joints[PAPER_SIM_NUM_JOINTS] = {
     {
         .n_moves = 10,
-        .iterations = 30,
+        .iterations = 25,
         .natural_reference = 1,
         .uses_tau_d_dot = 1,
         .warm_start = 0,

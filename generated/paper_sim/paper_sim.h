@@ -54,12 +54,12 @@ extern "C" {
 /* fjgen:cdef-begin */
 #define PAPER_SIM_NUM_JOINTS 1
 #define PAPER_SIM_MAX_MOVES 10
-#define PAPER_SIM_ITERATIONS 30
+#define PAPER_SIM_ITERATIONS 25
 #define PAPER_SIM_HAS_OBSERVER 0
 #define PAPER_SIM_JOINT_J1 0
 #define PAPER_SIM_J1_MOVES 10
 #define PAPER_SIM_J1_USES_TAU_D_DOT 1
-#define PAPER_SIM_J1_BUDGET 30
+#define PAPER_SIM_J1_BUDGET 25
 #define PAPER_SIM_J1_SCRATCH_LEN 180 /* reals of scratch its solve needs, FJ_SCRATCH_LEN_AS(10) of fj_mpc.h */
 #define PAPER_SIM_SCRATCH_LEN 180 /* reals of scratch the step needs: the largest joint's */
 #define PAPER_SIM_STATUS_UNCONSTRAINED 0

@@ -102,7 +102,8 @@ def main() -> None:
             t = jd.tables
             t0 = time.perf_counter()
             cert = certify.certify(
-                par, t.selection, float(t.tol), t.hinv1 is not None, t.refine, keep_rows=c.mpc.moves <= 5
+                par, t.selection, float(t.tol), t.hinv1 is not None, t.refine, keep_rows=c.mpc.moves <= 5,
+                max_lps=certify.BENCH_MAX_LPS,
             )
             seconds = time.perf_counter() - t0
             most, worst_sampled, _ = analysis.das_survey(t, c, 10 * max(1, t.iterations) + 100)
@@ -135,7 +136,8 @@ def main() -> None:
             print(row, flush=True)
     lines = [
         f"Active-set certificate (tests/bench/certify.py; {machine()}; wall seconds of certify.certify; "
-        f"limits {certify.MAX_LPS} LPs, {certify.MAX_REGIONS} regions). Bound: the certified costliest "
+        f"limits {certify.BENCH_MAX_LPS} LPs, {certify.MAX_REGIONS} regions; the generator stops at "
+        f"{certify.MAX_LPS} LPs). Bound: the certified costliest "
         "tick with the model's margin, or the sampled bound at the budget where the certificate stops. "
         f"QEMU: the largest -icount count over the Chebyshev centres and near-facet points of the "
         f"{COSTLIEST} costliest regions.",

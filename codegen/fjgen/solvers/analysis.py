@@ -313,7 +313,9 @@ def choose_solver(
                 notes.append("so the explicit law is used")
             else:
                 notes.append("so it is not used: " + ", ".join(why))
-    if choice.method == "active_set" and certify_for is not None:
+    if choice.method == "active_set" and certify_for is not None and fixed is None:
+        # a budget the config fixes is the config's: the bound at it holds for every input (the C
+        # stops there), and the certificate, which would only say whether it suffices, is not run
         choice, tables, accuracy = _certify_active_set(
             choice, tables, accuracy, fixed, certify_for, tables_for, accuracy_of, notes
         )
