@@ -2,7 +2,7 @@
 
 The floors, lowest first (a module may import its own floor and any below it)::
 
-    base      config, config_schema, config_reference, model, qp, cpus, cache, resources,
+    base      config, config_schema, config_reference, model, qp, cpus, descriptor, cache, resources,
               progress, _version          what the user wrote, the model, the condensed QP, plumbing
     solvers   solvers/                   the solver kinds: tables, cost, twin, explicit laws, analysis
     design    design                     the numbers of each joint (stage 2)
@@ -43,6 +43,7 @@ FLOORS: tuple[tuple[str, tuple[str, ...]], ...] = (
             "fjgen.model",
             "fjgen.qp",
             "fjgen.cpus",
+            "fjgen.descriptor",
             "fjgen.cache",
             "fjgen.resources",
             "fjgen.progress",
