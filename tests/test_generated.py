@@ -45,7 +45,7 @@ def clear_every_cache(monkeypatch: pytest.MonkeyPatch, cache_dir: Path) -> None:
     for name, module in list(sys.modules.items()):
         if name == "fjgen" or name.startswith("fjgen."):
             for value in list(vars(module).values()):
-                if callable(getattr(value, "cache_clear", None)):
+                if callable(getattr(value, "cache_clear", None)) and not isinstance(value, type):
                     value.cache_clear()
     cache_dir.mkdir()
     monkeypatch.setenv("FJGEN_CACHE_DIR", str(cache_dir))
