@@ -106,10 +106,7 @@ def _joint_m4(jd: JointDesign) -> tuple[int, bool]:
     """The certified Cortex-M4F single-precision instructions of a joint's tick, and whether the
     figure holds for every input (the explicit law and the fast gradient method always; the active
     set where its certificate completed)."""
-    ch = jd.solver
-    if ch.method == "active_set":
-        return int(ch.bound_estimate), bool(getattr(ch, "certified", False))
-    return int(ch.bound_estimate), True
+    return int(jd.solver.bound_estimate), jd.solver.certified
 
 
 def on_cpu(m4_instructions: int, cpu: str, precision: str) -> int | None:
