@@ -120,6 +120,8 @@ int FJ_NAME(fj_mpc_solve_cold)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2],
                 status = FJ_STATUS_NUMERIC;
             }
         }
+    } else { /* bounds not finite or crossed: zero moves, as set above */
+        status = FJ_STATUS_BAD_ARGUMENT;
     }
     return status;
 }
