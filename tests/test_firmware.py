@@ -321,7 +321,7 @@ COST_CASES = [(name, "cortex-m4f") for name in fw.COST_CONFIGS if name != "paper
 def test_cost_model_against_qemu(tmp_path, arm_tools, name, cpu):
     """The Cortex-M4F cost model (fjgen.solvers.cost) carried to ``cpu`` by its measured scale,
     against QEMU -icount counts on that cpu's board on the costliest ticks the analysis finds:
-    every count is at most the bound cost.certified_on gives (estimate x scale with the model's
+    every count is at most the bound cost.on_cpu gives with margin=True (estimate x scale with the model's
     margin, MODEL_MARGIN_PERCENT), so the bounds built on the model (the active set's bound, the
     fast gradient tick, the explicit law's certificate) hold on them; and the model is not loose
     either (the costliest count within 25 % of its scaled estimate)."""
@@ -341,7 +341,7 @@ def test_cost_model_against_qemu(tmp_path, arm_tools, name, cpu):
         f"{name} on {cpu}: measured / estimated max {ratio.max():.4f} (row {worst}: {counts[worst]} vs "
         f"{est[worst]}), costliest measured {counts.max()} vs estimate {est[np.argmax(counts)]}"
     )
-    bound = np.array([m4.certified_on(cpu, cfg.precision, int(e)) for e in est])
+    bound = np.array([m4.on_cpu(int(e), cpu, cfg.precision, margin=True) for e in est])
     assert np.all(counts <= bound), (name, cpu, counts[counts > bound], est[counts > bound])
     top = int(np.argmax(counts))
     assert counts[top] >= 0.75 * scale * est[top], (counts[top], est[top], scale)
@@ -381,10 +381,10 @@ def test_no_certified_bound_in_software_double():
 
     cfg = fjgen.load_config(EXAMPLES / "paper_sim.yaml")
     assert cfg.precision == "double"
-    assert cost.certified_on("cortex-m4f", "double", 1000) is None
-    assert cost.certified_on("cortex-m33", "double", 1000) is None
-    assert cost.certified_on("cortex-m7", "double", 1000) == -(-1000 * 97 * 105 // 10000)
+    assert cost.on_cpu(1000, "cortex-m4f", "double", margin=True) is None
+    assert cost.on_cpu(1000, "cortex-m33", "double", margin=True) is None
+    assert cost.on_cpu(1000, "cortex-m7", "double", margin=True) == -(-1000 * 97 * 105 // 10000)
     assert fw.certified_bound(cfg, "cortex-m4f") is None and fw.certified_bound(cfg, "cortex-m33") is None
     assert fw.certified_bound(cfg, "cortex-m7") is not None
     with pytest.raises(ValueError, match="cortex-m9"):
-        cost.certified_on("cortex-m9", "float", 1000)
+        cost.on_cpu(1000, "cortex-m9", "float", margin=True)

@@ -13,8 +13,9 @@ import numpy as np
 
 from . import cache, model, qp
 from .config import Config, ConfigError, JointConfig, SafetySettings, TargetSettings
-from .solvers import analysis, certify, cost, explicit, explicit_rows, reference
+from .solvers import analysis, explicit, explicit_rows, kinds, reference
 from .solvers import tables as tab
+from .solvers.kinds import state_law_problems
 from .solvers.twin import DobTwin, StepTwin
 
 
@@ -210,66 +211,6 @@ def unconstrained_law(joint: JointConfig) -> UnconstrainedLaw:
     return UnconstrainedLaw(a_c, b_c, a_d, b_d, f_x, f_u, p, qbar, h, g_x, g_r, u_x, u_r, k_x, k_c, gains)
 
 
-def _certificate(
-    xt: tab.SolverTables,
-    tree: explicit.Tree,
-    part: explicit.Partition,
-    names: tuple[str, ...],
-    dtype: np.dtype,
-    observer: bool,
-) -> explicit.Certificate:
-    """What the generator proves about one joint's explicit law (report.json)."""
-    assert xt.xp_planes is not None and xt.xp_nodes is not None and xt.xp_laws is not None
-    dim = part.parameter.dim
-    return explicit.Certificate(
-        regions=len(part.regions),
-        laws=len(xt.xp_laws),
-        tree_nodes=len(xt.xp_nodes),
-        tree_depth_max=tree.depth_max,
-        table_bytes=cost.explicit_table_bytes(
-            len(xt.xp_planes), len(xt.xp_nodes), len(xt.xp_laws), dim, dtype.itemsize
-        )
-        + (0 if tree.half is None else dim * dtype.itemsize),
-        certified_m4_instructions=cost.certified(
-            cost.explicit_tick_cost(tree.depth_max + (0 if tree.half is None else 1), dim, observer)
-        ),
-        facets_checked=part.facets_checked,
-        partition_seconds=part.seconds,
-        tree_seconds=tree.seconds,
-        deepest_theta=tuple(float(v) for v in tree.deepest_point),
-        parameter=names,
-        boundary_error=explicit.boundary_error_bound(
-            part, float(np.finfo(dtype).eps) / 2, 10.0 * float(np.sqrt(dim))
-        ),
-    )
-
-
-def state_law_problems(
-    h: np.ndarray,
-    g_x: np.ndarray,
-    g_r: np.ndarray,
-    f_x: np.ndarray,
-    f_u: np.ndarray,
-    p: np.ndarray,
-    joint: JointConfig,
-    tables: tab.SolverTables,
-) -> tuple[explicit_rows.RowProblem, explicit_rows.RowProblem]:
-    """The hard problem and the relaxation the explicit law with state rows partitions, from
-    the rows as the C reads them (``tables.state_row_tables``) computed in double."""
-    sc = joint.mpc.constraints
-    assert sc is not None
-    dbl = tab.state_row_tables(
-        replace(tables, hs=tables.hs.astype(np.float64)), f_x, f_u, p, h, sc.tau, sc.tau_dot, sc.steps,
-        sc.weight, joint.tau_m_max - joint.tau_m_min,
-    )
-    assert dbl.sc_rows is not None and dbl.sc_data is not None
-    return explicit_rows.problems(
-        h, g_x, g_r, joint.mpc.reference == "mnr", bool(np.any(g_r[:, 1] != 0.0)), joint.tau_m_min,
-        joint.tau_m_max, float(np.sqrt(joint.stiffness / joint.motor_inertia)), dbl.sc_rows, dbl.sc_data,
-        float(dbl.sc_weight), float(dbl.sc_rho2), dbl.sc_td,
-    )
-
-
 #: A callback that is told, in a few words, what a long computation is doing now
 #: (:class:`fjgen.progress.Progress` prints it on stderr).
 ProgressFn = Callable[[str], None]
@@ -291,134 +232,11 @@ def design_joint(
     fgm = tab.fgm_parameters(h)
     shift = tab.shift_matrix(mpc.blocking, mpc.prediction_dt, config.control_period)
 
-    def tables_for(
-        method: str, iterations: int, selection: int = 1, first_table: bool = False, refine: bool = True
-    ) -> tab.SolverTables:
-        return tab.make_tables(
-            fgm,
-            g_x,
-            g_r,
-            u_x,
-            u_r,
-            shift,
-            mpc.reference == "mnr",
-            iterations,
-            dtype.type,
-            method,
-            h,
-            max(abs(joint.tau_m_min), abs(joint.tau_m_max)),
-            selection,
-            first_table,
-            refine,
-            mpc.offset_free,
-        )
-
-    def accuracy_of(tables: tab.SolverTables) -> analysis.AccuracyReport:
-        return analysis.first_move_accuracy(h, g_x, g_r, tables, joint)
-
-    uses_tau_d_dot = bool(np.any(g_r[:, 1] != 0.0))
-
-    def explicit_for(das: tab.SolverTables, auto: bool) -> tuple[tab.SolverTables, explicit.Certificate]:
-        par = explicit.parameter(
-            h,
-            g_x,
-            g_r,
-            mpc.reference == "mnr",
-            uses_tau_d_dot,
-            joint.tau_m_min,
-            joint.tau_m_max,
-            float(np.sqrt(joint.stiffness / joint.motor_inertia)),
-        )
-        try:
-            if auto and mpc.moves > analysis.AUTO_MAX_MOVES:
-                raise explicit.ExplicitTooLarge(
-                    f"{mpc.moves} moves, above the {analysis.AUTO_MAX_MOVES} that auto partitions"
-                )
-            part, tree = explicit.law_of(
-                par,
-                analysis.AUTO_MAX_REGIONS if auto else explicit.MAX_REGIONS,
-                progress=progress,
-            )
-        except explicit.ExplicitTooLarge as exc:
-            more = " (auto stops there; solver.method: explicit goes on)" if auto else ""
-            raise analysis.ExplicitNotUsed(f"{exc}{more}") from exc
-        except RuntimeError as exc:
-            raise analysis.ExplicitNotUsed(f"the exploration did not close: {exc}") from exc
-        try:
-            xt = tab.explicit_tables(
-                replace(das, hinv1=None), tree, part.laws, part.free_law, joint.tau_m_min, joint.tau_m_max
-            )
-        except ValueError as exc:
-            raise analysis.ExplicitNotUsed(str(exc)) from exc
-        return xt, _certificate(xt, tree, part, par.names, dtype, config.observer_bandwidth_hz is not None)
-
-    def certify_for(das: tab.SolverTables) -> certify.Certificate:
-        par = explicit.parameter(
-            h, g_x, g_r, mpc.reference == "mnr", uses_tau_d_dot, joint.tau_m_min, joint.tau_m_max,
-            float(np.sqrt(joint.stiffness / joint.motor_inertia)),
-        )
-        assert das.tol is not None
-        return certify.certify(
-            par, das.selection, float(das.tol), das.hinv1 is not None, das.refine, progress=progress
-        )
-
-    def state_tables_at(dt: Any, iterations: int) -> tab.SolverTables:
-        sc = mpc.constraints
-        assert sc is not None
-        base = tab.make_tables(
-            fgm, g_x, g_r, u_x, u_r, shift, mpc.reference == "mnr", iterations, dt.type, "active_set", h,
-            max(abs(joint.tau_m_min), abs(joint.tau_m_max)), 0, False, False, mpc.offset_free,
-        )
-        return tab.state_row_tables(
-            base, f_x, f_u, p, h, sc.tau, sc.tau_dot, sc.steps, sc.weight, joint.tau_m_max - joint.tau_m_min
-        )
-
-    def explicit_state_for(
-        das: tab.SolverTables, auto: bool
-    ) -> tuple[tab.SolverTables, explicit.Certificate]:
-        rows = das.sc_count
-        if auto and rows > analysis.AUTO_MAX_STATE_ROWS:
-            raise analysis.ExplicitNotUsed(
-                f"{rows} bounded predictions, above the {analysis.AUTO_MAX_STATE_ROWS} that auto partitions"
-            )
-        if auto and mpc.moves > analysis.AUTO_MAX_MOVES:
-            raise analysis.ExplicitNotUsed(
-                f"{mpc.moves} moves, above the {analysis.AUTO_MAX_MOVES} that auto partitions"
-            )
-        hard, soft = state_law_problems(h, g_x, g_r, f_x, f_u, p, joint, das)
-        try:
-            lp, tree = explicit_rows.law_of(
-                hard,
-                soft,
-                analysis.AUTO_MAX_REGIONS if auto else explicit.MAX_REGIONS,
-                progress=progress,
-            )
-        except explicit.ExplicitTooLarge as exc:
-            more = " (auto stops there; solver.method: explicit goes on)" if auto else ""
-            raise analysis.ExplicitNotUsed(f"{exc}{more}") from exc
-        except RuntimeError as exc:
-            raise analysis.ExplicitNotUsed(f"the exploration did not close: {exc}") from exc
-        part = lp.part
-        try:
-            xt = tab.explicit_tables(
-                replace(das, hinv1=None), tree, part.laws, part.free_law, joint.tau_m_min, joint.tau_m_max,
-                relaxed_law=lp.relaxed_law,
-            )
-        except ValueError as exc:
-            raise analysis.ExplicitNotUsed(str(exc)) from exc
-        cert = _certificate(xt, tree, part, hard.names, dtype, config.observer_bandwidth_hz is not None)
-        pieces = int(lp.region_relaxed.sum())
-        return xt, replace(cert, state_parts=(len(part.regions) - pieces, pieces, len(lp.feasible)))
-
+    ctx = kinds.JointContext(
+        joint, config, dtype, h, g_x, g_r, u_x, u_r, f_x, f_u, p, fgm, shift, progress
+    )
     try:
-        if mpc.constraints is not None:
-            choice, tables, accuracy = analysis.choose_state_solver(
-                joint, config, state_tables_at, explicit_state_for
-            )
-        else:
-            choice, tables, accuracy = analysis.choose_solver(
-                joint, config, tables_for, accuracy_of, explicit_for, certify_for
-            )
+        choice, tables, accuracy = kinds.choose(ctx)
     except analysis.ExplicitNotUsed as exc:
         raise ConfigError(
             f"joints[{config.joints.index(joint)}] ({joint.name}): solver.method", f"explicit: {exc}"
@@ -461,18 +279,21 @@ def design(config: Config, progress: ProgressFn | None = None) -> Design:
     ``progress`` is told each long step of a design that is computed (see :func:`design_joint`).
     """
     core = controller_part(config)
-    # the fallback policy changes no numbers, nor does the drive's processor (auto ranks the kinds
-    # by the M4F model, which a cpu scales alike for every kind): configs that differ only in
-    # them share one design
+    # the fallback policy changes no numbers; the drive's processor changes only what auto chooses,
+    # and that only through the ranking of the kinds on its model (kinds.Ranking.key): configs
+    # that differ only in them share one design (with a fixed method, whatever the target)
+    target = TargetSettings()
+    if config.solver.method == "auto":
+        target = TargetSettings(cpu=kinds.ranking_cpu(config))
     numerics = replace(
-        core, joints=tuple(replace(j, safety=SafetySettings()) for j in core.joints), target=TargetSettings()
+        core, joints=tuple(replace(j, safety=SafetySettings()) for j in core.joints), target=target
     )
     out = _design(numerics, progress)
     if numerics != core:
         out = replace(
             out, joints=tuple(replace(jd, config=jc) for jd, jc in zip(out.joints, core.joints, strict=True))
         )
-    return out if core == config else replace(out, config=config)
+    return out if out.config == config else replace(out, config=config)
 
 
 def controller_part(config: Config) -> Config:

@@ -30,7 +30,8 @@ from .loop import analyse
 from .resources import resource_dir, runtime_files, runtime_headers, runtime_source
 from .solvers import certify
 from .solvers.analysis import ACCURACY_TARGET
-from .solvers.cost import MODEL_MARGIN_PERCENT, multiply_adds
+from .solvers.cost import MODEL_MARGIN_PERCENT
+from .solvers.kinds import C_ORDER, kind_of_tables
 from .timing import timing_of
 from .vectors import TOLERANCE, c_bits, c_hex, make_vectors
 
@@ -122,8 +123,8 @@ def _tables(prefix: str, jd: JointDesign) -> dict[str, _Table]:
     out = {"ux": table("ux", t.ux, f"unconstrained moves U_x, {m} x 2 (eq. 22)")}
     if not t.natural:
         out["ur"] = table("ur", t.ur, f"unconstrained moves U_r, {m} x 2 (eq. 22)")
-    if t.method == "explicit":
-        assert t.xp_planes is not None and t.xp_nodes is not None and t.xp_laws is not None
+    if t.xp_planes is not None:  # the explicit law
+        assert t.xp_nodes is not None and t.xp_laws is not None
         d = t.xp_dim
         out["xp_planes"] = table(
             "xp_planes",
@@ -167,8 +168,7 @@ def _tables(prefix: str, jd: JointDesign) -> dict[str, _Table]:
             t.sc_td[:, None],
             "state rows, offset-free: the tau_d coefficient (F_u P 1)_j of each prediction, over its norm",
         )
-    if t.method in ("active_set", "explicit"):
-        assert t.hinv is not None
+    if t.hinv is not None:  # the active set (also the explicit law's solve_qp)
         out["gx"] = table("gx", t.gx, f"G_x, {m} x 2 (eq. 19)")
         if not t.natural:
             out["gr"] = table("gr", t.gr, f"G_r, {m} x 2 (eq. 19, constant reference)")
@@ -240,16 +240,7 @@ def _sizes(design: Design) -> dict[str, int]:
 
 
 def _macs(design: Design, jd: JointDesign) -> dict[str, int]:
-    return multiply_adds(
-        jd.moves,
-        jd.tables.iterations,
-        jd.tables.natural,
-        design.config.solver.warm_start,
-        jd.tables.method,
-        jd.tables.xp_depth,
-        jd.tables.xp_dim,
-        jd.tables.sc_count,
-    )
+    return kind_of_tables(jd.tables).multiply_adds(jd.tables, jd.moves, design.config.solver.warm_start)
 
 
 def fallback_text(safety: SafetySettings, period: float) -> str:
@@ -307,11 +298,7 @@ def report_data(design: Design) -> dict[str, Any]:
                 "solver": {
                     "method": jd.solver.method,
                     "budget": jd.solver.iterations,
-                    "selection": (
-                        ("largest dual gain" if jd.solver.selection else "largest violation")
-                        if jd.solver.method == "active_set"
-                        else None
-                    ),
+                    "selection": kind_of_tables(jd.tables).selection_text(jd.solver),
                     "chosen_by": jd.solver.chosen_by,
                     "most_changes_found": jd.solver.worst_changes,
                     "m4_instructions_costliest_tick_estimate": jd.solver.worst_tick_estimate,
@@ -351,7 +338,7 @@ def report_data(design: Design) -> dict[str, Any]:
         "name": cfg.name,
         "precision": cfg.precision,
         "control_rate_hz": cfg.control_rate_hz,
-        "solver": ", ".join(sorted({_SOLVER_NAMES[jd.solver.method] for jd in design.joints}))
+        "solver": ", ".join(sorted({kind_of_tables(jd.tables).title for jd in design.joints}))
         + "; exact fast path",
         "warm_start": cfg.solver.warm_start,
         **sizes,
@@ -362,13 +349,6 @@ def report_data(design: Design) -> dict[str, Any]:
         "timing": timing_of(design).as_dict(),
         "joints": joints,
     }
-
-
-_SOLVER_NAMES = {
-    "explicit": "explicit law (complete partition, search tree, certified worst case)",
-    "active_set": "dual active set (Goldfarb-Idnani), at most `budget` changes",
-    "fast_gradient": "projected fast gradient, constant momentum, fixed budget",
-}
 
 
 def _environment() -> jinja2.Environment:
@@ -420,6 +400,8 @@ def _template_context(design: Design) -> dict[str, Any]:
                 "tau_m_max": c_real(jd.config.tau_m_max, cfg.precision),
                 "descriptor": initialiser(Source(jd, cfg, {k: t.name for k, t in tabs.items()}, real)),
                 "solver": jd.solver,
+                "kind": kind_of_tables(jd.tables),
+                "kind_macros": kind_of_tables(jd.tables).header_macros(jd.tables),
                 "state": _state_summary(jd),
                 "scratch_len": jd.tables.scratch_len,
                 "scratch_macro": jd.tables.scratch_macro,
@@ -477,28 +459,20 @@ def _template_context(design: Design) -> dict[str, Any]:
     }
 
 
-#: Solver kind -> the macro of fj_mpc_kinds.h that compiles it.
-KIND_MACROS = {
-    "fast_gradient": "FJ_WITH_FAST_GRADIENT",
-    "active_set": "FJ_WITH_ACTIVE_SET",
-    "explicit": "FJ_WITH_EXPLICIT",
-}
-
-
 def _kinds(design: Design) -> list[dict[str, Any]]:
     """fj_mpc_kinds.h: a kind's step is compiled (1) when a joint steps with it. The active-set
     code is also compiled with the explicit law, for its solve_qp; a firmware that never calls
     solve_qp drops it at link time (--gc-sections)."""
-    users = {k: [jd.config.name for jd in design.joints if jd.tables.method == k] for k in KIND_MACROS}
+    users = {k.name: [jd.config.name for jd in design.joints if jd.tables.method == k.name] for k in C_ORDER}
     out = []
-    for kind, macro in KIND_MACROS.items():
-        if users[kind]:
-            why = "joints " + ", ".join(users[kind])
-        elif kind == "active_set" and users["explicit"]:
-            why = "no joint steps with it; its solver is compiled for solve_qp of the explicit law"
+    for kind in C_ORDER:
+        if users[kind.name]:
+            why = "joints " + ", ".join(users[kind.name])
+        elif any(users[k.name] for k in C_ORDER if k.base == kind.name):
+            why = kind.compiled_for_others
         else:
             why = "no joint uses it"
-        out.append({"macro": macro, "value": int(bool(users[kind])), "why": why})
+        out.append({"macro": kind.with_macro, "value": int(bool(users[kind.name])), "why": why})
     bounded = [jd.config.name for jd in design.joints if jd.tables.sc_count]
     out.append(
         {

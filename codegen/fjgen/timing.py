@@ -16,13 +16,14 @@ when it takes at most its even share of that (the allowed share over the number 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
 from .config import Config
 from .cpus import CPUS
 from .design import Design, JointDesign
+from .solvers.cost import on_cpu
+from .solvers.kinds import kind_of_tables
 
 
 @dataclass(frozen=True)
@@ -109,12 +110,6 @@ def _joint_m4(jd: JointDesign) -> tuple[int, bool]:
     return int(jd.solver.bound_estimate), jd.solver.certified
 
 
-def on_cpu(m4_instructions: int, cpu: str, precision: str) -> int | None:
-    """A certified M4F single-precision bound carried to ``cpu`` in ``precision`` (None: no model)."""
-    scale = CPUS[cpu].model_scale.get(precision)
-    return None if scale is None else math.ceil(m4_instructions * scale)
-
-
 def _seconds(instructions: int, cfg: Config, cpi: float | None = None) -> float:
     """The time of ``instructions`` at the target's clock and CPI (or ``cpi``)."""
     t = cfg.target
@@ -131,7 +126,7 @@ def timing_of(design: Design) -> Timing:
     each = allowed / len(design.joints)
     joints = []
     for jd, (count, cert) in zip(design.joints, m4, strict=True):
-        n = on_cpu(count, t.cpu, cfg.precision)
+        n = kind_of_tables(jd.tables).on_cpu(count, t.cpu, cfg.precision)
         joints.append(
             JointTiming(
                 jd.config.name,
@@ -189,11 +184,12 @@ def _advice(design: Design, m4_total: int) -> list[str]:
             out.append(f"precision float ({100 * share:.0f} % of the period on the {t.cpu})")
     dear = max(design.joints, key=lambda jd: jd.solver.bound_estimate)
     rows = dear.config.mpc.constraints
-    if dear.solver.method != "explicit" and rows is not None:
+    iterative = kind_of_tables(dear.tables).iterative  # its tick grows with the rows and the moves
+    if iterative and rows is not None:
         out.append(
             f"fewer bounded prediction steps on {dear.config.name} "
             f"(mpc.constraints.steps, now {len(rows.steps)})"
         )
-    if dear.moves > 1 and dear.solver.method != "explicit":
+    if dear.moves > 1 and iterative:
         out.append(f"fewer moves on {dear.config.name} (mpc.moves or mpc.blocking, now {dear.moves})")
     return out

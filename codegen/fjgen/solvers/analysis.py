@@ -166,160 +166,57 @@ FIRST_TABLE_BYTES = 16384
 REFINE_MARGIN = 20.0
 
 
-def choose_solver(
-    joint: JointConfig,
-    config: Config,
-    tables_for: Callable[..., SolverTables],
-    accuracy_of: Callable[[SolverTables], AccuracyReport],
-    explicit_for: Callable[[SolverTables, bool], tuple[SolverTables, Any]] | None = None,
-    certify_for: Callable[[SolverTables], Any] | None = None,
+@dataclass(frozen=True)
+class Option:
+    """One solver the analysis weighs for a joint: its kind, the Cortex-M4F instructions it is
+    ranked by (its costliest analysed tick, or its certified worst case), its choice, tables and
+    accuracy, and what its analysis leaves for a kind built on it (``evidence``)."""
+
+    kind: Any  #: the :class:`fjgen.solvers.kinds.Kind`
+    cost: int
+    choice: SolverChoice
+    tables: SolverTables
+    accuracy: AccuracyReport
+    evidence: Any = None
+
+
+def choose(
+    ctx: Any, kinds: list[Any], ranking: Any
 ) -> tuple[SolverChoice, SolverTables, AccuracyReport]:
     """The solver kind, selection rule and budget of one joint: what the config fixes, the rest
-    by offline analysis on the generator's instance set (:data:`ANALYSIS_SET`).
+    by offline analysis on the generator's instance sets (:data:`ANALYSIS_SET`, :data:`STATE_SET`).
 
-    Where the active set is chosen and ``certify_for`` is given, its certificate
-    (:func:`fjgen.solvers.certify.certify`, every input) replaces the sample when it completes:
-    the budget is then the certified worst number of changes and the bound the certified
-    costliest tick (:func:`_certify_active_set`).
-
-    Active set: both selection rules run with a generous cap; the rule whose costliest tick is
-    cheaper wins, and the budget is the most changes any instance needed plus a quarter (at least
-    two) in reserve. Fast gradient: the smallest budget (of 16, 32, ... refined by bisection)
-    whose worst first-move error meets the target. ``auto`` takes the active set unless the fast
-    gradient method meets the target at a lower estimated cost. Explicit law (``explicit_for``):
-    the complete partition and its tree (:mod:`fjgen.solvers.explicit`); ``auto`` takes it when
-    its tables fit ``solver.max_table_bytes``, it meets the target on the analysis instances, and
-    its certified worst case is below the bounds that hold for the iterative kinds (the active
-    set's bound at its budget, the fast gradient method's fixed cost). ``auto`` skips partitions
-    of more than :data:`AUTO_MAX_REGIONS` regions, to bound the generation time.
+    ``kinds`` (:mod:`fjgen.solvers.kinds`, in the order of its registry) are asked in turn for
+    their options (``propose``): the kinds ``solver.method`` names, or all of them under ``auto``.
+    The option that meets the accuracy target at the lowest cost on ``ranking``'s model (the
+    target cpu's, :class:`fjgen.solvers.kinds.Ranking`) is chosen; a kind built on another's
+    option (the explicit law on the active set's tables) then weighs itself against it
+    (``overrule``), and the chosen kind settles its budget (``settle``: the active set's
+    certificate). ``ctx`` is the joint's :class:`fjgen.solvers.kinds.JointContext`.
     """
-    want = config.solver.method
-    fixed = config.solver.iterations
-    target = ACCURACY_TARGET[config.precision]
-    m = joint.mpc.moves
+    want = ctx.config.solver.method
+    target = ACCURACY_TARGET[ctx.config.precision]
     notes: list[str] = []
-    options: list[tuple[int, SolverChoice, SolverTables, Any]] = []
-    if want in ("auto", "active_set", "explicit"):
-        cap = fixed if fixed is not None else 20 * m
-        # the inverses after the first change as a table when they are small (m^3 reals)
-        first = (
-            m**3 * np.dtype(np.float32 if config.precision == "float" else np.float64).itemsize
-            <= FIRST_TABLE_BYTES
-        )
-        survey = {}
-        for selection in (0, 1):
-            t = tables_for("active_set", cap, selection, first)
-            survey[selection] = das_survey(t, joint, cap)
-            most, worst, hits = survey[selection]
-            notes.append(
-                f"active set, {'largest dual gain' if selection else 'largest violation'} first: at most "
-                f"{most} changes{f' ({hits} instances hit the cap of {cap})' if hits else ''}, costliest "
-                f"tick about {worst} M4 instructions"
-            )
-        selection = min(survey, key=lambda k: (survey[k][1], survey[k][0]))
-        most, worst, _ = survey[selection]
-        budget = fixed if fixed is not None else min(MAX_ITERATIONS, most + max(2, -(-most // 4)))
-        # the closing refinement only where the accuracy needs it (ill-conditioned weights in float)
-        t = tables_for("active_set", budget, selection, first, refine=False)
-        acc = accuracy_of(t)
-        refined = acc.worst_first_move_error > target / REFINE_MARGIN
-        notes.append(
-            f"without the closing refinement: worst first-move error {acc.worst_first_move_error:.3g} Nm, "
-            + ("so it is kept" if refined else f"within target / {REFINE_MARGIN:g}, so it is left out")
-        )
-        if refined:
-            t = tables_for("active_set", budget, selection, first, refine=True)
-            acc = accuracy_of(t)
-        if first:
-            notes.append(
-                f"first change from a table of {m}^3 reals ({m**3 * t.dtype.itemsize} B of flash) "
-                "instead of a downdate"
-            )
-        ch = SolverChoice(
-            "active_set",
-            budget,
-            selection,
-            "config" if want == "active_set" and fixed is not None else "analysis",
-            most,
-            worst,
-            m4.certified(m4.das_bound(m, budget, selection)),  # the table and refinement only lower it
-            ANALYSIS_SET,
-        )
-        options.append((worst, ch, t, acc))
-    if want in ("auto", "fast_gradient"):
-        if fixed is not None and want == "fast_gradient":
-            iters = fixed
-        elif want == "fast_gradient":
-            iters = fgm_budget(tables_for, accuracy_of, target)
-        else:  # auto: the fast gradient budget that costs what the active set costs
-            iters = max(
-                1,
-                (options[0][0] - m4.fgm_tick_cost(m, 0)) // (m4.fgm_tick_cost(m, 1) - m4.fgm_tick_cost(m, 0)),
-            )
-        t = tables_for("fast_gradient", iters)
-        acc = accuracy_of(t)
-        cost = m4.fgm_tick_cost(m, iters)
-        notes.append(
-            f"fast gradient, {iters} iterations: worst first-move error {acc.worst_first_move_error:.3g} Nm, "
-            f"about {cost} M4 instructions per constrained tick"
-        )
-        ch = SolverChoice(
-            "fast_gradient",
-            iters,
-            1,
-            "config" if fixed is not None else "analysis",
-            0,
-            cost,
-            m4.certified(cost),
-            ANALYSIS_SET,
-            certified=True,  # its tick costs the same on every input
-        )
-        entry = (cost, ch, t, acc)
-        if want == "fast_gradient" or acc.worst_first_move_error <= target:
-            options.append(entry)
-    if want == "explicit":
-        options = [o for o in options if o[1].method == "active_set"]
-    _, choice, tables, accuracy = min(options, key=lambda o: (o[3].worst_first_move_error > target, o[0]))
-    if want in ("auto", "explicit") and explicit_for is not None:
-        das = next(o for o in options if o[1].method == "active_set")
-        iterative_bound = (
-            min(o[1].bound_estimate for o in options if o[3].worst_first_move_error <= target)
-            if any(o[3].worst_first_move_error <= target for o in options)
-            else None
-        )
-        try:
-            xt, cert = explicit_for(das[2], want == "auto")
-        except ExplicitNotUsed as exc:
-            if want == "explicit":
-                raise
-            notes.append(f"explicit law not used: {exc}")
-        else:
-            xacc = accuracy_of(xt)
-            why = _weigh_explicit(cert, xacc, config, iterative_bound, notes)
-            if want == "explicit" or not why:
-                choice = SolverChoice(
-                    "explicit",
-                    0,
-                    das[1].selection,
-                    "config" if want == "explicit" else "analysis",
-                    0,
-                    cert.certified_m4_instructions,
-                    cert.certified_m4_instructions,
-                    "the complete partition (every input, proven); accuracy on " + ANALYSIS_SET,
-                    explicit=cert,
-                    certified=True,
-                )
-                tables, accuracy = xt, xacc
-                notes.append("so the explicit law is used")
-            else:
-                notes.append("so it is not used: " + ", ".join(why))
-    if choice.method == "active_set" and certify_for is not None and fixed is None:
-        # a budget the config fixes is the config's: the bound at it holds for every input (the C
-        # stops there), and the certificate, which would only say whether it suffices, is not run
-        choice, tables, accuracy = _certify_active_set(
-            choice, tables, accuracy, fixed, certify_for, tables_for, accuracy_of, notes
-        )
-    return replace(choice, notes=tuple(notes)), tables, accuracy
+    note = ranking.note() if want == "auto" else None
+    if note is not None:
+        notes.append(note)
+    tried = [k for k in kinds if k.tried_for(want)]
+    options: list[Option] = []
+    for kind in tried:
+        option = kind.propose(ctx, want, options, ranking, notes)
+        if option is not None:
+            options.append(option)
+    wanted = next((k for k in kinds if k.name == want), None)
+    if wanted is not None and wanted.base is not None:  # the kind it builds on, and no other
+        options = [o for o in options if o.kind.name == wanted.base]
+    chosen = min(
+        options,
+        key=lambda o: (o.accuracy.worst_first_move_error > target, ranking.cost(o.kind, o.cost)),
+    )
+    for kind in tried:
+        chosen = kind.overrule(ctx, want, options, chosen, ranking, notes) or chosen
+    chosen = chosen.kind.settle(ctx, chosen, notes)
+    return replace(chosen.choice, notes=tuple(notes)), chosen.tables, chosen.accuracy
 
 
 def _certify_active_set(
@@ -354,9 +251,7 @@ def _certify_active_set(
         )
     budget = fixed if fixed is not None else max(1, cert.worst_changes)
     if budget != tables.iterations:
-        tables = tables_for(
-            "active_set", budget, tables.selection, tables.hinv1 is not None, refine=tables.refine
-        )
+        tables = tables_for(budget, tables.selection, tables.hinv1 is not None, tables.refine)
         accuracy = accuracy_of(tables)
     m = tables.hs.shape[0]
     price, _ = certify.worst_price(cert, m, tables.hinv1 is not None, tables.refine, budget)
@@ -379,21 +274,22 @@ def _certify_active_set(
 
 
 def _weigh_explicit(
-    cert: Any, acc: AccuracyReport, config: Config, iterative_bound: int | None, notes: list[str]
+    cert: Any, acc: AccuracyReport, config: Config, cheaper: bool, required: bool, notes: list[str]
 ) -> list[str]:
     """The explicit law's figures as a note, and why ``auto`` would not take it (empty: it
-    would). Raises for ``method: explicit`` when its tables exceed the flash cap."""
+    would); ``cheaper``: its certified worst case is below the iterative kinds' bounds (on the
+    ranking's model). Raises where the config asks for the law (``required``) and its tables
+    exceed the flash cap."""
     cap = config.solver.max_table_bytes
     fits = cert.table_bytes <= cap
     good = acc.worst_first_move_error <= ACCURACY_TARGET[config.precision]
-    cheaper = iterative_bound is None or cert.certified_m4_instructions < iterative_bound
     notes.append(
         f"explicit law: {cert.regions} regions, {cert.laws} laws, tree of {cert.tree_nodes} nodes "
         f"(depth {cert.tree_depth_max}), {cert.table_bytes} B of tables (cap {cap} B), certified "
         f"{cert.certified_m4_instructions} M4 instructions, worst first-move error "
         f"{acc.worst_first_move_error:.3g} Nm"
     )
-    if config.solver.method == "explicit" and not fits:
+    if required and not fits:
         raise ExplicitNotUsed(f"its tables need {cert.table_bytes} B, above solver.max_table_bytes = {cap}")
     return [
         w
@@ -422,15 +318,12 @@ AUTO_MAX_MOVES = 12
 AUTO_MAX_STATE_ROWS = 1
 
 
-def fgm_budget(
-    tables_for: Callable[..., SolverTables],
-    accuracy_of: Callable[[SolverTables], AccuracyReport],
-    target: float,
-) -> int:
-    """Smallest fast gradient budget meeting ``target`` (or the largest tried)."""
+def fgm_budget(accuracy_at: Callable[[int], AccuracyReport], target: float) -> int:
+    """Smallest fast gradient budget meeting ``target`` (or the largest tried); ``accuracy_at``
+    gives the accuracy of a budget."""
 
     def misses(iterations: int) -> bool:
-        return accuracy_of(tables_for("fast_gradient", iterations)).worst_first_move_error > target
+        return accuracy_at(iterations).worst_first_move_error > target
 
     lo, hi = 0, 16
     while hi < MAX_AUTO_ITERATIONS and misses(hi):
@@ -473,121 +366,6 @@ STATE_SET = (
     "400 random QPs as for the accuracy figure (seed 1) plus 400 with tau, tau_d within 1.2 times "
     "the torque bound (seed 3); cold start, twin of the C solver in the target precision"
 )
-
-
-def choose_state_solver(
-    joint: JointConfig,
-    config: Config,
-    tables_at: Callable[[Any, int], SolverTables],
-    explicit_for: Callable[[SolverTables, bool], tuple[SolverTables, Any]] | None = None,
-) -> tuple[SolverChoice, SolverTables, AccuracyReport]:
-    """Budget of the active set with state rows (SPEC section 11), and the explicit law with
-    them (``explicit_for``, :mod:`fjgen.solvers.explicit_rows`) where the config asks for it or
-    ``auto`` finds it fits, as :func:`choose_solver` weighs it.
-
-    ``tables_at(dtype, budget)`` gives the tables with their rows. The twin in the target
-    precision runs on :func:`state_inputs` with a generous cap; the budget is the most changes
-    any instance needed plus a quarter (at least two). The first-move error is measured against
-    the same method in double precision run to completion (the tests check that one against
-    qpOASES with the slack written out).
-    """
-    m = joint.mpc.moves
-    sc = joint.mpc.constraints
-    assert sc is not None
-    rows = len(sc.steps) * ((sc.tau is not None) + (sc.tau_dot is not None))
-    want = config.solver.method
-    fixed = config.solver.iterations if want != "explicit" else None
-    cap = fixed if fixed is not None else STATE_CAP_PER_CONSTRAINT * (2 * m + 1 + 2 * rows)
-    dtype = np.dtype(np.float32 if config.precision == "float" else np.float64)
-    inputs = state_inputs(joint)
-    probe = tables_at(dtype, cap)
-    exact = tables_at(np.dtype(np.float64), 10 * cap)
-    changes, first, _ = _state_run(probe, joint, inputs)
-    most = int(changes.max())
-    budget = fixed if fixed is not None else min(MAX_ITERATIONS, most + max(2, -(-most // 4)))
-    t = replace(probe, iterations=budget)
-    changes, first, costs = _state_run(t, joint, inputs)
-    ref_changes, ref_first, _ = _state_run(exact, joint, inputs)
-    errors = np.abs(first - ref_first)
-    constrained = np.flatnonzero(ref_changes > 0)
-    acc = AccuracyReport(
-        samples=len(inputs),
-        constrained_samples=int(constrained.size),
-        worst_first_move_error=float(errors.max()),
-        p95_first_move_error=float(np.percentile(errors[constrained], 95)) if constrained.size else 0.0,
-        method=(
-            STATE_SET + "; against the same method in double precision run to completion (checked "
-            "against qpOASES with the slack written out by tests/test_state_constraints.py)"
-        ),
-    )
-    observer = m4._M4_OBSERVER if config.observer_bandwidth_hz is not None else 0
-    ch = SolverChoice(
-        "active_set",
-        budget,
-        0,
-        "config" if fixed is not None else "analysis",
-        most,
-        int(costs.max()) + observer,
-        m4.certified(m4.state_bound(m, rows, budget) + observer),
-        STATE_SET,
-        notes=(
-            f"state rows: {rows} bounded prediction{'' if rows == 1 else 's'}; at most {most} changes on "
-            "the instances"
-            + (f" (cap {cap})" if fixed is None else ""),
-        ),
-    )
-    if want not in ("auto", "explicit") or explicit_for is None:
-        return ch, t, acc
-    notes = list(ch.notes)
-    try:
-        xt, cert = explicit_for(t, want == "auto")
-    except ExplicitNotUsed as exc:
-        if want == "explicit":
-            raise
-        notes.append(f"explicit law not used: {exc}")
-        return replace(ch, notes=tuple(notes)), t, acc
-    xfirst = _explicit_state_first(xt, joint, inputs)
-    xerr = np.abs(xfirst - ref_first)
-    xacc = replace(
-        acc,
-        worst_first_move_error=float(xerr.max()),
-        p95_first_move_error=float(np.percentile(xerr[constrained], 95)) if constrained.size else 0.0,
-    )
-    why = _weigh_explicit(cert, xacc, config, ch.bound_estimate, notes)
-    if want == "explicit" or not why:
-        notes.append("so the explicit law is used")
-        xch = SolverChoice(
-            "explicit",
-            budget,
-            0,
-            "config" if want == "explicit" else "analysis",
-            0,
-            cert.certified_m4_instructions,
-            cert.certified_m4_instructions,
-            "the complete partition (every input, proven); accuracy on " + STATE_SET,
-            notes=tuple(notes),
-            explicit=cert,
-            certified=True,
-        )
-        return xch, xt, xacc
-    notes.append("so it is not used: " + ", ".join(why))
-    return replace(ch, notes=tuple(notes)), t, acc
-
-
-def _explicit_state_first(t: SolverTables, joint: JointConfig, inputs: np.ndarray) -> np.ndarray:
-    """First moves of the explicit law with state rows on ``inputs`` (k, 6), as the step
-    computes them (the law, clamped to the motor limits, plus c)."""
-    dt = t.dtype
-    assert t.xp_limits is not None
-    lo_m, hi_m = t.xp_limits
-    out = np.zeros(len(inputs))
-    for i, row in enumerate(inputs):
-        x = row[0:2].astype(dt)
-        xd = row[2:4].astype(dt)
-        c = twin.shift(dt, row[4], 0.0, row[2] if joint.mpc.offset_free else None)
-        v, _ = twin.explicit_law(t, twin.explicit_theta(t, x, xd, c))
-        out[i] = float(twin.clip(np.array(v), lo_m, hi_m)[()] + c)
-    return out
 
 
 def _state_run(

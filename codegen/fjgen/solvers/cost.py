@@ -26,14 +26,10 @@ def certified(estimate: int) -> int:
     return -(-estimate * (100 + MODEL_MARGIN_PERCENT) // 100)
 
 
-def certified_on(cpu: str, precision: str, m4_estimate: int) -> int | None:
-    """A bound on the instructions ``cpu`` executes in ``precision`` where the Cortex-M4F
-    single-precision model estimates ``m4_estimate``: ceil(estimate x s x (1 + margin / 100))
-    with s the cpu's measured ``model_scale[precision]`` (:data:`fjgen.cpus.CPUS`, two decimals)
-    and the margin :data:`MODEL_MARGIN_PERCENT`; tests/test_firmware.py replays the costliest
-    analysed ticks on the cpu's QEMU board and fails if a count exceeds it. None where the cpu
-    has no model for the precision (double in software floating point: the Cortex-M4F and the
-    Cortex-M33), so nothing is certified there.
+def scale_hundredths(cpu: str, precision: str) -> int | None:
+    """The cpu's measured ``model_scale[precision]`` (:data:`fjgen.cpus.CPUS`, two decimals) in
+    hundredths; None where the cpu has no model for the precision (double in software floating
+    point: the Cortex-M4F and the Cortex-M33).
 
     Raises
     ------
@@ -43,10 +39,23 @@ def certified_on(cpu: str, precision: str, m4_estimate: int) -> int | None:
     if cpu not in CPUS:
         raise ValueError(f"cpu {cpu!r} unknown; allowed: {', '.join(CPUS)}")
     scale = CPUS[cpu].model_scale.get(precision)
-    if scale is None:
+    return None if scale is None else round(scale * 100)
+
+
+def on_cpu(m4_instructions: int, cpu: str, precision: str, margin: bool = False) -> int | None:
+    """Cortex-M4F single-precision instructions carried to ``cpu`` in ``precision``:
+    ceil(n x s), with s the cpu's :func:`scale_hundredths` over 100, for a bound that already
+    holds its margin (a certified M4F bound: the real-time verdict of :mod:`fjgen.timing`); with
+    ``margin`` the model's margin is applied too, ceil(n x s x (1 + MODEL_MARGIN_PERCENT / 100)),
+    the bound on a model estimate n that tests/test_firmware.py proves by replaying the costliest
+    analysed ticks on the cpu's QEMU board. None where the cpu has no model for the precision,
+    so nothing is certified there. Exact integer arithmetic."""
+    hundredths = scale_hundredths(cpu, precision)
+    if hundredths is None:
         return None
-    hundredths = round(scale * 100)
-    return -(-m4_estimate * hundredths * (100 + MODEL_MARGIN_PERCENT) // 10000)
+    if margin:
+        return -(-m4_instructions * hundredths * (100 + MODEL_MARGIN_PERCENT) // 10000)
+    return -(-m4_instructions * hundredths // 100)
 
 
 def multiply_adds(
