@@ -206,7 +206,7 @@ def test_witness_is_the_costliest_region(case: Case) -> None:
 
 
 def test_work_limit_keeps_the_sample(tmp_path) -> None:
-    """A certificate that stops at its limit says so, and choose_solver keeps the sampled budget,
+    """A certificate that stops at its limit says so, and the active set keeps the sampled budget,
     labelled sampled; a complete one sets budget = certified worst changes."""
     jd = _design("testbed_explicit", str(tmp_path), False)
     c = jd.config

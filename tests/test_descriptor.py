@@ -124,6 +124,6 @@ def test_generated_initialiser_names_every_member_in_order(tmp_path):
     t = design.joints[0].tables
     assert values["n_moves"] == str(design.joints[0].moves)
     assert values["sc_count"] == str(t.sc_count) and t.sc_count > 0
-    assert values["method"] == descriptor.METHOD_MACROS[t.method]
+    assert t.method == "active_set" and values["method"] == "FJ_METHOD_ACTIVE_SET"
     assert values["sc_rows"] == "testbed_gearbox_j1_sc_rows"
     assert values["xp_planes"] == "NULL"

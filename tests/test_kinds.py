@@ -13,7 +13,6 @@ from pathlib import Path
 import pytest
 from conftest import ROOT, example_dict
 
-from fjgen import descriptor
 from fjgen.cpus import CPUS
 from fjgen.design import design
 from fjgen.emit import render, report_data
@@ -47,12 +46,17 @@ def test_kind_names_files_that_exist_and_are_guarded_by_its_macro(kind):
 
 
 def test_registry_is_the_c_enum_and_the_config_choices():
-    """The kinds are those of fj_joint.method (FJ_METHOD_*) and of fj_mpc_kinds.h, and each is a
-    value the config accepts for solver.method."""
-    assert set(kinds.KINDS) == set(descriptor.METHOD_MACROS) == set(kinds.STATE_KINDS) | {"fast_gradient"}
+    """The kinds are those of fj_joint.method (FJ_METHOD_* of fj_mpc.h, one each; a state-row
+    variant keeps its box kind's) and of fj_mpc_kinds.h, and each is a value the config accepts
+    for solver.method."""
     header = (resource_dir("runtime_c") / "fj_mpc.h").read_text()
+    enum = re.findall(r"^#define (FJ_METHOD_\w+) \d+$", header, re.M)
+    assert sorted(k.method_macro for k in kinds.KINDS.values()) == sorted(enum)
+    for name, kind in kinds.STATE_KINDS.items():
+        assert kind.method_macro == kinds.KINDS[name].method_macro and kind.name == name
     for kind in kinds.C_ORDER:
         assert re.search(rf"\b{kind.with_macro}\b", header)
+    assert set(kinds.C_ORDER) == set(kinds.KINDS.values())
     for name in kinds.KINDS:
         data = example_dict("testbed")
         data["solver"] = {"method": name}
@@ -211,11 +215,11 @@ def test_header_macros_and_report_section_follow_the_kind(fgm_designs):
 
 #: String literals that name a kind outside solvers/kinds.py (ast constants equal to a kind's
 #: name): 82 in the package before the kinds were units; what stays is the config's validation,
-#: the C enum of descriptor.py, the bodies of tables/cost/twin the kinds delegate to, the studies'
-#: configs and report.json's "explicit" key.
-MAX_KIND_LITERALS = 34
+#: the bodies of tables/cost/twin the kinds delegate to, the studies' configs and report.json's
+#: "explicit" key.
+MAX_KIND_LITERALS = 30
 #: Modules that must not name a kind at all: they ask the kind.
-ASK_THE_KIND = ("design.py", "timing.py", "cli.py", "solvers/analysis.py")
+ASK_THE_KIND = ("design.py", "timing.py", "cli.py", "descriptor.py", "solvers/analysis.py")
 
 
 def _kind_literals(path: Path) -> int:

@@ -41,6 +41,7 @@ from .emit import OutputError, check_output, generate_design, output_names
 from .loop import loop_warnings, unit_warnings
 from .progress import Progress
 from .solvers.analysis import ACCURACY_TARGET
+from .solvers.kinds import kind_of_tables
 from .timing import timing_of
 from .tune import load_config
 
@@ -141,11 +142,7 @@ def design_warnings(des: Design) -> list[str]:
                 "leaves a "
                 f"worst-case first-move error of {err:.3g} Nm when a bound is active (target {target:g} Nm "
                 f"in {des.config.precision}); the motor torque may then deviate from the MPC optimum"
-                + (
-                    "; raise solver.iterations, or drop it and let fjgen choose (solver.method: auto)"
-                    if jd.solver.method == "fast_gradient"
-                    else "; raise solver.iterations"
-                )
+                + kind_of_tables(jd.tables).budget_advice()
             )
     return out + loop_warnings(des.config) + timing_of(des).warnings()
 

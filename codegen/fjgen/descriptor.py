@@ -27,14 +27,6 @@ if TYPE_CHECKING:
 #: C type of each field kind, in one precision of the runtime (FJ_REAL float or double).
 C_TYPES = {"int": "int", "real": "FJ_REAL", "table": "const FJ_REAL *", "words": "const uint32_t *"}
 
-#: The solver kinds of fj_joint.method (FJ_METHOD_* of fj_mpc.h).
-METHOD_MACROS = {
-    "fast_gradient": "FJ_METHOD_FAST_GRADIENT",
-    "active_set": "FJ_METHOD_ACTIVE_SET",
-    "explicit": "FJ_METHOD_EXPLICIT",
-}
-
-
 @dataclass(frozen=True)
 class Source:
     """What the value of a field is taken from, for one joint of one generated controller."""
@@ -45,6 +37,9 @@ class Source:
     refs: Mapping[str, str]
     #: an exact C literal of a real in the controller's precision (``emit.c_real``)
     real: Callable[[Any], str]
+    #: the joint's solver kind (:func:`fjgen.solvers.kinds.kind_of_tables`): its FJ_METHOD_* macro
+    #: and whether it warm-starts
+    kind: Any
 
     def table(self, key: str, absent: str | None = None) -> str:
         """The name of table ``key``; else that of ``absent`` (a table the C code never reads
@@ -97,7 +92,7 @@ FIELDS: tuple[Field, ...] = (
         "warm_start",
         "int",
         "1: start from the shifted previous solution, 0: from zero",
-        lambda s: _flag(s.config.solver.warm_start and s.jd.tables.method == "fast_gradient"),
+        lambda s: _flag(s.config.solver.warm_start and s.kind.warm_starts),
     ),
     Field("tau_m_min", "real", "motor torque limits [Nm]", lambda s: s.real(s.jd.config.tau_m_min)),
     Field("tau_m_max", "real", "", lambda s: s.real(s.jd.config.tau_m_max)),
@@ -125,7 +120,7 @@ FIELDS: tuple[Field, ...] = (
         "method",
         "int",
         "FJ_METHOD_FAST_GRADIENT, FJ_METHOD_ACTIVE_SET or FJ_METHOD_EXPLICIT",
-        lambda s: METHOD_MACROS[s.jd.tables.method],
+        lambda s: s.kind.method_macro,
     ),
     Field("hinv", "table", "M x M, (2H)^-1 (active set and explicit law)", lambda s: s.table("hinv")),
     Field(

@@ -398,7 +398,9 @@ def _template_context(design: Design) -> dict[str, Any]:
                 ],
                 "tau_m_min": c_real(jd.config.tau_m_min, cfg.precision),
                 "tau_m_max": c_real(jd.config.tau_m_max, cfg.precision),
-                "descriptor": initialiser(Source(jd, cfg, {k: t.name for k, t in tabs.items()}, real)),
+                "descriptor": initialiser(
+                    Source(jd, cfg, {k: t.name for k, t in tabs.items()}, real, kind_of_tables(jd.tables))
+                ),
                 "solver": jd.solver,
                 "kind": kind_of_tables(jd.tables),
                 "kind_macros": kind_of_tables(jd.tables).header_macros(jd.tables),

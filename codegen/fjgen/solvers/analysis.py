@@ -84,7 +84,7 @@ def first_move_accuracy(
 class SolverChoice:
     """The solver kind and budget of one joint, and the offline search behind them."""
 
-    method: str  #: "fast_gradient" or "active_set"
+    method: str  #: the kind's name (a key of :data:`fjgen.solvers.kinds.KINDS`)
     iterations: int  #: the budget (iterations or active-set changes)
     selection: int  #: active set: 0 largest violation, 1 largest dual gain
     chosen_by: str  #: "config" (given) or "analysis"

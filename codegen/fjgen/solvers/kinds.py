@@ -174,6 +174,8 @@ class Kind:
     name: ClassVar[str]  #: ``solver.method``, ``SolverTables.method``, report.json's method
     title: ClassVar[str]  #: report.json's ``solver`` line
     with_macro: ClassVar[str]  #: the macro of fj_mpc_kinds.h that compiles its step
+    method_macro: ClassVar[str]  #: its FJ_METHOD_* of fj_mpc.h (fj_joint.method)
+    warm_starts: ClassVar[bool] = False  #: starts from the shifted previous solution (solver.warm_start)
     #: the runtime files it needs (runtime_c/, :func:`fjgen.resources.runtime_files`), its own first
     runtime_files: ClassVar[tuple[str, ...]]
     report_section: ClassVar[str]  #: the template of its rows in report.md's solver table
@@ -263,6 +265,8 @@ class FastGradient(Kind):
     name = "fast_gradient"
     title = "projected fast gradient, constant momentum, fixed budget"
     with_macro = "FJ_WITH_FAST_GRADIENT"
+    method_macro = "FJ_METHOD_FAST_GRADIENT"
+    warm_starts = True
     runtime_files: ClassVar[tuple[str, ...]] = ("fj_fgm.inc",)
     report_section = "report_fast_gradient.md.j2"
 
@@ -320,6 +324,7 @@ class ActiveSet(Kind):
     name = "active_set"
     title = "dual active set (Goldfarb-Idnani), at most `budget` changes"
     with_macro = "FJ_WITH_ACTIVE_SET"
+    method_macro = "FJ_METHOD_ACTIVE_SET"
     runtime_files: ClassVar[tuple[str, ...]] = ("fj_das.inc",)
     report_section = "report_active_set.md.j2"
     state_report = (
@@ -465,6 +470,7 @@ class Explicit(Kind):
     name = "explicit"
     title = "explicit law (complete partition, search tree, certified worst case)"
     with_macro = "FJ_WITH_EXPLICIT"
+    method_macro = "FJ_METHOD_EXPLICIT"
     runtime_files: ClassVar[tuple[str, ...]] = ("fj_explicit.inc", "fj_das.inc")
     report_section = "report_explicit.md.j2"
     state_report = (
