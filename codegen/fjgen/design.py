@@ -13,7 +13,7 @@ import numpy as np
 
 from . import cache, model, qp
 from .config import Config, ConfigError, JointConfig, SafetySettings, TargetSettings
-from .solvers import analysis, certify, cost, explicit, explicit_rows, reference
+from .solvers import analysis, certify, certify_rows, cost, explicit, explicit_rows, reference
 from .solvers import tables as tab
 from .solvers.twin import DobTwin, StepTwin
 
@@ -373,6 +373,10 @@ def design_joint(
             base, f_x, f_u, p, h, sc.tau, sc.tau_dot, sc.steps, sc.weight, joint.tau_m_max - joint.tau_m_min
         )
 
+    def certify_state_for(das: tab.SolverTables) -> certify_rows.RowCertificate:
+        hard, soft = state_law_problems(h, g_x, g_r, f_x, f_u, p, joint, das)
+        return certify_rows.certify(hard, soft, das, progress=progress)
+
     def explicit_state_for(
         das: tab.SolverTables, auto: bool
     ) -> tuple[tab.SolverTables, explicit.Certificate]:
@@ -413,7 +417,7 @@ def design_joint(
     try:
         if mpc.constraints is not None:
             choice, tables, accuracy = analysis.choose_state_solver(
-                joint, config, state_tables_at, explicit_state_for
+                joint, config, state_tables_at, explicit_state_for, certify_state_for
             )
         else:
             choice, tables, accuracy = analysis.choose_solver(

@@ -480,6 +480,7 @@ def choose_state_solver(
     config: Config,
     tables_at: Callable[[Any, int], SolverTables],
     explicit_for: Callable[[SolverTables, bool], tuple[SolverTables, Any]] | None = None,
+    certify_for: Callable[[SolverTables], Any] | None = None,
 ) -> tuple[SolverChoice, SolverTables, AccuracyReport]:
     """Budget of the active set with state rows (SPEC section 11), and the explicit law with
     them (``explicit_for``, :mod:`fjgen.solvers.explicit_rows`) where the config asks for it or
@@ -489,7 +490,9 @@ def choose_state_solver(
     precision runs on :func:`state_inputs` with a generous cap; the budget is the most changes
     any instance needed plus a quarter (at least two). The first-move error is measured against
     the same method in double precision run to completion (the tests check that one against
-    qpOASES with the slack written out).
+    qpOASES with the slack written out). Where the active set is chosen, ``certify_for`` is given
+    and the config fixes no budget, its certificate (:func:`fjgen.solvers.certify_rows.certify`)
+    replaces the sample when it completes (:func:`_certify_state_rows`).
     """
     m = joint.mpc.moves
     sc = joint.mpc.constraints
@@ -537,7 +540,7 @@ def choose_state_solver(
         ),
     )
     if want not in ("auto", "explicit") or explicit_for is None:
-        return ch, t, acc
+        return _certify_state_rows(ch, t, fixed, observer, certify_for) + (acc,)
     notes = list(ch.notes)
     try:
         xt, cert = explicit_for(t, want == "auto")
@@ -545,7 +548,7 @@ def choose_state_solver(
         if want == "explicit":
             raise
         notes.append(f"explicit law not used: {exc}")
-        return replace(ch, notes=tuple(notes)), t, acc
+        return _certify_state_rows(replace(ch, notes=tuple(notes)), t, fixed, observer, certify_for) + (acc,)
     xfirst = _explicit_state_first(xt, joint, inputs)
     xerr = np.abs(xfirst - ref_first)
     xacc = replace(
@@ -571,7 +574,56 @@ def choose_state_solver(
         )
         return xch, xt, xacc
     notes.append("so it is not used: " + ", ".join(why))
-    return replace(ch, notes=tuple(notes)), t, acc
+    return _certify_state_rows(replace(ch, notes=tuple(notes)), t, fixed, observer, certify_for) + (acc,)
+
+
+def _certify_state_rows(
+    choice: SolverChoice,
+    tables: SolverTables,
+    fixed: int | None,
+    observer: int,
+    certify_for: Callable[[SolverTables], Any] | None,
+) -> tuple[SolverChoice, SolverTables]:
+    """The chosen state-row active set with its certificate, as :func:`_certify_active_set` for
+    the box: when it completes, the budget is the certified worst number of changes of both
+    phases and the bound the costliest region's tick (with the observer and the model's margin);
+    otherwise the sampled budget stays, labelled sampled. No certificate where the config fixes
+    the budget (the bound at it holds for every input). The accuracy stays the sample's: every
+    instance took at most ``choice.worst_changes`` changes, at most the certified worst, so the
+    twin's moves on them are those at either budget."""
+    if certify_for is None or fixed is not None:
+        return choice, tables
+    cert = certify_for(tables)
+    notes = (*choice.notes, "state-row active set: " + cert.summary)
+    kept = replace(cert, leaves=())  # the figures stay, not the regions (cache)
+    if not cert.complete or not choice.worst_changes <= cert.worst_changes <= MAX_ITERATIONS:
+        why = cert.why if not cert.complete else (
+            f"more than {MAX_ITERATIONS} changes" if cert.worst_changes > MAX_ITERATIONS
+            else f"{cert.worst_changes} changes, below the {choice.worst_changes} found on the instances"
+        )
+        return (
+            replace(
+                choice, notes=notes, certificate=kept,
+                searched=f"{choice.searched}; the budget is sampled (the certificate stopped at {why})",
+            ),
+            tables,
+        )
+    budget = max(1, cert.worst_changes)
+    return (
+        replace(
+            choice,
+            iterations=budget,
+            bound_estimate=m4.certified(cert.worst_tick + observer),
+            searched=(
+                f"every input: {cert.regions} sequence regions of the method (certificate, {cert.lps} LPs); "
+                f"the costliest analysed tick on {choice.searched}"
+            ),
+            notes=notes,
+            certified=True,
+            certificate=kept,
+        ),
+        replace(tables, iterations=budget),
+    )
 
 
 def _explicit_state_first(t: SolverTables, joint: JointConfig, inputs: np.ndarray) -> np.ndarray:

@@ -592,7 +592,10 @@ def worst_price(
 
 
 def as_dict(cert: Certificate) -> dict[str, object]:
-    """What report.json says of a certificate."""
+    """What report.json says of a certificate (the state-row certificate says it itself)."""
+    own = getattr(cert, "as_dict", None)
+    if own is not None:
+        return own()
     return {
         "complete": cert.complete,
         "sequence_regions": cert.regions,
