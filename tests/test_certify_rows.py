@@ -205,3 +205,19 @@ def test_incomplete_keeps_the_sampled_budget(case):
     out, tables = analysis._certify_state_rows(choice, t, None, 0, lambda _: small)
     assert out.iterations == 7 and not out.certified and tables is t
     assert "budget is sampled" in out.searched and "60 LPs" in out.searched
+
+
+def test_not_tried_above_the_size_limit(case):
+    """Above the constraint limit no LP is spent; the hook keeps the sampled budget and says why."""
+    t = case.tables
+    hard, soft = state_law_problems(
+        case.jd.H, case.jd.G_x, case.jd.G_r, case.jd.F_x, case.jd.F_u, case.jd.P, case.jd.config, t
+    )
+    assert 2 * 2 + 1 + 2 * t.sc_count <= certify_rows.MAX_CONSTRAINTS  # the case itself is tried
+    none = certify_rows.certify(hard, soft, t, max_constraints=6)
+    assert not none.complete and none.lps == 0 and none.regions == 0
+    assert "not tried" in none.summary and "7 constraints (2 moves, 1 state rows)" in none.summary
+    choice = dataclasses.replace(case.jd.solver, iterations=9, certified=False, searched="s")
+    out, _ = analysis._certify_state_rows(choice, t, None, 0, lambda _: none)
+    assert out.iterations == 9 and not out.certified
+    assert "the certificate was not tried" in out.searched

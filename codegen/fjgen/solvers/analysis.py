@@ -597,14 +597,17 @@ def _certify_state_rows(
     notes = (*choice.notes, "state-row active set: " + cert.summary)
     kept = replace(cert, leaves=())  # the figures stay, not the regions (cache)
     if not cert.complete or not choice.worst_changes <= cert.worst_changes <= MAX_ITERATIONS:
-        why = cert.why if not cert.complete else (
-            f"more than {MAX_ITERATIONS} changes" if cert.worst_changes > MAX_ITERATIONS
-            else f"{cert.worst_changes} changes, below the {choice.worst_changes} found on the instances"
-        )
+        if cert.complete:
+            why = "stopped at " + (
+                f"more than {MAX_ITERATIONS} changes" if cert.worst_changes > MAX_ITERATIONS
+                else f"{cert.worst_changes} changes, below the {choice.worst_changes} found on the instances"
+            )
+        else:
+            why = ("was " if cert.why.startswith("not tried") else "stopped at ") + cert.why
         return (
             replace(
                 choice, notes=notes, certificate=kept,
-                searched=f"{choice.searched}; the budget is sampled (the certificate stopped at {why})",
+                searched=f"{choice.searched}; the budget is sampled (the certificate {why})",
             ),
             tables,
         )

@@ -59,11 +59,22 @@ from .cost import _M4_STEP, state_tick_cost
 from .tables import SolverTables
 
 #: The generator's work limits (the caller then keeps the sampled budget, labelled sampled).
-#: Measured (seed 1, tests/test_certify_rows.py's configs): the testbed with the 80 Nm bound on
-#: the first step, M = 3: about 1,000 LPs; M = 5: about 10,000 LPs (module report). The testbed
-#: with the bound on all ten steps (M = N = 10) stops at this limit.
-MAX_LPS = 20_000
+#: Measured (seed 1; the testbed, 80 Nm on the first prediction step, N = 10): M = 1 needs 237
+#: LPs (60 regions, at most 6 changes), M = 2 1,541 LPs (666 regions, 11 changes), M = 3 43,789
+#: LPs (14,682 regions, 18 changes, about 40 s); M = 5 is not complete after 296,000 LPs
+#: (57,606 regions found). The testbed with the bound on all ten steps (M = 10, 10 rows) spends
+#: about 2 ms an LP and finds fewer than 100 regions in its first 13,000 LPs. The limit keeps
+#: that failure within a few seconds of the generator; a larger one (``max_lps``) buys M = 3.
+MAX_LPS = 3_000
 MAX_REGIONS = 100_000
+#: The certificate is not tried where the relaxation has more constraints (2 M + 1 + 2 rows)
+#: than this: the smallest such testbed problem measured (M = 3, one row: 9) needs 43,789 LPs,
+#: beyond :data:`MAX_LPS`, and the testbed with ten rows (41) would spend the limit, about 2.7 s
+#: of a design, to find fewer than 100 regions.
+MAX_CONSTRAINTS = 7
+#: The last attempt at an LP HiGHS fails on bounds phi to this box (scaled units): a piece that
+#: lies entirely beyond 1e12 natural scales (1e14 Nm for the testbed) is not looked for there.
+_FAR = 1e12
 #: A rate of a multiplier at most this times the largest rate of the step is taken as zero.
 _RATE_TOL = 1e-12
 #: More changes than this per variable and constraint counts as a failure of the certificate.
@@ -118,6 +129,8 @@ class RowCertificate:
     lift: np.ndarray = field(repr=False)  #: (d, r): theta / scale = lift phi
     leaves: tuple[RowLeaf, ...] = field(default=(), repr=False)
     why: str = ""
+    moves: int = 0  #: M
+    rows: int = 0  #: state rows (bounded predictions)
 
     def theta(self, phi: np.ndarray) -> np.ndarray:
         """theta (rows) of points ``phi`` (rows)."""
@@ -143,6 +156,8 @@ class RowCertificate:
             "pieces": self.nodes,
             "limits": {"lps": MAX_LPS, "regions": MAX_REGIONS, "ball_radius": box.EPS},
             "stopped_by": self.why or None,
+            "moves": self.moves,
+            "state_rows": self.rows,
         }
 
     @property
@@ -153,10 +168,12 @@ class RowCertificate:
     @property
     def summary(self) -> str:
         """One line for the report."""
+        if not self.complete and self.why.startswith("not tried"):
+            return f"certificate {self.why}"
         if not self.complete:
             return (
                 f"certificate not complete ({self.why}) after {self.lps} LPs and {self.regions} regions "
-                f"in {len(self.lift.T)} parameter dimensions"
+                f"({self.moves} moves, {self.rows} state rows, {len(self.lift.T)} parameter dimensions)"
             )
         return (
             f"certified for every input: {self.hard_regions + self.handoff_regions} sequence regions of "
@@ -245,14 +262,17 @@ class _Explorer(box._Explorer):
 
     def balls(self, blocks: list[tuple[np.ndarray, np.ndarray]]) -> list[tuple[np.ndarray, float] | None]:
         """:meth:`fjgen.solvers.certify._Explorer.balls`; where HiGHS fails on the LPs side by
-        side (it does now and then on these), each LP alone, then with presolve or the interior
-        point method."""
+        side (it does now and then on these), each half of them side by side, down to each LP
+        alone (:meth:`ball`). The LPs of a failed attempt count too."""
         try:
             return super().balls(blocks)
         except box._Stop as stop:
             if "LP failed" not in str(stop):
                 raise
-        return [self.ball(a, b) for a, b in blocks]
+        if len(blocks) == 1:
+            return [self.ball(*blocks[0])]
+        half = len(blocks) // 2
+        return self.balls(blocks[:half]) + self.balls(blocks[half:])
 
     def ball(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float] | None:
         """The Chebyshev ball of one piece (as :meth:`balls`), by the simplex, then the
@@ -265,8 +285,12 @@ class _Explorer(box._Explorer):
         cost[r] = -1.0
         mat = np.column_stack([a, np.ones(len(a))])
         res = None
-        for method, options in (("highs-ds", {"presolve": False}), ("highs-ds", {}), ("highs-ipm", {})):
-            bounds = [(None, None)] * r + [(None, 1.0)]
+        attempts: tuple[tuple[str, dict, float | None], ...] = (
+            ("highs-ds", {"presolve": False}, None), ("highs-ds", {}, None), ("highs-ipm", {}, None),
+            ("highs-ds", {}, _FAR),
+        )
+        for method, options, far in attempts:  # last: the same ball within |phi_i| <= _FAR
+            bounds = [(None if far is None else -far, far)] * r + [(None, 1.0)]
             res = scipy.optimize.linprog(
                 cost, A_ub=mat, b_ub=-b, bounds=bounds, method=method, options=options
             )
@@ -605,6 +629,7 @@ def certify(
     seed: int = 1,
     keep_rows: bool = False,
     progress: Callable[[str], None] | None = None,
+    max_constraints: int = MAX_CONSTRAINTS,
 ) -> RowCertificate:
     """Partition theta-space by the state-row active set's trace (module docstring) and price
     every trace.
@@ -618,7 +643,21 @@ def certify(
     samples, seed : random points of the root that prove pieces nonempty without an LP.
     keep_rows : keep every region's inequalities in the answer (tests; the memo keeps them anyway).
     progress : told the regions and LPs so far after each level.
+    max_constraints : above this many constraints of the relaxation the certificate is not tried
+        (an incomplete certificate without regions that says so).
     """
+    count = 2 * hard.moves + 1 + 2 * int(tables.sc_count)
+    if count > max_constraints:
+        return RowCertificate(
+            complete=False, hard_regions=0, handoff_regions=0, relaxed_regions=0, worst_changes=0,
+            worst_tick=0, witness=np.zeros(0), witness_trace=(), lps=0, nodes=0, names=hard.names,
+            scale=hard.scale, lift=xr.reduced_basis(hard), moves=hard.moves, rows=int(tables.sc_count),
+            why=(
+                f"not tried: the relaxation has {count} constraints ({hard.moves} moves, {tables.sc_count} "
+                f"state rows), above the {max_constraints} whose certificate the limit of {max_lps} LPs "
+                "completes"
+            ),
+        )
     key = hashlib.sha256(
         b"".join(
             np.ascontiguousarray(v, float).tobytes()
@@ -713,4 +752,6 @@ def _certify(
         lift=ex.lift,
         leaves=leaves,
         why=why,
+        moves=ex.m,
+        rows=ex.nr,
     )
