@@ -2,17 +2,18 @@
 of ``fj_state_das`` over every input of the step, relaxation included, proven by symbolic
 execution of the method as :mod:`fjgen.solvers.certify` does for the box (issue 22).
 
-The parameter is the explicit law's with state rows (:func:`fjgen.solvers.explicit_rows.problems`,
-SPEC sections 10 and 11): ``theta = (tau, tau', tau_d[, tau_d'], c)``, in the shifted moves
-``V = U - c 1`` a fixed box, a gradient ``G(theta)`` and row offsets ``f_k(theta)`` both linear
-in theta; the relaxation adds the slack sigma with ``w sigma + rho sigma^2 / 2`` and widens each
-row by sigma times its scale. The shift changes no decision (every slack the C compares is the
-same in U and in V). The method (:func:`fjgen.solvers.twin.state_das`, the bit-exact twin of
-fj_das_rows.inc) is the dual method of Goldfarb and Idnani; with a given working set and a given
-history, the iterate, the multipliers and every step length are affine in theta, and the
-direction, the multipliers' rates, ``delta`` and the tests on them (``full``, a rate's sign, the
-singular bordering) are constants of the working set. So each decision is a set of linear
-inequalities in theta (``s_c`` a constraint's slack, affine; ``tol`` the C's tolerance):
+The parameter is the explicit law's with state rows
+(:func:`fjgen.solvers.explicit_rows.problems`, SPEC sections 10 and 11): ``theta = (tau, tau',
+tau_d[, tau_d'], c)``, in the shifted moves ``V = U - c 1`` a fixed box, a gradient ``G(theta)``
+and row offsets ``f_k(theta)`` both linear in theta; the relaxation adds the slack sigma with
+the cost ``w sigma + rho2 sigma^2 / 2`` and widens each row by sigma times its scale (SPEC
+section 11). The shift changes no decision (every slack the C compares is the same in U and in
+V). The method (:func:`fjgen.solvers.twin.state_das`, the bit-exact twin of fj_das_rows.inc) is
+the dual method of Goldfarb and Idnani; with a given working set and a given history, the
+iterate, the multipliers and every step length are affine in theta, and the direction, the
+multipliers' rates, ``delta`` and the tests on them (``full``, a rate's sign, the singular
+bordering) are constants of the working set. So each decision is a set of linear inequalities in
+theta (``s_c`` a constraint's slack, affine; ``tol`` the C's tolerance):
 
 - the check before phase 1 (``fj_sc_row_infeasible``): row k alone is out of reach of the box
   when ``hi_k - vmin_k < -tol`` or ``vmax_k - lo_k < -tol`` (vmin, vmax affine); the union of
@@ -39,8 +40,23 @@ the C as a rounding residue, is not taken as blocking. The pieces are explored l
 with the LPs of :class:`fjgen.solvers.certify._Explorer` (Chebyshev balls, batched); each leaf
 has one trace of the twin's pieces of work, priced by :func:`fjgen.solvers.cost.state_tick_cost`.
 The trace is that of an unbounded budget: at a budget of the certified worst count the C skips
-at most the last, empty, scan, so the price is an upper bound of the tick at that budget.
-Work is counted in LPs and regions (:data:`MAX_LPS`, :data:`MAX_REGIONS`), never seconds.
+at most the last, empty, scan, so the price is an upper bound of the tick at that budget (and of
+a tick the fast path answers, priced as the empty search it stands for).
+
+The relaxation starts from scratch: its decisions do not depend on what phase 1 did, only its
+count and its trace add to phase 1's. So phase 1 (with the check) is explored over theta-space,
+its leaves ending there ("hard") or handing over ("handoff"), and the relaxation once over all of
+theta-space ("relaxed"); the worst count and the dearest tick of the tick that runs both are the
+largest sums over the pairs (handoff, relaxed) whose regions meet, found by testing pairs in
+decreasing sum (an LP each) until no untested sum exceeds the best met one, which is exact.
+(Exploring the relaxation below each handoff region instead repeats its partition per region.)
+An odd problem (``lo = -hi``, each row's bounds symmetric) is explored on ``phi_0 >= 0`` only,
+every region recorded with its mirror image (the method at ``-phi`` takes the same trace with
+upper and lower sides exchanged). Where HiGHS fails on LPs side by side they are solved in
+halves, down to one alone (with presolve, the interior point method, and last within
+``|phi_i| <= 1e12``); a failure beyond that stops the certificate (the budget stays sampled).
+Work is counted in LPs and regions (:data:`MAX_LPS`, :data:`MAX_REGIONS`), never seconds, and
+the certificate is not tried above :data:`MAX_CONSTRAINTS` constraints of the relaxation.
 """
 
 from __future__ import annotations
@@ -59,12 +75,12 @@ from .cost import _M4_STEP, state_tick_cost
 from .tables import SolverTables
 
 #: The generator's work limits (the caller then keeps the sampled budget, labelled sampled).
-#: Measured (seed 1; the testbed, 80 Nm on the first prediction step, N = 10): M = 1 needs 237
-#: LPs (60 regions, at most 6 changes), M = 2 1,541 LPs (666 regions, 11 changes), M = 3 43,789
-#: LPs (14,682 regions, 18 changes, about 40 s); M = 5 is not complete after 296,000 LPs
-#: (57,606 regions found). The testbed with the bound on all ten steps (M = 10, 10 rows) spends
-#: about 2 ms an LP and finds fewer than 100 regions in its first 13,000 LPs. The limit keeps
-#: that failure within a few seconds of the generator; a larger one (``max_lps``) buys M = 3.
+#: Measured (seed 1; the testbed, 80 Nm on the first prediction step, N = 10, float): M = 1
+#: needs 237 LPs (60 regions, at most 6 changes), M = 2 1,554 LPs (682 regions, 11 changes),
+#: M = 3 48,613 LPs (15,230 regions, 18 changes, about 35 s of one core); M = 5 is not
+#: complete after 296,000 LPs (57,606 regions found). The testbed with the bound on all ten
+#: steps (M = 10, 10 rows) spends about 1 ms an LP and finds fewer than 100 regions in its first
+#: 3,000. A larger limit (``max_lps``, ``max_constraints``) buys M = 3.
 MAX_LPS = 3_000
 MAX_REGIONS = 100_000
 #: The certificate is not tried where the relaxation has more constraints (2 M + 1 + 2 rows)
