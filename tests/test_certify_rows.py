@@ -216,7 +216,7 @@ def test_not_tried_above_the_size_limit(case):
     assert 2 * 2 + 1 + 2 * t.sc_count <= certify_rows.MAX_CONSTRAINTS  # the case itself is tried
     none = certify_rows.certify(hard, soft, t, max_constraints=6)
     assert not none.complete and none.lps == 0 and none.regions == 0
-    assert "not tried" in none.summary and "7 constraints (2 moves, 1 state rows)" in none.summary
+    assert "not tried" in none.summary and "7 constraints (2 moves, 1 state row)" in none.summary
     choice = dataclasses.replace(case.jd.solver, iterations=9, certified=False, searched="s")
     out, _ = analysis._certify_state_rows(choice, t, None, 0, lambda _: none)
     assert out.iterations == 9 and not out.certified

@@ -189,7 +189,8 @@ class RowCertificate:
         if not self.complete:
             return (
                 f"certificate not complete ({self.why}) after {self.lps} LPs and {self.regions} regions "
-                f"({self.moves} moves, {self.rows} state rows, {len(self.lift.T)} parameter dimensions)"
+                f"({self.moves} moves, {self.rows} state row{'' if self.rows == 1 else 's'}, "
+                f"{len(self.lift.T)} parameter dimensions)"
             )
         return (
             f"certified for every input: {self.hard_regions + self.handoff_regions} sequence regions of "
@@ -670,8 +671,8 @@ def certify(
             scale=hard.scale, lift=xr.reduced_basis(hard), moves=hard.moves, rows=int(tables.sc_count),
             why=(
                 f"not tried: the relaxation has {count} constraints ({hard.moves} moves, {tables.sc_count} "
-                f"state rows), above the {max_constraints} whose certificate the limit of {max_lps} LPs "
-                "completes"
+                f"state row{'' if tables.sc_count == 1 else 's'}), more than the {max_constraints} the "
+                f"generator certifies (its limit is {max_lps:,} LPs)"
             ),
         )
     key = hashlib.sha256(
