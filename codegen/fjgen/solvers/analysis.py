@@ -219,6 +219,50 @@ def choose(
     return replace(chosen.choice, notes=tuple(notes)), chosen.tables, chosen.accuracy
 
 
+def _certify_state_rows(
+    choice: SolverChoice, tables: SolverTables, observer: int, cert: Any, notes: list[str]
+) -> tuple[SolverChoice, SolverTables]:
+    """The chosen state-row active set with its certificate ``cert``
+    (:func:`fjgen.solvers.certify_rows.certify`), as :func:`_certify_active_set` for the box: when
+    it completes, the budget is the certified worst number of changes of both phases and the bound
+    the costliest region's tick (with the observer, ``observer`` instructions, and the model's
+    margin); otherwise the sampled budget stays, labelled sampled. The accuracy stays the
+    sample's: every instance took at most ``choice.worst_changes`` changes, at most the certified
+    worst, so the twin's moves on them are those at either budget."""
+    notes.append("state-row active set: " + cert.summary)
+    kept = replace(cert, leaves=())  # the figures stay, not the regions (cache)
+    if not cert.complete or not choice.worst_changes <= cert.worst_changes <= MAX_ITERATIONS:
+        if cert.complete:
+            why = "stopped at " + (
+                f"more than {MAX_ITERATIONS} changes" if cert.worst_changes > MAX_ITERATIONS
+                else f"{cert.worst_changes} changes, below the {choice.worst_changes} found on the instances"
+            )
+        else:
+            why = ("was " if cert.why.startswith("not tried") else "stopped at ") + cert.why
+        return (
+            replace(
+                choice, certificate=kept,
+                searched=f"{choice.searched}; the budget is sampled (the certificate {why})",
+            ),
+            tables,
+        )
+    budget = max(1, cert.worst_changes)
+    return (
+        replace(
+            choice,
+            iterations=budget,
+            bound_estimate=m4.certified(cert.worst_tick + observer),
+            searched=(
+                f"every input: {cert.regions} sequence regions of the method (certificate, {cert.lps} LPs); "
+                f"the costliest analysed tick on {choice.searched}"
+            ),
+            certified=True,
+            certificate=kept,
+        ),
+        replace(tables, iterations=budget),
+    )
+
+
 def _certify_active_set(
     choice: SolverChoice,
     tables: SolverTables,

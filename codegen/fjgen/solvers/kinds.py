@@ -29,7 +29,7 @@ import numpy as np
 
 from ..config import MAX_ITERATIONS, Config, JointConfig
 from ..cpus import CPUS
-from . import analysis, certify, cost, explicit, explicit_rows, twin
+from . import analysis, certify, certify_rows, cost, explicit, explicit_rows, twin
 from . import tables as tab
 from .analysis import (
     ACCURACY_TARGET,
@@ -664,12 +664,21 @@ class StateActiveSet(ActiveSet):
         return Option(self, ch.worst_tick_estimate, ch, t, acc, StateEvidence(inputs, ref_first, constrained))
 
     def settle(self, ctx: JointContext, chosen: Option, notes: list[str]) -> Option:
-        """The sampled budget stays (no certificate of the state rows yet)."""
-        return chosen
+        """The certificate of both phases where it completes (:func:`analysis._certify_state_rows`);
+        a budget the config fixes is the config's (the bound at it holds for every input)."""
+        if ctx.config.solver.iterations is not None:
+            return chosen
+        choice, tables = analysis._certify_state_rows(
+            chosen.choice, chosen.tables, cost._M4_OBSERVER if ctx.observer else 0,
+            self.certificate(ctx, chosen.tables), notes,
+        )
+        return replace(chosen, choice=choice, tables=tables)
 
-    def certificate(self, ctx: JointContext, tables: tab.SolverTables) -> Any:
-        """None: the box certificate does not cover the state rows."""
-        return None
+    def certificate(self, ctx: JointContext, tables: tab.SolverTables) -> certify_rows.RowCertificate:
+        """Every input: the hard phase and the relaxation partitioned by the method's change
+        sequences (:func:`fjgen.solvers.certify_rows.certify`)."""
+        hard, soft = state_law_problems(ctx.h, ctx.g_x, ctx.g_r, ctx.f_x, ctx.f_u, ctx.p, ctx.joint, tables)
+        return certify_rows.certify(hard, soft, tables, progress=ctx.progress)
 
 
 class StateExplicit(Explicit):
