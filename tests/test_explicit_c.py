@@ -4,12 +4,14 @@ kinds. The geometry (completeness of the partition, the tree) is tested in test_
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from conftest import EXAMPLES, example_dict, with_precision
 
 import fjgen
-from fjgen.solvers import instances, reference, twin
+from fjgen.solvers import instances, reference, tables, twin
 from fjgen.studies import instances as loop_instances
 
 #: First-move error targets of the explicit law (issue 10), with the inputs rounded to the precision.
@@ -108,6 +110,75 @@ def test_guards_hold(build):
     for big in (1e30, -1e30, 3e38):
         res = ctl.step([big], [-big], [0.0], [big], [0.0])
         assert np.isfinite(res.tau_m[0]) and -100.0 <= res.tau_m[0] <= 100.0
+
+
+def _laws_with_shared_gradients(rng: np.random.Generator, grads: int, laws: int, d: int) -> np.ndarray:
+    g = rng.normal(size=(grads, d))
+    pick = np.concatenate([np.arange(grads), rng.integers(0, grads, laws - grads)])
+    return np.column_stack([g[pick], rng.normal(size=laws)])
+
+
+@pytest.mark.parametrize(("grads", "width"), [(40, 1), (256, 1), (257, 2), (300, 2)])
+def test_law_gradients_stored_once(grads, width):
+    """Each distinct gradient once, every law rebuilt bit for bit from its index and offset (the
+    way the C walk reads them, :meth:`SolverTables.xp_law`); one index byte up to 256 gradients,
+    two past."""
+    rng = np.random.default_rng(grads)
+    laws = _laws_with_shared_gradients(rng, grads, grads + 37, 3)
+    g, index, w = tables.law_gradients(laws)
+    assert w == width and index.dtype == np.uint8 and len(index) == width * len(laws)
+    assert len(g) == grads == len(np.unique(laws[:, :3], axis=0))
+    des = fjgen.design(fjgen.load_config(_config("double")))
+    t = replace(des.joints[0].tables, xp_grads=g, xp_offsets=laws[:, 3].copy(), xp_law_grad=index,
+                xp_grad_bytes=w)
+    for law, row in enumerate(laws):
+        k, k0 = t.xp_law(law)
+        assert k.tobytes() == row[:3].tobytes() and k0 == row[3]
+
+
+def test_example_laws_share_gradients():
+    """testbed_explicit: its laws (of the tree's leaves) hold fewer gradients than laws, each law
+    rebuilt exactly from the gradient table equals the walk's law (twin), and the certificate's
+    table bytes count the shared tables."""
+    des = fjgen.design(fjgen.load_config(_config("float")))
+    t = des.joints[0].tables
+    assert t.xp_grads is not None and t.xp_planes is not None and t.xp_nodes is not None
+    assert len(t.xp_grads) < t.xp_law_count and len(np.unique(t.xp_grads, axis=0)) == len(t.xp_grads)
+    d, real = t.xp_dim, t.dtype.itemsize
+    half = 0 if t.xp_half is None else d * real
+    expect = (len(t.xp_planes) + len(t.xp_grads)) * d * real + t.xp_law_count * (real + t.xp_grad_bytes)
+    assert des.joints[0].solver.explicit.table_bytes == expect + 4 * len(t.xp_nodes) + half
+
+
+def test_two_byte_gradient_index_in_c(build, monkeypatch):
+    """The C walk's two-byte gradient index (used past 256 gradients, which no example reaches):
+    testbed_explicit with its indices written in two bytes gives every tick bit for bit what the
+    one-byte build and the twin give."""
+    one = build(_config("double"))
+    plain = tables.law_gradients
+
+    def wide(laws: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+        g, index, w = plain(laws)
+        assert w == 1
+        out = np.zeros(2 * len(index), np.uint8)
+        out[0::2] = index
+        return g, out, 2
+
+    monkeypatch.setattr(tables, "law_gradients", wide)
+    data = _config("double")
+    data["name"] = "testbed_explicit_wide_index"  # a design and build of its own
+    two = build(data)
+    assert two.design.joints[0].tables.xp_grad_bytes == 2
+    tw = two.design.step_twin(0)
+    rng = np.random.default_rng(11)
+    for row in _hostile_and_random(one.design.joints[0], rng, 300):
+        a = one.step(*row[:, None])
+        b = two.step(*row[:, None])
+        np.testing.assert_array_equal(a.tau_m, b.tau_m)
+        assert a.status[0] == b.status[0]
+        tau_m, _, _, status = tw.step(*row)
+        np.testing.assert_array_equal(b.tau_m[0], tau_m)
+        assert b.status[0] == status
 
 
 def test_example_file_is_listed():

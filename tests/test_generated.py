@@ -99,7 +99,7 @@ def test_constants_round_trip_bit_exact(precision):
     checked = 0
     for jd in des.joints:
         t = jd.tables
-        kinds = {"active_set": ("hinv",), "explicit": ("hinv", "xp_planes", "xp_laws")}
+        kinds = {"active_set": ("hinv",), "explicit": ("hinv", "xp_planes", "xp_grads", "xp_offsets")}
         own = kinds.get(t.method, ("shift",))
         for key in ("gx", "ux", "hs") + own + (() if t.natural else ("gr", "ur")):
             emitted = found[f"{des.config.name}_{jd.config.name}_{key}"]

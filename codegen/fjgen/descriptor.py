@@ -25,7 +25,13 @@ if TYPE_CHECKING:
     from .design import JointDesign
 
 #: C type of each field kind, in one precision of the runtime (FJ_REAL float or double).
-C_TYPES = {"int": "int", "real": "FJ_REAL", "table": "const FJ_REAL *", "words": "const uint32_t *"}
+C_TYPES = {
+    "int": "int",
+    "real": "FJ_REAL",
+    "table": "const FJ_REAL *",
+    "words": "const uint32_t *",
+    "bytes": "const uint8_t *",
+}
 
 #: The solver kinds of fj_joint.method (FJ_METHOD_* of fj_mpc.h).
 METHOD_MACROS = {
@@ -196,6 +202,12 @@ FIELDS: tuple[Field, ...] = (
         lambda s: s.jd.tables.xp_child_bits,
     ),
     Field(
+        "xp_grad_bytes",
+        "int",
+        "explicit law: bytes of one gradient index in xp_law_grad (1, or 2 past 256 gradients)",
+        lambda s: s.jd.tables.xp_grad_bytes,
+    ),
+    Field(
         "xp_planes",
         "table",
         "explicit law: planes x d, plane k: p . theta <= 0 or 1 (see xp_zero_planes)",
@@ -208,10 +220,22 @@ FIELDS: tuple[Field, ...] = (
         lambda s: s.table("xp_nodes"),
     ),
     Field(
-        "xp_laws",
+        "xp_grads",
         "table",
-        "explicit law: laws x (d + 1), v_0 = k . theta + k_0",
-        lambda s: s.table("xp_laws"),
+        "explicit law: the distinct law gradients, d reals each",
+        lambda s: s.table("xp_grads"),
+    ),
+    Field(
+        "xp_offsets",
+        "table",
+        "explicit law: one real per law, its offset: v_0 = xp_grads[g] . theta + xp_offsets[law]",
+        lambda s: s.table("xp_offsets"),
+    ),
+    Field(
+        "xp_law_grad",
+        "bytes",
+        "explicit law: per law the index g of its gradient, xp_grad_bytes bytes, low byte first",
+        lambda s: s.table("xp_law_grad"),
     ),
     Field(
         "xp_half",
@@ -295,7 +319,7 @@ def layout(real_bytes: int, pointer_bytes: int = 4) -> tuple[list[tuple[str, int
     """((member, offset, size) in order, sizeof) of the struct on a target with 4-byte int, each
     member aligned to its size and the struct to its largest member: ILP32 (AAPCS) by default,
     LP64 with ``pointer_bytes`` 8."""
-    size = {"int": 4, "real": real_bytes, "table": pointer_bytes, "words": pointer_bytes}
+    size = {"int": 4, "real": real_bytes, **dict.fromkeys(("table", "words", "bytes"), pointer_bytes)}
     out = []
     offset = 0
     for f in FIELDS:
@@ -308,7 +332,7 @@ def layout(real_bytes: int, pointer_bytes: int = 4) -> tuple[list[tuple[str, int
 
 
 def ilp32_bytes(real_bytes: int) -> int:
-    """sizeof(fj_joint) on a 32-bit target (184 bytes for float, 232 for double)."""
+    """sizeof(fj_joint) on a 32-bit target (196 bytes for float, 248 for double)."""
     return layout(real_bytes)[1]
 
 

@@ -219,15 +219,16 @@ def _certificate(
     observer: bool,
 ) -> explicit.Certificate:
     """What the generator proves about one joint's explicit law (report.json)."""
-    assert xt.xp_planes is not None and xt.xp_nodes is not None and xt.xp_laws is not None
+    assert xt.xp_planes is not None and xt.xp_nodes is not None and xt.xp_grads is not None
     dim = part.parameter.dim
     return explicit.Certificate(
         regions=len(part.regions),
-        laws=len(xt.xp_laws),
+        laws=xt.xp_law_count,
         tree_nodes=len(xt.xp_nodes),
         tree_depth_max=tree.depth_max,
         table_bytes=cost.explicit_table_bytes(
-            len(xt.xp_planes), len(xt.xp_nodes), len(xt.xp_laws), dim, dtype.itemsize
+            len(xt.xp_planes), len(xt.xp_nodes), xt.xp_law_count, len(xt.xp_grads), dim, dtype.itemsize,
+            xt.xp_grad_bytes,
         )
         + (0 if tree.half is None else dim * dtype.itemsize),
         certified_m4_instructions=cost.certified(

@@ -99,14 +99,21 @@ class _Table:
     cols: int
     values: tuple[float, ...]
     comment: str
-    integer: bool = False  #: a table of 32-bit words (the explicit law's tree), else of reals
+    #: bytes of an unsigned integer entry: 4 (the explicit law's tree words), 1 (its gradient
+    #: indices); 0: a table of reals
+    integer: int = 0
 
     @property
     def size(self) -> int:
         return self.rows * self.cols
 
+    @property
+    def ctype(self) -> str:
+        """C type of an entry, ``real`` for a table of reals."""
+        return {0: "real", 1: "uint8_t", 4: "uint32_t"}[self.integer]
+
     def nbytes(self, real_bytes: int) -> int:
-        return self.size * (4 if self.integer else real_bytes)
+        return self.size * (self.integer or real_bytes)
 
 
 def _tables(prefix: str, jd: JointDesign) -> dict[str, _Table]:
@@ -114,7 +121,7 @@ def _tables(prefix: str, jd: JointDesign) -> dict[str, _Table]:
     jn = jd.config.name
     m = jd.moves
 
-    def table(key: str, arr: np.ndarray, comment: str, integer: bool = False) -> _Table:
+    def table(key: str, arr: np.ndarray, comment: str, integer: int = 0) -> _Table:
         flat = tuple(float(v) for v in np.asarray(arr).reshape(-1))
         rows, cols = np.asarray(arr).shape
         return _Table(f"{prefix}_{jn}_{key}", rows, cols, flat, comment, integer)
@@ -123,7 +130,8 @@ def _tables(prefix: str, jd: JointDesign) -> dict[str, _Table]:
     if not t.natural:
         out["ur"] = table("ur", t.ur, f"unconstrained moves U_r, {m} x 2 (eq. 22)")
     if t.method == "explicit":
-        assert t.xp_planes is not None and t.xp_nodes is not None and t.xp_laws is not None
+        assert t.xp_planes is not None and t.xp_nodes is not None
+        assert t.xp_grads is not None and t.xp_offsets is not None and t.xp_law_grad is not None
         d = t.xp_dim
         out["xp_planes"] = table(
             "xp_planes",
@@ -138,10 +146,24 @@ def _tables(prefix: str, jd: JointDesign) -> dict[str, _Table]:
                 t.xp_nodes[:, None],
                 f"explicit law: {len(t.xp_nodes)} tree nodes, one word each: plane << {2 * b} | code if true "
                 f"<< {b} | code if false (a code >= {len(t.xp_nodes)} is a leaf)",
-                integer=True,
+                integer=4,
             )
-        out["xp_laws"] = table(
-            "xp_laws", t.xp_laws, f"explicit law: {len(t.xp_laws)} first-move laws v_0 = k . theta + k_0"
+        out["xp_grads"] = table(
+            "xp_grads",
+            t.xp_grads,
+            f"explicit law: the {len(t.xp_grads)} distinct gradients k of the first-move laws, {d} each",
+        )
+        out["xp_offsets"] = table(
+            "xp_offsets",
+            t.xp_offsets[:, None],
+            f"explicit law: the offsets k_0 of its {t.xp_law_count} first-move laws v_0 = k . theta + k_0",
+        )
+        out["xp_law_grad"] = table(
+            "xp_law_grad",
+            t.xp_law_grad.reshape(t.xp_law_count, t.xp_grad_bytes),
+            "explicit law: the index of each law's gradient in xp_grads"
+            + ("" if t.xp_grad_bytes == 1 else f", {t.xp_grad_bytes} bytes, low byte first"),
+            integer=1,
         )
         if t.xp_half is not None:
             out["xp_half"] = table(
@@ -405,10 +427,10 @@ def _template_context(design: Design) -> dict[str, Any]:
                         "size": t.size,
                         "cols": t.cols,
                         "comment": t.comment,
-                        "ctype": "uint32_t" if t.integer else f"{prefix}_real",
+                        "ctype": f"{prefix}_real" if t.ctype == "real" else t.ctype,
                         "rows": [
                             [
-                                f"0x{int(v):08x}u" if t.integer else c_real(v, cfg.precision)
+                                f"0x{int(v):0{2 * t.integer}x}u" if t.integer else c_real(v, cfg.precision)
                                 for v in t.values[r * t.cols : (r + 1) * t.cols]
                             ]
                             for r in range(t.rows)

@@ -232,7 +232,7 @@ def figure(jd, path: Path) -> None:
     ax.set_xlabel("tau - tau_d [Nm]")
     ax.set_ylabel("tau' - tau_d' [Nm/s]")
     ax.set_title(
-        f"{jd.config.name}: explicit law at c = 0, {len(np.unique(law))} of {len(t.xp_laws)} laws "
+        f"{jd.config.name}: explicit law at c = 0, {len(np.unique(law))} of {t.xp_law_count} laws "
         "in view (colour = leaf law)"
     )
     fig.tight_layout()

@@ -165,10 +165,13 @@ def fgm_tick_cost(moves: int, iterations: int) -> int:
 # arm-none-eabi-gcc 12 -O2 emits (read off its disassembly: the word's load and shifts, the first
 # product, 6 per further product, the threshold select, compare and child select; both children
 # cost the same, the selects are IT blocks); the mirror test is counted as one more node. The
-# fixed part is set from the QEMU -icount count of testbed_explicit's deepest leaf (d = 3, depth
-# 12: 703 instructions with the mirror, 235 + 13 x 36) plus 8; tests/test_explicit_c.py replays
-# the deepest leaf and random instances on QEMU and fails if a count exceeds the certificate.
-_M4_XP = {"base": 225, "base_dim": 6, "node": 18, "node_dim": 6}
+# fixed part was set from the QEMU -icount count of testbed_explicit's deepest leaf (d = 3, depth
+# 12: 703 instructions with the mirror, 235 + 13 x 36) plus 8, and raised by the 8 instructions
+# the law's gradient index adds (its byte load and the width test): the deepest leaf counts 738
+# before and 746 after, against the estimate 711 then and 719 now (3.8 % above, within
+# MODEL_MARGIN_PERCENT); tests/test_explicit_c.py replays the deepest leaf and random instances
+# on QEMU and fails if a count exceeds the certificate.
+_M4_XP = {"base": 233, "base_dim": 6, "node": 18, "node_dim": 6}
 
 
 #: The disturbance observer's update and the step's per-joint loop with it, per joint: arm7
@@ -185,9 +188,13 @@ def explicit_tick_cost(depth: int, dim: int, observer: bool = False) -> int:
     return fixed + depth * (c["node"] + c["node_dim"] * dim)
 
 
-def explicit_table_bytes(planes: int, nodes: int, laws: int, dim: int, real_bytes: int) -> int:
-    """Flash of the explicit law's tables: planes of d reals, laws of d + 1, nodes of one 32-bit word."""
-    return (planes * dim + laws * (dim + 1)) * real_bytes + nodes * 4
+def explicit_table_bytes(
+    planes: int, nodes: int, laws: int, gradients: int, dim: int, real_bytes: int, index_bytes: int = 1
+) -> int:
+    """Flash of the explicit law's tables: planes and distinct law gradients of d reals each, per
+    law one real (its offset) and ``index_bytes`` (the index of its gradient), nodes of one 32-bit
+    word."""
+    return ((planes + gradients) * dim + laws) * real_bytes + laws * index_bytes + nodes * 4
 
 
 #: The pieces of work of the state-row active set (``fj_state_das``) its twin's trace names.

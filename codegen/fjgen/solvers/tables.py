@@ -101,7 +101,13 @@ class SolverTables:
     xp_planes: np.ndarray | None = None
     #: (nodes,) uint32: plane << 2 b | child if true << b | child if false, b = xp_child_bits
     xp_nodes: np.ndarray | None = None
-    xp_laws: np.ndarray | None = None  #: (laws, d + 1): v_0 = xp_laws[l, :d] . theta + xp_laws[l, d]
+    #: (gradients, d): the distinct law gradients; law l is v_0 = xp_grads[xp_law_grad[l]] . theta
+    #: + xp_offsets[l] (a gradient depends on the free moves only, an offset also on the active bounds)
+    xp_grads: np.ndarray | None = None
+    xp_offsets: np.ndarray | None = None  #: (laws,): the offset k_0 of each law
+    #: (laws * xp_grad_bytes,) uint8: the index of each law's gradient, one byte, or two (low byte first)
+    xp_law_grad: np.ndarray | None = None
+    xp_grad_bytes: int = 1  #: bytes of one gradient index in xp_law_grad (1 or 2)
     #: code of the first node; a code c >= len(xp_nodes) is the leaf of law c - len(xp_nodes)
     xp_root: int = 0
     #: planes [0, xp_zero_planes) pass through the origin (threshold 0), the others have threshold 1
@@ -162,8 +168,47 @@ class SolverTables:
         return 0 if self.xp_planes is None else int(self.xp_planes.shape[1])
 
     @property
+    def xp_law_count(self) -> int:
+        """Number of first-move laws of the explicit law (0 without the law)."""
+        return 0 if self.xp_offsets is None else int(self.xp_offsets.shape[0])
+
+    def xp_law(self, law: int) -> tuple[np.ndarray, Any]:
+        """Gradient (d,) and offset of law ``law``, as the C walk reads them."""
+        assert self.xp_grads is not None and self.xp_offsets is not None and self.xp_law_grad is not None
+        w = self.xp_grad_bytes
+        g = sum(int(self.xp_law_grad[law * w + i]) << (8 * i) for i in range(w))
+        return self.xp_grads[g], self.xp_offsets[law]
+
+    @property
     def dtype(self) -> np.dtype:
         return self.hs.dtype
+
+
+def law_gradients(laws: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """The laws ``v_0 = k . theta + k_0`` (rows ``(k, k_0)``, already in the target precision) with
+    each distinct gradient ``k`` stored once: returns the gradients (in order of first use), the
+    index bytes of each law's gradient (``uint8``; two bytes per law, low byte first, past 256
+    gradients) and the bytes per index. Gradients are merged only where they are equal bit for bit,
+    so every law keeps exactly the coefficients it had. The law of the active set ``A`` is
+    ``V_F = -(2 H_FF)^-1 (F_F theta + 2 H_FA b_A)`` (SPEC section 10): its gradient depends on the
+    free set only, its offset on the active bounds, so the laws of one free set share it."""
+    d = laws.shape[1] - 1
+    grads: list[np.ndarray] = []
+    seen: dict[bytes, int] = {}
+    index = np.zeros(len(laws), dtype=np.int64)
+    for i, row in enumerate(laws):
+        key = np.ascontiguousarray(row[:d]).tobytes()
+        if key not in seen:
+            seen[key] = len(grads)
+            grads.append(row[:d])
+        index[i] = seen[key]
+    if len(grads) > 1 << 16:
+        raise ValueError(f"explicit law: {len(grads)} distinct law gradients do not fit a 16-bit index")
+    width = 1 if len(grads) <= 1 << 8 else 2
+    idx_bytes = np.zeros(len(laws) * width, dtype=np.uint8)
+    for i in range(width):
+        idx_bytes[i::width] = (index >> (8 * i)) & 0xFF
+    return np.array(grads, dtype=laws.dtype).reshape(-1, d), idx_bytes, width
 
 
 def make_tables(
@@ -253,6 +298,8 @@ def explicit_tables(
     swapped where b < 0, since dividing by b flips the comparison), or, where b = 0, a / max|a|
     against 0; planes of threshold 0 come first. A node is one 32-bit word: its plane above two
     child codes of ``b`` bits each; a code below the node count is a node, the others leaves.
+    Each law is its offset and the index of its gradient, the distinct gradients stored once
+    (:func:`law_gradients`).
     ``relaxed_law``: laws from this index on are the relaxation's (state rows); they keep their
     place after the others in the renumbering."""
     dt = das.dtype
@@ -291,12 +338,17 @@ def explicit_tables(
             t, f = f, t
         words[k] = (plane_index[keyed[k]] << (2 * bits)) | (t << bits) | f
     d = laws.shape[1] - 1
+    cast = laws[used_laws].astype(dt)
+    grads, grad_index, grad_bytes = law_gradients(cast)
     return replace(
         das,
         method="explicit",
         xp_planes=np.array([key[1] for key in order], dtype=dt).reshape(-1, d),
         xp_nodes=words,
-        xp_laws=laws[used_laws].astype(dt),
+        xp_grads=grads,
+        xp_offsets=cast[:, d].copy(),
+        xp_law_grad=grad_index,
+        xp_grad_bytes=grad_bytes,
         xp_root=child(tree.root),
         xp_zero_planes=sum(1 for key in order if key[0] == 0),
         xp_child_bits=bits,

@@ -141,8 +141,9 @@ def explicit_theta(t: SolverTables, x: np.ndarray, xd: np.ndarray, c: Any) -> li
 
 def explicit_law(t: SolverTables, theta: list[Any]) -> tuple[Any, int]:
     """Twin of ``fj_xp_eval``: walk the tree, evaluate the leaf's law (sums left to right).
+    The leaf's law is its gradient (stored once, named by the law's index bytes) and its offset.
     Returns (v_0 before the clamp, law index)."""
-    assert t.xp_planes is not None and t.xp_nodes is not None and t.xp_laws is not None
+    assert t.xp_planes is not None and t.xp_nodes is not None
     d = t.xp_dim
     nxt = t.xp_root
     flip = False
@@ -169,11 +170,11 @@ def explicit_law(t: SolverTables, theta: list[Any]) -> tuple[Any, int]:
         thr = zero if plane_no < t.xp_zero_planes else one
         nxt = (word >> bits) & mask if acc <= thr else word & mask
     law = nxt - n_nodes if nxt >= n_nodes else 0
-    k = t.xp_laws[law]
+    k, k0 = t.xp_law(law)
     acc = k[0] * theta[0]
     for i in range(1, d):
         acc = acc + k[i] * theta[i]
-    v = acc + k[d]
+    v = acc + k0
     return (-v if flip else v), int(law)
 
 
