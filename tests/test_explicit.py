@@ -222,15 +222,16 @@ def walk(tree: explicit.Tree, theta: np.ndarray) -> tuple[int, int]:
 
 
 def longest_path(tree: explicit.Tree) -> int:
-    """Most comparisons from the root to any leaf, by an explicit stack (every node visited once:
-    the tree is a tree, which is checked too)."""
+    """Most comparisons from the root to any leaf, by an explicit stack over every path (equal
+    subtrees are shared, so a node may be reached by several paths; a path longer than the node
+    count would mean a cycle, which is checked, and so is that every node is reachable)."""
     if tree.root < 0:
         return 0
     seen = np.zeros(len(tree.nodes), bool)
     best, stack = 0, [(tree.root, 1)]
     while stack:
         node, depth = stack.pop()
-        assert not seen[node], f"node {node} reached twice"
+        assert depth <= len(tree.nodes), "the tree has a cycle"
         seen[node] = True
         for child in tree.children[node]:
             if child < 0:
@@ -239,6 +240,44 @@ def longest_path(tree: explicit.Tree) -> int:
                 stack.append((int(child), depth + 1))
     assert seen.all(), "nodes unreachable from the root"
     return best
+
+
+def _random_tree(rng: np.random.Generator, depth: int, planes: int, laws: int, d: int) -> explicit.Tree:
+    """A full tree of random cuts from a small pool of planes and leaves from a few laws (so equal
+    subtrees occur), built node by node as build_tree stores them."""
+    pool = np.column_stack([rng.normal(size=(planes, d)), rng.normal(size=planes)])
+    nodes: list[np.ndarray] = []
+    children: list[list[int]] = []
+
+    def make(level: int) -> int:
+        if level == depth or (level > 2 and rng.random() < 0.2):
+            return -int(rng.integers(0, laws)) - 1
+        slot = len(nodes)
+        nodes.append(pool[rng.integers(0, planes)])
+        children.append([0, 0])
+        children[slot][0] = make(level + 1)
+        children[slot][1] = make(level + 1)
+        return slot
+
+    root = make(0)
+    return explicit.Tree(np.array(nodes), np.array(children, int), root, depth, np.zeros(d), 0)
+
+
+def test_shared_subtrees_walk_the_same():
+    """share_subtrees: fewer nodes, and every theta reaches the leaf of the same law as in the
+    tree it came from, in no more comparisons (random trees with repeated cuts)."""
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        full = _random_tree(rng, 9, 4, 3, 3)
+        nodes, kids, root = explicit.share_subtrees(full.nodes, full.children, full.root)
+        shared = explicit.Tree(nodes, kids, root, full.depth_max, np.zeros(3), 0)
+        assert 0 < len(nodes) < len(full.nodes)
+        assert len({n.tobytes() + k.tobytes() for n, k in zip(nodes, kids, strict=True)}) == len(nodes)
+        longest_path(shared)
+        for th in rng.normal(size=(400, 3)) * 3.0:
+            law_a, steps_a = walk(full, th)
+            law_b, steps_b = walk(shared, th)
+            assert law_a == law_b and steps_b <= steps_a
 
 
 def check_tree(part: explicit.Partition, tree: explicit.Tree, thetas: np.ndarray) -> dict:

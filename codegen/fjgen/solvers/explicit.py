@@ -27,7 +27,7 @@ row space of ``F``, so every region is a pointed polyhedron):
    leaf, the saturated ones included;
 4. the tree: at each node the hyperplane (of all facets) that best splits the set of laws in
    the cell (fewest laws on the worse side), the regions cut by it clipped to each side; a leaf
-   once the cell meets one law only.
+   once the cell meets one law only; equal subtrees are then stored once (:func:`share_subtrees`).
 """
 
 from __future__ import annotations
@@ -507,7 +507,9 @@ class Tree:
 
     Node k tests ``nodes[k, :d] @ theta <= nodes[k, d]``: true goes to ``children[k, 0]``, false
     to ``children[k, 1]``; a child ``>= 0`` is a node, ``< 0`` the leaf of law ``-child - 1``.
-    ``root`` is the first node (or a leaf code when one law covers everything).
+    ``root`` is the first node (or a leaf code when one law covers everything). Equal subtrees
+    are stored once (:func:`share_subtrees`), so a node may have several parents (the graph has
+    no cycle: every child code is reached by a longer path than its parent).
     """
 
     nodes: np.ndarray  #: (n_nodes, d + 1)
@@ -753,9 +755,10 @@ def build_tree(
     ).reshape(-1, par.dim + 1)
     point = (part.lift @ deepest[0][1]) * par.scale
     half_theta = None if half is None else (part.basis @ half) / par.scale
+    th_nodes, kids, root = share_subtrees(th_nodes, np.array(children, int).reshape(-1, 2), root)
     return Tree(
         th_nodes,
-        np.array(children, int).reshape(-1, 2),
+        kids,
         root,
         deepest[0][0],
         point,
@@ -763,6 +766,66 @@ def build_tree(
         half_theta,
         time.perf_counter() - start,
     )
+
+
+def share_subtrees(nodes: np.ndarray, children: np.ndarray, root: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """The tree with equal subtrees stored once (a directed acyclic graph): two nodes of the same
+    plane (equal bit for bit) whose children are the same leaves or shared nodes become one node,
+    bottom up, and a node whose two children are equal is replaced by that child. Every theta
+    reaches the same leaf in no more comparisons, so the walk computes the same function with the
+    same depth bound; only the node count falls (the greedy tree repeats the same cut below
+    different ancestors where saturated laws meet). Codes as in :class:`Tree` (``< 0`` a leaf);
+    the nodes are renumbered in the order of a depth-first walk from the root."""
+    canon: dict[tuple[bytes, int, int], int] = {}  # (plane, true code, false code) -> new node
+    kept: list[tuple[int, int, int]] = []  # new node -> (old node, true code, false code)
+    memo: dict[int, int] = {}
+
+    def code(old: int) -> int:
+        if old < 0:
+            return old
+        if old in memo:
+            return memo[old]
+        # an explicit stack: the children of a node before the node itself (post-order)
+        stack = [(old, False)]
+        while stack:
+            k, ready = stack.pop()
+            if k < 0 or k in memo:
+                continue
+            t, f = int(children[k, 0]), int(children[k, 1])
+            if not ready:
+                stack.append((k, True))
+                stack.extend((c, False) for c in (f, t) if c >= 0 and c not in memo)
+                continue
+            ct, cf = memo.get(t, t), memo.get(f, f)
+            if ct == cf:
+                memo[k] = ct
+                continue
+            key = (np.ascontiguousarray(nodes[k]).tobytes(), ct, cf)
+            if key not in canon:
+                canon[key] = len(kept)
+                kept.append((k, ct, cf))
+            memo[k] = canon[key]
+        return memo[old]
+
+    new_root = code(int(root))
+    if new_root < 0:
+        return nodes[:0], children[:0], new_root
+    # renumber depth first from the root, true child first: deterministic and near the old order
+    order: list[int] = []
+    place: dict[int, int] = {}
+    stack = [new_root]
+    while stack:
+        k = stack.pop()
+        if k < 0 or k in place:
+            continue
+        place[k] = len(order)
+        order.append(k)
+        stack.extend((kept[k][2], kept[k][1]))
+    out_nodes = np.array([nodes[kept[k][0]] for k in order]).reshape(-1, nodes.shape[1])
+    out_children = np.array(
+        [[c if c < 0 else place[c] for c in kept[k][1:]] for k in order], int
+    ).reshape(-1, 2)
+    return out_nodes, out_children, place[new_root]
 
 
 @dataclass(frozen=True)
