@@ -55,15 +55,29 @@ static int FJ_NAME(fj_xp_eval)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], 
             }
         }
     }
-    for (step = 0; (step < jt->xp_depth) && (code < count); ++step) {
-        const uint32_t word = jt->xp_nodes[code];
-        const uint32_t plane = word >> (2U * bits);
-        const FJ_REAL *p = &jt->xp_planes[plane * (uint32_t)d];
-        acc = p[0] * th[0];
-        for (i = 1; i < d; ++i) {
-            acc += p[i] * th[i];
+    if (jt->xp_node_words == 1) {
+        for (step = 0; (step < jt->xp_depth) && (code < count); ++step) {
+            const uint32_t word = jt->xp_nodes[code];
+            const uint32_t plane = word >> (2U * bits);
+            const FJ_REAL *p = &jt->xp_planes[plane * (uint32_t)d];
+            acc = p[0] * th[0];
+            for (i = 1; i < d; ++i) {
+                acc += p[i] * th[i];
+            }
+            code = (acc <= ((plane < zeros) ? (FJ_REAL)0 : (FJ_REAL)1)) ? ((word >> bits) & mask) : (word & mask);
         }
-        code = (acc <= ((plane < zeros) ? (FJ_REAL)0 : (FJ_REAL)1)) ? ((word >> bits) & mask) : (word & mask);
+    } else { /* a tree too big for 32-bit nodes: each node one 64-bit word, the high 32 bits first */
+        for (step = 0; (step < jt->xp_depth) && (code < count); ++step) {
+            const uint64_t word = ((uint64_t)jt->xp_nodes[2U * code] << 32U) | (uint64_t)jt->xp_nodes[(2U * code) + 1U];
+            const uint32_t plane = (uint32_t)(word >> (2U * bits));
+            const FJ_REAL *p = &jt->xp_planes[plane * (uint32_t)d];
+            acc = p[0] * th[0];
+            for (i = 1; i < d; ++i) {
+                acc += p[i] * th[i];
+            }
+            code = (acc <= ((plane < zeros) ? (FJ_REAL)0 : (FJ_REAL)1)) ? (uint32_t)((word >> bits) & (uint64_t)mask)
+                                                                          : (uint32_t)(word & (uint64_t)mask);
+        }
     }
     if (code >= count) {
         law = (int)code - (int)count;

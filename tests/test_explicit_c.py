@@ -29,7 +29,7 @@ def test_example_uses_the_explicit_law(precision):
     assert jd.solver.method == "explicit" and jd.tables.method == "explicit"
     cert = jd.solver.explicit
     assert cert.table_bytes <= des.config.solver.max_table_bytes
-    assert cert.tree_depth_max == jd.tables.xp_depth and cert.tree_nodes == len(jd.tables.xp_nodes)
+    assert cert.tree_depth_max == jd.tables.xp_depth and cert.tree_nodes == jd.tables.xp_node_count
 
 
 def _hostile_and_random(jd, rng: np.random.Generator, n: int) -> np.ndarray:
@@ -148,6 +148,7 @@ def test_example_laws_share_gradients():
     half = 0 if t.xp_half is None else d * real
     expect = (len(t.xp_planes) + len(t.xp_grads)) * d * real + t.xp_law_count * (real + t.xp_grad_bytes)
     assert des.joints[0].solver.explicit.table_bytes == expect + 4 * len(t.xp_nodes) + half
+    assert len(t.xp_nodes) == t.xp_node_count and t.xp_node_words == 1
 
 
 def test_two_byte_gradient_index_in_c(build, monkeypatch):
@@ -171,6 +172,34 @@ def test_two_byte_gradient_index_in_c(build, monkeypatch):
     assert two.design.joints[0].tables.xp_grad_bytes == 2
     tw = two.design.step_twin(0)
     rng = np.random.default_rng(11)
+    for row in _hostile_and_random(one.design.joints[0], rng, 300):
+        a = one.step(*row[:, None])
+        b = two.step(*row[:, None])
+        np.testing.assert_array_equal(a.tau_m, b.tau_m)
+        assert a.status[0] == b.status[0]
+        tau_m, _, _, status = tw.step(*row)
+        np.testing.assert_array_equal(b.tau_m[0], tau_m)
+        assert b.status[0] == status
+
+
+def test_two_word_nodes_in_c(build, monkeypatch):
+    """The tree format of two 32-bit words per node (a 64-bit word, for trees whose plane index
+    and child codes do not fit 32 bits, which no example reaches): testbed_explicit with the
+    compact word lowered to 16 bits takes it, and every tick equals bit for bit what the one-word
+    build and the twin give; the table bytes count two words per node."""
+    one = build(_config("float"))
+    monkeypatch.setattr(tables, "NODE_WORD_BITS", 16)
+    data = _config("float")
+    data["name"] = "testbed_explicit_two_word_nodes"  # a design and build of its own
+    two = build(data)
+    t1, t2 = one.design.joints[0].tables, two.design.joints[0].tables
+    assert t1.xp_node_words == 1 and t2.xp_node_words == 2
+    assert t2.xp_node_count == t1.xp_node_count and len(t2.xp_nodes) == 2 * len(t1.xp_nodes)
+    assert [t2.xp_node(k) for k in range(t2.xp_node_count)] == [int(w) for w in t1.xp_nodes]
+    c1, c2 = one.design.joints[0].solver.explicit, two.design.joints[0].solver.explicit
+    assert c2.table_bytes - c1.table_bytes == 4 * t1.xp_node_count
+    tw = two.design.step_twin(0)
+    rng = np.random.default_rng(12)
     for row in _hostile_and_random(one.design.joints[0], rng, 300):
         a = one.step(*row[:, None])
         b = two.step(*row[:, None])
@@ -213,3 +242,31 @@ def test_certificate_holds_on_qemu(tmp_path):
         most[name] = r.instances["instr_max"]
     # the certificate is not loose on the deepest path (within 20 %)
     assert most["deepest"] >= 0.8 * cert.certified_m4_instructions
+
+
+@pytest.mark.qemu
+def test_two_word_certificate_holds_on_qemu(tmp_path, monkeypatch):
+    """The certificate of the two-word node format (cost model with its per-node surcharge)
+    against the QEMU -icount count of testbed_explicit forced into it, on its deepest leaf and
+    its mirror image."""
+    from conftest import missing_system_tool
+
+    from fjgen.target import INSTALL_HINT, build_and_run_target, missing_tools
+
+    missing = missing_tools()
+    if missing:
+        missing_system_tool(f"not run: {', '.join(missing)} missing; install with: {INSTALL_HINT}")
+    monkeypatch.setattr(tables, "NODE_WORD_BITS", 16)
+    data = example_dict("testbed_explicit")
+    data["name"] = "testbed_explicit_wide_qemu"  # a design of its own
+    cfg = fjgen.load_config(data)
+    des = fjgen.design(cfg)
+    assert des.joints[0].tables.xp_node_words == 2
+    cert = des.joints[0].solver.explicit
+    deep = np.zeros((2, 6, 1))
+    deep[0, 0, 0], deep[0, 1, 0], deep[0, 4, 0] = cert.deepest_theta
+    deep[1] = -deep[0]
+    r = build_and_run_target(cfg, tmp_path, instances=deep)
+    assert r.passed, r.output
+    assert r.instances is not None and r.instances["max_dev"] == 0.0
+    assert 0.8 * cert.certified_m4_instructions <= r.instances["instr_max"] <= cert.certified_m4_instructions

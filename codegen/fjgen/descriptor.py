@@ -187,7 +187,13 @@ FIELDS: tuple[Field, ...] = (
         "xp_node_count",
         "int",
         "explicit law: nodes; code c >= xp_node_count is the leaf of law c - xp_node_count",
-        lambda s: 0 if s.jd.tables.xp_nodes is None else len(s.jd.tables.xp_nodes),
+        lambda s: s.jd.tables.xp_node_count,
+    ),
+    Field(
+        "xp_node_words",
+        "int",
+        "explicit law: 32-bit words per node, 1, or 2 (one 64-bit word, high word first)",
+        lambda s: s.jd.tables.xp_node_words,
     ),
     Field(
         "xp_zero_planes",
@@ -216,7 +222,7 @@ FIELDS: tuple[Field, ...] = (
     Field(
         "xp_nodes",
         "words",
-        "explicit law: one word per node: plane << 2b | code if true << b | code if false",
+        "explicit law: one word per node (xp_node_words): plane << 2b | code if true << b | code if false",
         lambda s: s.table("xp_nodes"),
     ),
     Field(
@@ -332,7 +338,7 @@ def layout(real_bytes: int, pointer_bytes: int = 4) -> tuple[list[tuple[str, int
 
 
 def ilp32_bytes(real_bytes: int) -> int:
-    """sizeof(fj_joint) on a 32-bit target (196 bytes for float, 248 for double)."""
+    """sizeof(fj_joint) on a 32-bit target (200 bytes for float, 248 for double)."""
     return layout(real_bytes)[1]
 
 

@@ -224,15 +224,17 @@ def _certificate(
     return explicit.Certificate(
         regions=len(part.regions),
         laws=xt.xp_law_count,
-        tree_nodes=len(xt.xp_nodes),
+        tree_nodes=xt.xp_node_count,
         tree_depth_max=tree.depth_max,
         table_bytes=cost.explicit_table_bytes(
-            len(xt.xp_planes), len(xt.xp_nodes), xt.xp_law_count, len(xt.xp_grads), dim, dtype.itemsize,
-            xt.xp_grad_bytes,
+            len(xt.xp_planes), xt.xp_node_count, xt.xp_law_count, len(xt.xp_grads), dim, dtype.itemsize,
+            xt.xp_grad_bytes, xt.xp_node_words,
         )
         + (0 if tree.half is None else dim * dtype.itemsize),
         certified_m4_instructions=cost.certified(
-            cost.explicit_tick_cost(tree.depth_max + (0 if tree.half is None else 1), dim, observer)
+            cost.explicit_tick_cost(
+                tree.depth_max + (0 if tree.half is None else 1), dim, observer, xt.xp_node_words
+            )
         ),
         facets_checked=part.facets_checked,
         partition_seconds=part.seconds,

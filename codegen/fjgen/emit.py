@@ -140,12 +140,12 @@ def _tables(prefix: str, jd: JointDesign) -> dict[str, _Table]:
             f"{d} each",
         )
         if len(t.xp_nodes):
-            b = t.xp_child_bits
+            b, n, w = t.xp_child_bits, t.xp_node_count, t.xp_node_words
             out["xp_nodes"] = table(
                 "xp_nodes",
-                t.xp_nodes[:, None],
-                f"explicit law: {len(t.xp_nodes)} tree nodes, one word each: plane << {2 * b} | code if true "
-                f"<< {b} | code if false (a code >= {len(t.xp_nodes)} is a leaf)",
+                t.xp_nodes.reshape(n, w),
+                f"explicit law: {n} tree nodes, {'one word' if w == 1 else 'two words, high first,'} each: "
+                f"plane << {2 * b} | code if true << {b} | code if false (a code >= {n} is a leaf)",
                 integer=4,
             )
         out["xp_grads"] = table(

@@ -122,7 +122,9 @@ def model_rows(des, top: int) -> tuple[np.ndarray, np.ndarray]:
             inputs = np.vstack([deep, inputs])
             est = np.full(
                 len(inputs),
-                cost.explicit_tick_cost(t.xp_depth + (t.xp_half is not None), t.xp_dim, des.has_observer),
+                cost.explicit_tick_cost(
+                    t.xp_depth + (t.xp_half is not None), t.xp_dim, des.has_observer, t.xp_node_words
+                ),
             )
         elif t.method == "active_set":
             _, est = analysis.das_estimates(t, jd.config, inputs)

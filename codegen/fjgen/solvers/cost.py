@@ -166,12 +166,17 @@ def fgm_tick_cost(moves: int, iterations: int) -> int:
 # product, 6 per further product, the threshold select, compare and child select; both children
 # cost the same, the selects are IT blocks); the mirror test is counted as one more node. The
 # fixed part was set from the QEMU -icount count of testbed_explicit's deepest leaf (d = 3, depth
-# 12: 703 instructions with the mirror, 235 + 13 x 36) plus 8, and raised by the 8 instructions
-# the law's gradient index adds (its byte load and the width test): the deepest leaf counts 738
-# before and 746 after, against the estimate 711 then and 719 now (3.8 % above, within
-# MODEL_MARGIN_PERCENT); tests/test_explicit_c.py replays the deepest leaf and random instances
-# on QEMU and fails if a count exceeds the certificate.
-_M4_XP = {"base": 233, "base_dim": 6, "node": 18, "node_dim": 6}
+# 12: 703 instructions with the mirror, 235 + 13 x 36) plus 8, and raised by the 13 instructions
+# the law's gradient index (its byte load, the width test) and the test of the node format add:
+# the deepest leaf counts 738 before and 751 after, against the estimate 711 then and 724 now
+# (3.7 % above, within MODEL_MARGIN_PERCENT); tests/test_explicit_c.py replays the deepest leaf
+# and random instances on QEMU and fails if a count exceeds the certificate.
+_M4_XP = {"base": 238, "base_dim": 6, "node": 18, "node_dim": 6}
+#: More per node of the two-word format (a tree whose plane and codes do not fit 32 bits): the
+#: second word's load and the 64-bit shifts. testbed_explicit forced into that format counts 900
+#: on its deepest leaf, 149 more over its 12 nodes; 13 per node (the mirror counted as a node)
+#: gives the estimate 893.
+_M4_XP_WIDE_NODE = 13
 
 
 #: The disturbance observer's update and the step's per-joint loop with it, per joint: arm7
@@ -180,21 +185,30 @@ _M4_XP = {"base": 233, "base_dim": 6, "node": 18, "node_dim": 6}
 _M4_OBSERVER = 48
 
 
-def explicit_tick_cost(depth: int, dim: int, observer: bool = False) -> int:
+def explicit_tick_cost(depth: int, dim: int, observer: bool = False, node_words: int = 1) -> int:
     """Cortex-M4F instructions of one joint's explicit step whose walk visits ``depth`` nodes
-    (``observer``: the joint's step also updates the disturbance observer)."""
+    (``observer``: the joint's step also updates the disturbance observer; ``node_words`` 2: the
+    tree's nodes are 64-bit words, :data:`_M4_XP_WIDE_NODE` more per node)."""
     c = _M4_XP
     fixed = c["base"] + c["base_dim"] * dim + (_M4_OBSERVER if observer else 0)
-    return fixed + depth * (c["node"] + c["node_dim"] * dim)
+    node = c["node"] + c["node_dim"] * dim + (_M4_XP_WIDE_NODE if node_words == 2 else 0)
+    return fixed + depth * node
 
 
 def explicit_table_bytes(
-    planes: int, nodes: int, laws: int, gradients: int, dim: int, real_bytes: int, index_bytes: int = 1
+    planes: int,
+    nodes: int,
+    laws: int,
+    gradients: int,
+    dim: int,
+    real_bytes: int,
+    index_bytes: int = 1,
+    node_words: int = 1,
 ) -> int:
     """Flash of the explicit law's tables: planes and distinct law gradients of d reals each, per
-    law one real (its offset) and ``index_bytes`` (the index of its gradient), nodes of one 32-bit
-    word."""
-    return ((planes + gradients) * dim + laws) * real_bytes + laws * index_bytes + nodes * 4
+    law one real (its offset) and ``index_bytes`` (the index of its gradient), nodes of
+    ``node_words`` 32-bit words."""
+    return ((planes + gradients) * dim + laws) * real_bytes + laws * index_bytes + nodes * 4 * node_words
 
 
 #: The pieces of work of the state-row active set (``fj_state_das``) its twin's trace names.

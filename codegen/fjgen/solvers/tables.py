@@ -99,8 +99,10 @@ class SolverTables:
     # the explicit law (method "explicit"); the active-set fields above then serve only solve_qp
     #: (planes, d): plane k is xp_planes[k] . theta <= 0 (k < xp_zero_planes) or <= 1
     xp_planes: np.ndarray | None = None
-    #: (nodes,) uint32: plane << 2 b | child if true << b | child if false, b = xp_child_bits
+    #: (nodes * xp_node_words,) uint32: node k is the word w = plane << 2 b | child if true << b |
+    #: child if false, b = xp_child_bits; with two words per node w is 64 bits, high word first
     xp_nodes: np.ndarray | None = None
+    xp_node_words: int = 1  #: 32-bit words per node: 1, or 2 where plane and codes need more bits
     #: (gradients, d): the distinct law gradients; law l is v_0 = xp_grads[xp_law_grad[l]] . theta
     #: + xp_offsets[l] (a gradient depends on the free moves only, an offset also on the active bounds)
     xp_grads: np.ndarray | None = None
@@ -166,6 +168,17 @@ class SolverTables:
     def xp_dim(self) -> int:
         """Length d of the explicit law's parameter theta (0 without the law)."""
         return 0 if self.xp_planes is None else int(self.xp_planes.shape[1])
+
+    @property
+    def xp_node_count(self) -> int:
+        """Number of nodes of the explicit law's tree (0 without the law)."""
+        return 0 if self.xp_nodes is None else len(self.xp_nodes) // self.xp_node_words
+
+    def xp_node(self, node: int) -> int:
+        """The word of node ``node`` (64 bits with two words per node), as the C walk reads it."""
+        assert self.xp_nodes is not None
+        w = self.xp_node_words
+        return sum(int(self.xp_nodes[node * w + i]) << (32 * (w - 1 - i)) for i in range(w))
 
     @property
     def xp_law_count(self) -> int:
@@ -282,6 +295,12 @@ def first_change_inverses(h: np.ndarray) -> np.ndarray:
     return out
 
 
+#: Bits of a node of the explicit law's tree in its compact format, one 32-bit word; a tree whose
+#: plane index and two child codes need more takes two words per node. (Tests lower it to run the
+#: two-word format on a small tree.)
+NODE_WORD_BITS = 32
+
+
 def explicit_tables(
     das: SolverTables,
     tree: Any,
@@ -298,6 +317,8 @@ def explicit_tables(
     swapped where b < 0, since dividing by b flips the comparison), or, where b = 0, a / max|a|
     against 0; planes of threshold 0 come first. A node is one 32-bit word: its plane above two
     child codes of ``b`` bits each; a code below the node count is a node, the others leaves.
+    Where plane and codes need more than :data:`NODE_WORD_BITS` bits the word has 64, stored as
+    two 32-bit words (at least 2^20 nodes and laws with up to 2^24 planes).
     Each law is its offset and the index of its gradient, the distinct gradients stored once
     (:func:`law_gradients`).
     ``relaxed_law``: laws from this index on are the relaxation's (state rows); they keep their
@@ -326,17 +347,20 @@ def explicit_tables(
     plane_index = {key: i for i, key in enumerate(order)}
     bits = max(1, int(n_nodes + len(used_laws) - 1).bit_length())
     pbits = max(1, int(len(order) - 1).bit_length())
-    if pbits + 2 * bits > 32:
+    if pbits + 2 * bits > 2 * NODE_WORD_BITS:
         raise ValueError(
             f"explicit law: {len(order)} planes and {n_nodes + len(used_laws)} node codes "
-            "do not fit a 32-bit node"
+            f"do not fit a {2 * NODE_WORD_BITS}-bit node"
         )
-    words = np.zeros(n_nodes, dtype=np.uint32)
+    per_node = 1 if pbits + 2 * bits <= NODE_WORD_BITS else 2
+    words = np.zeros(n_nodes * per_node, dtype=np.uint32)
     for k in range(n_nodes):
         t, f = child(tree.children[k, 0]), child(tree.children[k, 1])
         if swap[k]:
             t, f = f, t
-        words[k] = (plane_index[keyed[k]] << (2 * bits)) | (t << bits) | f
+        word = (plane_index[keyed[k]] << (2 * bits)) | (t << bits) | f
+        for i in range(per_node):  # the high word first
+            words[k * per_node + i] = (word >> (32 * (per_node - 1 - i))) & 0xFFFFFFFF
     d = laws.shape[1] - 1
     cast = laws[used_laws].astype(dt)
     grads, grad_index, grad_bytes = law_gradients(cast)
@@ -345,6 +369,7 @@ def explicit_tables(
         method="explicit",
         xp_planes=np.array([key[1] for key in order], dtype=dt).reshape(-1, d),
         xp_nodes=words,
+        xp_node_words=per_node,
         xp_grads=grads,
         xp_offsets=cast[:, d].copy(),
         xp_law_grad=grad_index,

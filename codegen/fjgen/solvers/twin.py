@@ -154,14 +154,14 @@ def explicit_law(t: SolverTables, theta: list[Any]) -> tuple[Any, int]:
         if acc > 0:
             flip = True
             theta = [-v for v in theta]
-    n_nodes = len(t.xp_nodes)
+    n_nodes = t.xp_node_count
     bits = t.xp_child_bits
     mask = (1 << bits) - 1
     one, zero = t.dtype.type(1), t.dtype.type(0)
     for _ in range(t.xp_depth):
         if nxt >= n_nodes:
             break
-        word = int(t.xp_nodes[nxt])
+        word = t.xp_node(nxt)  # 32 bits, or 64 with two words per node
         plane_no = word >> (2 * bits)
         p = t.xp_planes[plane_no]
         acc = p[0] * theta[0]
