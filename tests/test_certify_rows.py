@@ -22,8 +22,8 @@ from conftest import example_dict
 
 import fjgen
 from fjgen.solvers import analysis, certify, certify_rows, twin
-from fjgen.solvers.kinds import state_law_problems
 from fjgen.solvers.cost import certified, state_tick_cost
+from fjgen.solvers.kinds import state_law_problems
 
 CHANGES = ("add_bound", "add_row", "drop_bound", "drop_row")
 #: Regions of the relaxation whose centres are replayed (every phase-1 region's is), random

@@ -431,19 +431,22 @@ def _law_certificate(
     observer: bool,
 ) -> explicit.Certificate:
     """What the generator proves about one joint's explicit law (report.json)."""
-    assert xt.xp_planes is not None and xt.xp_nodes is not None and xt.xp_laws is not None
+    assert xt.xp_planes is not None and xt.xp_nodes is not None and xt.xp_grads is not None
     dim = part.parameter.dim
     return explicit.Certificate(
         regions=len(part.regions),
-        laws=len(xt.xp_laws),
-        tree_nodes=len(xt.xp_nodes),
+        laws=xt.xp_law_count,
+        tree_nodes=xt.xp_node_count,
         tree_depth_max=tree.depth_max,
         table_bytes=cost.explicit_table_bytes(
-            len(xt.xp_planes), len(xt.xp_nodes), len(xt.xp_laws), dim, dtype.itemsize
+            len(xt.xp_planes), xt.xp_node_count, xt.xp_law_count, len(xt.xp_grads), dim, dtype.itemsize,
+            xt.xp_grad_bytes, xt.xp_node_words,
         )
         + (0 if tree.half is None else dim * dtype.itemsize),
         certified_m4_instructions=cost.certified(
-            cost.explicit_tick_cost(tree.depth_max + (0 if tree.half is None else 1), dim, observer)
+            cost.explicit_tick_cost(
+                tree.depth_max + (0 if tree.half is None else 1), dim, observer, xt.xp_node_words
+            )
         ),
         facets_checked=part.facets_checked,
         partition_seconds=part.seconds,
@@ -674,7 +677,7 @@ class StateActiveSet(ActiveSet):
         )
         return replace(chosen, choice=choice, tables=tables)
 
-    def certificate(self, ctx: JointContext, tables: tab.SolverTables) -> certify_rows.RowCertificate:
+    def certificate(self, ctx: JointContext, tables: tab.SolverTables) -> Any:
         """Every input: the hard phase and the relaxation partitioned by the method's change
         sequences (:func:`fjgen.solvers.certify_rows.certify`)."""
         hard, soft = state_law_problems(ctx.h, ctx.g_x, ctx.g_r, ctx.f_x, ctx.f_u, ctx.p, ctx.joint, tables)

@@ -141,8 +141,9 @@ def explicit_theta(t: SolverTables, x: np.ndarray, xd: np.ndarray, c: Any) -> li
 
 def explicit_law(t: SolverTables, theta: list[Any]) -> tuple[Any, int]:
     """Twin of ``fj_xp_eval``: walk the tree, evaluate the leaf's law (sums left to right).
+    The leaf's law is its gradient (stored once, named by the law's index bytes) and its offset.
     Returns (v_0 before the clamp, law index)."""
-    assert t.xp_planes is not None and t.xp_nodes is not None and t.xp_laws is not None
+    assert t.xp_planes is not None and t.xp_nodes is not None
     d = t.xp_dim
     nxt = t.xp_root
     flip = False
@@ -153,14 +154,14 @@ def explicit_law(t: SolverTables, theta: list[Any]) -> tuple[Any, int]:
         if acc > 0:
             flip = True
             theta = [-v for v in theta]
-    n_nodes = len(t.xp_nodes)
+    n_nodes = t.xp_node_count
     bits = t.xp_child_bits
     mask = (1 << bits) - 1
     one, zero = t.dtype.type(1), t.dtype.type(0)
     for _ in range(t.xp_depth):
         if nxt >= n_nodes:
             break
-        word = int(t.xp_nodes[nxt])
+        word = t.xp_node(nxt)  # 32 bits, or 64 with two words per node
         plane_no = word >> (2 * bits)
         p = t.xp_planes[plane_no]
         acc = p[0] * theta[0]
@@ -169,11 +170,11 @@ def explicit_law(t: SolverTables, theta: list[Any]) -> tuple[Any, int]:
         thr = zero if plane_no < t.xp_zero_planes else one
         nxt = (word >> bits) & mask if acc <= thr else word & mask
     law = nxt - n_nodes if nxt >= n_nodes else 0
-    k = t.xp_laws[law]
+    k, k0 = t.xp_law(law)
     acc = k[0] * theta[0]
     for i in range(1, d):
         acc = acc + k[i] * theta[i]
-    v = acc + k[d]
+    v = acc + k0
     return (-v if flip else v), int(law)
 
 
