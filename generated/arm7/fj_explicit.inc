@@ -6,8 +6,9 @@
  * (tau, tau', tau_d[, tau_d'], c) for MCR and for a joint with state rows (whose bounds depend on
  * the state itself), c the shift of the bounds; with symmetric limits
  * mirror theta into the half-space the tree covers (the law is odd); walk the tree (at most
- * xp_depth nodes, each one dot product and a compare), evaluate the leaf's law. Writes v_0 before
- * the clamp and returns the law's index. */
+ * xp_depth nodes, each one dot product and a compare), evaluate the leaf's law: its gradient
+ * (stored once for all laws sharing it, named by the law's index bytes) and its offset. Writes v_0
+ * before the clamp and returns the law's index. */
 static int FJ_NAME(fj_xp_eval)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], const FJ_REAL x_d[2],
                                FJ_REAL c, FJ_REAL *v)
 {
@@ -20,6 +21,7 @@ static int FJ_NAME(fj_xp_eval)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], 
     const uint32_t bits = (uint32_t)jt->xp_child_bits;
     const uint32_t mask = (((uint32_t)1) << bits) - 1U;
     uint32_t code = (uint32_t)jt->xp_root;
+    uint32_t grad;
     int law = 0;
     int flip = 0;
     int n;
@@ -53,25 +55,44 @@ static int FJ_NAME(fj_xp_eval)(const FJ_NAME(fj_joint) *jt, const FJ_REAL x[2], 
             }
         }
     }
-    for (step = 0; (step < jt->xp_depth) && (code < count); ++step) {
-        const uint32_t word = jt->xp_nodes[code];
-        const uint32_t plane = word >> (2U * bits);
-        const FJ_REAL *p = &jt->xp_planes[plane * (uint32_t)d];
-        acc = p[0] * th[0];
-        for (i = 1; i < d; ++i) {
-            acc += p[i] * th[i];
+    if (jt->xp_node_words == 1) {
+        for (step = 0; (step < jt->xp_depth) && (code < count); ++step) {
+            const uint32_t word = jt->xp_nodes[code];
+            const uint32_t plane = word >> (2U * bits);
+            const FJ_REAL *p = &jt->xp_planes[plane * (uint32_t)d];
+            acc = p[0] * th[0];
+            for (i = 1; i < d; ++i) {
+                acc += p[i] * th[i];
+            }
+            code = (acc <= ((plane < zeros) ? (FJ_REAL)0 : (FJ_REAL)1)) ? ((word >> bits) & mask) : (word & mask);
         }
-        code = (acc <= ((plane < zeros) ? (FJ_REAL)0 : (FJ_REAL)1)) ? ((word >> bits) & mask) : (word & mask);
+    } else { /* a tree too big for 32-bit nodes: each node one 64-bit word, the high 32 bits first */
+        for (step = 0; (step < jt->xp_depth) && (code < count); ++step) {
+            const uint64_t word = ((uint64_t)jt->xp_nodes[2U * code] << 32U) | (uint64_t)jt->xp_nodes[(2U * code) + 1U];
+            const uint32_t plane = (uint32_t)(word >> (2U * bits));
+            const FJ_REAL *p = &jt->xp_planes[plane * (uint32_t)d];
+            acc = p[0] * th[0];
+            for (i = 1; i < d; ++i) {
+                acc += p[i] * th[i];
+            }
+            code = (acc <= ((plane < zeros) ? (FJ_REAL)0 : (FJ_REAL)1)) ? (uint32_t)((word >> bits) & (uint64_t)mask)
+                                                                          : (uint32_t)(word & (uint64_t)mask);
+        }
     }
     if (code >= count) {
         law = (int)code - (int)count;
     }
-    k = &jt->xp_laws[law * (d + 1)];
+    if (jt->xp_grad_bytes == 1) {
+        grad = (uint32_t)jt->xp_law_grad[law];
+    } else { /* two bytes, low byte first */
+        grad = (uint32_t)jt->xp_law_grad[2 * law] | ((uint32_t)jt->xp_law_grad[(2 * law) + 1] << 8U);
+    }
+    k = &jt->xp_grads[grad * (uint32_t)d];
     acc = k[0] * th[0];
     for (i = 1; i < d; ++i) {
         acc += k[i] * th[i];
     }
-    acc += k[d];
+    acc += jt->xp_offsets[law];
     *v = (flip != 0) ? -acc : acc;
     return law;
 }

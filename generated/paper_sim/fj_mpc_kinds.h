@@ -4,7 +4,7 @@
 #ifndef FJ_MPC_KINDS_H
 #define FJ_MPC_KINDS_H
 #define FJ_WITH_FAST_GRADIENT 0 /* no joint uses it */
-#define FJ_WITH_ACTIVE_SET 1 /* joints j1 */
-#define FJ_WITH_EXPLICIT 0 /* no joint uses it */
+#define FJ_WITH_ACTIVE_SET 0 /* no joint steps with it; its solver is compiled for solve_qp of the explicit law */
+#define FJ_WITH_EXPLICIT 1 /* joints j1 */
 #define FJ_WITH_STATE_ROWS 0 /* no joint has state bounds (mpc.constraints) */
 #endif /* FJ_MPC_KINDS_H */

@@ -60,6 +60,7 @@ extern "C" {
 #define PAPER_SIM_J1_MOVES 10
 #define PAPER_SIM_J1_USES_TAU_D_DOT 1
 #define PAPER_SIM_J1_BUDGET 25
+#define PAPER_SIM_J1_TREE_DEPTH 14
 #define PAPER_SIM_J1_SCRATCH_LEN 180 /* reals of scratch its solve needs, FJ_SCRATCH_LEN_AS(10) of fj_mpc.h */
 #define PAPER_SIM_SCRATCH_LEN 180 /* reals of scratch the step needs: the largest joint's */
 #define PAPER_SIM_STATUS_UNCONSTRAINED 0

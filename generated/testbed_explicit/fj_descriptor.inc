@@ -36,13 +36,21 @@ typedef struct {
     int xp_relaxed_law;     /**< explicit law: laws from this one on are the relaxation's (state rows) */
     int xp_node_count;      /**< explicit law: nodes; code c >= xp_node_count is the leaf of law c -
                                  xp_node_count */
+    int xp_node_words;      /**< explicit law: 32-bit words per node, 1, or 2 (one 64-bit word, high word
+                                 first) */
     int xp_zero_planes;     /**< explicit law: planes [0, xp_zero_planes) compare with 0, the others with 1 */
     int xp_child_bits;      /**< explicit law: width b of a child code in a node word */
+    int xp_grad_bytes;      /**< explicit law: bytes of one gradient index in xp_law_grad (1, or 2 past 256
+                                 gradients) */
     const FJ_REAL *xp_planes; /**< explicit law: planes x d, plane k: p . theta <= 0 or 1 (see
                                    xp_zero_planes) */
-    const uint32_t *xp_nodes; /**< explicit law: one word per node: plane << 2b | code if true << b | code
-                                   if false */
-    const FJ_REAL *xp_laws; /**< explicit law: laws x (d + 1), v_0 = k . theta + k_0 */
+    const uint32_t *xp_nodes; /**< explicit law: one word per node (xp_node_words): plane << 2b | code if
+                                   true << b | code if false */
+    const FJ_REAL *xp_grads; /**< explicit law: the distinct law gradients, d reals each */
+    const FJ_REAL *xp_offsets; /**< explicit law: one real per law, its offset: v_0 = xp_grads[g] . theta +
+                                    xp_offsets[law] */
+    const uint8_t *xp_law_grad; /**< explicit law: per law the index g of its gradient, xp_grad_bytes
+                                     bytes, low byte first */
     const FJ_REAL *xp_half; /**< explicit law, symmetric limits: d reals; theta with half . theta > 0 is
                                  mirrored to -theta and v_0 negated (the tree covers one half); or NULL */
     int sc_count;           /**< state rows (bounded predictions, SPEC section 11); 0: none (active set and
