@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 import scipy.optimize
 import scipy.spatial
+import yaml
 from conftest import EXAMPLES
 
 import fjgen
@@ -50,7 +51,11 @@ class Case:
 def _case(name: str) -> Case:
     """One design and partition per example, shared by the fixtures."""
     example, _, joint = name.partition(":")  # "arm7:wrist_1": that joint of the example
-    joints = fjgen.design(fjgen.load_config(EXAMPLES / f"{example}.yaml")).joints
+    example, _, moves = example.partition("@")  # "testbed@1": the example with that many moves
+    data = yaml.safe_load((EXAMPLES / f"{example}.yaml").read_text())
+    if moves:
+        data["mpc"]["moves"] = int(moves)
+    joints = fjgen.design(fjgen.load_config(data)).joints
     jd = next(j for j in joints if j.config.name == joint) if joint else joints[0]
     c = jd.config
     par = explicit.parameter(
@@ -60,8 +65,9 @@ def _case(name: str) -> Case:
     return Case(name, jd, par, explicit.partition(par))
 
 
-#: arm7:wrist_1 is MCR with a nearly degenerate gradient map: its partition is the whitened one
-@pytest.fixture(scope="module", params=["testbed", "paper_sim", "arm7:wrist_1"])
+#: arm7:wrist_1 is MCR with a nearly degenerate gradient map: its partition is the whitened one;
+#: testbed@1 has one move, so a one-dimensional parameter (its regions are intervals)
+@pytest.fixture(scope="module", params=["testbed", "paper_sim", "arm7:wrist_1", "testbed@1"])
 def case(request) -> Case:
     return _case(request.param)
 
@@ -178,8 +184,12 @@ def check_first_move_exact(part: explicit.Partition, thetas: np.ndarray) -> dict
 
 
 def qpoases_first(par: explicit.Parameter, thetas: np.ndarray) -> np.ndarray:
-    """First move by casadi's qpOASES (``min 1/2 V' (2H) V + g' V`` over the box)."""
+    """First move by casadi's qpOASES (``min 1/2 V' (2H) V + g' V`` over the box); with one move
+    the closed form instead, the unconstrained move clipped (casadi's qpOASES interface returns
+    the unconstrained minimiser for a single variable)."""
     m = par.h.shape[0]
+    if m == 1:
+        return np.clip(-(thetas @ par.gmap.T)[:, 0] / (2.0 * par.h[0, 0]), par.lo, par.hi)
     h2 = casadi.DM(2.0 * par.h)
     solver = casadi.conic(
         "s", "qpoases", {"h": h2.sparsity(), "a": casadi.Sparsity(0, m)},
@@ -368,8 +378,12 @@ def check_hrep_vrep(part: explicit.Partition, box: float = 1e3) -> dict:
         box = max(box, 10.0 * float(np.abs(reg.verts).max(initial=0.0)))
         ba = np.vstack([reg.a, np.eye(r), -np.eye(r)])
         bb = np.concatenate([reg.b, np.full(2 * r, box)])
-        centre, _ = chebyshev(ba, bb)
-        pts = scipy.spatial.HalfspaceIntersection(np.column_stack([ba, -bb]), centre).intersections
+        if r == 1:  # an interval: its ends, from the rows directly (qhull needs two dimensions)
+            neg, pos = ba[:, 0] < 0, ba[:, 0] > 0
+            pts = np.array([[np.max(bb[neg] / ba[neg, 0])], [np.min(bb[pos] / ba[pos, 0])]])
+        else:
+            centre, _ = chebyshev(ba, bb)
+            pts = scipy.spatial.HalfspaceIntersection(np.column_stack([ba, -bb]), centre).intersections
         size = 1.0 + np.abs(pts).max(axis=1)
         inner = pts[np.abs(pts).max(axis=1) < box * (1 - 1e-9)]
         for p in inner:
@@ -396,7 +410,8 @@ def check_hrep_vrep(part: explicit.Partition, box: float = 1e3) -> dict:
             if len(on) < r:
                 continue
             # the facet's extent in its narrowest of r - 1 directions
-            width = np.linalg.svd(on[1:] - on[0], compute_uv=False)[r - 2]
+            # (a facet of an interval is a point: it counts as wide)
+            width = np.inf if r == 1 else np.linalg.svd(on[1:] - on[0], compute_uv=False)[r - 2]
             flagged = reg.facets[i] or any(
                 reg.facets[j]
                 and np.allclose(reg.a[j], reg.a[i], atol=1e-10)

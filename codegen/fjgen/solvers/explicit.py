@@ -133,7 +133,8 @@ def _vrep(a: np.ndarray, b: np.ndarray, eq: tuple[np.ndarray, float] | None = No
     rays = np.zeros((0, r))
     if need < 0 or rows < need:
         return verts, rays
-    combos = np.array(list(itertools.combinations(range(rows), need)), dtype=int).reshape(-1, need)
+    subsets = list(itertools.combinations(range(rows), need))
+    combos = np.array(subsets, dtype=int).reshape(len(subsets), need)
     if eq is not None:
         sys_a = np.concatenate([a[combos], np.broadcast_to(eq[0], (len(combos), 1, r))], axis=1)
         sys_b = np.concatenate([b[combos], np.full((len(combos), 1), eq[1])], axis=1)
@@ -152,7 +153,8 @@ def _vrep(a: np.ndarray, b: np.ndarray, eq: tuple[np.ndarray, float] | None = No
     # rays: null vectors of r - 1 rows (the equality among them), kept where a ray <= 0
     need_r = need - 1
     if need_r >= 0 and rows >= need_r:
-        rc = np.array(list(itertools.combinations(range(rows), need_r)), dtype=int).reshape(-1, need_r)
+        subsets = list(itertools.combinations(range(rows), need_r))  # one empty subset when need_r = 0
+        rc = np.array(subsets, dtype=int).reshape(len(subsets), need_r)
         mats = a[rc]
         if eq is not None:
             mats = np.concatenate([mats, np.broadcast_to(eq[0], (len(rc), 1, r))], axis=1)
