@@ -41,9 +41,14 @@ config-reference: $(STAMP)
 test: lint
 	$(PY) -m pytest -q
 
-## check: the fast lane: lint, then the tests not marked slow, qemu, fuzz, wheel or sweep (pyproject)
+## check: the fast lane (minutes): lint, then the core tests (config, model and condensed QP,
+## layering, descriptor, runtime files, kinds, certificates, caches, closed-loop checks), without
+## those marked slow, qemu, fuzz, wheel or sweep (pyproject); `make test` runs everything
+CHECK_TESTS := config_constraints config_reference layering descriptor runtime_files kinds numerics \
+  readonly benchmarks_current sensors cache certify certify_rows reference_soft loop
 check: lint
-	$(PY) -m pytest -q -m "not slow and not qemu and not fuzz and not wheel and not sweep"
+	$(PY) -m pytest -q -m "not slow and not qemu and not fuzz and not wheel and not sweep" \
+	  $(patsubst %,tests/test_%.py,$(CHECK_TESTS))
 
 ## fuzz: libFuzzer + ASan + UBSan on the generated step of each example and a fast gradient
 ## variant, FUZZ_SECONDS each, at least FUZZ_MIN_STEPS controller steps in all; then the line

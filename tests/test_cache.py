@@ -204,8 +204,12 @@ def test_second_simulate_uses_the_cached_design_and_build(tmp_path):
     assert len(list((tmp_path / "c" / f"v{cache.FORMAT}" / "build").iterdir())) == 1
 
 
-def test_design_reports_progress(tmp_path):
-    """The design tells its callback each long step, per joint (a fresh computation)."""
+def test_design_reports_progress(tmp_path, monkeypatch):
+    """The design tells its callback each long step, per joint (a fresh computation: the
+    partitions this process already made are out of sight, whatever ran before)."""
+    from fjgen.solvers import explicit
+
+    monkeypatch.setattr(explicit, "_CACHE", {})
     cfg = fjgen.load_config(EXAMPLES / "testbed_explicit.yaml")
     said: list[str] = []
     fjgen.design.__wrapped__(design_module.controller_part(cfg), said.append)

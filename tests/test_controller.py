@@ -79,7 +79,10 @@ def test_solve_qp_matches_exact_with_enough_budget(build, precision):
 @pytest.mark.parametrize("reference", ["mcr", "mnr"])
 def test_fast_path_is_eq23(build, precision, reference):
     """Inside the bounds the first move is exactly u = -K_x x + K_c x_d (eq. 23)."""
-    data = with_precision(example_dict("testbed"), precision)
+    # MCR with the active set at a fixed budget: the fast path is the same code for every kind,
+    # and auto's explicit law of the MCR testbed takes minutes to partition
+    solver = {"method": "active_set", "iterations": 20} if reference == "mcr" else {}
+    data = with_precision(example_dict("testbed"), precision, **solver)
     data["mpc"]["reference"] = reference
     data["name"] += f"_{reference}"
     ctl = build(data)

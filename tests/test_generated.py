@@ -57,10 +57,12 @@ def test_two_runs_identical(tmp_path, monkeypatch):
     and the report run twice; and a third from the memo renders the same."""
     from fjgen.solvers import explicit
 
-    cfg = fjgen.load_config(example_dict("arm7"))
+    # the testbed: auto partitions its explicit law and weighs the active set and the fast
+    # gradient on the way (arm7's seven joints did the same seven times, in minutes)
+    cfg = fjgen.load_config(example_dict("testbed"))
     clear_every_cache(monkeypatch, tmp_path / "cache1")
     first = fjgen.design(cfg)
-    assert explicit._CACHE, "arm7 (auto) partitions its explicit law: the cache cleared here matters"
+    assert explicit._CACHE, "the testbed (auto) partitions its explicit law: the cache cleared here matters"
     assert any((tmp_path / "cache1").rglob("*")), "the first design went through the (fresh) disk cache"
     clear_every_cache(monkeypatch, tmp_path / "cache2")
     second = fjgen.design(cfg)

@@ -13,8 +13,13 @@ from fjgen.solvers import instances, reference, tables, twin
 
 
 def _joint(name: str, **mpc):
+    """The example's first joint with ``mpc`` settings changed, solved by a fast gradient with a
+    fixed budget: these tests check the model, the condensed QP and the unconstrained law, which
+    no solver analysis changes, and the analysis of an example (its explicit law, an MCR joint's
+    in minutes) would make them the slowest of the fast lane."""
     data = example_dict(name)
     data["mpc"].update(mpc)
+    data["solver"] = {"method": "fast_gradient", "iterations": 30}
     return fjgen.design(fjgen.load_config(data)).joints[0]
 
 

@@ -13,6 +13,8 @@ from conftest import EXAMPLES
 import fjgen
 
 ALL_EXAMPLES = sorted(p.stem for p in EXAMPLES.glob("*.yaml"))
+#: designs of minutes on a clean cache (seven explicit laws): not in the fast lane (make check)
+_SLOW = {"arm7", "paper_sim"}
 
 
 def reachable_arrays(obj: Any, path: str, out: dict[int, tuple[str, np.ndarray]], seen: set[int]) -> None:
@@ -49,7 +51,9 @@ def test_the_walk_finds_a_writable_base() -> None:
     assert [p for p, a in found.values() if a.flags.writeable] == ["x['t'][0].base"]
 
 
-@pytest.mark.parametrize("name", ALL_EXAMPLES)
+@pytest.mark.parametrize(
+    "name", [pytest.param(n, marks=pytest.mark.slow) if n in _SLOW else n for n in ALL_EXAMPLES]
+)
 def test_every_array_of_a_design_is_read_only(name: str) -> None:
     des = fjgen.design(fjgen.load_config(EXAMPLES / f"{name}.yaml"))
     found: dict[int, tuple[str, np.ndarray]] = {}

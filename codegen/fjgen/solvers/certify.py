@@ -60,9 +60,12 @@ from .explicit import Parameter
 #: needs about 2,800 LPs for 1,875 regions with rule 0 and 2,000 for 1,361 with rule 1; the
 #: testbed with ten moves, rule 0, 49,000 LPs for 15,470 regions (at most 20 changes); paper_sim
 #: (ten moves, rule 1) 251,000 LPs for 69,145 regions (at most 30 changes), about two minutes.
-#: The generator's limit keeps a design within seconds to a minute (the testbed at ten moves is
-#: certified by tests/bench/certify.py with :data:`BENCH_MAX_LPS`; paper_sim stays sampled).
-MAX_LPS = 20_000
+#: The generator's limit keeps the certificate of a joint within a few seconds of one core
+#: (about 2.5 s at the limit), since a joint whose certificate does not close spends all of it:
+#: at 20,000 LPs six of arm7's seven joints with ``method: active_set`` spent 73 s together and
+#: none closed. Five moves close within it; the testbed at ten moves is certified by
+#: tests/bench/certify.py with :data:`BENCH_MAX_LPS`.
+MAX_LPS = 5_000
 BENCH_MAX_LPS = 300_000
 MAX_REGIONS = 100_000
 #: A piece is explored when it holds a ball of this radius in phi (theta over its natural scale,
