@@ -19,6 +19,7 @@ from conftest import EXAMPLES, ROOT, example_dict, missing_system_tool, require_
 import fjgen
 from fjgen.cpus import CPUS
 from fjgen.emit import render, report_data
+from fjgen.solvers import cost
 
 pytestmark = pytest.mark.qemu
 
@@ -58,9 +59,17 @@ def test_qemu_replay_matches_host(tmp_path, arm_tools, name):
     # explicit law costs about the same on every input (a walk of the tree)
     track, step = r.sets[0], r.sets[1]
     if all(j.solver.method == "explicit" for j in fjgen.design(cfg).joints):
-        assert step["instr_max"] <= sum(
-            j.solver.explicit.certified_m4_instructions for j in fjgen.design(cfg).joints
-        )
+        # the certificate carried to this cpu; none where it has no model (double in software
+        # floating point: paper_sim on the M4F), where the walk still costs about the same on
+        # every input
+        bounds = [
+            cost.on_cpu(j.solver.explicit.certified_m4_instructions, r.cpu, cfg.precision)
+            for j in fjgen.design(cfg).joints
+        ]
+        if None in bounds:
+            assert step["instr_max"] < 2 * track["instr_min"]
+        else:
+            assert step["instr_max"] <= sum(b for b in bounds if b is not None)
     elif not any(j.solver.method == "explicit" for j in fjgen.design(cfg).joints):
         assert track["instr_max"] * 5 < step["instr_max"]
     else:  # mixed (arm7): the iterative joints still make constrained ticks the costlier
@@ -214,6 +223,9 @@ def test_host_harness_under_sanitizers(tmp_path, compiler):
 
 #: MISRA C:2012 rules cppcheck still reports, each kept on purpose (see firmware_sim/MISRA.md).
 MISRA_KEPT = ("2.5", "8.7", "8.9", "20.5", "20.10")
+#: Findings of the tool that the rule does not make, suppressed where they stand (file and line,
+#: so a moved line fails the test again) and listed in firmware_sim/MISRA.md.
+MISRA_TOOL_FALSE = ("misra-c2012-10.7:*fj_explicit.inc:72",)
 
 
 @pytest.mark.parametrize("name", ["testbed", "paper_sim", "arm7", "arm7_fast_gradient", "testbed_gearbox"])
@@ -236,6 +248,7 @@ def test_cppcheck_misra_clean(tmp_path, name):
         "-I",
         str(gen),
         *[f"--suppress=misra-c2012-{r}" for r in MISRA_KEPT],
+        *[f"--suppress={r}" for r in MISRA_TOOL_FALSE],
         *sorted(str(p) for p in gen.glob("*.c")),
     ]
     proc = subprocess.run(cmd, capture_output=True, text=True)
@@ -244,6 +257,9 @@ def test_cppcheck_misra_clean(tmp_path, name):
     text = (ROOT / "firmware_sim" / "MISRA.md").read_text()
     for rule in MISRA_KEPT:
         assert f"Rule {rule}" in text
+    for finding in MISRA_TOOL_FALSE:
+        rule, _, where = finding.removeprefix("misra-c2012-").partition(":")
+        assert f"Rule {rule}" in text and where.lstrip("*") in text
 
 
 def test_measure_target_adds_figures_to_report(tmp_path, arm_tools):
