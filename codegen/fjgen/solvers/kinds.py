@@ -541,23 +541,43 @@ class Explicit(Kind):
             return None
         xacc = ctx.accuracy(xt)
         cheaper = not good or ranking.cost(self, cert.certified_m4_instructions) < min(good)
-        why = analysis._weigh_explicit(cert, xacc, config, cheaper, want == self.name, notes)
+        return self._weighed(
+            ctx, want, xt, cert, xacc, cheaper, 0, das.choice.selection, ANALYSIS_SET, notes
+        )
+
+    def _weighed(
+        self,
+        ctx: JointContext,
+        want: str,
+        xt: tab.SolverTables,
+        cert: explicit.Certificate,
+        xacc: AccuracyReport,
+        cheaper: bool,
+        iterations: int,
+        selection: int,
+        instance_set: str,
+        notes: list[str],
+    ) -> Option | None:
+        """The law's option once weighed (:func:`analysis._weigh_explicit`), or None where ``auto``
+        finds a reason against it (named in ``notes``); ``iterations`` and ``selection`` are those
+        of the active set its solve_qp runs, ``instance_set`` where its accuracy was measured."""
+        why = analysis._weigh_explicit(cert, xacc, ctx.config, cheaper, want == self.name, notes)
         if want != self.name and why:
             notes.append("so it is not used: " + ", ".join(why))
             return None
+        notes.append("so the explicit law is used")
         choice = SolverChoice(
             self.name,
-            0,
-            das.choice.selection,
+            iterations,
+            selection,
             "config" if want == self.name else "analysis",
             0,
             cert.certified_m4_instructions,
             cert.certified_m4_instructions,
-            "the complete partition (every input, proven); accuracy on " + ANALYSIS_SET,
+            "the complete partition (every input, proven); accuracy on " + instance_set,
             explicit=cert,
             certified=True,
         )
-        notes.append("so the explicit law is used")
         return Option(self, cert.certified_m4_instructions, choice, xt, xacc)
 
 
@@ -769,24 +789,9 @@ class StateExplicit(Explicit):
         cheaper = ranking.cost(self, cert.certified_m4_instructions) < ranking.cost(
             das.kind, das.choice.bound_estimate
         )
-        why = analysis._weigh_explicit(cert, xacc, ctx.config, cheaper, want == self.name, notes)
-        if want != self.name and why:
-            notes.append("so it is not used: " + ", ".join(why))
-            return None
-        notes.append("so the explicit law is used")
-        choice = SolverChoice(
-            self.name,
-            das.choice.iterations,
-            0,
-            "config" if want == self.name else "analysis",
-            0,
-            cert.certified_m4_instructions,
-            cert.certified_m4_instructions,
-            "the complete partition (every input, proven); accuracy on " + STATE_SET,
-            explicit=cert,
-            certified=True,
+        return self._weighed(
+            ctx, want, xt, cert, xacc, cheaper, das.choice.iterations, 0, STATE_SET, notes
         )
-        return Option(self, cert.certified_m4_instructions, choice, xt, xacc)
 
 
 #: The kinds of the box QP by ``solver.method``, in the order the analysis asks them (a kind
